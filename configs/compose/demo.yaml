@@ -1,0 +1,18 @@
+# quadflock up: the sim-host and two agents, each its own OS process, over Zenoh (peer
+# mode, multicast scouting on loopback). Paths are relative to this file.
+name: demo
+team: demo
+scenario: ../scenarios/stand.yaml
+mode: lockstep
+lockstep_timeout_ms: 200
+services:
+  simhost:
+    role: simhost
+  agent1:
+    role: agent
+    id: 1
+    depends_on: [simhost]
+  agent2:
+    role: agent
+    id: 2
+    depends_on: [simhost]

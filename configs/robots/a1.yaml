@@ -1,0 +1,56 @@
+# Unitree A1. Paper parameters (Section V-A) are marked "paper V-A"; every other value is
+# ours, with its reason. The model itself (masses, inertias, limits) comes from the
+# example-robot-data URDF, never from here.
+name: a1
+model:
+  urdf_package: example-robot-data
+  urdf_relpath: robots/a1_description/urdf/a1.urdf
+  paper_mass_kg: 12.45    # paper V-A. Deviation: the URDF sums to 13.74 kg; SRB mass is computed from the URDF
+  foot_friction: 0.8      # paper: not given; rubber feet on wood/concrete
+  foot_radius_m: 0.02     # the URDF's collision sphere
+stand:
+  q_leg: [0.0, 0.9, -1.8]     # hip, thigh, calf; trunk ~0.27 m (paper: A1 height 0.28 m)
+  q_lying: [0.0, 1.2, -2.6]   # start pose
+  kp: 60.0                    # joint PD stand (paper: not given); holds the trunk in MuJoCo
+  kd: 2.0
+  stand_up_time_s: 1.0
+  nominal_height_m: 0.27
+safety:
+  damping_kd: 5.0          # shim's damping mode, as the A1's own safety layer (paper: not given)
+  fall_min_height_m: 0.12
+  fall_max_tilt_rad: 1.0
+nmpc:
+  horizon: 10              # paper V-A: N = 10
+  ts_s: 0.01               # paper V-A: Ts = 10 ms
+  q_p: [1.0e5, 1.0e5, 8.0e6]       # paper V-A: Q_p
+  q_pdot: [5.0e5, 5.0e5, 8.0e6]    # paper V-A: Q_pdot
+  q_theta: [1.0e4, 1.0e4, 1.0e4]   # paper V-A: Q_Theta
+  q_omega: [1.0e4, 1.0e4, 1.0e4]   # paper V-A: Q_omega
+  p_scale: 100.0           # paper V-A: P = 100 Q
+  r: 1.0                   # paper V-A: R = I
+  solver: placeholder      # foundation: the agent publishes its measured state as a placeholder plan
+  ipopt_max_iter: 8        # paper V-A: IPOPT, 8 iterations, warm start
+  mu: 0.6                  # paper: not given
+  fz_max_n: 250.0          # paper: not given
+gait:
+  step_time_s: 0.18        # paper V-A: trot, 180 ms steps
+  swing_apex_m: 0.08       # paper: not given
+hocbf:
+  d_th: 0.6                # paper V-A
+  alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
+  alpha2: 0.05             # paper V-A: alpha_2(s) = 0.05 s
+consensus:
+  w: 1.0e9                 # paper V-A
+  eps: 50.0                # paper V-A
+  sigma: 0.85              # paper V-A (m)
+wbc:
+  rate_hz: 1000.0          # paper: 1 kHz
+  kp_pos: [100.0, 100.0, 150.0]   # paper: not given
+  kd_pos: [20.0, 20.0, 25.0]
+  kp_ori: [150.0, 150.0, 100.0]
+  kd_ori: [20.0, 20.0, 15.0]
+  kp_swing: 400.0
+  kd_swing: 40.0
+  w_trunk: 10.0
+  w_swing: 10.0
+  w_grf: 1.0e-3

@@ -1,0 +1,303 @@
+"""Config schema: robot (paper parameters), scenario, compose.
+
+Every loader reports a bad file in one line that names the file, the field and the reason
+(``ConfigError``). Paper values live in ``configs/robots/a1.yaml``; this module only
+gives their types, ranges and defaults where the paper is silent.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+CONFIG_DIR = REPO_ROOT / "configs"
+
+
+class ConfigError(ValueError):
+    """A config file is wrong; the message is one line naming file, field and reason."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+Vec2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+
+
+# --------------------------------------------------------------------------- robot
+class ModelCfg(_Strict):
+    urdf_package: str = "example-robot-data"
+    urdf_relpath: str = "robots/a1_description/urdf/a1.urdf"
+    paper_mass_kg: Pos = 12.45  # paper V-A; the URDF's total (13.74 kg) is what we use
+    foot_friction: Pos = 0.8
+    foot_radius_m: Pos = 0.02
+
+
+class StandCfg(_Strict):
+    q_leg: Vec3 = [0.0, 0.9, -1.8]  # hip, thigh, calf (rad), every leg
+    q_lying: Vec3 = [0.0, 1.2, -2.6]  # the start pose, feet tucked
+    kp: Pos = 60.0
+    kd: NonNeg = 2.0
+    stand_up_time_s: Pos = 1.0
+    nominal_height_m: Pos = 0.27
+
+
+class SafetyCfg(_Strict):
+    damping_kd: Pos = 5.0  # joint torques = -kd dq when no live agent commands the robot
+    fall_min_height_m: Pos = 0.12
+    fall_max_tilt_rad: Pos = 1.0
+
+
+class NmpcCfg(_Strict):
+    horizon: Annotated[int, Field(ge=2, le=100)] = 10  # paper V-A: N = 10
+    ts_s: Pos = 0.01  # paper V-A: Ts = 10 ms
+    q_p: Vec3 = [1e5, 1e5, 8e6]  # paper V-A
+    q_pdot: Vec3 = [5e5, 5e5, 8e6]  # paper V-A
+    q_theta: Vec3 = [1e4, 1e4, 1e4]  # paper V-A
+    q_omega: Vec3 = [1e4, 1e4, 1e4]  # paper V-A
+    p_scale: Pos = 100.0  # paper V-A: P = 100 Q
+    r: Pos = 1.0  # paper V-A: R = I
+    solver: Literal["ipopt", "sqp_hpipm", "placeholder"] = "ipopt"
+    ipopt_max_iter: Annotated[int, Field(ge=1)] = 8  # paper V-A
+    mu: Pos = 0.6  # friction coefficient of the pyramid; paper: not given
+    fz_max_n: Pos = 250.0  # paper: not given
+
+
+class GaitCfg(_Strict):
+    step_time_s: Pos = 0.18  # paper V-A: trot, 180 ms steps
+    swing_apex_m: Pos = 0.08
+
+
+class HocbfCfg(_Strict):
+    d_th: Pos = 0.6  # paper V-A
+    alpha1: Annotated[float, Field(gt=0, le=1)] = 0.1  # paper V-A
+    alpha2: Annotated[float, Field(gt=0, le=1)] = 0.05  # paper V-A
+
+
+class ConsensusCfg(_Strict):
+    w: NonNeg = 1e9  # paper V-A
+    eps: Pos = 50.0  # paper V-A
+    sigma: Pos = 0.85  # paper V-A (m)
+
+
+class WbcCfg(_Strict):
+    rate_hz: Pos = 1000.0
+    kp_pos: Vec3 = [100.0, 100.0, 150.0]
+    kd_pos: Vec3 = [20.0, 20.0, 25.0]
+    kp_ori: Vec3 = [150.0, 150.0, 100.0]
+    kd_ori: Vec3 = [20.0, 20.0, 15.0]
+    kp_swing: Pos = 400.0
+    kd_swing: Pos = 40.0
+    w_trunk: Pos = 10.0
+    w_swing: Pos = 10.0
+    w_grf: Pos = 1e-3
+
+
+class RobotConfig(_Strict):
+    name: str = "a1"
+    model: ModelCfg = ModelCfg()
+    stand: StandCfg = StandCfg()
+    safety: SafetyCfg = SafetyCfg()
+    nmpc: NmpcCfg = NmpcCfg()
+    gait: GaitCfg = GaitCfg()
+    hocbf: HocbfCfg = HocbfCfg()
+    consensus: ConsensusCfg = ConsensusCfg()
+    wbc: WbcCfg = WbcCfg()
+
+
+# --------------------------------------------------------------------------- scenario
+class TerrainCfg(_Strict):
+    type: Literal["flat", "blocks", "heightfield"] = "flat"
+    max_height_m: Annotated[float, Field(ge=0, le=0.2, allow_inf_nan=False)] = 0.05
+    seed: Annotated[int, Field(ge=0)] = 0
+    size_m: Vec2 = [30.0, 30.0]
+    block_size_m: Pos = 0.4
+
+
+class ObstacleCfg(_Strict):
+    x: Finite
+    y: Finite
+    radius: Pos
+    height: Pos = 0.6
+
+
+class RandomObstaclesCfg(_Strict):
+    count: Annotated[int, Field(ge=0, le=1000)]
+    region: Annotated[list[Finite], Field(min_length=4, max_length=4)]  # xmin, ymin, xmax, ymax
+    radius: Pos = 0.1
+    seed: Annotated[int, Field(ge=0)] = 0
+
+    @field_validator("region")
+    @classmethod
+    def _ordered(cls, v: list[float]) -> list[float]:
+        if not (v[0] < v[2] and v[1] < v[3]):
+            raise ValueError("region must be [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax")
+        return v
+
+
+class AgentCfg(_Strict):
+    id: Annotated[int, Field(ge=1, le=255)]
+    start: Vec3  # x, y, yaw
+    goal: Vec2 | None = None
+    velocity_reference: Vec2 | None = None
+
+
+class DisturbanceCfg(_Strict):
+    agent: Annotated[int, Field(ge=1, le=255)]
+    t: NonNeg
+    force: Vec3
+    duration_s: Pos
+
+
+class ScenarioConfig(_Strict):
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
+    seed: Annotated[int, Field(ge=0)] = 0
+    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)]
+    robot: str = "a1"  # configs/robots/<robot>.yaml
+    terrain: TerrainCfg = TerrainCfg()
+    obstacles: list[ObstacleCfg] = []
+    random_obstacles: RandomObstaclesCfg | None = None
+    obstacle_uncertainty_m: NonNeg = 0.0
+    agents: Annotated[list[AgentCfg], Field(min_length=1)]
+    disturbances: list[DisturbanceCfg] = []
+    controller: Literal["stand", "hocbf_dnmpc", "euclid_lip", "wbc_cbf"] = "stand"
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "ScenarioConfig":
+        ids = [a.id for a in self.agents]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"agent ids must be unique, got {ids}")
+        for d in self.disturbances:
+            if d.agent not in ids:
+                raise ValueError(f"disturbance names agent {d.agent}, which is not in agents {ids}")
+        return self
+
+
+# --------------------------------------------------------------------------- compose
+class ZenohCfg(_Strict):
+    mode: Literal["peer", "client"] = "peer"
+    listen: list[str] = []
+    connect: list[str] = []
+    multicast: bool = True
+
+
+class ServiceCfg(_Strict):
+    role: Literal["simhost", "agent", "planner"]
+    id: Annotated[int, Field(ge=1, le=255)] | None = None
+    command: list[str] | None = None  # overrides the role's console script
+    args: list[str] = []
+    environment: dict[str, str] = {}
+    zenoh: ZenohCfg = ZenohCfg()
+    depends_on: list[str] = []
+    stop_grace_period_s: Pos = 3.0
+
+    @model_validator(mode="after")
+    def _agent_has_id(self) -> "ServiceCfg":
+        if self.role == "agent" and self.id is None:
+            raise ValueError("an agent service needs an id")
+        return self
+
+
+class ComposeConfig(_Strict):
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
+    team: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_-]+$")] = "demo"
+    scenario: str  # path, relative to the compose file
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    lockstep_timeout_ms: Pos = 200.0
+    startup_timeout_s: Pos = 60.0
+    services: Annotated[dict[str, ServiceCfg], Field(min_length=1)]
+
+    @model_validator(mode="after")
+    def _deps_exist(self) -> "ComposeConfig":
+        for name, svc in self.services.items():
+            for dep in svc.depends_on:
+                if dep not in self.services:
+                    raise ValueError(f"service {name!r} depends on unknown service {dep!r}")
+        roles = [s.role for s in self.services.values()]
+        if roles.count("simhost") != 1:
+            raise ValueError(f"exactly one simhost service is needed, found {roles.count('simhost')}")
+        return self
+
+
+# --------------------------------------------------------------------------- loading
+M = TypeVar("M", bound=BaseModel)
+
+
+def _loc(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(p) for p in loc) or "<root>"
+
+
+def parse(data: Any, model: type[M], source: str) -> M:
+    """Validate ``data`` against ``model``; raise ConfigError in one line on failure."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: <root>: expected a mapping, got {type(data).__name__}")
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        more = f" (+{exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+        msg = err["msg"].replace("\n", " ")
+        if err["type"] == "extra_forbidden":
+            msg = "unknown field"
+        raise ConfigError(f"{source}: {_loc(err['loc'])}: {msg}{more}") from None
+
+
+def load_yaml(path: str | Path, model: type[M]) -> M:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark is not None else "<parse>"
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{path}: {where}: invalid YAML: {problem}") from None
+    return parse(data, model, str(path))
+
+
+def load_robot(name_or_path: str | Path = "a1") -> RobotConfig:
+    p = Path(name_or_path)
+    if p.suffix not in (".yaml", ".yml"):
+        p = CONFIG_DIR / "robots" / f"{name_or_path}.yaml"
+    return load_yaml(p, RobotConfig)
+
+
+def load_scenario(path: str | Path) -> ScenarioConfig:
+    p = Path(path)
+    if not p.exists() and p.suffix == "" and (CONFIG_DIR / "scenarios" / f"{p}.yaml").exists():
+        p = CONFIG_DIR / "scenarios" / f"{p}.yaml"
+    return load_yaml(p, ScenarioConfig)
+
+
+def load_compose(path: str | Path) -> ComposeConfig:
+    return load_yaml(path, ComposeConfig)
+
+
+def resolve_scenario_path(compose_path: str | Path, compose: ComposeConfig) -> Path:
+    p = Path(compose.scenario)
+    return p if p.is_absolute() else (Path(compose_path).resolve().parent / p).resolve()
+
+
+def obstacle_list(scn: ScenarioConfig) -> list[ObstacleCfg]:
+    """The scenario's true obstacles: the explicit list plus the seeded random ones."""
+    import numpy as np
+
+    obs = list(scn.obstacles)
+    ro = scn.random_obstacles
+    if ro is not None and ro.count:
+        rng = np.random.default_rng(ro.seed)
+        xs = rng.uniform(ro.region[0], ro.region[2], ro.count)
+        ys = rng.uniform(ro.region[1], ro.region[3], ro.count)
+        obs += [ObstacleCfg(x=float(x), y=float(y), radius=ro.radius) for x, y in zip(xs, ys)]
+    return obs
+
