@@ -1,0 +1,128 @@
+"""ROS 2 CDR messages on the wire (and, byte for byte, in the MCAP log).
+
+The ``.msg`` files beside this module are the definitions; `rosbags` builds the
+(de)serialisers from them. ``decode`` is the one gate every received payload goes
+through: a truncated, malformed, wrong-shape or non-finite payload raises
+``MessageError`` (one line, naming the type and the field) and must be dropped and
+counted by the caller, never acted on.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+PACKAGE = "quadflock_msgs"
+MSG_DIR = Path(__file__).resolve().parent
+TYPES = ("TimingStats", "LowState", "Odom", "LowCmd", "Plan", "AgentStatus", "Obstacles", "Clock")
+SEPARATOR = "=" * 80
+
+
+class MessageError(ValueError):
+    """A payload that must not be acted on."""
+
+
+def typename(short: str) -> str:
+    return f"{PACKAGE}/msg/{short}"
+
+
+def msg_text(short: str) -> str:
+    return (MSG_DIR / f"{short}.msg").read_text()
+
+
+@lru_cache(maxsize=1)
+def typestore():
+    store = get_typestore(Stores.EMPTY)
+    defs: dict[str, Any] = {}
+    for short in TYPES:
+        defs.update(get_types_from_msg(msg_text(short), typename(short)))
+    store.register(defs)
+    return store
+
+
+def _deps(short: str) -> list[str]:
+    out = []
+    for line in msg_text(short).splitlines():
+        tok = line.split("#", 1)[0].split()
+        if tok and "/" in tok[0]:
+            dep = tok[0].split("/")[-1].split("[")[0]
+            if dep not in out:
+                out.append(dep)
+    return out
+
+
+def ros2msg_schema(short: str) -> str:
+    """The ``ros2msg`` schema text of a type, dependencies appended as ROS 2 tools expect."""
+    parts = [msg_text(short)]
+    for dep in _deps(short):
+        parts.append(f"{SEPARATOR}\nMSG: {PACKAGE}/{dep}\n{msg_text(dep)}")
+    return "\n".join(parts)
+
+
+def cls(short: str):
+    return typestore().types[typename(short)]
+
+
+def encode(msg: Any, short: str) -> bytes:
+    return bytes(typestore().serialize_cdr(msg, typename(short)))
+
+
+def _check_finite(msg: Any, short: str) -> None:
+    for name, value in _fields(msg):
+        if isinstance(value, np.ndarray):
+            if value.dtype.kind == "f" and not np.isfinite(value).all():
+                raise MessageError(f"{short}.{name}: non-finite value")
+        elif isinstance(value, float):
+            if not np.isfinite(value):
+                raise MessageError(f"{short}.{name}: non-finite value")
+        elif hasattr(value, "__dataclass_fields__"):
+            _check_finite(value, f"{short}.{name}")
+
+
+def _fields(msg: Any):
+    for name in msg.__dataclass_fields__:
+        yield name, getattr(msg, name)
+
+
+def decode(payload: bytes | bytearray | memoryview, short: str) -> Any:
+    """Deserialise and validate; raise MessageError on anything not to be acted on."""
+    try:
+        msg = typestore().deserialize_cdr(bytes(payload), typename(short))
+    except Exception as exc:  # rosbags raises several types for bad bytes
+        raise MessageError(f"{short}: malformed payload ({len(payload)} bytes): {type(exc).__name__}") from None
+    _check_finite(msg, short)
+    return msg
+
+
+# Fixed-shape helpers: the contracts on array lengths that CDR alone does not check
+# (dynamic sequences in Plan and Obstacles).
+def check_plan(msg: Any) -> Any:
+    n = int(msg.horizon)
+    if n < 1 or msg.x.shape != ((n + 1) * 12,) or msg.u.shape != (n * 12,):
+        raise MessageError(
+            f"Plan.x/u: shape {msg.x.shape}/{msg.u.shape} does not match horizon {n} "
+            f"(expected {(n + 1) * 12}/{n * 12})"
+        )
+    if not msg.ts > 0:
+        raise MessageError(f"Plan.ts: must be > 0, got {msg.ts}")
+    return msg
+
+
+def check_obstacles(msg: Any) -> Any:
+    if not (msg.x.shape == msg.y.shape == msg.radius.shape):
+        raise MessageError(f"Obstacles: x/y/radius lengths differ {msg.x.shape}/{msg.y.shape}/{msg.radius.shape}")
+    if (msg.radius <= 0).any():
+        raise MessageError("Obstacles.radius: must be > 0")
+    return msg
+
+
+_CHECKS = {"Plan": check_plan, "Obstacles": check_obstacles}
+
+
+def decode_checked(payload: bytes | bytearray | memoryview, short: str) -> Any:
+    msg = decode(payload, short)
+    check = _CHECKS.get(short)
+    return check(msg) if check else msg
