@@ -166,6 +166,7 @@ class ScenarioConfig(_Strict):
     random_obstacles: RandomObstaclesCfg | None = None
     obstacle_uncertainty_m: NonNeg = 0.0
     agents: Annotated[list[AgentCfg], Field(min_length=1)]
+    spawn_pose: Literal["stand", "lying"] = "stand"  # robots appear standing, or lying on their bellies
     disturbances: list[DisturbanceCfg] = []
     controller: Literal["stand", "hocbf_dnmpc", "euclid_lip", "wbc_cbf"] = "stand"
 

@@ -41,7 +41,8 @@ class Transport(ABC):
         """Declare once, call per sample."""
 
     @abstractmethod
-    def subscribe(self, key_expr: str, callback: DataCallback) -> Handle: ...
+    def subscribe(self, key_expr: str, callback: DataCallback, remote_only: bool = False) -> Handle:
+        """``remote_only``: skip samples this transport itself published."""
 
     @abstractmethod
     def declare_token(self, key: str) -> Handle:
@@ -102,11 +103,12 @@ class ZenohTransport(Transport):
             self._publishers[key] = pub
         return pub
 
-    def subscribe(self, key_expr: str, callback: DataCallback) -> Handle:
+    def subscribe(self, key_expr: str, callback: DataCallback, remote_only: bool = False) -> Handle:
         def _cb(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
-        h = _ZHandle(self.session.declare_subscriber(key_expr, _cb))
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        h = _ZHandle(self.session.declare_subscriber(key_expr, _cb, allowed_origin=origin))
         self._handles.append(h)
         return h
 
@@ -155,18 +157,20 @@ def _match(pat: list[str], parts: list[str]) -> bool:
 class InprocBus:
     """The shared medium of every InprocTransport in one process."""
 
-    subs: list[tuple[str, DataCallback, object]] = field(default_factory=list)
+    subs: list[tuple[str, DataCallback, object, object | None]] = field(default_factory=list)
     tokens: dict[str, int] = field(default_factory=dict)
     watchers: list[tuple[str, AliveCallback, object]] = field(default_factory=list)
     lock: threading.RLock = field(default_factory=threading.RLock)
-    _route_cache: dict[str, list[DataCallback]] = field(default_factory=dict)
+    _route_cache: dict[tuple[str, int], list[DataCallback]] = field(default_factory=dict)
 
-    def route(self, key: str) -> list[DataCallback]:
-        cbs = self._route_cache.get(key)
+    def route(self, key: str, origin: object) -> list[DataCallback]:
+        """Callbacks for a sample on ``key`` published by transport ``origin``."""
+        ck = (key, id(origin))
+        cbs = self._route_cache.get(ck)
         if cbs is None:
             with self.lock:
-                cbs = [cb for expr, cb, _ in self.subs if key_matches(expr, key)]
-                self._route_cache[key] = cbs
+                cbs = [cb for expr, cb, _, skip in self.subs if skip is not origin and key_matches(expr, key)]
+                self._route_cache[ck] = cbs
         return cbs
 
     def invalidate(self) -> None:
@@ -192,15 +196,15 @@ class InprocTransport(Transport):
         bus = self.bus
 
         def put(payload: bytes) -> None:
-            for cb in bus.route(key):
+            for cb in bus.route(key, self):
                 cb(key, payload)
 
         return put
 
-    def subscribe(self, key_expr: str, callback: DataCallback) -> Handle:
+    def subscribe(self, key_expr: str, callback: DataCallback, remote_only: bool = False) -> Handle:
         tag = object()
         with self.bus.lock:
-            self.bus.subs.append((key_expr, callback, tag))
+            self.bus.subs.append((key_expr, callback, tag, self if remote_only else None))
             self.bus.invalidate()
 
         def close() -> None:

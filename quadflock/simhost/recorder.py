@@ -1,0 +1,97 @@
+"""MCAP recorder: every sample on ``qf/<team>/**``, bytes unchanged (wire bytes are log bytes).
+
+Channels carry ``cdr`` message encoding and ``ros2msg`` schemas, so Foxglove, the
+``mcap`` CLI, ``mcap_ros2`` and any ROS 2 reader open the log without project code.
+Samples arrive on transport threads and are queued; one writer thread owns the file.
+``log_time`` is the sim time of the tick during which the sample arrived (the timeline
+of replay); ``publish_time`` is the wall clock at arrival.
+"""
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from ..common import msgs
+from ..common.keys import Keys
+from ..common.transport import Handle, Transport
+
+_STOP = object()
+
+
+class Recorder:
+    def __init__(self, path: str | Path, keys: Keys, chunk_size: int = 1 << 20):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.keys = keys
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="ros2", library="quadflock")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[str, int] = {}
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._sub: Handle | None = None
+        self.sim_ns = 0  # set by the sim loop each tick
+        self.counts: dict[str, int] = {}
+        self.unknown_topics = 0
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+        self._closed = False
+
+    # -- intake (any thread) ---------------------------------------------------------
+    def record(self, key: str, payload: bytes) -> None:
+        self._q.put((key, payload, self.sim_ns, time.time_ns()))
+
+    def attach(self, transport: Transport) -> None:
+        """Subscribe to everything the team publishes (other processes' samples)."""
+        self._sub = transport.subscribe(self.keys.all, self.record, remote_only=True)
+
+    # -- writer thread -----------------------------------------------------------------
+    def _channel(self, key: str) -> int | None:
+        ch = self._channels.get(key)
+        if ch is not None:
+            return ch
+        short = self.keys.topic_type(key)
+        if short is None:
+            return None
+        sid = self._schemas.get(short)
+        if sid is None:
+            sid = self._writer.register_schema(
+                name=f"{msgs.PACKAGE}/msg/{short}", encoding="ros2msg", data=msgs.ros2msg_schema(short).encode()
+            )
+            self._schemas[short] = sid
+        ch = self._writer.register_channel(topic=key, message_encoding="cdr", schema_id=sid)
+        self._channels[key] = ch
+        return ch
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is _STOP:
+                return
+            key, payload, sim_ns, wall_ns = item
+            ch = self._channel(key)
+            if ch is None:
+                self.unknown_topics += 1
+                continue
+            seq = self._seq.get(key, 0)
+            self._seq[key] = seq + 1
+            self._writer.add_message(ch, log_time=sim_ns, data=payload, publish_time=wall_ns, sequence=seq)
+            self.counts[key] = seq + 1
+
+    # -- end ---------------------------------------------------------------------------
+    def close(self) -> None:
+        """Finish the file (summary and index); safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._sub is not None:
+            self._sub.close()
+        self._q.put(_STOP)
+        self._thread.join()
+        self._writer.finish()
+        self._file.close()

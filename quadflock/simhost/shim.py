@@ -1,0 +1,81 @@
+"""The hardware-interface shim: what a real A1's low-level board does, per robot.
+
+Takes LowCmd (validated: right robot, finite, right shape; anything else is dropped and
+counted), turns it into motor torques at every physics step as Unitree's LowCmd
+defines them, ``tau + kp (q_des - q) + kd (dq_des - dq)``, and falls back to the
+damping mode ``-kd_damp * dq`` whenever no live agent commands the robot. A real robot
+replaces this module (and the MuJoCo world) with a bridge that speaks the same topics.
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..common import msgs
+
+
+@dataclass
+class Command:
+    tick: int
+    tau: np.ndarray
+    q_des: np.ndarray
+    dq_des: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+
+
+@dataclass
+class RobotShim:
+    """Command state of one robot. ``offer`` runs on transport threads; the rest on the sim loop."""
+
+    robot_id: int
+    tau_limit: np.ndarray
+    damping_kd: float
+    cond: threading.Condition = field(default_factory=threading.Condition)
+    latest: Command | None = None
+    applied: Command | None = None
+    alive: bool = False
+    damping: bool = True
+    rejected: int = 0
+    reject_reasons: dict[str, int] = field(default_factory=dict)
+    received: int = 0
+    deadline_misses: int = 0
+    died_at: float | None = None
+    damped_at: float | None = None
+
+    def offer(self, payload: bytes) -> None:
+        """Validate a LowCmd payload; keep it if good, count it if not."""
+        try:
+            m = msgs.decode(payload, "LowCmd")
+            if int(m.robot_id) != self.robot_id:
+                raise msgs.MessageError(f"LowCmd.robot_id: {m.robot_id} on robot {self.robot_id}'s topic")
+            if (m.kp < 0).any() or (m.kd < 0).any():
+                raise msgs.MessageError("LowCmd.kp/kd: negative gain")
+        except msgs.MessageError as exc:
+            with self.cond:
+                self.rejected += 1
+                reason = str(exc).split(":", 1)[0]
+                self.reject_reasons[reason] = self.reject_reasons.get(reason, 0) + 1
+            return
+        cmd = Command(int(m.tick), m.tau, m.q_des, m.dq_des, m.kp, m.kd)
+        with self.cond:
+            if self.latest is None or cmd.tick >= self.latest.tick:
+                self.latest = cmd
+            self.received += 1
+            self.cond.notify_all()
+
+    def has_tick(self, tick: int) -> bool:
+        return self.latest is not None and self.latest.tick == tick
+
+    def torques(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Motor torques for this physics step (wire order), finite and within limits."""
+        cmd = self.applied
+        if self.damping or cmd is None:
+            tau = -self.damping_kd * dq
+        else:
+            tau = cmd.tau + cmd.kp * (cmd.q_des - q) + cmd.kd * (cmd.dq_des - dq)
+            if not np.isfinite(tau).all():  # finite inputs can still overflow
+                tau = -self.damping_kd * dq
+        return np.clip(tau, -self.tau_limit, self.tau_limit)

@@ -1,0 +1,316 @@
+"""The sim-host: the clock, the MuJoCo world, the per-robot shims, the recorder.
+
+Time model (DESIGN.md, "Time"):
+
+* ``lockstep``: tick k publishes LowState k / odom k for every robot, then waits until
+  every robot with a live agent answered LowCmd k (or the wall-clock timeout passed:
+  then the last command is reused and a deadline miss counted), then steps physics.
+  Nothing depends on the machine's speed, so a run is reproducible bit for bit.
+* ``realtime``: ticks are paced to the wall clock; each step uses the newest command.
+
+A robot without a live agent (no liveliness token) is in damping mode.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from ..common import msgs
+from ..common.config import RobotConfig, ScenarioConfig, obstacle_list
+from ..common.keys import Keys, parse_alive
+from ..common.transport import Transport
+from . import world as W
+from .metrics import EpisodeMetrics, build_summary, write_summary
+from .recorder import Recorder
+from .shim import RobotShim
+
+log = logging.getLogger("quadflock.simhost")
+
+CLOCK_EVERY = 10  # ticks: world/clock at 100 Hz
+OBSTACLES_EVERY = 1000  # ticks: perceived obstacles re-sent at 1 Hz for late joiners
+
+
+@dataclass
+class SimOptions:
+    mode: str = "lockstep"
+    lockstep_timeout_s: float = 0.2
+    startup_timeout_s: float = 60.0
+    wait_for_agents: bool = True
+    final_status_timeout_s: float = 2.0
+    record: bool = True
+
+
+def perceived_obstacles(scn: ScenarioConfig) -> tuple[np.ndarray, np.ndarray]:
+    """True obstacle centres and the perceived ones (true + seeded error of at most the uncertainty)."""
+    obs = obstacle_list(scn)
+    true = np.array([[o.x, o.y] for o in obs], float).reshape(-1, 2)
+    u = scn.obstacle_uncertainty_m
+    if u <= 0 or not len(true):
+        return true, true.copy()
+    rng = np.random.default_rng([scn.seed, 7])
+    r = u * np.sqrt(rng.uniform(0, 1, len(true)))
+    th = rng.uniform(0, 2 * np.pi, len(true))
+    return true, true + np.c_[r * np.cos(th), r * np.sin(th)]
+
+
+class SimHost:
+    def __init__(self, scenario: ScenarioConfig, robot: RobotConfig, transport: Transport, keys: Keys,
+                 options: SimOptions, out_dir: str | Path | None = None):
+        self.scn, self.robot, self.tx, self.keys, self.opt = scenario, robot, transport, keys, options
+        self.out_dir = Path(out_dir) if out_dir else None
+        self.world = W.build_world(scenario, robot)
+        self.model = self.world.model
+        self.data = mujoco.MjData(self.model)
+        self.dt = float(self.model.opt.timestep)
+        self.ids = [a.id for a in scenario.agents]
+        self.n_ticks = int(round(scenario.duration_s / self.dt))
+        self.tick = 0
+        self._stop = threading.Event()
+        self.stop_reason: str | None = None
+        tau_lim = W.torque_limits_wire(self.world)
+        self.shims = {i: RobotShim(i, tau_lim, robot.safety.damping_kd) for i in self.ids}
+        self.agent_status: dict[int, Any] = {}
+        self._final_status: set[int] = set()
+        self.rejected_status = 0
+        self._status_lock = threading.Lock()
+        self.obstacles_true, self.obstacles_perceived = perceived_obstacles(scenario)
+        self.metrics = EpisodeMetrics(scenario, robot, self.obstacles_true)
+        self.recorder = Recorder(self.out_dir / "log.mcap", keys) if (self.out_dir and options.record) else None
+        self._spawn()
+        self._wire()
+
+    # -- setup ---------------------------------------------------------------------------
+    def _spawn(self) -> None:
+        for a in self.scn.agents:
+            W.set_pose(self.model, self.data, self.world.robots[a.id], a.start[0], a.start[1], a.start[2],
+                       self.world.spawn_q(self.scn.spawn_pose))
+        mujoco.mj_forward(self.model, self.data)
+
+    def _pub(self, key: str):
+        raw = self.tx.publisher(key)
+        rec = self.recorder
+        if rec is None:
+            return raw
+
+        def pub(payload: bytes) -> None:
+            rec.record(key, payload)
+            raw(payload)
+
+        return pub
+
+    def _wire(self) -> None:
+        k = self.keys
+        self._pub_state = {i: self._pub(k.lowstate(i)) for i in self.ids}
+        self._pub_odom = {i: self._pub(k.odom(i)) for i in self.ids}
+        self._pub_clock = self._pub(k.clock)
+        self._pub_obstacles = self._pub(k.obstacles)
+        for i in self.ids:
+            self.tx.subscribe(k.lowcmd(i), lambda _k, b, s=self.shims[i]: s.offer(b))
+        self.tx.subscribe(k.status("*"), self._on_status)
+        self.tx.watch_alive(k.alive("agent", "*"), self._on_alive)
+        if self.recorder is not None:
+            self.recorder.attach(self.tx)
+        self._token = self.tx.declare_token(k.alive("simhost", 0))
+        self._LowState, self._Odom, self._Clock = msgs.cls("LowState"), msgs.cls("Odom"), msgs.cls("Clock")
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        parsed = parse_alive(key)
+        if parsed is None:
+            return
+        try:
+            i = int(parsed[1])
+        except ValueError:
+            return
+        sh = self.shims.get(i)
+        if sh is None:
+            return
+        with sh.cond:
+            sh.alive = alive
+            sh.cond.notify_all()
+        log.info("agent %d %s", i, "is up" if alive else "is gone")
+
+    def _on_status(self, key: str, payload: bytes) -> None:
+        try:
+            st = msgs.decode(payload, "AgentStatus")
+        except msgs.MessageError:
+            with self._status_lock:
+                self.rejected_status += 1
+            return
+        with self._status_lock:
+            self.agent_status[int(st.agent_id)] = st
+            if st.mode == "final":
+                self._final_status.add(int(st.agent_id))
+
+    # -- messages --------------------------------------------------------------------------
+    def _publish_world(self, t: float) -> None:
+        ob = msgs.cls("Obstacles")(
+            sim_time=t, x=self.obstacles_perceived[:, 0].copy(), y=self.obstacles_perceived[:, 1].copy(),
+            radius=np.array([o.radius for o in obstacle_list(self.scn)], float),
+            uncertainty_m=float(self.scn.obstacle_uncertainty_m))
+        self._pub_obstacles(msgs.encode(ob, "Obstacles"))
+
+    def _publish_clock(self, state: str) -> None:
+        c = self._Clock(tick=self.tick, sim_time=self.tick * self.dt, mode=self.opt.mode, state=state)
+        self._pub_clock(msgs.encode(c, "Clock"))
+
+    def _publish_robot(self, i: int, st: W.RobotState, t: float) -> None:
+        odom = self._Odom(tick=self.tick, sim_time=t, robot_id=i, position=st.base_pos, orientation=st.quat,
+                          linear_velocity=st.base_linvel, angular_velocity=st.base_angvel)
+        self._pub_odom[i](msgs.encode(odom, "Odom"))
+        ls = self._LowState(tick=self.tick, sim_time=t, robot_id=i, q=st.q, dq=st.dq, tau_est=st.tau,
+                            imu_quaternion=st.quat, imu_gyroscope=st.gyro, imu_accelerometer=st.acc,
+                            foot_contact=st.foot_contact, foot_force=st.foot_force)
+        self._pub_state[i](msgs.encode(ls, "LowState"))
+
+    # -- the loop -----------------------------------------------------------------------------
+    def request_stop(self, reason: str = "stop requested") -> None:
+        self.stop_reason = reason
+        self._stop.set()
+
+    def wait_for_agents(self) -> list[int]:
+        """Block until every scenario agent's token is up (or the startup timeout); return the missing."""
+        deadline = time.monotonic() + self.opt.startup_timeout_s
+        while not self._stop.is_set():
+            missing = [i for i in self.ids if not self.shims[i].alive]
+            if not missing or time.monotonic() > deadline:
+                return missing
+            self._publish_clock("waiting")
+            time.sleep(0.02)
+        return [i for i in self.ids if not self.shims[i].alive]
+
+    def _await_commands(self, t: float, states: dict[int, W.RobotState]) -> None:
+        deadline = time.monotonic() + self.opt.lockstep_timeout_s
+        resend_at = time.monotonic() + self.opt.lockstep_timeout_s / 4
+        for i in self.ids:
+            sh = self.shims[i]
+            with sh.cond:
+                while sh.alive and not sh.has_tick(self.tick) and not self._stop.is_set():
+                    now = time.monotonic()
+                    if now >= deadline:
+                        break
+                    if now >= resend_at:  # a lost sample costs a resend, not a miss
+                        resend_at = deadline
+                        sh.cond.release()
+                        try:
+                            self._publish_robot(i, states[i], t)
+                        finally:
+                            sh.cond.acquire()
+                        continue
+                    sh.cond.wait(min(deadline, resend_at) - now)
+
+    def _select_commands(self, t: float) -> None:
+        lockstep = self.opt.mode == "lockstep"
+        for i in self.ids:
+            sh = self.shims[i]
+            with sh.cond:
+                if not sh.alive:
+                    if not sh.damping:
+                        sh.damping, sh.damped_at = True, t
+                        if sh.died_at is None:
+                            sh.died_at = t
+                            log.warning("agent %d died at t=%.3f s: robot %d in damping mode", i, t, i)
+                    continue
+                if sh.latest is None:
+                    sh.damping = True  # alive but nothing commanded yet
+                    if lockstep:
+                        sh.deadline_misses += 1
+                    continue
+                if lockstep and sh.latest.tick != self.tick:
+                    sh.deadline_misses += 1
+                sh.damping = False
+                sh.applied = sh.latest
+
+    def _disturb(self, t: float) -> None:
+        forces = {i: np.zeros(3) for i in self.ids}
+        for d in self.scn.disturbances:
+            if d.t <= t < d.t + d.duration_s:
+                forces[d.agent] += np.asarray(d.force, float)
+        for i, f in forces.items():
+            W.apply_push(self.data, self.world.robots[i], f)
+
+    def step_once(self) -> None:
+        """One tick: publish, (await), apply, step, measure."""
+        t = self.tick * self.dt
+        m, d = self.model, self.data
+        states = {i: W.read_state(m, d, self.world.robots[i]) for i in self.ids}
+        for i in self.ids:
+            self._publish_robot(i, states[i], t)
+        if self.tick % CLOCK_EVERY == 0:
+            self._publish_clock("running")
+        if self.tick % OBSTACLES_EVERY == 0:
+            self._publish_world(t)
+        if self.opt.mode == "lockstep":
+            self._await_commands(t, states)
+        self._select_commands(t)
+        for i in self.ids:
+            sh, st = self.shims[i], states[i]
+            W.write_torques(d, self.world.robots[i], sh.torques(st.q, st.dq))
+        self._disturb(t)
+        mujoco.mj_step(m, d)
+        self.tick += 1
+        if self.recorder is not None:
+            self.recorder.sim_ns = int(round(self.tick * self.dt * 1e9))
+        self._measure(self.tick * self.dt)
+
+    def _measure(self, t: float) -> None:
+        com, z, tilt = {}, {}, {}
+        for i in self.ids:
+            idx = self.world.robots[i]
+            com[i] = W.com_xy(self.data, idx)
+            z[i] = float(self.data.qpos[idx.qpos_adr[2]])
+            tilt[i] = W.tilt(self.data, idx)
+        self.metrics.update(t, com, z, tilt, W.classify_contacts(self.model, self.data, self.world))
+
+    def run(self) -> dict[str, Any]:
+        wall0 = time.monotonic()
+        missing = self.wait_for_agents() if self.opt.wait_for_agents else []
+        if missing:
+            log.warning("agents %s never came up: their robots stay in damping mode", missing)
+        self._publish_world(0.0)
+        start = time.monotonic()
+        realtime = self.opt.mode == "realtime"
+        while self.tick < self.n_ticks and not self._stop.is_set():
+            self.step_once()
+            if realtime:
+                ahead = start + self.tick * self.dt - time.monotonic()
+                if ahead > 0:
+                    time.sleep(ahead)
+        completed = self.tick >= self.n_ticks
+        self._publish_clock("finished" if completed else "aborted")
+        self._await_final_status()
+        summary = build_summary(self.metrics, sim_time=self.tick * self.dt, wall_time=time.monotonic() - wall0,
+                                completed=completed, shims=self.shims, agent_status=self.agent_status)
+        summary["mode"] = self.opt.mode
+        summary["stop_reason"] = None if completed else self.stop_reason
+        summary["rejected_messages"]["status"] = self.rejected_status
+        summary["sim_seconds_per_wall_second"] = round(self.tick * self.dt / max(time.monotonic() - start, 1e-9), 4)
+        if self.out_dir is not None:
+            write_summary(self.out_dir / "summary.json", summary)
+        return summary
+
+    def _await_final_status(self) -> None:
+        deadline = time.monotonic() + self.opt.final_status_timeout_s
+        while time.monotonic() < deadline:
+            live = {i for i in self.ids if self.shims[i].alive}
+            with self._status_lock:
+                if live <= self._final_status:
+                    return
+            self._publish_clock("finished" if self.tick >= self.n_ticks else "aborted")
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+        self._token.close()
+
+    # -- trajectories (tests, determinism) ----------------------------------------------------
+    def qpos(self) -> np.ndarray:
+        return self.data.qpos.copy()
+
