@@ -1,0 +1,79 @@
+"""``quadflock-agent --id I``: one robot's controller process."""
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+
+import typer
+
+from ..common import a1
+from ..common.config import ConfigError, RobotConfig, ScenarioConfig, ZenohCfg, load_robot, load_scenario
+from ..common.keys import Keys
+from ..common.transport import Transport, ZenohTransport
+from .runtime import AgentCore, AgentRuntime, PlaceholderPlanner
+from .stand import StandController
+
+log = logging.getLogger("quadflock.agent")
+
+
+def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig) -> AgentCore:
+    ids = [a.id for a in scenario.agents]
+    if agent_id not in ids:
+        raise ConfigError(f"--id: agent {agent_id} is not in scenario {scenario.name!r} (agents {ids})")
+    srb = a1.srb_params(robot)
+    controller = StandController(robot)
+    planner = PlaceholderPlanner(robot.nmpc.horizon, srb.mass)
+    ticks_per_step = int(round(robot.nmpc.ts_s * robot.wbc.rate_hz))
+    return AgentCore(agent_id, robot, controller, planner, srb.com_offset_body, ticks_per_step)
+
+
+def run_agent(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, transport: Transport, team: str,
+              lockstep: bool) -> int:
+    core = make_core(agent_id, scenario, robot)
+    rt = AgentRuntime(core, transport, Keys(team), threaded=True, lockstep=lockstep)
+
+    def _sig(signum, _frame):
+        rt._finish(0 if signum == signal.SIGINT else 143, f"signal {signal.Signals(signum).name}", rt._last_t)
+
+    signal.signal(signal.SIGTERM, _sig)
+    signal.signal(signal.SIGINT, _sig)
+    rt.start()
+    log.info("agent %d up (team %s, %s)", agent_id, team, "lockstep" if lockstep else "realtime")
+    code = rt.wait()
+    log.info("agent %d exits %d: %s", agent_id, code, rt.exit_reason)
+    rt.close()
+    return code
+
+
+def cli(
+    id: int = typer.Option(..., "--id", help="agent id (the scenario's agents[].id)"),
+    scenario: str = typer.Option(..., "--scenario", "-s", help="scenario YAML"),
+    robot: str = typer.Option("", "--robot", help="robot YAML or name (default: the scenario's)"),
+    team: str = typer.Option("demo", "--team"),
+    mode: str = typer.Option("lockstep", "--mode", help="lockstep | realtime"),
+    zenoh_mode: str = typer.Option("peer", "--zenoh-mode"),
+    listen: list[str] = typer.Option([], "--listen", help="Zenoh listen endpoint (repeatable)"),
+    connect: list[str] = typer.Option([], "--connect", help="Zenoh connect endpoint (repeatable)"),
+    multicast: bool = typer.Option(True, "--multicast/--no-multicast"),
+) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        if mode not in ("lockstep", "realtime"):
+            raise ConfigError(f"--mode: expected lockstep or realtime, got {mode!r}")
+        scn = load_scenario(scenario)
+        rob = load_robot(robot or scn.robot)
+        zc = ZenohCfg(mode=zenoh_mode, listen=listen, connect=connect, multicast=multicast)
+    except (ConfigError, ValueError) as exc:
+        print(f"quadflock-agent: {str(exc).splitlines()[0]}", file=sys.stderr)
+        raise typer.Exit(2)
+    tx = ZenohTransport(zc)
+    try:
+        code = run_agent(id, scn, rob, tx, team, lockstep=(mode == "lockstep"))
+    finally:
+        tx.close()
+    raise typer.Exit(code)
+
+
+def main() -> None:
+    typer.run(cli)

@@ -1,0 +1,266 @@
+"""Agent runtime: the edge where threads, pub/sub and the clock meet the controller.
+
+Two threads (DESIGN.md): the WBC thread answers LowState k with LowCmd k; the NMPC
+thread runs every ``ticks_per_step`` ticks and publishes a Plan on ``agent/<i>/plan``.
+The WBC thread blocks on its queue, never spins (the GIL measurement in DESIGN.md).
+In lockstep, the plan due at a step boundary is awaited before that tick's torques,
+so a run does not depend on the machine's speed.
+
+``threaded=False`` runs the same core synchronously inside the transport's callbacks:
+with the in-process transport a whole episode is then one deterministic thread.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..common import msgs
+from ..common.config import RobotConfig
+from ..common.keys import Keys
+from ..common.timing import LoopTimer
+from ..common.transport import Transport
+from .state import srb_state
+
+log = logging.getLogger("quadflock.agent")
+
+STATUS_EVERY = 100  # ticks: agent/<i>/status at 10 Hz
+
+
+class Controller(Protocol):
+    name: str
+
+    @property
+    def mode(self) -> str: ...
+
+    def command(self, t: float, q: np.ndarray) -> Any: ...
+
+
+class Planner(Protocol):
+    name: str
+    placeholder: bool
+
+    def solve(self, step: int, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]: ...
+
+
+@dataclass
+class PlaceholderPlanner:
+    """Foundation stand-in for the NMPC: the measured SRB state repeated over the horizon,
+    weight shared by the four feet. Published with STATUS_PLACEHOLDER, never mistaken for a plan."""
+
+    horizon: int
+    mass: float
+    name: str = "placeholder"
+    placeholder: bool = True
+
+    def solve(self, step: int, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        x = np.tile(x0, (self.horizon + 1, 1))
+        u = np.zeros((self.horizon, 12))
+        u[:, 2::3] = self.mass * 9.81 / 4.0
+        return x, u, int(msgs.cls("Plan").STATUS_PLACEHOLDER)
+
+
+class AgentCore:
+    """Per-agent logic with no threads: LowState k + Odom k -> LowCmd k (and a Plan at step boundaries)."""
+
+    def __init__(self, agent_id: int, robot: RobotConfig, controller: Controller, planner: Planner,
+                 com_offset_body: np.ndarray, ticks_per_step: int):
+        self.id = agent_id
+        self.robot = robot
+        self.controller = controller
+        self.planner = planner
+        self.com_offset = np.asarray(com_offset_body, float)
+        self.ticks_per_step = ticks_per_step
+        self.wbc_timer = LoopTimer()
+        self.nmpc_timer = LoopTimer()
+        self.deadline_misses = 0
+        self.rejected: dict[str, int] = {}
+        self._LowCmd, self._Plan = msgs.cls("LowCmd"), msgs.cls("Plan")
+        self.last_plan: Any = None
+
+    def reject(self, topic: str) -> None:
+        self.rejected[topic] = self.rejected.get(topic, 0) + 1
+
+    def is_plan_tick(self, tick: int) -> bool:
+        return tick % self.ticks_per_step == 0
+
+    def plan(self, ls: Any, od: Any) -> bytes:
+        t0 = time.perf_counter()
+        x0 = srb_state(od.position, od.orientation, od.linear_velocity, od.angular_velocity, self.com_offset)
+        step = int(ls.tick) // self.ticks_per_step
+        x, u, status = self.planner.solve(step, x0)
+        ms = (time.perf_counter() - t0) * 1e3
+        if not self.planner.placeholder:
+            self.nmpc_timer.add(ms)
+        self.last_plan = self._Plan(step=step, sim_time=float(ls.sim_time), agent_id=self.id,
+                                    horizon=x.shape[0] - 1, ts=self.robot.nmpc.ts_s, x=x.ravel(), u=u.ravel(),
+                                    status=status, solver=self.planner.name, solve_ms=ms)
+        return msgs.encode(self.last_plan, "Plan")
+
+    def command(self, ls: Any) -> bytes:
+        c = self.controller.command(float(ls.sim_time), ls.q)
+        cmd = self._LowCmd(tick=int(ls.tick), robot_id=self.id, tau=c.tau, q_des=c.q_des, dq_des=c.dq_des,
+                           kp=c.kp, kd=c.kd)
+        return msgs.encode(cmd, "LowCmd")
+
+    def status(self, sim_time: float, final: bool = False) -> bytes:
+        mode = "final" if final else self.controller.mode
+        note = "NMPC placeholder: the plan repeats the measured state" if self.planner.placeholder else ""
+        st = msgs.cls("AgentStatus")(
+            sim_time=sim_time, agent_id=self.id, mode=mode, controller=self.controller.name,
+            nmpc_solve_ms=self.nmpc_timer.to_msg(), wbc_tick_ms=self.wbc_timer.to_msg(),
+            deadline_misses=self.deadline_misses, feasible=True,
+            rejected_messages=sum(self.rejected.values()), note=note)
+        return msgs.encode(st, "AgentStatus")
+
+
+class AgentRuntime:
+    def __init__(self, core: AgentCore, transport: Transport, keys: Keys, *, threaded: bool = True,
+                 lockstep: bool = True, idle_timeout_s: float = 30.0):
+        self.core, self.tx, self.keys = core, transport, keys
+        self.threaded, self.lockstep = threaded, lockstep
+        self.idle_timeout_s = idle_timeout_s
+        i = core.id
+        self._pub_cmd = transport.publisher(keys.lowcmd(i))
+        self._pub_plan = transport.publisher(keys.plan(i))
+        self._pub_status = transport.publisher(keys.status(i))
+        self._ls: dict[int, Any] = {}
+        self._od: dict[int, Any] = {}
+        self._answered: tuple[int, bytes] | None = None
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._nmpc_in: queue.SimpleQueue = queue.SimpleQueue()
+        self._nmpc_done = threading.Event()
+        self.done = threading.Event()
+        self.exit_code = 0
+        self.exit_reason = ""
+        self._simhost_seen = False
+        self._last_t = 0.0
+        self._threads: list[threading.Thread] = []
+
+    # -- intake ---------------------------------------------------------------------------
+    def start(self) -> None:
+        k, i = self.keys, self.core.id
+        if self.threaded:
+            self.tx.subscribe(k.lowstate(i), lambda _k, b: self._q.put(("ls", b)))
+            self.tx.subscribe(k.odom(i), lambda _k, b: self._q.put(("od", b)))
+            self._threads = [threading.Thread(target=self._wbc_loop, name=f"wbc-{i}", daemon=True),
+                             threading.Thread(target=self._nmpc_loop, name=f"nmpc-{i}", daemon=True)]
+            for t in self._threads:
+                t.start()
+        else:
+            self.tx.subscribe(k.lowstate(i), lambda _k, b: self._intake("ls", b))
+            self.tx.subscribe(k.odom(i), lambda _k, b: self._intake("od", b))
+        self.tx.subscribe(k.clock, self._on_clock)
+        self.tx.watch_alive(k.alive("simhost", "*"), self._on_simhost)
+        self._token = self.tx.declare_token(k.alive("agent", i))
+
+    def _on_clock(self, _key: str, payload: bytes) -> None:
+        try:
+            c = msgs.decode(payload, "Clock")
+        except msgs.MessageError:
+            self.core.reject("clock")
+            return
+        if c.state in ("finished", "aborted") and not self.done.is_set():
+            self._finish(0, f"sim-host says {c.state}", float(c.sim_time))
+
+    def _on_simhost(self, _key: str, alive: bool) -> None:
+        if alive:
+            self._simhost_seen = True
+        elif self._simhost_seen and not self.done.is_set():
+            self._finish(2, "the sim-host vanished", self._last_t)
+
+    def _finish(self, code: int, reason: str, t: float) -> None:
+        self.exit_code, self.exit_reason = code, reason
+        try:
+            self._pub_status(self.core.status(t, final=True))
+        except Exception:  # the session may already be closing
+            pass
+        self.done.set()
+        self._q.put(("stop", b""))
+        self._nmpc_in.put(None)
+
+    def _intake(self, kind: str, payload: bytes) -> None:
+        """Decode one sample; when LowState k and Odom k are both in, answer tick k."""
+        short = "LowState" if kind == "ls" else "Odom"
+        try:
+            m = msgs.decode(payload, short)
+            if int(m.robot_id) != self.core.id:
+                raise msgs.MessageError(f"{short}.robot_id: {m.robot_id} on agent {self.core.id}'s topic")
+        except msgs.MessageError:
+            self.core.reject(kind)
+            return
+        tick = int(m.tick)
+        if self._answered is not None and tick == self._answered[0]:
+            if kind == "ls":  # a resend: answer the same
+                self._pub_cmd(self._answered[1])
+            return
+        if self._answered is not None and tick < self._answered[0]:
+            return  # stale
+        (self._ls if kind == "ls" else self._od)[tick] = m
+        if tick in self._ls and tick in self._od:
+            ls, od = self._ls.pop(tick), self._od.pop(tick)
+            for d in (self._ls, self._od):  # anything older is stale now
+                for k in [k for k in d if k < tick]:
+                    del d[k]
+            self._tick(ls, od)
+
+    def _tick(self, ls: Any, od: Any) -> None:
+        t0 = time.perf_counter()
+        core = self.core
+        tick = int(ls.tick)
+        self._last_t = float(ls.sim_time)
+        if core.is_plan_tick(tick):
+            if self.threaded:
+                self._nmpc_done.clear()
+                self._nmpc_in.put((ls, od))
+                if self.lockstep:
+                    self._nmpc_done.wait()
+            else:
+                self._pub_plan(core.plan(ls, od))
+        payload = core.command(ls)
+        self._pub_cmd(payload)
+        self._answered = (tick, payload)
+        core.wbc_timer.add((time.perf_counter() - t0) * 1e3)
+        if tick % STATUS_EVERY == 0:
+            self._pub_status(core.status(float(ls.sim_time)))
+
+    # -- threads -----------------------------------------------------------------------
+    def _wbc_loop(self) -> None:
+        while not self.done.is_set():
+            try:
+                kind, payload = self._q.get(timeout=self.idle_timeout_s)
+            except queue.Empty:
+                if not self.done.is_set():
+                    self._finish(3, f"no LowState for {self.idle_timeout_s:.0f} s", self._last_t)
+                return
+            if kind == "stop":
+                return
+            self._intake(kind, payload)
+
+    def _nmpc_loop(self) -> None:
+        while True:
+            item = self._nmpc_in.get()
+            if item is None:
+                self._nmpc_done.set()
+                return
+            ls, od = item
+            try:
+                self._pub_plan(self.core.plan(ls, od))
+            except Exception:
+                log.exception("agent %d: NMPC step failed", self.core.id)
+            finally:
+                self._nmpc_done.set()
+
+    def wait(self, timeout: float | None = None) -> int:
+        self.done.wait(timeout)
+        for t in self._threads:
+            t.join(timeout=2.0)
+        return self.exit_code
+
+    def close(self) -> None:
+        self._token.close()
