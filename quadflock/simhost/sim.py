@@ -13,6 +13,7 @@ A robot without a live agent (no liveliness token) is in damping mode.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -74,8 +75,8 @@ class SimHost:
         self.tick = 0
         self._stop = threading.Event()
         self.stop_reason: str | None = None
-        tau_lim = W.torque_limits_wire(self.world)
-        self.shims = {i: RobotShim(i, tau_lim, robot.safety.damping_kd) for i in self.ids}
+        self.shims = {i: RobotShim(i, self.world.robots[i].tau_max, robot.safety.damping_kd) for i in self.ids}
+        self._states = {i: W.new_state() for i in self.ids}
         self.agent_status: dict[int, Any] = {}
         self._final_status: set[int] = set()
         self.rejected_status = 0
@@ -88,10 +89,7 @@ class SimHost:
 
     # -- setup ---------------------------------------------------------------------------
     def _spawn(self) -> None:
-        for a in self.scn.agents:
-            W.set_pose(self.model, self.data, self.world.robots[a.id], a.start[0], a.start[1], a.start[2],
-                       self.world.spawn_q(self.scn.spawn_pose))
-        mujoco.mj_forward(self.model, self.data)
+        self.world.reset(self.data, self.scn.spawn_pose)
 
     def _pub(self, key: str):
         raw = self.tx.publisher(key)
@@ -161,12 +159,12 @@ class SimHost:
         self._pub_clock(msgs.encode(c, "Clock"))
 
     def _publish_robot(self, i: int, st: W.RobotState, t: float) -> None:
-        odom = self._Odom(tick=self.tick, sim_time=t, robot_id=i, position=st.base_pos, orientation=st.quat,
-                          linear_velocity=st.base_linvel, angular_velocity=st.base_angvel)
+        odom = self._Odom(tick=self.tick, sim_time=t, robot_id=i, position=st.pos, orientation=st.quat,
+                          linear_velocity=st.vel, angular_velocity=st.omega)
         self._pub_odom[i](msgs.encode(odom, "Odom"))
         ls = self._LowState(tick=self.tick, sim_time=t, robot_id=i, q=st.q, dq=st.dq, tau_est=st.tau,
                             imu_quaternion=st.quat, imu_gyroscope=st.gyro, imu_accelerometer=st.acc,
-                            foot_contact=st.foot_contact, foot_force=st.foot_force)
+                            foot_contact=st.contact, foot_force=st.foot_force)
         self._pub_state[i](msgs.encode(ls, "LowState"))
 
     # -- the loop -----------------------------------------------------------------------------
@@ -239,7 +237,7 @@ class SimHost:
         """One tick: publish, (await), apply, step, measure."""
         t = self.tick * self.dt
         m, d = self.model, self.data
-        states = {i: W.read_state(m, d, self.world.robots[i]) for i in self.ids}
+        states = {i: W.read_state(m, d, self.world.robots[i], self._states[i]) for i in self.ids}
         for i in self.ids:
             self._publish_robot(i, states[i], t)
         if self.tick % CLOCK_EVERY == 0:
@@ -261,11 +259,13 @@ class SimHost:
 
     def _measure(self, t: float) -> None:
         com, z, tilt = {}, {}, {}
+        d = self.data
         for i in self.ids:
             idx = self.world.robots[i]
-            com[i] = W.com_xy(self.data, idx)
-            z[i] = float(self.data.qpos[idx.qpos_adr[2]])
-            tilt[i] = W.tilt(self.data, idx)
+            com[i] = d.subtree_com[idx.trunk_body, :2]
+            z[i] = float(d.qpos[idx.qpos_adr[2]])
+            _, qx, qy, _ = d.qpos[idx.qpos_adr[3:7]]
+            tilt[i] = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
         self.metrics.update(t, com, z, tilt, W.classify_contacts(self.model, self.data, self.world))
 
     def run(self) -> dict[str, Any]:

@@ -1,0 +1,175 @@
+"""Benchmarks (figures, not pass/fail): ``quadflock bench transport|loop``."""
+from __future__ import annotations
+
+import json
+import os
+import queue
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from ..common import msgs
+from ..common.config import CONFIG_DIR
+from ..common.keys import Keys
+from ..common.transport import InprocBus, InprocTransport, Transport, ZenohTransport
+
+console = Console()
+
+
+def _lowstate(tick: int) -> bytes:
+    m = msgs.cls("LowState")(tick=tick, sim_time=tick * 1e-3, robot_id=1, q=np.zeros(12), dq=np.zeros(12),
+                             tau_est=np.zeros(12), imu_quaternion=np.array([1.0, 0, 0, 0]), imu_gyroscope=np.zeros(3),
+                             imu_accelerometer=np.zeros(3), foot_contact=np.ones(4, bool), foot_force=np.zeros(4))
+    return msgs.encode(m, "LowState")
+
+
+def echo_agent(tx: Transport, keys: Keys) -> None:
+    """What an agent's edge does per tick, without a controller: decode LowState, answer LowCmd."""
+    LowCmd = msgs.cls("LowCmd")
+    pub = tx.publisher(keys.lowcmd(1))
+    z = np.zeros(12)
+
+    def on_state(_k: str, payload: bytes) -> None:
+        ls = msgs.decode(payload, "LowState")
+        pub(msgs.encode(LowCmd(tick=ls.tick, robot_id=1, tau=z, q_des=ls.q, dq_des=z, kp=z, kd=z), "LowCmd"))
+
+    tx.subscribe(keys.lowstate(1), on_state)
+    tx.declare_token(keys.alive("agent", 1))
+
+
+def _round_trips(tx: Transport, keys: Keys, samples: int, rate_hz: float, sync: bool) -> np.ndarray:
+    got: queue.SimpleQueue = queue.SimpleQueue()
+    tx.subscribe(keys.lowcmd(1), lambda _k, b: got.put((time.perf_counter(), msgs.decode(b, "LowCmd").tick)))
+    pub = tx.publisher(keys.lowstate(1))
+    period = 1.0 / rate_hz
+    lat = np.full(samples, np.nan)
+    nxt = time.perf_counter()
+    for k in range(samples):
+        payload = _lowstate(k)
+        t0 = time.perf_counter()
+        pub(payload)
+        deadline = t0 + 0.1
+        while True:
+            try:
+                t1, tick = got.get(timeout=max(deadline - time.perf_counter(), 0) if not sync else 0)
+            except queue.Empty:
+                break
+            if tick == k:
+                lat[k] = t1 - t0
+                break
+        nxt += period
+        d = nxt - time.perf_counter()
+        if d > 0:
+            time.sleep(d)  # block, never spin (DESIGN.md, the GIL)
+        else:
+            nxt = time.perf_counter()
+    return lat
+
+
+def _wait_alive(tx: Transport, key: str, timeout: float) -> bool:
+    seen: queue.SimpleQueue = queue.SimpleQueue()
+    h = tx.watch_alive(key, lambda _k, alive: seen.put(alive) if alive else None)
+    try:
+        seen.get(timeout=timeout)
+        return True
+    except queue.Empty:
+        return False
+    finally:
+        h.close()
+
+
+def _row(table: Table, name: str, lat_s: np.ndarray) -> dict:
+    ok = lat_s[np.isfinite(lat_s)] * 1e3
+    lost = int(np.isnan(lat_s).sum())
+    st = {"samples": int(len(lat_s)), "lost": lost, "median_ms": float(np.median(ok)),
+          "p95_ms": float(np.percentile(ok, 95)), "p99_ms": float(np.percentile(ok, 99)), "max_ms": float(ok.max())}
+    table.add_row(name, str(st["samples"]), str(lost), f"{st['median_ms']:.3f}", f"{st['p95_ms']:.3f}",
+                  f"{st['p99_ms']:.3f}", f"{st['max_ms']:.3f}")
+    return st
+
+
+def transport_bench(samples: int, rate_hz: float) -> dict:
+    keys = Keys(f"bench{uuid.uuid4().hex[:8]}")
+    table = Table(title=f"LowState -> LowCmd round trip, {samples} samples paced at {rate_hz:.0f} Hz")
+    for c in ("transport", "samples", "lost", "median ms", "p95 ms", "p99 ms", "max ms"):
+        table.add_column(c, justify="right")
+    out = {}
+    # In-process: the agent's edge answers inside the publisher's call.
+    bus = InprocBus()
+    a, b = InprocTransport(bus), InprocTransport(bus)
+    echo_agent(b, keys)
+    out["inproc"] = _row(table, "in-process", _round_trips(a, keys, samples, rate_hz, sync=True))
+    a.close()
+    b.close()
+    # Zenoh: a second OS process on loopback.
+    child = subprocess.Popen([sys.executable, "-m", "quadflock.ops.bench", "echo", keys.team],
+                             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL)
+    tx = ZenohTransport()
+    try:
+        if not _wait_alive(tx, keys.alive("agent", 1), 20.0):
+            raise RuntimeError("bench transport: the echo process never came up")
+        time.sleep(0.5)  # let the subscription routes settle
+        _round_trips(tx, keys, min(200, samples), rate_hz, sync=False)  # warm-up
+        out["zenoh"] = _row(table, "zenoh (2 processes)", _round_trips(tx, keys, samples, rate_hz, sync=False))
+    finally:
+        tx.close()
+        child.stdin.close()
+        child.wait(timeout=10)
+    console.print(table)
+    console.print(json.dumps(out))
+    return out
+
+
+def loop_bench(duration_s: float, record: bool) -> dict:
+    """quadflock up on a stand scenario of ``duration_s``: the whole multi-process stack in lockstep."""
+    import yaml
+
+    from ..common.config import load_scenario, parse
+    from ..common.config import ScenarioConfig
+    from .cli import generated_compose
+    from .launcher import Launcher
+
+    base = load_scenario(CONFIG_DIR / "scenarios" / "stand.yaml")
+    scn = parse({**base.model_dump(), "duration_s": duration_s, "name": "bench-loop"}, ScenarioConfig, "bench")
+    compose = generated_compose(scn, "lockstep")
+    if not record:
+        svcs = compose.model_dump()
+        svcs["services"]["simhost"]["args"] = ["--no-record"]
+        from ..common.config import ComposeConfig
+
+        compose = parse(svcs, ComposeConfig, "bench")
+    with tempfile.TemporaryDirectory() as tmp:
+        launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump()),
+                            scenario_text=yaml.safe_dump(scn.model_dump()), out_dir=Path(tmp) / "run", quiet=True)
+        code = launcher.up()
+        summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
+    ticks = summary["sim_time_s"] * 1000.0
+    miss = summary["deadline_misses"] / max(ticks * len(scn.agents), 1)
+    res = {"exit_code": code, "sim_s": summary["sim_time_s"], "record": record,
+           "sim_seconds_per_wall_second": summary["sim_seconds_per_wall_second"],
+           "missed_tick_share": miss, "deadline_misses": summary["deadline_misses"],
+           "wbc_tick_ms": summary["wbc_tick_ms"]}
+    table = Table(title=f"sim-host + 2 PD agents, lockstep over Zenoh, {duration_s:.0f} simulated s")
+    for c in ("record", "sim s / wall s", "missed ticks", "agent tick ms (median / p99)"):
+        table.add_column(c, justify="right")
+    w = summary["wbc_tick_ms"] or {}
+    table.add_row(str(record), f"{res['sim_seconds_per_wall_second']:.3f}", f"{miss:.2%}",
+                  f"{w.get('median', float('nan')):.3f} / {w.get('p99', float('nan')):.3f}")
+    console.print(table)
+    console.print(json.dumps(res))
+    return res
+
+
+if __name__ == "__main__" and len(sys.argv) >= 3 and sys.argv[1] == "echo":
+    _tx = ZenohTransport()
+    echo_agent(_tx, Keys(sys.argv[2]))
+    sys.stdin.read()  # until the parent closes our stdin
+    _tx.close()
+    os._exit(0)

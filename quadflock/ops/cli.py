@@ -1,0 +1,120 @@
+"""The ``quadflock`` command line."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+import yaml
+
+from ..common.config import CONFIG_DIR, ConfigError, ScenarioConfig, load_robot, load_scenario, parse
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="quadflock: teams of A1s under HOCBF-DNMPC.")
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: figures, not pass/fail.")
+app.add_typer(bench_app, name="bench")
+
+DEFAULT_COMPOSE = CONFIG_DIR / "compose" / "demo.yaml"
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    typer.echo(f"quadflock: {msg.splitlines()[0]}", err=True)
+    raise typer.Exit(code)
+
+
+@app.command()
+def up(compose: Path = typer.Argument(DEFAULT_COMPOSE, help="compose file"),
+       runs: Path = typer.Option(Path("runs"), "--runs", help="folder for run folders"),
+       quiet: bool = typer.Option(False, "--quiet", "-q")) -> None:
+    """Start the compose file's services (sim-host, agents) as OS processes over Zenoh until the scenario ends."""
+    from .launcher import LaunchError, Launcher
+
+    try:
+        launcher = Launcher.from_file(compose, runs_root=runs, quiet=quiet)
+        code = launcher.up()
+    except (ConfigError, LaunchError) as exc:
+        _fail(str(exc))
+    raise typer.Exit(code)
+
+
+def _with_overrides(scn: ScenarioConfig, controller: Optional[str], seed: Optional[int], source: str) -> ScenarioConfig:
+    data = scn.model_dump()
+    if controller is not None:
+        data["controller"] = controller
+    if seed is not None:
+        data["seed"] = seed
+    return parse(data, ScenarioConfig, source)
+
+
+@app.command()
+def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
+        controller: Optional[str] = typer.Option(None, "--controller"),
+        seed: Optional[int] = typer.Option(None, "--seed"),
+        out: Optional[Path] = typer.Option(None, "--out", help="run folder (default runs/<scenario>-<time>/)"),
+        inprocess: bool = typer.Option(False, "--inprocess", help="one process, in-process transport"),
+        mode: str = typer.Option("lockstep", "--mode", help="lockstep | realtime (multi-process only)"),
+        quiet: bool = typer.Option(False, "--quiet", "-q")) -> None:
+    """Run one episode of a scenario; writes log.mcap and summary.json."""
+    from .launcher import LaunchError, Launcher, new_run_dir
+
+    try:
+        scn = _with_overrides(load_scenario(scenario), controller, seed, str(scenario))
+        robot = load_robot(scn.robot)
+        scenario_text = scenario.read_text() if controller is None and seed is None else \
+            yaml.safe_dump(scn.model_dump(), sort_keys=False)
+        if inprocess:
+            from .inprocess import run_inprocess
+
+            if mode != "lockstep":
+                raise ConfigError("--mode: the in-process transport runs lockstep only")
+            run_dir = out or new_run_dir(Path("runs"), scn.name)
+            run_dir.mkdir(parents=True, exist_ok=True)
+            (run_dir / "scenario.yaml").write_text(scenario_text)
+            summary = run_inprocess(scn, robot, run_dir)
+            if not quiet:
+                typer.echo(json.dumps(summary, indent=2))
+                typer.echo(f"run folder {run_dir}")
+            raise typer.Exit(0 if summary["success"] else 1)
+        compose = generated_compose(scn, mode)
+        launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump(), sort_keys=False),
+                            scenario_text=scenario_text, out_dir=out, quiet=quiet)
+        code = launcher.up()
+    except (ConfigError, LaunchError) as exc:
+        _fail(str(exc))
+    raise typer.Exit(code)
+
+
+def generated_compose(scn: ScenarioConfig, mode: str):
+    from ..common.config import ComposeConfig
+
+    services = {"simhost": {"role": "simhost"}}
+    for a in scn.agents:
+        services[f"agent{a.id}"] = {"role": "agent", "id": a.id, "depends_on": ["simhost"]}
+    return parse({"name": scn.name, "team": scn.name.replace(".", "-"), "scenario": "scenario.yaml", "mode": mode,
+                  "services": services}, ComposeConfig, "<generated compose>")
+
+
+@bench_app.command("transport")
+def bench_transport(samples: int = typer.Option(5000, "--samples", "-n"),
+                    rate_hz: float = typer.Option(1000.0, "--rate")) -> None:
+    """LowState -> LowCmd round trip between two processes over Zenoh (and in-process), paced at 1 kHz."""
+    from .bench import transport_bench
+
+    transport_bench(samples, rate_hz)
+
+
+@bench_app.command("loop")
+def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulated seconds"),
+               record: bool = typer.Option(True, "--record/--no-record")) -> None:
+    """The sim-host and two PD agents in lockstep over Zenoh: sim seconds per wall second, share of missed ticks."""
+    from .bench import loop_bench
+
+    loop_bench(duration, record)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.exit(130)
