@@ -94,10 +94,9 @@ class ZenohTransport(Transport):
         pub = self._publishers.get(key)
         if pub is None:
             # Blocking congestion control: a lockstep peer must never silently lose a
-            # command; express: no batching delay on the 1 kHz path.
-            p = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
-            )
+            # command. Not express: measured here, express puts cost the publishing thread
+            # 8-20 us each (vs ~1.5 us) for a 20 us gain in round-trip latency.
+            p = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
             self._handles.append(_ZHandle(p))
             pub = p.put
             self._publishers[key] = pub

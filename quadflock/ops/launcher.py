@@ -177,7 +177,9 @@ class Launcher:
 
     def say(self, msg: str, style: str = "bold") -> None:
         if not self.quiet:
-            console.print(f"[{style}][launcher][/] {msg}", markup=True, highlight=False)
+            text = Text("[launcher]", style=style)
+            text.append(" " + msg)
+            console.print(text)
 
     # -- records ---------------------------------------------------------------------------
     def _write_records(self) -> None:

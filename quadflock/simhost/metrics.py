@@ -16,7 +16,7 @@ from ..common.config import RobotConfig, ScenarioConfig
 class RobotTrack:
     robot_id: int
     goal: np.ndarray | None
-    last_xy: np.ndarray | None = None
+    last_xy: tuple[float, float] | None = None
     distance: float = 0.0
     min_height: float = math.inf
     max_height: float = -math.inf
@@ -45,46 +45,53 @@ class EpisodeMetrics:
             goal = np.array(a.goal, float) if a.goal is not None else None
             self.tracks[a.id] = RobotTrack(a.id, goal)
 
-    def update(self, t: float, com_xy: dict[int, np.ndarray], base_z: dict[int, float], tilt: dict[int, float],
+    def update(self, t: float, ids: list[int], com_xy: np.ndarray, base_z: np.ndarray, tilt: np.ndarray,
                contacts: list[tuple[str, int, int]]) -> None:
-        ids = sorted(com_xy)
+        """One tick. ``com_xy`` (n, 2), ``base_z`` (n,), ``tilt`` (n,) in the order of ``ids``."""
         safety = self.robot.safety
-        for i in ids:
+        n = len(ids)
+        if n > 1:
+            diff = com_xy[:, None, :] - com_xy[None, :, :]
+            d = np.sqrt((diff**2).sum(-1))[np.triu_indices(n, 1)]
+            self.min_rr = min(self.min_rr, float(d.min()))
+        if len(self.obstacles_xy):
+            d = self.obstacles_xy[None, :, :] - com_xy[:, None, :]
+            self.min_ro = min(self.min_ro, float(np.sqrt((d**2).sum(-1)).min()))
+        for k, i in enumerate(ids):
             tr = self.tracks[i]
-            xy = com_xy[i]
+            x, y = float(com_xy[k, 0]), float(com_xy[k, 1])
             if tr.last_xy is not None:
-                tr.distance += float(np.hypot(*(xy - tr.last_xy)))
-            tr.last_xy = xy.copy()
-            z = base_z[i]
-            tr.min_height = min(tr.min_height, z)
-            tr.max_height = max(tr.max_height, z)
-            tr.max_tilt = max(tr.max_tilt, tilt[i])
+                tr.distance += math.hypot(x - tr.last_xy[0], y - tr.last_xy[1])
+            tr.last_xy = (x, y)
+            z, tl = float(base_z[k]), float(tilt[k])
+            if z < tr.min_height:
+                tr.min_height = z
+            if z > tr.max_height:
+                tr.max_height = z
+            if tl > tr.max_tilt:
+                tr.max_tilt = tl
             if not tr.fell:
-                reason = None
                 if z < safety.fall_min_height_m:
-                    reason = f"trunk height {z:.3f} m < {safety.fall_min_height_m} m"
-                elif tilt[i] > safety.fall_max_tilt_rad:
-                    reason = f"tilt {tilt[i]:.2f} rad > {safety.fall_max_tilt_rad} rad"
-                if reason:
-                    tr.fell, tr.fell_at, tr.fall_reason = True, t, reason
-            if tr.goal is not None and not tr.reached and np.hypot(*(xy - tr.goal)) < self.goal_tolerance_m:
+                    self._fall(tr, t, f"trunk height {z:.3f} m < {safety.fall_min_height_m} m")
+                elif tl > safety.fall_max_tilt_rad:
+                    self._fall(tr, t, f"tilt {tl:.2f} rad > {safety.fall_max_tilt_rad} rad")
+            if tr.goal is not None and not tr.reached and \
+                    math.hypot(x - tr.goal[0], y - tr.goal[1]) < self.goal_tolerance_m:
                 tr.reached, tr.reached_at = True, t
-        for a_i, i in enumerate(ids):
-            for j in ids[a_i + 1 :]:
-                self.min_rr = min(self.min_rr, float(np.hypot(*(com_xy[i] - com_xy[j]))))
-            if len(self.obstacles_xy):
-                d = np.hypot(*(self.obstacles_xy - com_xy[i]).T)
-                self.min_ro = min(self.min_ro, float(d.min()))
-        active = set()
-        for kind, a, b in contacts:
-            ck = (kind, a, b)
-            active.add(ck)
+        if not contacts and not self._active_contacts:
+            return
+        active = set(contacts)
+        for ck in contacts:
             if ck not in self._active_contacts:
+                kind, a, b = ck
                 self.collisions.append({"t": round(t, 4), "kind": kind, "a": a, "b": b})
                 if kind == "trunk-ground" and not self.tracks[a].fell:
-                    tr = self.tracks[a]
-                    tr.fell, tr.fell_at, tr.fall_reason = True, t, "trunk touched the ground"
+                    self._fall(self.tracks[a], t, "trunk touched the ground")
         self._active_contacts = active
+
+    @staticmethod
+    def _fall(tr: RobotTrack, t: float, reason: str) -> None:
+        tr.fell, tr.fell_at, tr.fall_reason = True, t, reason
 
     @property
     def min_h(self) -> float | None:

@@ -13,7 +13,6 @@ A robot without a live agent (no liveliness token) is in damping mode.
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ import numpy as np
 from ..common import msgs
 from ..common.config import RobotConfig, ScenarioConfig, obstacle_list
 from ..common.keys import Keys, parse_alive
+from ..common.timing import LoopTimer
 from ..common.transport import Transport
 from . import world as W
 from .metrics import EpisodeMetrics, build_summary, write_summary
@@ -77,6 +77,11 @@ class SimHost:
         self.stop_reason: str | None = None
         self.shims = {i: RobotShim(i, self.world.robots[i].tau_max, robot.safety.damping_kd) for i in self.ids}
         self._states = {i: W.new_state() for i in self.ids}
+        rob = [self.world.robots[i] for i in self.ids]
+        self._trunk_bodies = np.array([r.trunk_body for r in rob])
+        self._base_z_adr = np.array([r.qpos_adr[2] for r in rob])
+        self._quat_x_adr = np.array([r.qpos_adr[4] for r in rob])
+        self.tick_timer, self.wait_timer = LoopTimer(), LoopTimer()  # whole tick; lockstep wait within it
         self.agent_status: dict[int, Any] = {}
         self._final_status: set[int] = set()
         self.rejected_status = 0
@@ -244,8 +249,11 @@ class SimHost:
             self._publish_clock("running")
         if self.tick % OBSTACLES_EVERY == 0:
             self._publish_world(t)
+        self._measure(t)  # the state at t, measured while the agents compute their answers
         if self.opt.mode == "lockstep":
+            w0 = time.perf_counter()
             self._await_commands(t, states)
+            self.wait_timer.add((time.perf_counter() - w0) * 1e3)
         self._select_commands(t)
         for i in self.ids:
             sh, st = self.shims[i], states[i]
@@ -255,18 +263,14 @@ class SimHost:
         self.tick += 1
         if self.recorder is not None:
             self.recorder.sim_ns = int(round(self.tick * self.dt * 1e9))
-        self._measure(self.tick * self.dt)
 
     def _measure(self, t: float) -> None:
-        com, z, tilt = {}, {}, {}
         d = self.data
-        for i in self.ids:
-            idx = self.world.robots[i]
-            com[i] = d.subtree_com[idx.trunk_body, :2]
-            z[i] = float(d.qpos[idx.qpos_adr[2]])
-            _, qx, qy, _ = d.qpos[idx.qpos_adr[3:7]]
-            tilt[i] = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
-        self.metrics.update(t, com, z, tilt, W.classify_contacts(self.model, self.data, self.world))
+        com = d.subtree_com[self._trunk_bodies, :2]
+        z = d.qpos[self._base_z_adr]
+        qx, qy = d.qpos[self._quat_x_adr], d.qpos[self._quat_x_adr + 1]
+        tilt = np.arccos(np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0))
+        self.metrics.update(t, self.ids, com, z, tilt, W.classify_contacts(self.model, d, self.world))
 
     def run(self) -> dict[str, Any]:
         wall0 = time.monotonic()
@@ -277,12 +281,15 @@ class SimHost:
         start = time.monotonic()
         realtime = self.opt.mode == "realtime"
         while self.tick < self.n_ticks and not self._stop.is_set():
+            t0 = time.perf_counter()
             self.step_once()
+            self.tick_timer.add((time.perf_counter() - t0) * 1e3)
             if realtime:
                 ahead = start + self.tick * self.dt - time.monotonic()
                 if ahead > 0:
                     time.sleep(ahead)
         completed = self.tick >= self.n_ticks
+        self._measure(self.tick * self.dt)
         self._publish_clock("finished" if completed else "aborted")
         self._await_final_status()
         summary = build_summary(self.metrics, sim_time=self.tick * self.dt, wall_time=time.monotonic() - wall0,
@@ -290,6 +297,8 @@ class SimHost:
         summary["mode"] = self.opt.mode
         summary["stop_reason"] = None if completed else self.stop_reason
         summary["rejected_messages"]["status"] = self.rejected_status
+        summary["simhost_tick_ms"] = self.tick_timer.stats()
+        summary["simhost_wait_ms"] = self.wait_timer.stats()
         summary["sim_seconds_per_wall_second"] = round(self.tick * self.dt / max(time.monotonic() - start, 1e-9), 4)
         if self.out_dir is not None:
             write_summary(self.out_dir / "summary.json", summary)

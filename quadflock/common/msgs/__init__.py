@@ -8,6 +8,7 @@ counted by the caller, never acted on.
 """
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -70,21 +71,36 @@ def encode(msg: Any, short: str) -> bytes:
     return bytes(typestore().serialize_cdr(msg, typename(short)))
 
 
+_FLOATS = ("float32", "float64")
+
+
+@lru_cache(maxsize=None)
+def _float_fields(short: str) -> tuple[tuple[str, str], ...]:
+    """(field, kind) of every float-carrying field of a type: 'a' array, 's' scalar, 'n:T' nested T."""
+    out = []
+    for name, (node, arg) in typestore().fielddefs[typename(short)][1]:
+        if node == 1 and arg[0] in _FLOATS:  # base type
+            out.append((name, "s"))
+        elif node in (3, 4) and arg[0][0] == 1 and arg[0][1][0] in _FLOATS:  # array / sequence of floats
+            out.append((name, "a"))
+        elif node == 2:  # nested message
+            out.append((name, "n:" + arg.split("/")[-1]))
+    return tuple(out)
+
+
 def _check_finite(msg: Any, short: str) -> None:
-    for name, value in _fields(msg):
-        if isinstance(value, np.ndarray):
-            if value.dtype.kind == "f" and not np.isfinite(value).all():
+    # A float array is finite iff its sum is (a sum of finite values that overflows is
+    # rejected as well: values near 1e308 mean nothing on this wire).
+    for name, kind in _float_fields(short):
+        v = getattr(msg, name)
+        if kind == "a":
+            if v.size and not math.isfinite(v.sum()):
                 raise MessageError(f"{short}.{name}: non-finite value")
-        elif isinstance(value, float):
-            if not np.isfinite(value):
+        elif kind == "s":
+            if not math.isfinite(v):
                 raise MessageError(f"{short}.{name}: non-finite value")
-        elif hasattr(value, "__dataclass_fields__"):
-            _check_finite(value, f"{short}.{name}")
-
-
-def _fields(msg: Any):
-    for name in msg.__dataclass_fields__:
-        yield name, getattr(msg, name)
+        else:
+            _check_finite(v, kind[2:])
 
 
 def decode(payload: bytes | bytearray | memoryview, short: str) -> Any:
