@@ -9,12 +9,12 @@ model:
   foot_friction: 0.8      # paper: not given; rubber feet on wood/concrete
   foot_radius_m: 0.02     # the URDF's collision sphere
 stand:
-  q_leg: [0.0, 0.9, -1.8]     # hip, thigh, calf; trunk ~0.27 m (paper: A1 height 0.28 m)
+  q_leg: [0.0, 0.8, -1.6]     # hip, thigh, calf: trunk 0.29 m unloaded, ~0.28 m under the PD stand (paper: A1 height 0.28 m)
   q_lying: [0.0, 1.2, -2.6]   # start pose
   kp: 60.0                    # joint PD stand (paper: not given); holds the trunk in MuJoCo
   kd: 2.0
   stand_up_time_s: 1.0
-  nominal_height_m: 0.27
+  nominal_height_m: 0.28
 safety:
   damping_kd: 5.0          # shim's damping mode, as the A1's own safety layer (paper: not given)
   fall_min_height_m: 0.12

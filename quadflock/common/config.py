@@ -41,12 +41,12 @@ class ModelCfg(_Strict):
 
 
 class StandCfg(_Strict):
-    q_leg: Vec3 = [0.0, 0.9, -1.8]  # hip, thigh, calf (rad), every leg
+    q_leg: Vec3 = [0.0, 0.8, -1.6]  # hip, thigh, calf (rad), every leg
     q_lying: Vec3 = [0.0, 1.2, -2.6]  # the start pose, feet tucked
     kp: Pos = 60.0
     kd: NonNeg = 2.0
     stand_up_time_s: Pos = 1.0
-    nominal_height_m: Pos = 0.27
+    nominal_height_m: Pos = 0.28
 
 
 class SafetyCfg(_Strict):
