@@ -26,6 +26,7 @@ class RobotTrack:
     fall_reason: str | None = None
     reached: bool = False
     reached_at: float | None = None
+    armed: bool = False  # fall checks start once the trunk has been up (a lying start is no fall)
 
 
 @dataclass
@@ -70,7 +71,9 @@ class EpisodeMetrics:
                 tr.max_height = z
             if tl > tr.max_tilt:
                 tr.max_tilt = tl
-            if not tr.fell:
+            if not tr.armed and z > 1.5 * safety.fall_min_height_m:
+                tr.armed = True
+            if tr.armed and not tr.fell:
                 if z < safety.fall_min_height_m:
                     self._fall(tr, t, f"trunk height {z:.3f} m < {safety.fall_min_height_m} m")
                 elif tl > safety.fall_max_tilt_rad:

@@ -17,7 +17,6 @@ from mcap.writer import CompressionType, Writer
 
 from ..common import msgs
 from ..common.keys import Keys
-from ..common.transport import Handle, Transport
 
 _STOP = object()
 
@@ -34,7 +33,6 @@ class Recorder:
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
         self._q: queue.SimpleQueue = queue.SimpleQueue()
-        self._sub: Handle | None = None
         self.sim_ns = 0  # set by the sim loop each tick
         self.counts: dict[str, int] = {}
         self.unknown_topics = 0
@@ -42,13 +40,9 @@ class Recorder:
         self._thread.start()
         self._closed = False
 
-    # -- intake (any thread) ---------------------------------------------------------
+    # -- intake (any thread; the sim-host taps its own and every received sample) ----
     def record(self, key: str, payload: bytes) -> None:
         self._q.put((key, payload, self.sim_ns, time.time_ns()))
-
-    def attach(self, transport: Transport) -> None:
-        """Subscribe to everything the team publishes (other processes' samples)."""
-        self._sub = transport.subscribe(self.keys.all, self.record, remote_only=True)
 
     # -- writer thread -----------------------------------------------------------------
     def _channel(self, key: str) -> int | None:
@@ -89,8 +83,6 @@ class Recorder:
         if self._closed:
             return
         self._closed = True
-        if self._sub is not None:
-            self._sub.close()
         self._q.put(_STOP)
         self._thread.join()
         self._writer.finish()

@@ -114,12 +114,16 @@ class SimHost:
         self._pub_odom = {i: self._pub(k.odom(i)) for i in self.ids}
         self._pub_clock = self._pub(k.clock)
         self._pub_obstacles = self._pub(k.obstacles)
-        for i in self.ids:
-            self.tx.subscribe(k.lowcmd(i), lambda _k, b, s=self.shims[i]: s.offer(b))
-        self.tx.subscribe(k.status("*"), self._on_status)
+        self._cmd_route = {k.lowcmd(i): self.shims[i].offer for i in self.ids}
+        if self.recorder is None:
+            for key, offer in self._cmd_route.items():
+                self.tx.subscribe(key, lambda _k, b, offer=offer: offer(b))
+            self.tx.subscribe(k.status("*"), self._on_status)
+        else:
+            # One subscriber for everything other processes publish: record it, then hand
+            # commands to their shim and statuses to the summary (one callback per sample).
+            self.tx.subscribe(k.all, self._on_remote, remote_only=True)
         self.tx.watch_alive(k.alive("agent", "*"), self._on_alive)
-        if self.recorder is not None:
-            self.recorder.attach(self.tx)
         self._token = self.tx.declare_token(k.alive("simhost", 0))
         self._LowState, self._Odom, self._Clock = msgs.cls("LowState"), msgs.cls("Odom"), msgs.cls("Clock")
 
@@ -138,6 +142,14 @@ class SimHost:
             sh.alive = alive
             sh.cond.notify_all()
         log.info("agent %d %s", i, "is up" if alive else "is gone")
+
+    def _on_remote(self, key: str, payload: bytes) -> None:
+        self.recorder.record(key, payload)
+        offer = self._cmd_route.get(key)
+        if offer is not None:
+            offer(payload)
+        elif key.endswith("/status"):
+            self._on_status(key, payload)
 
     def _on_status(self, key: str, payload: bytes) -> None:
         try:
