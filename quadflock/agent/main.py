@@ -11,7 +11,7 @@ from ..common import a1
 from ..common.config import ConfigError, RobotConfig, ScenarioConfig, ZenohCfg, load_robot, load_scenario
 from ..common.keys import Keys
 from ..common.transport import Transport, ZenohTransport
-from .runtime import AgentCore, AgentRuntime, PlaceholderPlanner
+from .runtime import AgentCore, AgentRuntime
 from .stand import StandController
 
 log = logging.getLogger("quadflock.agent")
@@ -22,10 +22,9 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig) -> Ag
     if agent_id not in ids:
         raise ConfigError(f"--id: agent {agent_id} is not in scenario {scenario.name!r} (agents {ids})")
     srb = a1.srb_params(robot)
-    controller = StandController(robot)
-    planner = PlaceholderPlanner(robot.nmpc.horizon, srb.mass)
+    controller = StandController(robot, srb.mass)
     ticks_per_step = int(round(robot.nmpc.ts_s * robot.wbc.rate_hz))
-    return AgentCore(agent_id, robot, controller, planner, srb.com_offset_body, ticks_per_step)
+    return AgentCore(agent_id, robot, controller, srb.com_offset_body, ticks_per_step)
 
 
 def run_agent(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, transport: Transport, team: str,

@@ -15,8 +15,7 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -25,55 +24,22 @@ from ..common.config import RobotConfig
 from ..common.keys import Keys
 from ..common.timing import LoopTimer
 from ..common.transport import Transport
-from .state import srb_state
+from .controller import Controller
+from .state import Measurement, measure
 
 log = logging.getLogger("quadflock.agent")
 
 STATUS_EVERY = 100  # ticks: agent/<i>/status at 10 Hz
 
 
-class Controller(Protocol):
-    name: str
-
-    @property
-    def mode(self) -> str: ...
-
-    def command(self, t: float, q: np.ndarray) -> Any: ...
-
-
-class Planner(Protocol):
-    name: str
-    placeholder: bool
-
-    def solve(self, step: int, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]: ...
-
-
-@dataclass
-class PlaceholderPlanner:
-    """Foundation stand-in for the NMPC: the measured SRB state repeated over the horizon,
-    weight shared by the four feet. Published with STATUS_PLACEHOLDER, never mistaken for a plan."""
-
-    horizon: int
-    mass: float
-    name: str = "placeholder"
-    placeholder: bool = True
-
-    def solve(self, step: int, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-        x = np.tile(x0, (self.horizon + 1, 1))
-        u = np.zeros((self.horizon, 12))
-        u[:, 2::3] = self.mass * 9.81 / 4.0
-        return x, u, int(msgs.cls("Plan").STATUS_PLACEHOLDER)
-
-
 class AgentCore:
     """Per-agent logic with no threads: LowState k + Odom k -> LowCmd k (and a Plan at step boundaries)."""
 
-    def __init__(self, agent_id: int, robot: RobotConfig, controller: Controller, planner: Planner,
-                 com_offset_body: np.ndarray, ticks_per_step: int):
+    def __init__(self, agent_id: int, robot: RobotConfig, controller: Controller, com_offset_body: np.ndarray,
+                 ticks_per_step: int):
         self.id = agent_id
         self.robot = robot
         self.controller = controller
-        self.planner = planner
         self.com_offset = np.asarray(com_offset_body, float)
         self.ticks_per_step = ticks_per_step
         self.wbc_timer = LoopTimer()
@@ -82,6 +48,7 @@ class AgentCore:
         self.rejected: dict[str, int] = {}
         self._LowCmd, self._Plan = msgs.cls("LowCmd"), msgs.cls("Plan")
         self.last_plan: Any = None
+        self.placeholder_plan = False
 
     def reject(self, topic: str) -> None:
         self.rejected[topic] = self.rejected.get(topic, 0) + 1
@@ -89,28 +56,30 @@ class AgentCore:
     def is_plan_tick(self, tick: int) -> bool:
         return tick % self.ticks_per_step == 0
 
-    def plan(self, ls: Any, od: Any) -> bytes:
+    def measure(self, ls: Any, od: Any) -> Measurement:
+        return measure(ls, od, self.com_offset)
+
+    def plan(self, m: Measurement) -> bytes:
         t0 = time.perf_counter()
-        x0 = srb_state(od.position, od.orientation, od.linear_velocity, od.angular_velocity, self.com_offset)
-        step = int(ls.tick) // self.ticks_per_step
-        x, u, status = self.planner.solve(step, x0)
+        r = self.controller.plan(m)
         ms = (time.perf_counter() - t0) * 1e3
-        if not self.planner.placeholder:
+        if r.timed:
             self.nmpc_timer.add(ms)
-        self.last_plan = self._Plan(step=step, sim_time=float(ls.sim_time), agent_id=self.id,
-                                    horizon=x.shape[0] - 1, ts=self.robot.nmpc.ts_s, x=x.ravel(), u=u.ravel(),
-                                    status=status, solver=self.planner.name, solve_ms=ms)
+        self.placeholder_plan = not r.timed
+        self.last_plan = self._Plan(step=m.tick // self.ticks_per_step, sim_time=m.t, agent_id=self.id,
+                                    horizon=r.x.shape[0] - 1, ts=self.robot.nmpc.ts_s, x=r.x.ravel(),
+                                    u=r.u.ravel(), status=r.status, solver=r.solver, solve_ms=ms)
         return msgs.encode(self.last_plan, "Plan")
 
-    def command(self, ls: Any) -> bytes:
-        c = self.controller.command(float(ls.sim_time), ls.q)
-        cmd = self._LowCmd(tick=int(ls.tick), robot_id=self.id, tau=c.tau, q_des=c.q_des, dq_des=c.dq_des,
+    def command(self, m: Measurement) -> bytes:
+        c = self.controller.command(m)
+        cmd = self._LowCmd(tick=m.tick, robot_id=self.id, tau=c.tau, q_des=c.q_des, dq_des=c.dq_des,
                            kp=c.kp, kd=c.kd)
         return msgs.encode(cmd, "LowCmd")
 
     def status(self, sim_time: float, final: bool = False) -> bytes:
         mode = "final" if final else self.controller.mode
-        note = "NMPC placeholder: the plan repeats the measured state" if self.planner.placeholder else ""
+        note = "NMPC placeholder: the plan repeats the measured state" if self.placeholder_plan else ""
         st = msgs.cls("AgentStatus")(
             sim_time=sim_time, agent_id=self.id, mode=mode, controller=self.controller.name,
             nmpc_solve_ms=self.nmpc_timer.to_msg(), wbc_tick_ms=self.wbc_timer.to_msg(),
@@ -214,15 +183,16 @@ class AgentRuntime:
         core = self.core
         tick = int(ls.tick)
         self._last_t = float(ls.sim_time)
+        m = core.measure(ls, od)
         if core.is_plan_tick(tick):
             if self.threaded:
                 self._nmpc_done.clear()
-                self._nmpc_in.put((ls, od))
+                self._nmpc_in.put(m)
                 if self.lockstep:
                     self._nmpc_done.wait()
             else:
-                self._pub_plan(core.plan(ls, od))
-        payload = core.command(ls)
+                self._pub_plan(core.plan(m))
+        payload = core.command(m)
         self._pub_cmd(payload)
         self._answered = (tick, payload)
         core.wbc_timer.add((time.perf_counter() - t0) * 1e3)
@@ -248,9 +218,8 @@ class AgentRuntime:
             if item is None:
                 self._nmpc_done.set()
                 return
-            ls, od = item
             try:
-                self._pub_plan(self.core.plan(ls, od))
+                self._pub_plan(self.core.plan(item))
             except Exception:
                 log.exception("agent %d: NMPC step failed", self.core.id)
             finally:

@@ -1,0 +1,41 @@
+"""What an agent's controller is to the runtime: a plan step (NMPC thread, every
+``ticks_per_step`` ticks) and a command step (WBC thread, every tick)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from .state import Measurement
+
+
+@dataclass
+class JointCommand:
+    """Unitree LowCmd semantics: torque = tau + kp (q_des - q) + kd (dq_des - dq), wire order."""
+
+    tau: np.ndarray
+    q_des: np.ndarray
+    dq_des: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+
+
+@dataclass
+class PlanResult:
+    x: np.ndarray  # (N+1, 12) predicted SRB states
+    u: np.ndarray  # (N, 12) world-frame GRFs, FL, FR, RL, RR
+    status: int  # Plan.STATUS_*
+    solver: str
+    timed: bool = True  # False: no optimiser ran (placeholder), so no solve time is reported
+
+
+class Controller(Protocol):
+    name: str
+
+    @property
+    def mode(self) -> str: ...
+
+    def plan(self, m: Measurement) -> PlanResult: ...
+
+    def command(self, m: Measurement) -> JointCommand: ...
