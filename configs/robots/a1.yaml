@@ -29,9 +29,18 @@ nmpc:
   p_scale: 100.0           # paper V-A: P = 100 Q
   r: 1.0                   # paper V-A: R = I
   solver: placeholder      # foundation: the agent publishes its measured state as a placeholder plan
+                           # (ipopt = paper V-A; sqp_hpipm = one SQP real-time iteration, HPIPM)
   ipopt_max_iter: 8        # paper V-A: IPOPT, 8 iterations, warm start
   mu: 0.6                  # paper: not given
   fz_max_n: 250.0          # paper: not given
+  cost_scale: 1.0e4        # paper: none. Exact rescaling: solvers see J / cost_scale (same minimiser)
+  ipopt_mu_init: 0.1       # paper: not given; IPOPT's default initial barrier
+  hpipm_mode: speed_abs    # sqp_hpipm only (paper: IPOPT); HPIPM stops on complementarity only
+  hpipm_iter_max: 30
+  hpipm_mu0: 10.0          # HPIPM's default initial barrier
+  hpipm_tol: 1.0e-5        # HPIPM residual bounds, on the scaled cost
+  hpipm_warm_start: true   # primal warm start from the shifted previous solution
+  hpipm_inf: 1.0e4         # finite stand-in for infinite bounds (CasADi's 1e8 stalls HPIPM)
 gait:
   step_time_s: 0.18        # paper V-A: trot, 180 ms steps
   swing_apex_m: 0.08       # paper: not given

@@ -54,7 +54,7 @@ def _trig(a, sym: bool):
 def _cross(a, b, sym: bool):
     if sym:
         return ca.cross(a, b)
-    return np.cross(a, b)
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _mv(M, v, sym: bool):

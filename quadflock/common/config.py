@@ -68,6 +68,16 @@ class NmpcCfg(_Strict):
     ipopt_max_iter: Annotated[int, Field(ge=1)] = 8  # paper V-A
     mu: Pos = 0.6  # friction coefficient of the pyramid; paper: not given
     fz_max_n: Pos = 250.0  # paper: not given
+    cost_scale: Pos = 1.0e4  # exact rescaling: the solvers see J / cost_scale (same minimiser); paper: none
+    ipopt_mu_init: Pos = 1.0e-1  # IPOPT's initial barrier (its default); paper: not given
+    # sqp_hpipm (not in the paper): HPIPM's mode, iteration cap, initial barrier, residual bounds
+    # (res_g/b/d/m_max; speed_abs stops on res_m only), on the scaled cost; primal warm start
+    hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = "speed_abs"
+    hpipm_iter_max: Annotated[int, Field(ge=1)] = 30
+    hpipm_mu0: Pos = 10.0
+    hpipm_tol: Pos = 1e-5
+    hpipm_warm_start: bool = True
+    hpipm_inf: Pos = 1.0e4  # HPIPM's stand-in for infinite bounds (CasADi's 1e8 default stalls it, DESIGN.md)
 
 
 class GaitCfg(_Strict):

@@ -1,0 +1,480 @@
+"""The per-robot NMPC of paper eq. 14 on the SRB model (eq. 13), built once, solved many times.
+
+Problem (paper Sec. III, eq. 14 with the costs of Sec. V-A)::
+
+    min  sum_{k=0}^{N-1} ||x_k - x_ref_k||_Q^2 + ||u_k||_R^2  +  ||x_N - x_ref_N||_P^2
+    s.t. x_0 = x(t),  x_{k+1} = x_k + Ts f_c(x_k, u_k, feet_k)          (prediction, eq. 13 + Euler)
+         stance leg l at stage k:  0 <= f_z <= fz_max,  |f_x|, |f_y| <= mu f_z   (friction pyramid, FC)
+         swing leg l at stage k:   f = 0
+
+``Q = blockdiag(Q_p, Q_pdot, Q_Theta, Q_omega)``, ``P = p_scale Q``, ``R = r I`` from
+``nmpc`` in the robot config. Everything that changes per step is an input of the compiled
+problem (x0, the reference (N+1, 12), the contact schedule (N, 4), the feet (N, 4, 3)):
+nothing symbolic is created in ``solve`` (STYLE.md "Build once, solve many").
+
+Scaling: the objective is divided by ``nmpc.cost_scale`` before it reaches a solver. That is
+an exact rescaling (a positive constant factor: same minimiser, multipliers scaled by
+1/cost_scale); it brings the paper's weights (Q up to 8e6, P = 100 Q, R = I) to gradients of
+order 1e0..1e4, where the solvers' absolute tolerances mean something. ``NmpcResult.cost``
+is reported in the paper's units (unscaled).
+
+Solvers (``nmpc.solver``), one interface:
+
+- ``ipopt``: the paper's (Sec. V-A) -- the NLP over (u_0, x_1, ..., u_{N-1}, x_N)
+  (240 variables), SX, exact Hessian, IPOPT limited to ``ipopt_max_iter`` iterations,
+  warm-started from the shifted previous solution, primal and dual (lam_x, lam_g).
+- ``sqp_hpipm``: one SQP real-time iteration per call. The dynamics are linearised about
+  the shifted previous solution (x_0 replaced by the measured state); the cost is already
+  quadratic, so the Gauss-Newton Hessian is the exact one and constant; the constraints on
+  u are linear and enter unchanged. The QP keeps the stage-wise OCP structure (variables
+  x_0 u_0 x_1 ... x_N, rows gap_0 pyramid_0 gap_1 ...) and is solved by HPIPM through
+  CasADi's ``conic`` (a Riccati-based interior point). Linearisation, QP and the
+  nonlinear defect check are one CasADi function: one call per step.
+
+Never a failed answer: a non-finite input, a solver failure or a non-finite solution gives
+status ``FALLBACK`` with the previous solution shifted by one step (inputs projected onto
+this step's force bounds, so the WBC still gets a feasible GRF plan), or, with no previous
+solution, a hover plan; ``message`` says why.
+
+HOCBF and Lennard-Jones consensus hooks: ``n_neighbours`` and ``n_obstacles`` (0 for now)
+size the parameters that the HOCBF (stage-wise form, DESIGN.md) and eq. 16 will use.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..common.a1 import SrbParams
+from ..common.config import RobotConfig
+from .srb import G0, NU, NX, N_LEGS, SrbModel, srb_step
+
+SOLVERS = ("ipopt", "sqp_hpipm")
+OK, MAX_ITER, FALLBACK = "OK", "MAX_ITER", "FALLBACK"
+_YAW = 8
+_TWO_PI = 2.0 * np.pi
+_N_PYR = 4  # friction pyramid rows per leg
+ACCEPT_VIOLATION_N = 1e-3  # an iterate stopped by an iteration limit is used if its GRFs violate no bound by more
+
+
+@dataclass(frozen=True)
+class NmpcResult:
+    """One NMPC answer. ``x`` (N+1, 12): predicted states, x[0] = the x0 given; ``u`` (N, 12):
+    world-frame GRFs on the robot, legs FL, FR, RL, RR, (x, y, z) each; u[0] is for now."""
+
+    x: np.ndarray
+    u: np.ndarray
+    status: str  # OK | MAX_ITER (iteration limit reached, iterate accepted) | FALLBACK
+    solve_ms: float
+    iterations: int  # IPOPT iterations, or HPIPM interior-point iterations of the one QP
+    solver: str
+    cost: float = math.nan  # paper units, of the returned (x, u)
+    defect: float = math.nan  # max |x_{k+1} - f(x_k, u_k)| of the returned plan, nonlinear model
+    message: str = ""
+
+
+def cost_weights(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Q diag (12), P diag (12), R diag (12)) in the paper's units (Sec. V-A)."""
+    q = np.concatenate([cfg.q_p, cfg.q_pdot, cfg.q_theta, cfg.q_omega]).astype(float)
+    return q, cfg.p_scale * q, np.full(NU, cfg.r, dtype=float)
+
+
+def force_bounds(contacts: np.ndarray, mu: float, fz_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Box bounds (lb, ub) (n, 12) on the GRFs for a contact schedule (n, 4): stance legs
+    0 <= f_z <= fz_max and |f_x|, |f_y| <= mu fz_max (the pyramid does the rest); swing 0."""
+    c = np.repeat(np.asarray(contacts, dtype=float), 3, axis=1)  # (n, 12)
+    per = np.tile([mu * fz_max, mu * fz_max, fz_max], N_LEGS)
+    ub = c * per
+    lb = -c * np.tile([mu * fz_max, mu * fz_max, 0.0], N_LEGS)
+    return lb, ub
+
+
+def force_violation(u: np.ndarray, contacts: np.ndarray, mu: float, fz_max: float) -> dict:
+    """Worst violations (N, >= 0) of a GRF plan: friction pyramid, 0 <= f_z <= fz_max, swing f = 0."""
+    f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3)
+    c = np.asarray(contacts, dtype=bool)[: f.shape[0]]
+    fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
+    pyr = np.maximum.reduce([np.abs(fx) - mu * fz, np.abs(fy) - mu * fz])
+    bnd = np.maximum(-fz, fz - fz_max)
+    swing = np.abs(f).max(axis=-1)
+    z = np.zeros(1)
+    return {
+        "pyramid": float(np.max(np.concatenate([pyr[c], z]))),
+        "fz_bounds": float(np.max(np.concatenate([bnd[c], z]))),
+        "swing": float(np.max(np.concatenate([swing[~c], z]))),
+    }
+
+
+def _pyramid(u_k, mu: float):
+    """Friction pyramid rows (<= 0), 4 per leg: f_x - mu f_z, -f_x - mu f_z, f_y - mu f_z, -f_y - mu f_z."""
+    rows = []
+    for i in range(N_LEGS):
+        fx, fy, fz = u_k[3 * i], u_k[3 * i + 1], u_k[3 * i + 2]
+        rows += [fx - mu * fz, -fx - mu * fz, fy - mu * fz, -fy - mu * fz]
+    return ca.vertcat(*rows)
+
+
+class Nmpc:
+    """Paper eq. 14 for one robot, built once from (RobotConfig, SrbParams).
+
+    ``solve(x0, x_ref, contacts, feet)``: x0 (12), x_ref (N+1, 12), contacts (N, 4) bool
+    (stage k's stance legs), feet (N, 4, 3) world contact points per stage (only stance
+    legs' entries are read: swing legs' may be NaN).
+    """
+
+    def __init__(self, robot_cfg: RobotConfig, srb: SrbParams, *, solver: str | None = None,
+                 n_neighbours: int = 0, n_obstacles: int = 0):
+        cfg = robot_cfg.nmpc
+        self.cfg = cfg
+        self.solver = solver or cfg.solver
+        if self.solver not in SOLVERS:
+            raise ValueError(f"nmpc: solver {self.solver!r} is not one of {SOLVERS} (nmpc.solver)")
+        if n_neighbours or n_obstacles:
+            raise NotImplementedError("nmpc: HOCBF/consensus terms (n_neighbours, n_obstacles > 0) are not built yet")
+        self.n_neighbours, self.n_obstacles = n_neighbours, n_obstacles
+        self.N, self.dt = cfg.horizon, cfg.ts_s
+        self.mu, self.fz_max = cfg.mu, cfg.fz_max_n
+        self.model = SrbModel.from_params(srb)
+        self.q, self.p, self.r = cost_weights(cfg)
+        self.cost_scale = cfg.cost_scale
+        self._prev: NmpcResult | None = None
+        self._prev_contacts: np.ndarray | None = None
+        self._lam: tuple[np.ndarray, np.ndarray] | None = None  # IPOPT duals (lam_x, lam_g) of the last solve
+        self._build()
+
+    # ------------------------------------------------------------------ build (once)
+    def _stage_layout(self):
+        N = self.N
+        nw = NX * (N + 1) + NU * N  # x_0 u_0 x_1 u_1 ... x_N
+        ix = [slice(k * (NX + NU), k * (NX + NU) + NX) for k in range(N + 1)]
+        iu = [slice(k * (NX + NU) + NX, (k + 1) * (NX + NU)) for k in range(N)]
+        return nw, ix, iu
+
+    def _objective(self, xs, us, xref):
+        """Eq. 14's cost (eq. 15 without the consensus term), divided by cost_scale."""
+        N = self.N
+        Q, P, R = (ca.DM(v / self.cost_scale) for v in (self.q, self.p, self.r))
+        J = 0
+        for k in range(N):
+            e = xs[k] - xref[k * NX:(k + 1) * NX]
+            J += ca.dot(Q * e, e) + ca.dot(R * us[k], us[k])
+        e = xs[N] - xref[N * NX:]
+        return J + ca.dot(P * e, e)
+
+    def _build(self):
+        N = self.N
+        nw, ix, iu = self._stage_layout()
+        self._nw, self._ix, self._iu = nw, ix, iu
+        W = ca.SX.sym("w", nw)
+        X0 = ca.SX.sym("x0", NX)
+        XREF = ca.SX.sym("xref", NX * (N + 1))
+        FEET = ca.SX.sym("feet", 12 * N)
+        C = ca.SX.sym("contacts", N_LEGS * N)
+
+        # the nonlinear dynamics defect, for reporting (both solvers)
+        xs = [W[s] for s in ix]
+        us = [W[s] for s in iu]
+        gaps = [srb_step(xs[k], us[k], FEET[12 * k:12 * (k + 1)], self.model, self.dt) - xs[k + 1] for k in range(N)]
+        self._defect_fn = ca.Function("defect", [W, FEET], [ca.mmax(ca.fabs(ca.vertcat(*gaps)))])
+
+        if self.solver == "ipopt":
+            self._build_ipopt(W, X0, XREF, FEET, ix, iu)
+        else:
+            self._build_hpipm(W, X0, XREF, FEET, C, xs, us, gaps)
+
+    def _build_ipopt(self, W, X0, XREF, FEET, ix, iu):
+        N = self.N
+        V = W[NX:]  # u_0 x_1 u_1 ... x_N: the paper's 240 decision variables (x_0 is a parameter)
+        xs = [X0] + [W[s] for s in ix[1:]]
+        us = [W[s] for s in iu]
+        g = []
+        for k in range(N):
+            g.append(srb_step(xs[k], us[k], FEET[12 * k:12 * (k + 1)], self.model, self.dt) - xs[k + 1])
+            g.append(_pyramid(us[k], self.mu))
+        J = self._objective(xs, us, XREF)
+        Wsub = ca.vertcat(X0, V)
+        J, gv = ca.substitute([J, ca.vertcat(*g)], [W], [Wsub])
+        nlp = {"x": V, "p": ca.vertcat(X0, XREF, FEET), "f": J, "g": gv}
+        opts = {
+            "print_time": False,
+            "ipopt": {
+                "max_iter": self.cfg.ipopt_max_iter,
+                "print_level": 0,
+                "sb": "yes",
+                "warm_start_init_point": "yes",
+                "warm_start_bound_push": 1e-6,
+                "warm_start_mult_bound_push": 1e-6,
+                "mu_init": self.cfg.ipopt_mu_init,
+            },
+        }
+        self._nlp = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+        ng_stage = NX + _N_PYR * N_LEGS
+        lbg = np.zeros((N, ng_stage))
+        lbg[:, NX:] = -np.inf
+        self._lbg = lbg.ravel()
+        self._ubg = np.zeros(N * ng_stage)
+        self._ng_stage = ng_stage
+
+    def _build_hpipm(self, W, X0, XREF, FEET, C, xs, us, gaps):
+        N = self.N
+        mu, fz_max = self.mu, self.fz_max
+        rows, lbg, ubg = [], [], []
+        for k in range(N):
+            rows += [gaps[k], _pyramid(us[k], mu)]
+            lbg += [ca.DM.zeros(NX), -ca.inf * ca.DM.ones(_N_PYR * N_LEGS)]
+            ubg += [ca.DM.zeros(NX), ca.DM.zeros(_N_PYR * N_LEGS)]
+        G = ca.vertcat(*rows)
+        A = ca.jacobian(G, W)
+        b = ca.mtimes(A, W) - G  # G(w) ~ G(wbar) + A (w - wbar)  =>  A w in [lbg + b, ubg + b]
+        lba, uba = ca.vertcat(*lbg) + b, ca.vertcat(*ubg) + b
+        J = self._objective(xs, us, XREF)
+        H, grad = ca.hessian(J, W)
+        if ca.depends_on(H, ca.vertcat(W, XREF)):  # pragma: no cover - the LJ term will need Gauss-Newton here
+            raise NotImplementedError("nmpc: the cost is not quadratic; a Gauss-Newton Hessian is needed")
+        H_dm = ca.DM(ca.evalf(H))
+        gq = grad - ca.mtimes(H_dm, W)  # J = 1/2 w'Hw + gq'w + const
+        # bounds: x_0 fixed, stance/swing force boxes from the schedule, states free
+        lbx, ubx = [X0], [X0]
+        per_ub = np.tile([mu * fz_max, mu * fz_max, fz_max], N_LEGS)
+        per_lb = np.tile([mu * fz_max, mu * fz_max, 0.0], N_LEGS)
+        for k in range(N):
+            c = ca.vertcat(*[C[N_LEGS * k + i] for i in range(N_LEGS) for _ in range(3)])
+            lbx.append(-c * ca.DM(per_lb))
+            ubx.append(c * ca.DM(per_ub))
+            lbx.append(-ca.inf * ca.DM.ones(NX))
+            ubx.append(ca.inf * ca.DM.ones(NX))
+        lbx, ubx = ca.vertcat(*lbx), ca.vertcat(*ubx)
+        qp_data = ca.Function("qp_data", [W, X0, XREF, FEET, C], [gq, A, lba, uba, lbx, ubx])
+        self._qp_data, self._H = qp_data, H_dm
+        nx = [NX] * (N + 1)
+        nu = [NU] * N + [0]  # CasADi 3.8: length N+1, trailing 0 (DESIGN.md)
+        ng = [_N_PYR * N_LEGS] * N + [0]
+        self._qp = ca.conic("nmpc_qp", "hpipm", {"h": H_dm.sparsity(), "a": A.sparsity()}, {
+            "N": N, "nx": nx, "nu": nu, "ng": ng,
+            "inf": self.cfg.hpipm_inf,
+            "error_on_fail": False,
+            "hpipm": {"mode": self.cfg.hpipm_mode, "iter_max": self.cfg.hpipm_iter_max, "mu0": self.cfg.hpipm_mu0,
+                      "res_g_max": self.cfg.hpipm_tol, "res_b_max": self.cfg.hpipm_tol,
+                      "res_d_max": self.cfg.hpipm_tol, "res_m_max": self.cfg.hpipm_tol,
+                      "warm_start": int(self.cfg.hpipm_warm_start)},
+        })
+        # One call per step: linearise, solve the QP, check the nonlinear defect. One packed input
+        # vector and one packed output vector: CasADi's numpy <-> DM conversion costs ~15 us per
+        # argument, more than the linearisation itself.
+        sizes = [self._nw, NX, NX * (N + 1), 12 * N, N_LEGS * N]
+        PIN = ca.MX.sym("p", sum(sizes))
+        Wm, X0m, XREFm, FEETm, Cm = ca.vertsplit(PIN, list(np.cumsum([0] + sizes)))
+        gq_m, A_m, lba_m, uba_m, lbx_m, ubx_m = qp_data(Wm, X0m, XREFm, FEETm, Cm)
+        sol = self._qp(h=ca.MX(H_dm), g=gq_m, a=A_m, lba=lba_m, uba=uba_m, lbx=lbx_m, ubx=ubx_m, x0=Wm,
+                       lam_x0=ca.MX.zeros(self._nw), lam_a0=ca.MX.zeros(A.size1()))
+        defect = self._defect_fn(sol["x"], FEETm)
+        # every output of the conic is wired out: CasADi 3.8's HPIPM interface writes lam_a, lam_x and
+        # cost without checking for a null output pointer (a segfault inside an MX graph otherwise)
+        self._rti = ca.Function("nmpc_rti", [PIN], [ca.vertcat(sol["x"], defect, sol["cost"], sol["lam_a"], sol["lam_x"])])
+        self._rti_in = np.empty(sum(sizes))
+        self._rti_views = np.split(self._rti_in, np.cumsum(sizes)[:-1])  # views: w, x0, x_ref, feet, contacts
+
+    # ------------------------------------------------------------------ solve (many)
+    def cost(self, x: np.ndarray, u: np.ndarray, x_ref: np.ndarray) -> float:
+        """Eq. 14's objective of a plan (x (N+1, 12), u (N, 12)), paper units (unscaled)."""
+        e = np.asarray(x) - np.asarray(x_ref)
+        e2 = e * e
+        return float(e2[:-1].sum(axis=0) @ self.q + e2[-1] @ self.p + (np.asarray(u) ** 2).sum(axis=0) @ self.r)
+
+    def reset(self) -> None:
+        self._prev, self._prev_contacts, self._lam = None, None, None
+
+    def hover_u(self, contacts: np.ndarray) -> np.ndarray:
+        """m g shared equally by each stage's stance legs (N, 12)."""
+        c = np.asarray(contacts, dtype=float)
+        n = np.maximum(c.sum(axis=1, keepdims=True), 1.0)
+        u = np.zeros((c.shape[0], N_LEGS, 3))
+        u[..., 2] = c * self.model.mass * G0 / n
+        return u.reshape(c.shape[0], NU)
+
+    def _project_u(self, u: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+        f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3).copy()
+        c = np.asarray(contacts, dtype=bool)
+        f[..., 2] = np.clip(f[..., 2], 0.0, self.fz_max)
+        lim = self.mu * f[..., 2]
+        f[..., 0] = np.clip(f[..., 0], -lim, lim)
+        f[..., 1] = np.clip(f[..., 1], -lim, lim)
+        f[~c] = 0.0
+        return f.reshape(-1, NU)
+
+    def _shifted(self) -> tuple[np.ndarray, np.ndarray] | None:
+        if self._prev is None:
+            return None
+        x, u = self._prev.x, self._prev.u
+        return np.vstack([x[1:], x[-1:]]), np.vstack([u[1:], u[-1:]])
+
+    def _fallback(self, t0: float, why: str, x0, x_ref, contacts) -> NmpcResult:
+        sh = self._shifted()
+        c_ok = contacts is not None and np.all(np.isfinite(contacts))
+        cont = np.asarray(contacts, dtype=bool) if c_ok else np.ones((self.N, N_LEGS), bool)
+        if sh is not None:
+            x, u = sh
+            u = self._project_u(u, cont)
+            src = "shifted previous solution"
+        else:
+            base = next((v for v in (x0, None if x_ref is None else np.asarray(x_ref)[0])
+                         if v is not None and np.all(np.isfinite(v))), np.zeros(NX))
+            x = np.tile(np.asarray(base, dtype=float), (self.N + 1, 1))
+            u = self.hover_u(cont)
+            src = "hover plan (no previous solution)"
+        res = NmpcResult(x=x, u=u, status=FALLBACK, solve_ms=(time.perf_counter() - t0) * 1e3, iterations=0,
+                         solver=self.solver, message=f"{why}; returned the {src}")
+        self._prev = res  # a later fallback keeps shifting
+        self._lam = None
+        return res
+
+    def _check_inputs(self, x0, x_ref, contacts, feet):
+        """Shapes are a programming error (ValueError); non-finite values a FALLBACK (the reason)."""
+        N = self.N
+        try:
+            x0 = np.asarray(x0, dtype=float).reshape(NX)
+            x_ref = np.array(x_ref, dtype=float).reshape(N + 1, NX)
+            contacts = np.asarray(contacts).reshape(N, N_LEGS)
+            feet = np.array(feet, dtype=float).reshape(N, N_LEGS, 3)
+        except ValueError as exc:
+            raise ValueError(f"nmpc.solve: expected x0 (12,), x_ref ({N + 1}, 12), contacts ({N}, 4), "
+                             f"feet ({N}, 4, 3): {exc}") from None
+        if not np.isfinite(x0).all():
+            return None, "non-finite x0"
+        if not np.isfinite(x_ref).all():
+            return None, "non-finite x_ref"
+        if contacts.dtype != bool:
+            cf = contacts.astype(float)
+            if not np.isfinite(cf).all():
+                return None, "non-finite contact schedule"
+            contacts = cf > 0.5
+        swing = ~contacts
+        feet[swing] = 0.0  # never read (zero force), kept finite for the derivatives
+        if not np.isfinite(feet).all():
+            return None, "non-finite stance foot position"
+        # yaw: the reference nearest to the measured yaw (rot_to_zyx wraps to (-pi, pi])
+        x_ref[:, _YAW] += _TWO_PI * np.round((x0[_YAW] - x_ref[0, _YAW]) / _TWO_PI)
+        return (x0, x_ref, contacts, feet), ""
+
+    def _guess(self, x0, x_ref, contacts, *, project: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The shifted previous solution (yaw moved by whole turns next to x0's), x_0 = x0; at the
+        first call the reference and a hover force plan. ``project``: u onto this step's bounds."""
+        if self._prev is None:
+            x, u = x_ref.copy(), self.hover_u(contacts)
+        else:
+            px, pu = self._prev.x, self._prev.u
+            x = np.empty_like(px)
+            x[:-1], x[-1] = px[1:], px[-1]
+            u = np.empty_like(pu)
+            u[:-1], u[-1] = pu[1:], pu[-1]
+            x[:, _YAW] += _TWO_PI * np.round((x0[_YAW] - x[0, _YAW]) / _TWO_PI)
+            if project:
+                u = self._project_u(u, contacts)
+        x[0] = x0
+        return x, u
+
+    def _pack(self, x: np.ndarray, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(x (N+1, 12), u (N, 12)) -> w = x_0 u_0 x_1 u_1 ... x_N."""
+        N = self.N
+        w = np.empty(self._nw) if out is None else out
+        blk = w[:N * (NX + NU)].reshape(N, NX + NU)
+        blk[:, :NX], blk[:, NX:] = x[:N], u
+        w[N * (NX + NU):] = x[N]
+        return w
+
+    def _unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        N = self.N
+        blk = w[:N * (NX + NU)].reshape(N, NX + NU)
+        x = np.empty((N + 1, NX))
+        x[:N], x[N] = blk[:, :NX], w[N * (NX + NU):]
+        return x, blk[:, NX:].copy()
+
+    def solve(self, x0, x_ref, contacts, feet) -> NmpcResult:
+        t0 = time.perf_counter()
+        args, why = self._check_inputs(x0, x_ref, contacts, feet)
+        if args is None:
+            return self._fallback(t0, why, None, None, None if why.startswith("non-finite contact") else contacts)
+        x0, x_ref, contacts, feet = args
+        try:
+            if self.solver == "ipopt":
+                out = self._solve_ipopt(x0, x_ref, contacts, feet)
+            else:
+                out = self._solve_rti(x0, x_ref, contacts, feet)
+        except RuntimeError as exc:  # CasADi raises on evaluation errors
+            return self._fallback(t0, f"{self.solver} raised: {str(exc).splitlines()[0]}", x0, x_ref, contacts)
+        x, u, status, iters, defect, msg = out
+        if status == FALLBACK or not (np.isfinite(x).all() and np.isfinite(u).all()):
+            return self._fallback(t0, msg or f"{self.solver}: non-finite solution", x0, x_ref, contacts)
+        if status == MAX_ITER:  # an unconverged iterate is used only if its GRFs are admissible
+            worst = max(force_violation(u, contacts, self.mu, self.fz_max).values())
+            if worst > ACCEPT_VIOLATION_N:
+                return self._fallback(t0, f"{msg}, iterate violates the force constraints by {worst:.3g} N",
+                                      x0, x_ref, contacts)
+        cost = self.cost(x, u, x_ref)
+        res = NmpcResult(x=x, u=u, status=status, solve_ms=(time.perf_counter() - t0) * 1e3, iterations=iters,
+                         solver=self.solver, cost=cost, defect=defect, message=msg)
+        self._prev, self._prev_contacts = res, contacts
+        return res
+
+    # -------------------------------------------------------------- sqp_hpipm (RTI)
+    def _solve_rti(self, x0, x_ref, contacts, feet):
+        xg, ug = self._guess(x0, x_ref, contacts, project=False)
+        w0, x0p, xrp, fp, cp = self._rti_views
+        self._pack(xg, ug, out=w0)
+        x0p[:], xrp[:], fp[:], cp[:] = x0, x_ref.ravel(), feet.ravel(), contacts.ravel()
+        out = np.array(self._rti(self._rti_in).nonzeros())
+        st = self._rti.stats()  # the MX function reports its conic's stats
+        w, defect = out[:self._nw], out[self._nw]
+        x, u = self._unpack(w)
+        ret = st.get("return_status", -1)
+        iters = int(st.get("iter_count", -1))
+        if ret == 0:
+            status, msg = OK, ""
+        elif ret == 1:  # iteration limit: accepted if its GRFs are admissible (solve checks)
+            status, msg = MAX_ITER, "hpipm: iteration limit"
+        else:
+            return x, u, FALLBACK, iters, math.nan, f"hpipm: return status {ret} ({st.get('unified_return_status', '')})"
+        x[0] = x0
+        return x, u, status, iters, float(defect), msg
+
+    # ---------------------------------------------------------------- ipopt (paper)
+    def _shift_stages(self, v: np.ndarray, n_stage: int) -> np.ndarray:
+        b = v.reshape(self.N, n_stage)
+        return np.vstack([b[1:], b[-1:]]).ravel()
+
+    def _solve_ipopt(self, x0, x_ref, contacts, feet):
+        N = self.N
+        xg, ug = self._guess(x0, x_ref, contacts, project=True)
+        v0 = self._pack(xg, ug)[NX:]
+        lb_u, ub_u = force_bounds(contacts, self.mu, self.fz_max)
+        lbx = np.full((N, NU + NX), -np.inf)
+        ubx = np.full((N, NU + NX), np.inf)
+        lbx[:, :NU], ubx[:, :NU] = lb_u, ub_u
+        args = dict(x0=v0, p=np.concatenate([x0, x_ref.ravel(), feet.ravel()]), lbx=lbx.ravel(), ubx=ubx.ravel(),
+                    lbg=self._lbg, ubg=self._ubg)
+        if self._lam is not None:
+            lam_x, lam_g = self._lam
+            lam_x = self._shift_stages(lam_x, NU + NX).reshape(N, NU + NX)
+            if self._prev_contacts is not None:  # a leg whose contact flips gets no stale bound multiplier
+                old = np.vstack([self._prev_contacts[1:], self._prev_contacts[-1:]])
+                flip = np.repeat(old != contacts, 3, axis=1)
+                lam_x[:, :NU][flip] = 0.0
+            args["lam_x0"] = lam_x.ravel()
+            args["lam_g0"] = self._shift_stages(lam_g, self._ng_stage)
+        sol = self._nlp(**args)
+        st = self._nlp.stats()
+        v = np.asarray(sol["x"]).ravel()
+        x, u = self._unpack(np.concatenate([x0, v]))
+        self._lam = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+        rs = st.get("return_status", "")
+        iters = int(st.get("iter_count", -1))
+        g = np.asarray(sol["g"]).reshape(N, self._ng_stage)
+        defect = float(np.max(np.abs(g[:, :NX])))
+        if rs in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            return x, u, OK, iters, defect, ""
+        if rs == "Maximum_Iterations_Exceeded":
+            return x, u, MAX_ITER, iters, defect, "ipopt: iteration limit"
+        return x, u, FALLBACK, iters, defect, f"ipopt: {rs}"

@@ -1,0 +1,174 @@
+"""The NMPC of paper eq. 14 (agent/nmpc.py) with both solvers: built once, constraints
+respected, never a failed answer, and an SRB closed-loop trot (agent/nmpc_bench.py) tracked
+by both, the fast path several times faster than IPOPT-8."""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from quadflock.agent import nmpc_bench, reference
+from quadflock.agent.cbf import psi2
+from quadflock.agent.gait import GaitScheduler
+from quadflock.agent.nmpc import FALLBACK, MAX_ITER, OK, SOLVERS, Nmpc, force_violation
+from quadflock.common import a1
+from quadflock.common.config import load_robot
+
+TOL_N = 1e-4  # GRF constraint tolerance (N) of a returned plan, both solvers
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot("a1")
+
+
+@pytest.fixture(scope="module")
+def srb(robot):
+    return a1.srb_params(robot)
+
+
+@pytest.fixture(scope="module")
+def nmpcs(robot, srb):
+    return {s: Nmpc(robot, srb, solver=s) for s in SOLVERS}
+
+
+@pytest.fixture(scope="module")
+def bench(robot, srb):
+    """Both solvers side by side in an SRB closed loop: trot, 0.5 m/s forward, 3 s."""
+    return nmpc_bench.run(robot, seconds=3.0, solvers=SOLVERS, steady_from_s=1.5, srb=srb)
+
+
+def _problem(robot, srb, t=0.0, x0=None):
+    """A trot problem at time t: x0 (standing at the nominal height), reference, schedule, feet."""
+    n, dt, h = robot.nmpc.horizon, robot.nmpc.ts_s, robot.stand.nominal_height_m
+    if x0 is None:
+        x0 = np.zeros(12)
+        x0[2] = h
+    gait = GaitScheduler(robot.gait.step_time_s)
+    gait.request("trot", 0.0)
+    contacts = gait.schedule(t, n, dt)
+    hip = nmpc_bench.hip_offsets(robot, srb)
+    feet = np.repeat(nmpc_bench.raibert_foothold(x0[:2], x0[8], x0[3:5], x0[3:5], hip, robot.gait.step_time_s)[None],
+                     n, axis=0)
+    x_ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), n, dt, h)
+    return x0, x_ref, contacts, feet
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_solve_builds_nothing(solver, nmpcs, robot, srb, monkeypatch):
+    m = nmpcs[solver]
+    m.reset()
+    fn = m._rti if solver == "sqp_hpipm" else m._nlp
+    ids = (id(fn), id(fn.__this__) if hasattr(fn, "__this__") else None)
+
+    def boom(*a, **k):
+        raise AssertionError("solve() created a CasADi object")
+
+    for name in ("nlpsol", "conic", "jacobian", "hessian"):
+        monkeypatch.setattr(ca, name, boom)
+    monkeypatch.setattr(ca.SX, "sym", boom)
+    monkeypatch.setattr(ca.MX, "sym", boom)
+    monkeypatch.setattr(ca.Function, "__init__", boom)
+    x0, x_ref, contacts, feet = _problem(robot, srb)
+    for _ in range(3):
+        res = m.solve(x0, x_ref, contacts, feet)
+        assert res.status in (OK, MAX_ITER), res.message
+    fn2 = m._rti if solver == "sqp_hpipm" else m._nlp
+    assert (id(fn2), id(fn2.__this__) if hasattr(fn2, "__this__") else None) == ids
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_one_solve_respects_the_force_constraints(solver, nmpcs, robot, srb):
+    m = nmpcs[solver]
+    m.reset()
+    x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
+    assert not contacts.all() and contacts.any()  # trot: swing legs in the horizon
+    for _ in range(5):  # warm starts too
+        res = m.solve(x0, x_ref, contacts, feet)
+    assert res.status in (OK, MAX_ITER), res.message
+    assert res.x.shape == (m.N + 1, 12) and res.u.shape == (m.N, 12)
+    np.testing.assert_array_equal(res.x[0], x0)
+    v = force_violation(res.u, contacts, robot.nmpc.mu, robot.nmpc.fz_max_n)
+    assert max(v.values()) <= TOL_N, v
+    # the stance legs carry the weight (the reference is level, at the nominal height)
+    fz = res.u.reshape(m.N, 4, 3)[..., 2].sum(axis=1)
+    assert fz.mean() == pytest.approx(srb.mass * 9.81, rel=0.1)
+    assert res.defect < 0.1 and np.isfinite(res.cost) and res.iterations > 0
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_non_finite_input_gives_a_finite_fallback(solver, nmpcs, robot, srb):
+    m = nmpcs[solver]
+    m.reset()
+    x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
+    bad = x0.copy()
+    bad[4] = np.nan
+    first = m.solve(bad, x_ref, contacts, feet)  # no previous solution: a hover plan
+    assert first.status == FALLBACK and "x0" in first.message
+    assert np.isfinite(first.x).all() and np.isfinite(first.u).all()
+    good = m.solve(x0, x_ref, contacts, feet)
+    assert good.status in (OK, MAX_ITER)
+    res = m.solve(bad, x_ref, contacts, feet)
+    assert res.status == FALLBACK and "shifted previous" in res.message
+    assert np.isfinite(res.x).all() and np.isfinite(res.u).all()
+    np.testing.assert_array_equal(res.x[:-1], good.x[1:])
+    assert max(force_violation(res.u, contacts, robot.nmpc.mu, robot.nmpc.fz_max_n).values()) <= TOL_N
+    for what in ("x_ref", "feet"):
+        args = {"x0": x0, "x_ref": x_ref.copy(), "contacts": contacts, "feet": feet.copy()}
+        if what == "x_ref":
+            args["x_ref"][3, 2] = np.inf
+        else:
+            args["feet"][0][contacts[0]] = np.nan  # a stance foot
+        assert m.solve(**args).status == FALLBACK
+    swing_nan = feet.copy()
+    swing_nan[~contacts] = np.nan  # swing feet are never read
+    assert m.solve(x0, x_ref, contacts, swing_nan).status in (OK, MAX_ITER)
+
+
+def test_closed_loop_trot_is_tracked_by_both_solvers(bench):
+    for solver, r in bench["solvers"].items():
+        tr = r["tracking"]
+        assert FALLBACK not in r["status_counts"], (solver, r["status_counts"])
+        assert tr["vx_rel_err"] < 0.10, (solver, tr)
+        assert tr["vel_rms_mps"] < 0.05, (solver, tr)  # 10% of the 0.5 m/s command
+        assert tr["height_rms_m"] < 0.01 and tr["max_tilt_rad"] < 0.2, (solver, tr)
+        assert max(r["violation_n"].values()) <= TOL_N, (solver, r["violation_n"])
+    a, b = (bench["solvers"][s]["tracking"]["vel_rms_mps"] for s in SOLVERS)
+    assert b <= 1.1 * a + 1e-3  # the fast path tracks no worse than IPOPT-8
+
+
+def test_fast_solver_is_several_times_faster_than_ipopt(bench, record_property):
+    ratio = bench["ratio_to_ipopt"]["sqp_hpipm"]
+    ms = {s: bench["solvers"][s]["solve_ms"] for s in SOLVERS}
+    record_property("median_ratio", ratio["median"])
+    print(f"\nsolve ms: {ms}\nsqp_hpipm / ipopt: median {ratio['median']:.3f}, p99 {ratio['p99']:.3f}")
+    assert ratio["median"] < 0.3
+
+
+def test_reference_from_velocity():
+    x0 = np.zeros(12)
+    x0[:3], x0[8] = [1.0, 2.0, 0.2], np.pi / 2  # facing +y
+    ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), 10, 0.01, 0.28)
+    assert ref.shape == (11, 12)
+    np.testing.assert_allclose(ref[:, 2], 0.28)
+    np.testing.assert_allclose(ref[:, 3:5], np.tile([0.0, 0.5], (11, 1)), atol=1e-12)
+    np.testing.assert_allclose(ref[-1, :2], [1.0, 2.05], atol=1e-12)
+    turn = reference.from_velocity(x0, (0.0, 0.0, 1.0), 10, 0.01, 0.28)
+    np.testing.assert_allclose(turn[:, 8], np.pi / 2 + 0.01 * np.arange(11))
+    np.testing.assert_allclose(turn[:, 11], 1.0)
+    table_t = np.array([0.0, 1.0])
+    table_x = np.zeros((2, 12))
+    table_x[1, 0], table_x[:, 8] = 1.0, [3.0, -3.0]  # yaw crosses +-pi: unwrapped
+    s = reference.from_table(table_t, table_x, 0.5, 2, 0.25)
+    np.testing.assert_allclose(s[:, 0], [0.5, 0.75, 1.0])
+    assert abs(s[0, 8] - np.pi) < 0.01
+
+
+def test_psi2_matches_its_definition_on_floats_and_symbols():
+    h = (1.0, 0.8, 0.7)
+    psi1_0 = h[1] - h[0] + 0.1 * h[0]
+    psi1_1 = h[2] - h[1] + 0.1 * h[1]
+    assert psi2(*h, 0.1, 0.05) == pytest.approx(psi1_1 - psi1_0 + 0.05 * psi1_0)
+    s = ca.SX.sym("h", 3)
+    f = ca.Function("psi2", [s], [psi2(s[0], s[1], s[2], 0.1, 0.05)])
+    assert float(f(h)) == pytest.approx(psi2(*h, 0.1, 0.05))
