@@ -301,10 +301,6 @@ def test_cli_run_bad_controller_override(tmp_path):
     assert len(lines) == 1 and "controller" in lines[0] and str(good) in lines[0], r.stderr
 
 
-@pytest.mark.xfail(strict=True, reason="pydantic lax mode coerces YAML booleans and quoted numbers into number "
-                   "fields (duration_s: true -> 1.0 s, seed: '3' -> 3). Not a one-function fix: strict number "
-                   "types would also reject configs/robots/a1.yaml, whose 1.0e5-style literals are strings to "
-                   "PyYAML (YAML 1.1 needs 1.0e+5)")
 @pytest.mark.parametrize("mod,field", [({"duration_s": True}, "duration_s"), ({"seed": True}, "seed"),
                                        ({"duration_s": "2"}, "duration_s")], ids=["bool-float", "bool-int", "str-float"])
 def test_wrong_scalar_type_is_not_coerced(tmp_path, mod, field):

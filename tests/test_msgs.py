@@ -7,6 +7,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import warnings
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -359,14 +361,19 @@ def test_every_float_field_is_guarded(short):
                 msgs.decode(msgs.encode(m, short), short)
 
 
-def test_huge_finite_values_are_refused_or_finite():
-    """Values whose sum overflows are refused (decode's finite check sums arrays); others pass through finite."""
+def test_huge_finite_values_pass_the_gate_finite():
+    """The gate refuses non-finite values only: huge finite values pass (the shim clips torques),
+    and checking them neither overflows nor warns."""
     m = _sample("LowCmd")
+    for tau in (np.full(12, 1e308), np.array([1e308, -1e308] * 6), np.full(12, -1.7e308)):
+        m.tau = tau
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert_valid(msgs.decode(msgs.encode(m, "LowCmd"), "LowCmd"), "LowCmd")
     m.tau = np.full(12, 1e308)
+    m.tau[3] = np.inf
     with pytest.raises(MessageError):
         msgs.decode(msgs.encode(m, "LowCmd"), "LowCmd")
-    m.tau = np.array([1e308, -1e308] * 6)
-    assert_valid(msgs.decode(msgs.encode(m, "LowCmd"), "LowCmd"), "LowCmd")
 
 
 # --------------------------------------------------------------------------- Plan / Obstacles shape checks

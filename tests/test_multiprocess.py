@@ -149,10 +149,11 @@ def test_up_on_explicit_endpoints(tmp_path):
     p, rc, run_dir = up_and_wait(comp, runs)
     assert rc == 0, p.output[-3000:]
     meta = json.loads((run_dir / "run.json").read_text())
-    sim_argv = meta["services"]["simhost"]
+    sim_argv = meta["services"]["simhost"]["argv"]
+    assert meta["services"]["simhost"]["pid"] > 0
     assert sim_argv[sim_argv.index("--listen") + 1] == ep and "--no-multicast" in sim_argv
     for a in ("agent1", "agent2"):
-        argv = meta["services"][a]
+        argv = meta["services"][a]["argv"]
         assert argv[argv.index("--connect") + 1] == ep and "--no-multicast" in argv
     check_summary_ok(json.loads((run_dir / "summary.json").read_text()), 1000)
     check_mcap_topics(run_dir, 1000)

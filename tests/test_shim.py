@@ -120,15 +120,13 @@ def test_older_tick_does_not_replace_newer():
     assert s.latest.tick == 5 and s.latest.tau[0] == 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="RobotShim.offer keeps the highest tick seen: one well-formed LowCmd with a "
-                   "far-future tick (e.g. 2**63) shadows every real command after it; in lockstep the robot then waits "
-                   "out the timeout on every tick and the bogus command stays applied. The shim does not know the "
-                   "current tick, so this is not a one-function fix")
 def test_future_tick_lowcmd_does_not_shadow_real_commands():
     s = shim()
+    s.begin_tick(7)  # the sim loop publishes LowState 7
     s.offer(lowcmd(tick=2**63, tau=np.full(12, 30.0)))
     s.offer(lowcmd(tick=7))
     assert s.has_tick(7)
+    assert s.rejected == 1 and any("tick" in r for r in s.reject_reasons)
 
 
 # --------------------------------------------------------------------------- torques

@@ -9,6 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
+import re
+
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -21,7 +23,23 @@ class ConfigError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: no coercion (a YAML ``true`` or ``"3"`` in a number field is an error, not 1 or 3)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML 1.2 floats: ``1.0e5`` is a float (YAML 1.1, PyYAML's default, reads it as a string)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                 |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                 |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                 |[-+]?\.(?:inf|Inf|INF)
+                 |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."),
+)
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -83,6 +101,8 @@ class NmpcCfg(_Strict):
 class GaitCfg(_Strict):
     step_time_s: Pos = 0.18  # paper V-A: trot, 180 ms steps
     swing_apex_m: Pos = 0.08
+    raibert_k: NonNeg = 0.0  # foothold feedback k (v - v_des), s; the capture-point term sqrt(z/g) is always on
+    foot_reach_m: Pos = 0.15  # footholds clipped to this horizontal distance from the hip at touch-down
 
 
 class HocbfCfg(_Strict):
@@ -108,6 +128,10 @@ class WbcCfg(_Strict):
     w_trunk: Pos = 10.0
     w_swing: Pos = 10.0
     w_grf: Pos = 1e-3
+    w_reg: Pos = 1e-6  # weight ||dv||^2: keeps the QP's Hessian positive definite
+    w_contact_relaxed: Pos = 1e3  # stance-foot acceleration task weight when the full QP fails
+    qp_eps_abs: Pos = 1e-4  # ProxSuite absolute tolerance (N, m/s^2 residuals)
+    qp_max_iter: Annotated[int, Field(ge=1)] = 100  # ProxSuite iterations per tick
 
 
 class RobotConfig(_Strict):
@@ -156,7 +180,9 @@ class AgentCfg(_Strict):
     id: Annotated[int, Field(ge=1, le=255)]
     start: Vec3  # x, y, yaw
     goal: Vec2 | None = None
-    velocity_reference: Vec2 | None = None
+    velocity_reference: Vec2 | None = None  # world-frame [vx, vy] (m/s) in place of the planner
+    yaw_rate_reference: Finite | None = None  # rad/s, with velocity_reference
+    command_start_s: NonNeg = 0.5  # the velocity command starts after the robot has settled
 
 
 class DisturbanceCfg(_Strict):
@@ -267,7 +293,7 @@ def load_yaml(path: str | Path, model: type[M]) -> M:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "<parse>"

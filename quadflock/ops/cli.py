@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import sys
+import uuid
 from pathlib import Path
 from typing import Optional
 
@@ -91,7 +92,9 @@ def generated_compose(scn: ScenarioConfig, mode: str):
     services = {"simhost": {"role": "simhost"}}
     for a in scn.agents:
         services[f"agent{a.id}"] = {"role": "agent", "id": a.id, "depends_on": ["simhost"]}
-    return parse({"name": scn.name, "team": scn.name.replace(".", "-"), "scenario": "scenario.yaml", "mode": mode,
+    # A team of its own per run: two runs on one machine never hear each other.
+    team = f"{scn.name.replace('.', '-')}-{uuid.uuid4().hex[:6]}"
+    return parse({"name": scn.name, "team": team, "scenario": "scenario.yaml", "mode": mode,
                   "services": services}, ComposeConfig, "<generated compose>")
 
 

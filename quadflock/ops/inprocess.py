@@ -17,9 +17,10 @@ from ..simhost.sim import SimHost, SimOptions
 
 
 def run_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | Path | None, *,
-                  team: str = "inproc", record: bool = True) -> dict[str, Any]:
-    """Run one lockstep episode; writes log.mcap and summary.json to ``out_dir`` when given."""
-    bus = InprocBus()
+                  team: str = "inproc", record: bool = True, bus: InprocBus | None = None) -> dict[str, Any]:
+    """Run one lockstep episode; writes log.mcap and summary.json to ``out_dir`` when given.
+    ``bus``: a bus of the caller's (e.g. to inject samples in a test)."""
+    bus = bus if bus is not None else InprocBus()
     keys = Keys(team)
     sim_tx = InprocTransport(bus)
     sim = SimHost(scenario, robot, sim_tx, keys, SimOptions(mode="lockstep", record=record and out_dir is not None,

@@ -187,7 +187,7 @@ class Launcher:
         (self.run_dir / "compose.yaml").write_text(self.compose_text)
         meta = {"compose": self.compose_source, "git_revision": _git_rev(), "versions": _versions(),
                 "started": _dt.datetime.now().isoformat(), "host": os.uname().nodename,
-                "services": {n: p.argv for n, p in self.procs.items()}}
+                "services": {n: {"argv": p.argv, "pid": p.pid} for n, p in self.procs.items()}}
         (self.run_dir / "run.json").write_text(json.dumps(meta, indent=2) + "\n")
 
     # -- zenoh observer --------------------------------------------------------------------
@@ -295,6 +295,7 @@ class Launcher:
         try:
             for n in order:
                 self._spawn(self.procs[n])
+            self._write_records()  # now with the pids
             expected = self._expected_tokens()
             deadline = time.monotonic() + self.compose.startup_timeout_s
             announced = False

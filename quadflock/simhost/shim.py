@@ -44,6 +44,11 @@ class RobotShim:
     deadline_misses: int = 0
     died_at: float | None = None
     damped_at: float | None = None
+    current_tick: int | None = None  # set by the sim loop; a command for a later tick is refused
+
+    def begin_tick(self, tick: int) -> None:
+        with self.cond:
+            self.current_tick = tick
 
     def offer(self, payload: bytes) -> None:
         """Validate a LowCmd payload; keep it if good, count it if not."""
@@ -53,6 +58,9 @@ class RobotShim:
                 raise msgs.MessageError(f"LowCmd.robot_id: {m.robot_id} on robot {self.robot_id}'s topic")
             if (m.kp < 0).any() or (m.kd < 0).any():
                 raise msgs.MessageError("LowCmd.kp/kd: negative gain")
+            now = self.current_tick
+            if now is not None and int(m.tick) > now:
+                raise msgs.MessageError(f"LowCmd.tick: {m.tick} answers a tick not yet published (now {now})")
         except msgs.MessageError as exc:
             with self.cond:
                 self.rejected += 1

@@ -256,6 +256,7 @@ class SimHost:
         m, d = self.model, self.data
         states = {i: W.read_state(m, d, self.world.robots[i], self._states[i]) for i in self.ids}
         for i in self.ids:
+            self.shims[i].begin_tick(self.tick)
             self._publish_robot(i, states[i], t)
         if self.tick % CLOCK_EVERY == 0:
             self._publish_clock("running")

@@ -88,13 +88,18 @@ def _float_fields(short: str) -> tuple[tuple[str, str], ...]:
     return tuple(out)
 
 
+@lru_cache(maxsize=64)
+def _zeros(n: int) -> np.ndarray:
+    return np.zeros(n)
+
+
 def _check_finite(msg: Any, short: str) -> None:
-    # A float array is finite iff its sum is (a sum of finite values that overflows is
-    # rejected as well: values near 1e308 mean nothing on this wire).
+    # An array is finite iff its dot product with zeros is: inf * 0 and nan * 0 are nan,
+    # and no finite value overflows (one BLAS call, no temporary).
     for name, kind in _float_fields(short):
         v = getattr(msg, name)
         if kind == "a":
-            if v.size and not math.isfinite(v.sum()):
+            if v.size and not math.isfinite(v.dot(_zeros(v.size))):
                 raise MessageError(f"{short}.{name}: non-finite value")
         elif kind == "s":
             if not math.isfinite(v):
