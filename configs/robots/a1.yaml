@@ -44,6 +44,8 @@ nmpc:
 gait:
   step_time_s: 0.18        # paper V-A: trot, 180 ms steps
   swing_apex_m: 0.08       # paper: not given
+  raibert_k: 0.0           # paper: not given; foothold feedback k (v - v_des) on top of the capture-point term
+  foot_reach_m: 0.15       # paper: not given; foothold clip radius around the hip at touch-down
 hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
@@ -63,3 +65,7 @@ wbc:
   w_trunk: 10.0
   w_swing: 10.0
   w_grf: 1.0e-3
+  w_reg: 1.0e-6            # paper: not given; ||dv||^2 regularisation
+  w_contact_relaxed: 1.0e3 # paper: not given; stance feet as a task when the full QP is infeasible
+  qp_eps_abs: 1.0e-4       # ProxSuite absolute tolerance (N, m/s^2): one iteration per tick when warm
+  qp_max_iter: 100

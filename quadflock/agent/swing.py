@@ -1,0 +1,91 @@
+"""Swing-foot trajectories: from lift-off to the foothold, with an apex, landing at rest.
+
+Phase ``s`` in [0, 1] over a swing of ``duration`` seconds:
+
+- xy: a minimum-jerk (quintic) blend ``p0 + m(s) (p1 - p0)``, ``m = 10s^3 - 15s^4 + 6s^5``:
+  zero velocity and acceleration at lift-off and touch-down;
+- z: two quintic pieces, lift-off -> apex over s in [0, 1/2], apex -> touch-down over
+  [1/2, 1], each at rest at its ends; the apex is ``apex_height`` above the higher of the
+  two end points.
+
+Position, velocity and acceleration come per second (d/dt = (1/duration) d/ds). The
+foothold may move during the swing (it is recomputed each tick); the trajectory is then
+re-evaluated with the same ``p0`` and the new ``p1``.
+
+``SwingLegs`` is the only state: it remembers each leg's lift-off point.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def min_jerk(s: float) -> tuple[float, float, float]:
+    """m(s) = 10s^3 - 15s^4 + 6s^5 on s clipped to [0, 1], and its first two derivatives in s."""
+    s = min(max(float(s), 0.0), 1.0)
+    s2 = s * s
+    return (s2 * s * (10.0 - 15.0 * s + 6.0 * s2),
+            30.0 * s2 * (1.0 - 2.0 * s + s2),
+            60.0 * s * (1.0 - 3.0 * s + 2.0 * s2))
+
+
+def swing_point(p0, p1, apex_height: float, duration: float, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(position, velocity, acceleration) (3,) each, world frame, at phase ``s`` of a swing
+    from ``p0`` to ``p1`` lasting ``duration`` seconds. ``s`` is clipped to [0, 1]."""
+    p0 = np.asarray(p0, dtype=float)
+    p1 = np.asarray(p1, dtype=float)
+    s = min(max(float(s), 0.0), 1.0)
+    inv_t = 1.0 / duration
+    m, dm, ddm = min_jerk(s)
+    d = p1 - p0
+    pos = p0 + m * d
+    vel = (dm * inv_t) * d
+    acc = (ddm * inv_t * inv_t) * d
+    apex = max(p0[2], p1[2]) + apex_height
+    if s <= 0.5:
+        za, zb, u = p0[2], apex, 2.0 * s
+    else:
+        za, zb, u = apex, p1[2], 2.0 * s - 1.0
+    mz, dmz, ddmz = min_jerk(u)
+    dz = zb - za
+    pos[2] = za + mz * dz
+    vel[2] = dmz * 2.0 * inv_t * dz
+    acc[2] = ddmz * 4.0 * inv_t * inv_t * dz
+    return pos, vel, acc
+
+
+class SwingLegs:
+    """Foot references (4, 3) for the four legs from a contact schedule and footholds.
+
+    ``update`` is called every tick with the schedule's ``in_stance``/``progress`` (from
+    ``GaitScheduler.leg_phase``), the measured foot positions and the footholds. A leg that
+    has just left stance records its current foot position as the lift-off point; a swing
+    leg follows ``swing_point`` from there to its foothold; a stance leg's reference is its
+    measured position at rest (the WBC holds stance feet by constraint, not by this).
+    """
+
+    def __init__(self, apex_height: float, swing_s: float):
+        self.apex = float(apex_height)
+        self.swing_s = float(swing_s)
+        self.lift_off = np.zeros((4, 3))
+        self._was_stance = np.ones(4, dtype=bool)
+        self.pos = np.zeros((4, 3))
+        self.vel = np.zeros((4, 3))
+        self.acc = np.zeros((4, 3))
+
+    def reset(self) -> None:
+        self._was_stance[:] = True
+
+    def update(self, in_stance, progress, feet_now, footholds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(pos, vel, acc) (4, 3): arrays owned by this object, overwritten on the next call."""
+        for i in range(4):
+            if in_stance[i]:
+                self.pos[i] = feet_now[i]
+                self.vel[i] = 0.0
+                self.acc[i] = 0.0
+            else:
+                if self._was_stance[i]:
+                    self.lift_off[i] = feet_now[i]
+                self.pos[i], self.vel[i], self.acc[i] = swing_point(
+                    self.lift_off[i], footholds[i], self.apex, self.swing_s, progress[i])
+            self._was_stance[i] = bool(in_stance[i])
+        return self.pos, self.vel, self.acc

@@ -1,0 +1,285 @@
+"""WBC tasks and constraints over the QP variables x = [dv (18), f (3 nc)] (paper Sec. IV).
+
+A ``Task`` is a least-squares wish ``A x[c] ~ b`` with a weight (STYLE.md "WBC tasks
+compose"); tasks add up into a ``Cost``, whose Hessian and gradient are
+
+    H = sum_t w_t A_t^T A_t,     g = -sum_t w_t A_t^T b_t   (over each task's columns)
+
+An ``InequalityTask`` is a hard row block ``l <= C x[c] <= u``: the WBC's extra-inequality
+slot (a CBF baseline adds one without touching the tasks below).
+
+The tracking tasks are the paper's virtual constraints: an output y (trunk position,
+trunk orientation, swing-foot position, each minus its reference) is driven to zero by the
+PD-shaped acceleration target  y_ddot = -Kp y - Kd y_dot (+ the reference's feed-forward).
+
+Frames (Pinocchio free flyer, see ``wbc.py``): dv[0:3] is the base's linear acceleration
+in the trunk (LOCAL) frame (spatial, i.e. without the omega x v term), dv[3:6] its angular
+acceleration in the trunk frame; foot Jacobians are LOCAL_WORLD_ALIGNED (world axes at the
+foot); the contact forces f are world-frame forces the ground exerts ON the robot.
+
+Every builder takes ``out=``, a Task of the same shape made once, whose arrays it
+overwrites in place (the 1 kHz loop allocates no tasks); without it, it allocates one.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+NV = 18  # generalised velocity: 6 free flyer + 12 joints
+F_COL0 = NV  # first force column
+
+
+# --------------------------------------------------------------------------- algebra
+@dataclass(frozen=True)
+class Task:
+    """``weight * ||A x[col0 : col0 + A.shape[1]] - b||^2`` in the cost.
+
+    ``static``: A is the same every tick (only b changes), so its Hessian term can be
+    computed once per QP structure.
+    """
+
+    A: np.ndarray  # (m, k): rows over the QP variables, from column col0
+    b: np.ndarray  # (m,)
+    weight: float
+    name: str
+    col0: int = 0
+    static: bool = False
+
+    @property
+    def cols(self) -> slice:
+        return slice(self.col0, self.col0 + self.A.shape[1])
+
+    def __add__(self, other: "Task | Cost") -> "Cost":
+        return Cost((self,)) + other
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        return self.A @ x[self.cols] - self.b
+
+
+@dataclass(frozen=True)
+class Cost:
+    """A sum of tasks."""
+
+    tasks: tuple[Task, ...] = ()
+
+    def __post_init__(self) -> None:
+        # per task: (A, b, w, columns, static, w A^T): the 1 kHz loop reads these, not attributes
+        object.__setattr__(self, "_terms", tuple(
+            (t.A, t.b, t.weight, t.cols, t.static, t.weight * t.A.T if t.static else None) for t in self.tasks))
+
+    def __add__(self, other: "Task | Cost") -> "Cost":
+        more = (other,) if isinstance(other, Task) else tuple(other.tasks)
+        return Cost(self.tasks + more)
+
+    def __iter__(self):
+        return iter(self.tasks)
+
+    def __len__(self) -> int:
+        return len(self.tasks)
+
+    def accumulate(self, H: np.ndarray, g: np.ndarray, hessian: bool = True, static: bool = True) -> None:
+        """Add this cost's terms to ``H`` (n, n) and ``g`` (n,) in place. ``hessian=False``:
+        gradient only; ``static=False``: skip the Hessian of static tasks (already in H).
+        A static task's A must not change after the Cost is made (its w A^T is cached)."""
+        for A, b, w, c, is_static, wAt in self._terms:
+            if is_static:
+                if hessian and static:
+                    H[c, c] += wAt @ A
+                g[c] -= wAt @ b
+            else:
+                if hessian:
+                    H[c, c] += w * (A.T @ A)
+                g[c] -= w * (A.T @ b)
+
+    def bind(self, H: np.ndarray, g: np.ndarray) -> "BoundCost":
+        """This cost tied to fixed buffers ``H``, ``g`` (views made once): the 1 kHz form."""
+        return BoundCost(self, H, g)
+
+    def hessian_gradient(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        H, g = np.zeros((n, n)), np.zeros(n)
+        self.accumulate(H, g)
+        return H, g
+
+    def value(self, x: np.ndarray) -> float:
+        """The cost at x: sum of w ||A x - b||^2."""
+        return float(sum(t.weight * float(np.dot(t.residual(x), t.residual(x))) for t in self.tasks))
+
+
+class BoundCost:
+    """A Cost tied to fixed H, g buffers: ``accumulate`` does what ``Cost.accumulate(H, g,
+    static=False)`` does, on views made once (static tasks: gradient only; their Hessian is
+    expected in H already, e.g. copied from a precomputed one)."""
+
+    def __init__(self, cost: Cost, H: np.ndarray, g: np.ndarray):
+        self.cost = cost
+        self._static = tuple((g[t.cols], t.weight * t.A.T, t.b) for t in cost.tasks if t.static)
+        self._dynamic = tuple((H[t.cols, t.cols], g[t.cols], t.weight, t.A, t.b) for t in cost.tasks if not t.static)
+
+    def accumulate(self) -> None:
+        for gv, wAt, b in self._static:
+            gv -= wAt @ b
+        for Hv, gv, w, A, b in self._dynamic:
+            wAt = w * A.T
+            Hv += wAt @ A
+            gv -= wAt @ b
+
+
+@dataclass(frozen=True)
+class InequalityTask:
+    """Hard constraint ``l <= C x[col0 : col0 + C.shape[1]] <= u`` (use finite bounds:
+    a large one where a side is open). The slot for a CBF: ``Wbc.step(..., extra=[...])``."""
+
+    C: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+    name: str
+    col0: int = 0
+
+    @property
+    def rows(self) -> int:
+        return self.C.shape[0]
+
+    @property
+    def cols(self) -> slice:
+        return slice(self.col0, self.col0 + self.C.shape[1])
+
+
+def _task(out: Task | None, m: int, k: int, weight: float, name: str, col0: int, static: bool,
+          identity: bool) -> Task:
+    if out is not None:
+        return out
+    A = np.eye(m) if identity else np.zeros((m, k))
+    return Task(A, np.zeros(m), float(weight), name, col0, static)
+
+
+def pd_target(y: np.ndarray, y_dot: np.ndarray, kp, kd, ff=0.0) -> np.ndarray:
+    """The virtual constraint's acceleration target y_ddot = -Kp y - Kd y_dot + ff."""
+    return ff - kp * y - kd * y_dot
+
+
+# --------------------------------------------------------------------------- tasks
+def trunk_position_task(R: np.ndarray, v_local: np.ndarray, omega_b: np.ndarray, p: np.ndarray,
+                        v_world: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray,
+                        kp, kd, weight: float, out: Task | None = None) -> Task:
+    """Base position to ``p_ref`` (world): y = p - p_ref, target a_w = a_ref - Kp y - Kd y_dot
+    (Kp, Kd per world axis). Posed in the trunk frame, so A = I on dv[0:3]:
+
+        dv_lin = R^T a_w - omega x v_local       (classical -> spatial acceleration)
+    """
+    t = _task(out, 3, 3, weight, "trunk_position", 0, True, True)
+    np.dot(R.T, pd_target(p - p_ref, v_world - v_ref, kp, kd, a_ref), out=t.b)
+    w0, w1, w2 = omega_b.tolist()
+    u0, u1, u2 = v_local.tolist()
+    b = t.b
+    b[0] -= w1 * u2 - w2 * u1
+    b[1] -= w2 * u0 - w0 * u2
+    b[2] -= w0 * u1 - w1 * u0
+    return t
+
+
+def trunk_orientation_task(R: np.ndarray, omega_b: np.ndarray, R_ref: np.ndarray, omega_ref_b: np.ndarray,
+                           omegadot_ref_b: np.ndarray, kp, kd, weight: float, out: Task | None = None) -> Task:
+    """Trunk orientation to ``R_ref``: y = log(R_ref^T R) (trunk frame), y_dot = omega -
+    R^T R_ref omega_ref; target dv[3:6] = -Kp y - Kd y_dot + R^T R_ref omegadot_ref (Kp, Kd per
+    trunk axis: roll, pitch, yaw about the trunk's x, y, z). A = I on dv[3:6]."""
+    t = _task(out, 3, 3, weight, "trunk_orientation", 3, True, True)
+    RtRr = R.T @ R_ref
+    np.copyto(t.b, pd_target(pin.log3(RtRr.T), omega_b - RtRr @ omega_ref_b, kp, kd, RtRr @ omegadot_ref_b))
+    return t
+
+
+def swing_foot_task(J: np.ndarray, drift: np.ndarray, p: np.ndarray, v: np.ndarray, p_ref: np.ndarray,
+                    v_ref: np.ndarray, a_ref: np.ndarray, kp: float, kd: float, weight: float,
+                    name: str = "swing_foot", out: Task | None = None) -> Task:
+    """Swing feet (world positions ``p``, velocities ``v``) to their trajectories:
+    J dv + drift = a_ref - Kp (p - p_ref) - Kd (v - v_ref), with J (3k, 18) the feet's
+    LOCAL_WORLD_ALIGNED linear Jacobians and ``drift`` = Jdot v (their classical
+    acceleration at dv = 0); k feet stacked (3 rows each), all in the world frame."""
+    t = _task(out, len(drift), NV, weight, name, 0, False, False)
+    if t.A is not J:
+        t.A[:] = J
+    np.subtract(pd_target(p - p_ref, v - v_ref, kp, kd, a_ref), drift, out=t.b)
+    return t
+
+
+def grf_task(f_ref: np.ndarray, weight: float, col0: int = F_COL0, out: Task | None = None) -> Task:
+    """Contact forces (stacked 3 per stance foot, world, on the robot) close to ``f_ref``."""
+    t = _task(out, len(f_ref), len(f_ref), weight, "grf", col0, True, True)
+    t.b[:] = f_ref
+    return t
+
+
+def regularisation_task(n: int, weight: float, col0: int = 0, name: str = "regularisation") -> Task:
+    """weight ||x[col0 : col0 + n]||^2: keeps H positive definite."""
+    return Task(np.eye(n), np.zeros(n), float(weight), name, col0, True)
+
+
+# --------------------------------------------------------------------------- constraints
+def floating_base_rows(M: np.ndarray, h: np.ndarray, Jc: np.ndarray, A: np.ndarray, b: np.ndarray) -> None:
+    """The six unactuated rows of M dv + h = S^T tau + Jc^T f:  [M[:6], -Jc[:, :6]^T] x = -h[:6].
+    Writes ``A`` (6, 18 + 3nc) and ``b`` (6,) in place."""
+    A[:, :NV] = M[:6]
+    if Jc.shape[0]:
+        np.negative(Jc[:, :6].T, out=A[:, NV:])
+    np.negative(h[:6], out=b)
+
+
+def contact_rows(Jc: np.ndarray, drift: np.ndarray, A: np.ndarray, b: np.ndarray) -> None:
+    """Stance feet fixed: Jc dv + Jdot_c v = 0. Writes ``A`` (3nc, n) (force columns stay 0)
+    and ``b`` (3nc,)."""
+    A[:, :NV] = Jc
+    np.negative(drift, out=b)
+
+
+def torque_rows(M: np.ndarray, h: np.ndarray, Jc: np.ndarray, tau_max: np.ndarray, C: np.ndarray,
+                l: np.ndarray, u: np.ndarray) -> None:
+    """|tau| <= tau_max with tau = M[6:] dv + h[6:] - Jc[:, 6:]^T f (the actuated rows)."""
+    C[:, :NV] = M[6:]
+    if Jc.shape[0]:
+        np.negative(Jc[:, 6:].T, out=C[:, NV:])
+    np.subtract(-tau_max, h[6:], out=l)
+    np.subtract(tau_max, h[6:], out=u)
+
+
+def friction_pyramid(nc: int, mu: float, fz_max: float, col0: int = F_COL0) -> InequalityTask:
+    """Per stance foot (fx, fy, fz): |fx| <= mu fz, |fy| <= mu fz, 0 <= fz <= fz_max, as
+    5 rows: fx - mu fz <= 0, fx + mu fz >= 0 (same for y), fz in [0, fz_max]. The open
+    sides get the finite bound 2 mu fz_max, which every force in the pyramid satisfies."""
+    C = np.zeros((5 * nc, 3 * nc))
+    l = np.zeros(5 * nc)
+    u = np.zeros(5 * nc)
+    big = 2.0 * mu * fz_max
+    for k in range(nc):
+        r, c = 5 * k, 3 * k
+        for a in range(2):  # x, y
+            C[r + 2 * a, c + a], C[r + 2 * a, c + 2] = 1.0, -mu
+            l[r + 2 * a], u[r + 2 * a] = -big, 0.0
+            C[r + 2 * a + 1, c + a], C[r + 2 * a + 1, c + 2] = 1.0, mu
+            l[r + 2 * a + 1], u[r + 2 * a + 1] = 0.0, big
+        C[r + 4, c + 2] = 1.0
+        l[r + 4], u[r + 4] = 0.0, fz_max
+    return InequalityTask(C, l, u, "friction_pyramid", col0)
+
+
+def in_pyramid(f: np.ndarray, mu: float, fz_max: float, tol: float = 1e-6) -> bool:
+    """Whether every row of ``f`` (k, 3) lies in the friction pyramid (within ``tol``)."""
+    f = np.atleast_2d(f)
+    fz = f[:, 2]
+    return bool(np.all(fz >= -tol) and np.all(fz <= fz_max + tol)
+                and np.all(np.abs(f[:, 0]) <= mu * fz + tol) and np.all(np.abs(f[:, 1]) <= mu * fz + tol))
+
+
+def stack_inequalities(tasks: Iterable[InequalityTask], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dense (C, l, u) over all n variables of a list of inequality tasks."""
+    tasks = list(tasks)
+    m = sum(t.rows for t in tasks)
+    C, l, u = np.zeros((m, n)), np.zeros(m), np.zeros(m)
+    r = 0
+    for t in tasks:
+        C[r:r + t.rows, t.cols] = t.C
+        l[r:r + t.rows], u[r:r + t.rows] = t.l, t.u
+        r += t.rows
+    return C, l, u
