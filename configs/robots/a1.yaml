@@ -28,7 +28,7 @@ nmpc:
   q_omega: [1.0e4, 1.0e4, 1.0e4]   # paper V-A: Q_omega
   p_scale: 100.0           # paper V-A: P = 100 Q
   r: 1.0                   # paper V-A: R = I
-  solver: placeholder      # foundation: the agent publishes its measured state as a placeholder plan
+  solver: sqp_hpipm        # paper V-A: IPOPT (solver: ipopt, 8 iterations); deviation: one SQP-RTI step with HPIPM fits 100 Hz here
                            # (ipopt = paper V-A; sqp_hpipm = one SQP real-time iteration, HPIPM)
   ipopt_max_iter: 8        # paper V-A: IPOPT, 8 iterations, warm start
   mu: 0.6                  # paper: not given

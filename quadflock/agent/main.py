@@ -22,7 +22,13 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig) -> Ag
     if agent_id not in ids:
         raise ConfigError(f"--id: agent {agent_id} is not in scenario {scenario.name!r} (agents {ids})")
     srb = a1.srb_params(robot)
-    controller = StandController(robot, srb.mass)
+    agent = next(a for a in scenario.agents if a.id == agent_id)
+    if scenario.controller == "stand":
+        controller = StandController(robot, srb.mass)
+    else:
+        from .locomotion import LocomotionController
+
+        controller = LocomotionController(robot, srb, agent, name=scenario.controller)
     ticks_per_step = int(round(robot.nmpc.ts_s * robot.wbc.rate_hz))
     return AgentCore(agent_id, robot, controller, srb.com_offset_body, ticks_per_step)
 

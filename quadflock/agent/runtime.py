@@ -192,10 +192,11 @@ class AgentRuntime:
                     self._nmpc_done.wait()
             else:
                 self._pub_plan(core.plan(m))
+        t1 = time.perf_counter()  # the WBC tick: measurement to published command, the plan excluded
         payload = core.command(m)
         self._pub_cmd(payload)
         self._answered = (tick, payload)
-        core.wbc_timer.add((time.perf_counter() - t0) * 1e3)
+        core.wbc_timer.add((time.perf_counter() - t1 + (t1 - t0 if not core.is_plan_tick(tick) else 0.0)) * 1e3)
         if tick % STATUS_EVERY == 0:
             self._pub_status(core.status(float(ls.sim_time)))
 

@@ -82,7 +82,7 @@ class NmpcCfg(_Strict):
     q_omega: Vec3 = [1e4, 1e4, 1e4]  # paper V-A
     p_scale: Pos = 100.0  # paper V-A: P = 100 Q
     r: Pos = 1.0  # paper V-A: R = I
-    solver: Literal["ipopt", "sqp_hpipm", "placeholder"] = "ipopt"
+    solver: Literal["ipopt", "sqp_hpipm"] = "sqp_hpipm"
     ipopt_max_iter: Annotated[int, Field(ge=1)] = 8  # paper V-A
     mu: Pos = 0.6  # friction coefficient of the pyramid; paper: not given
     fz_max_n: Pos = 250.0  # paper: not given
@@ -204,7 +204,9 @@ class ScenarioConfig(_Strict):
     agents: Annotated[list[AgentCfg], Field(min_length=1)]
     spawn_pose: Literal["stand", "lying"] = "stand"  # robots appear standing, or lying on their bellies
     disturbances: list[DisturbanceCfg] = []
-    controller: Literal["stand", "hocbf_dnmpc", "euclid_lip", "wbc_cbf"] = "stand"
+    # stand: joint-PD stand (foundation); srb_nmpc: the SRB NMPC over the WBC (locomotion, no
+    # collision terms yet). hocbf_dnmpc, euclid_lip, wbc_cbf join with the team-safety issue.
+    controller: Literal["stand", "srb_nmpc"] = "stand"
 
     @model_validator(mode="after")
     def _consistent(self) -> "ScenarioConfig":

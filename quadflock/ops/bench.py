@@ -127,6 +127,32 @@ def transport_bench(samples: int, rate_hz: float) -> dict:
     return out
 
 
+def _flat(d: dict, prefix: str = "") -> list[tuple[str, str]]:
+    rows = []
+    for k, v in d.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict):
+            rows += _flat(v, name + ".")
+        elif isinstance(v, float):
+            rows.append((name, f"{v:.4g}"))
+        else:
+            rows.append((name, str(v)))
+    return rows
+
+
+def print_report(title: str, report: dict, out: Path | None = None) -> None:
+    """A nested report as a two-column table (and JSON to ``out``)."""
+    table = Table(title=title)
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    for k, v in _flat(report):
+        table.add_row(k, v)
+    console.print(table)
+    if out is not None:
+        out.write_text(json.dumps(report, indent=2, default=float) + "\n")
+        console.print(f"report written to {out}")
+
+
 def loop_bench(duration_s: float, record: bool) -> dict:
     """quadflock up on a stand scenario of ``duration_s``: the whole multi-process stack in lockstep."""
     import yaml

@@ -107,6 +107,40 @@ def bench_transport(samples: int = typer.Option(5000, "--samples", "-n"),
     transport_bench(samples, rate_hz)
 
 
+@bench_app.command("nmpc")
+def bench_nmpc(seconds: float = typer.Option(10.0, "--seconds", help="simulated seconds of trot"),
+               solvers: str = typer.Option("ipopt,sqp_hpipm", "--solvers"),
+               vx: float = typer.Option(0.5, "--vx", help="forward command (m/s)"),
+               robot: str = typer.Option("a1", "--robot"),
+               out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
+    """NMPC solve time per step over a SRB closed-loop walk, for each solver side by side in one run."""
+    from ..agent import nmpc_bench
+    from .bench import print_report
+
+    try:
+        rob = load_robot(robot)
+        names = tuple(s.strip() for s in solvers.split(",") if s.strip())
+        report = nmpc_bench.run(rob, seconds, names, cmd=(vx, 0.0, 0.0))
+    except (ConfigError, ValueError) as exc:
+        _fail(str(exc))
+    print_report("NMPC solve time, SRB closed loop", report, out)
+
+
+@bench_app.command("wbc")
+def bench_wbc(seconds: float = typer.Option(5.0, "--seconds"),
+              robot: str = typer.Option("a1", "--robot"),
+              out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
+    """WBC tick time (model update + QP build + solve) during a MuJoCo trot in place."""
+    from ..agent import wbc_bench
+    from .bench import print_report
+
+    try:
+        report = wbc_bench.run(load_robot(robot), seconds)
+    except (ConfigError, ValueError) as exc:
+        _fail(str(exc))
+    print_report("WBC tick", report, out)
+
+
 @bench_app.command("loop")
 def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulated seconds"),
                record: bool = typer.Option(True, "--record/--no-record")) -> None:

@@ -1,0 +1,101 @@
+"""The agent's command: a velocity reference from the scenario (in place of the planner).
+
+The reference is anchored in time, not re-integrated from the measured state every step:
+the robot is pulled back onto the commanded line after a push or a slip instead of
+forgetting the error. It never leads the robot by more than ``max_lead_m`` (nor by more
+than ``max_lead_yaw`` in yaw), so a robot that falls behind is not yanked, and it stops at
+the agent's goal (if any), where the gait comes to a stand.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..common.config import AgentCfg
+from .srb import NX
+
+_YAW = 8
+
+
+@dataclass
+class CommandReference:
+    v_world: np.ndarray  # (2,) commanded COM velocity, world frame (m/s)
+    wz: float  # commanded yaw rate (rad/s)
+    t_start: float  # the command starts (the robot has settled)
+    height: float  # COM reference height above the ground (m)
+    goal: np.ndarray | None = None  # (2,) stop there
+    max_lead_m: float = 0.25
+    max_lead_yaw: float = 0.35
+    _anchor_xy: np.ndarray | None = field(default=None, repr=False)
+    _anchor_yaw: float = 0.0
+    _anchor_t: float = 0.0
+    _done: bool = False
+
+    @classmethod
+    def from_agent(cls, agent: AgentCfg, height: float) -> "CommandReference":
+        v = np.asarray(agent.velocity_reference or (0.0, 0.0), float)
+        wz = float(agent.yaw_rate_reference or 0.0)
+        goal = np.asarray(agent.goal, float) if agent.goal is not None else None
+        return cls(v, wz, float(agent.command_start_s), height, goal)
+
+    @property
+    def moving(self) -> bool:
+        return bool(np.any(self.v_world != 0.0) or self.wz != 0.0)
+
+    def active(self, t: float) -> bool:
+        """The robot should be walking at ``t``."""
+        return self.moving and t >= self.t_start and not self._done
+
+    def velocity_world(self, t: float) -> np.ndarray:
+        return self.v_world if self.active(t) else np.zeros(2)
+
+    def yaw_rate(self, t: float) -> float:
+        return self.wz if self.active(t) else 0.0
+
+    def _pose_at(self, tau: float) -> tuple[np.ndarray, float, np.ndarray, float]:
+        """Reference (xy, yaw, v_xy, wz) at time ``tau`` (the anchor must be set)."""
+        dt = max(tau - self._anchor_t, 0.0) if tau >= self.t_start else 0.0
+        xy = self._anchor_xy + self.v_world * dt
+        v = self.v_world.copy() if tau >= self.t_start else np.zeros(2)
+        if self.goal is not None and np.any(self.v_world != 0.0):
+            # stop at the goal's projection on the commanded line
+            d = self.goal - self._anchor_xy
+            speed = float(np.hypot(*self.v_world))
+            s_goal = float(d @ self.v_world) / speed
+            if speed * dt >= s_goal:
+                xy = self._anchor_xy + self.v_world / speed * max(s_goal, 0.0)
+                v = np.zeros(2)
+        yaw = self._anchor_yaw + (self.wz * dt if tau >= self.t_start else 0.0)
+        return xy, yaw, v, (self.wz if tau >= self.t_start else 0.0)
+
+    def horizon(self, t: float, x0: np.ndarray, n: int, dt: float) -> np.ndarray:
+        """(n+1, 12) SRB reference at t, t + dt, ...: COM xy and yaw from the anchored command,
+        height ``height``, level trunk, velocity and yaw rate as commanded."""
+        x0 = np.asarray(x0, float)
+        if self._anchor_xy is None:
+            self._anchor_xy, self._anchor_yaw, self._anchor_t = x0[:2].copy(), float(x0[_YAW]), max(t, self.t_start)
+        if t < self.t_start:  # standing: hold where the robot is now
+            self._anchor_xy[:] = x0[:2]
+            self._anchor_t = self.t_start
+        # lead limits: slide the anchor so the reference now is near the robot
+        xy, yaw, _, _ = self._pose_at(t)
+        lead = xy - x0[:2]
+        dist = float(np.hypot(*lead))
+        if dist > self.max_lead_m:
+            self._anchor_xy -= lead * (1.0 - self.max_lead_m / dist)
+        dyaw = math.remainder(yaw - float(x0[_YAW]), 2.0 * math.pi)
+        if abs(dyaw) > self.max_lead_yaw:
+            self._anchor_yaw -= dyaw - math.copysign(self.max_lead_yaw, dyaw)
+        ref = np.zeros((n + 1, NX))
+        for k in range(n + 1):
+            xy, yaw, v, wz = self._pose_at(t + k * dt)
+            ref[k, 0:2] = xy
+            ref[k, 2] = self.height
+            ref[k, 3:5] = v
+            ref[k, _YAW] = yaw
+            ref[k, 11] = wz
+        if self.goal is not None and np.all(ref[:, 3:5] == 0.0) and t >= self.t_start and self.moving:
+            self._done = True  # at the goal: the gait comes to a stand
+        return ref
