@@ -172,3 +172,53 @@ def test_psi2_matches_its_definition_on_floats_and_symbols():
     s = ca.SX.sym("h", 3)
     f = ca.Function("psi2", [s], [psi2(s[0], s[1], s[2], 0.1, 0.05)])
     assert float(f(h)) == pytest.approx(psi2(*h, 0.1, 0.05))
+
+
+# ------------------------------------------------------------------------------------- HOCBF
+OBSTACLE = (1.2, 0.05)  # straight ahead of a robot walking +x from the origin
+
+
+@pytest.fixture(scope="module")
+def bench_obstacle(robot, srb):
+    """Both solvers with the HOCBF on one obstacle in the way of the 0.5 m/s command, 3 s."""
+    return nmpc_bench.run(robot, seconds=3.0, solvers=SOLVERS, steady_from_s=1.5, srb=srb, obstacles=[OBSTACLE])
+
+
+def test_hocbf_keeps_the_closed_loop_out_of_the_obstacle(bench_obstacle, robot):
+    for solver, r in bench_obstacle["solvers"].items():
+        assert FALLBACK not in r["status_counts"], (solver, r["status_counts"])
+        assert r["min_h_m"] > -5e-3, (solver, r["min_h_m"])  # d_th = 0.6 m kept to 5 mm (RTI: linearised)
+        assert r["min_psi2_of_plans"] > -1e-3, (solver, r["min_psi2_of_plans"])
+        assert max(r["violation_n"].values()) <= TOL_N, (solver, r["violation_n"])
+    # without it the same command walks through: 0.5 m/s * 3 s from x = 0 passes x = 1.2
+    assert bench_obstacle["solvers"]["sqp_hpipm"]["final_x_m"] < OBSTACLE[0]
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_hocbf_plan_satisfies_psi2_with_a_neighbour_and_obstacles(solver, robot, srb):
+    m = Nmpc(robot, srb, solver=solver, n_neighbours=2, n_obstacles=3)
+    x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
+    x0 = x0.copy()
+    x0[3] = 0.5  # already walking at the command
+    x_ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), m.N, m.dt, robot.stand.nominal_height_m)
+    k = np.arange(m.N + 1)
+    # a neighbour 0.75 m ahead coming at us at 0.5 m/s: psi_2 >= 0 binds on the closing speed
+    neighbours = np.column_stack([0.75 - 0.5 * m.dt * k, np.full(m.N + 1, 0.1)])[:, None, :]
+    obstacles = np.array([[0.3, 0.75, 0.05], [3.0, 3.0, 0.0]])  # one near (radius 5 cm), one far; a slot unused
+    for _ in range(10):  # IPOPT-8 needs a few warm starts to converge with psi_2 active
+        res = m.solve(x0, x_ref, contacts, feet, neighbours=neighbours, obstacles=obstacles)
+    assert res.status in (OK, MAX_ITER), res.message
+    h = m.barrier(res.x, neighbours, obstacles)
+    assert h[0] > 0
+    p2 = psi2(h[:-2], h[1:-1], h[2:], robot.hocbf.alpha1, robot.hocbf.alpha2)
+    assert p2.min() > -1e-4, p2
+    # the constraint binds: the plan brakes, where the unconstrained one keeps walking
+    free = Nmpc(robot, srb, solver=solver)
+    for _ in range(4):
+        ref_res = free.solve(x0, x_ref, contacts, feet)
+    assert res.x[-1, 0] < ref_res.x[-1, 0] - 1e-3
+    with pytest.raises(ValueError, match="neighbours"):
+        m.solve(x0, x_ref, contacts, feet, neighbours=np.zeros((m.N + 1, 3, 2)))
+    bad = neighbours.copy()
+    bad[2, 0, 1] = np.nan
+    assert m.solve(x0, x_ref, contacts, feet, neighbours=bad, obstacles=obstacles).status == FALLBACK

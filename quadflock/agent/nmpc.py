@@ -9,8 +9,9 @@ Problem (paper Sec. III, eq. 14 with the costs of Sec. V-A)::
 
 ``Q = blockdiag(Q_p, Q_pdot, Q_Theta, Q_omega)``, ``P = p_scale Q``, ``R = r I`` from
 ``nmpc`` in the robot config. Everything that changes per step is an input of the compiled
-problem (x0, the reference (N+1, 12), the contact schedule (N, 4), the feet (N, 4, 3)):
-nothing symbolic is created in ``solve`` (STYLE.md "Build once, solve many").
+problem (x0, the reference (N+1, 12), the contact schedule (N, 4), the feet (N, 4, 3), the
+neighbours and obstacles of the HOCBF): nothing symbolic is created in ``solve`` (STYLE.md
+"Build once, solve many").
 
 Scaling: the objective is divided by ``nmpc.cost_scale`` before it reaches a solver. That is
 an exact rescaling (a positive constant factor: same minimiser, multipliers scaled by
@@ -34,10 +35,21 @@ Solvers (``nmpc.solver``), one interface:
 Never a failed answer: a non-finite input, a solver failure or a non-finite solution gives
 status ``FALLBACK`` with the previous solution shifted by one step (inputs projected onto
 this step's force bounds, so the WBC still gets a feasible GRF plan), or, with no previous
-solution, a hover plan; ``message`` says why.
+solution, a hover plan; ``message`` says why. An iterate stopped by an iteration limit
+(``MAX_ITER``) is used only if its GRFs are admissible to ``ACCEPT_VIOLATION_N``.
 
-HOCBF and Lennard-Jones consensus hooks: ``n_neighbours`` and ``n_obstacles`` (0 for now)
-size the parameters that the HOCBF (stage-wise form, DESIGN.md) and eq. 16 will use.
+HOCBF (paper eqs. 8-12, 14; built when ``n_neighbours + n_obstacles > 0``): one barrier
+``h = min(min_j ||p_xy - p_j|| - d_th, min_l ||p_xy - o_l|| - d_th - r_l)`` (Sec. V-A's min
+form; ``r_l`` an optional obstacle radius, ours), ``psi_2(h_k, h_k+1, h_k+2) >= 0`` for
+k = 0 .. N-2 with ``cbf.psi2``. IPOPT takes it as written. For HPIPM it is made stage-wise
+(DESIGN.md): the QP state carries ``h(x_k-1)`` and ``h(x_k-2)`` (z = (x, h_-1, h_-2), 14), so
+the constraint at stage k (k = 2 .. N) touches stage k alone; h is linearised with the
+dynamics, and the row is scaled by ``_PSI2_ROW_SCALE`` (exact). Neighbours' predicted COMs
+(OSDCP) and obstacles are per-step inputs; unused slots are parked ``_PARK_M`` away.
+
+Consensus (eq. 16, Lennard-Jones): not built yet. ``n_neighbours`` already sizes the
+neighbour inputs it will share with the HOCBF; with it the HPIPM path needs a Gauss-Newton
+(convexified) Hessian, and DESIGN.md's warning on the paper's w = 1e9 applies.
 """
 from __future__ import annotations
 
@@ -50,6 +62,7 @@ import numpy as np
 
 from ..common.a1 import SrbParams
 from ..common.config import RobotConfig
+from .cbf import distance_barrier, psi2
 from .srb import G0, NU, NX, N_LEGS, SrbModel, srb_step
 
 SOLVERS = ("ipopt", "sqp_hpipm")
@@ -57,6 +70,8 @@ OK, MAX_ITER, FALLBACK = "OK", "MAX_ITER", "FALLBACK"
 _YAW = 8
 _TWO_PI = 2.0 * np.pi
 _N_PYR = 4  # friction pyramid rows per leg
+_PSI2_ROW_SCALE = 100.0  # sqp_hpipm: the QP row is 100 psi_2 >= 0 (exact; psi_2 ~ 1e-3 m is small for the IPM)
+_PARK_M = 1.0e3  # unused neighbour/obstacle slots sit this far (x and y) from the robot
 ACCEPT_VIOLATION_N = 1e-3  # an iterate stopped by an iteration limit is used if its GRFs violate no bound by more
 
 
@@ -120,9 +135,13 @@ def _pyramid(u_k, mu: float):
 class Nmpc:
     """Paper eq. 14 for one robot, built once from (RobotConfig, SrbParams).
 
-    ``solve(x0, x_ref, contacts, feet)``: x0 (12), x_ref (N+1, 12), contacts (N, 4) bool
-    (stage k's stance legs), feet (N, 4, 3) world contact points per stage (only stance
-    legs' entries are read: swing legs' may be NaN).
+    ``solve(x0, x_ref, contacts, feet, neighbours=None, obstacles=None)``: x0 (12), x_ref
+    (N+1, 12), contacts (N, 4) bool (stage k's stance legs), feet (N, 4, 3) world contact
+    points per stage (only stance legs' entries are read: swing legs' may be NaN);
+    with the HOCBF built (``n_neighbours`` + ``n_obstacles`` > 0): neighbours (N+1, J, 2),
+    the neighbours' predicted COM xy at t, t+1, ..., t+N (OSDCP: the plans they published at
+    t-1, shifted by one step: the caller's job), J <= n_neighbours; obstacles (L, 2) xy or
+    (L, 3) xy + radius (added to d_th), L <= n_obstacles. Unused slots are parked far away.
     """
 
     def __init__(self, robot_cfg: RobotConfig, srb: SrbParams, *, solver: str | None = None,
@@ -132,9 +151,11 @@ class Nmpc:
         self.solver = solver or cfg.solver
         if self.solver not in SOLVERS:
             raise ValueError(f"nmpc: solver {self.solver!r} is not one of {SOLVERS} (nmpc.solver)")
-        if n_neighbours or n_obstacles:
-            raise NotImplementedError("nmpc: HOCBF/consensus terms (n_neighbours, n_obstacles > 0) are not built yet")
-        self.n_neighbours, self.n_obstacles = n_neighbours, n_obstacles
+        if n_neighbours < 0 or n_obstacles < 0:
+            raise ValueError("nmpc: n_neighbours and n_obstacles must be >= 0")
+        self.n_neighbours, self.n_obstacles = int(n_neighbours), int(n_obstacles)
+        self.hocbf = self.n_neighbours + self.n_obstacles > 0
+        self.d_th, self.alpha1, self.alpha2 = robot_cfg.hocbf.d_th, robot_cfg.hocbf.alpha1, robot_cfg.hocbf.alpha2
         self.N, self.dt = cfg.horizon, cfg.ts_s
         self.mu, self.fz_max = cfg.mu, cfg.fz_max_n
         self.model = SrbModel.from_params(srb)
@@ -142,17 +163,11 @@ class Nmpc:
         self.cost_scale = cfg.cost_scale
         self._prev: NmpcResult | None = None
         self._prev_contacts: np.ndarray | None = None
+        self._prev_hist: np.ndarray | None = None  # sqp_hpipm with HOCBF: the h history states of the last QP
         self._lam: tuple[np.ndarray, np.ndarray] | None = None  # IPOPT duals (lam_x, lam_g) of the last solve
         self._build()
 
     # ------------------------------------------------------------------ build (once)
-    def _stage_layout(self):
-        N = self.N
-        nw = NX * (N + 1) + NU * N  # x_0 u_0 x_1 u_1 ... x_N
-        ix = [slice(k * (NX + NU), k * (NX + NU) + NX) for k in range(N + 1)]
-        iu = [slice(k * (NX + NU) + NX, (k + 1) * (NX + NU)) for k in range(N)]
-        return nw, ix, iu
-
     def _objective(self, xs, us, xref):
         """Eq. 14's cost (eq. 15 without the consensus term), divided by cost_scale."""
         N = self.N
@@ -164,40 +179,54 @@ class Nmpc:
         e = xs[N] - xref[N * NX:]
         return J + ca.dot(P * e, e)
 
+    def _barrier(self, p, NB, OBS, k: int):
+        """h(x_k) (paper eq. 6, Sec. V-A's min form): neighbours at stage k, obstacles."""
+        nb = NB[2 * self.n_neighbours * k:2 * self.n_neighbours * (k + 1)]
+        h_nb = distance_barrier(p[:2], nb, self.d_th) if self.n_neighbours else None
+        if not self.n_obstacles:
+            return h_nb
+        L = self.n_obstacles
+        h_obs = distance_barrier(p[:2], OBS[:2 * L], self.d_th, OBS[2 * L:])
+        return h_obs if h_nb is None else ca.fmin(h_nb, h_obs)
+
     def _build(self):
         N = self.N
-        nw, ix, iu = self._stage_layout()
-        self._nw, self._ix, self._iu = nw, ix, iu
-        W = ca.SX.sym("w", nw)
         X0 = ca.SX.sym("x0", NX)
         XREF = ca.SX.sym("xref", NX * (N + 1))
         FEET = ca.SX.sym("feet", 12 * N)
         C = ca.SX.sym("contacts", N_LEGS * N)
-
-        # the nonlinear dynamics defect, for reporting (both solvers)
-        xs = [W[s] for s in ix]
-        us = [W[s] for s in iu]
-        gaps = [srb_step(xs[k], us[k], FEET[12 * k:12 * (k + 1)], self.model, self.dt) - xs[k + 1] for k in range(N)]
-        self._defect_fn = ca.Function("defect", [W, FEET], [ca.mmax(ca.fabs(ca.vertcat(*gaps)))])
-
+        NB = ca.SX.sym("neighbours", 2 * self.n_neighbours * (N + 1))  # stage-major (x, y) per neighbour
+        OBS = ca.SX.sym("obstacles", 3 * self.n_obstacles)  # x_1 y_1 x_2 y_2 ... r_1 r_2 ...
+        self._n_par = {"nb": NB.numel(), "obs": OBS.numel()}
         if self.solver == "ipopt":
-            self._build_ipopt(W, X0, XREF, FEET, ix, iu)
+            self._build_ipopt(X0, XREF, FEET, NB, OBS)
         else:
-            self._build_hpipm(W, X0, XREF, FEET, C, xs, us, gaps)
+            self._build_hpipm(X0, XREF, FEET, C, NB, OBS)
 
-    def _build_ipopt(self, W, X0, XREF, FEET, ix, iu):
+    def _build_ipopt(self, X0, XREF, FEET, NB, OBS):
         N = self.N
-        V = W[NX:]  # u_0 x_1 u_1 ... x_N: the paper's 240 decision variables (x_0 is a parameter)
-        xs = [X0] + [W[s] for s in ix[1:]]
-        us = [W[s] for s in iu]
+        blk = NU + NX
+        V = ca.SX.sym("v", N * blk)  # u_0 x_1 u_1 ... x_N: the paper's 240 decision variables (x_0 a parameter)
+        us = [V[k * blk:k * blk + NU] for k in range(N)]
+        xs = [X0] + [V[k * blk + NU:(k + 1) * blk] for k in range(N)]
         g = []
         for k in range(N):
             g.append(srb_step(xs[k], us[k], FEET[12 * k:12 * (k + 1)], self.model, self.dt) - xs[k + 1])
             g.append(_pyramid(us[k], self.mu))
+        ng_stage = NX + _N_PYR * N_LEGS
+        lbg = np.zeros((N, ng_stage))
+        lbg[:, NX:] = -np.inf
+        lbg, ubg = list(lbg.ravel()), [0.0] * (N * ng_stage)
+        self._n_cbf_rows = 0
+        if self.hocbf:  # paper eq. 14 (HOCBF): psi_2(h_k, h_k+1, h_k+2) >= 0, k = 0 .. N-2
+            hs = [self._barrier(xs[k], NB, OBS, k) for k in range(N + 1)]
+            for k in range(N - 1):
+                g.append(psi2(hs[k], hs[k + 1], hs[k + 2], self.alpha1, self.alpha2))
+            self._n_cbf_rows = N - 1
+            lbg += [0.0] * (N - 1)
+            ubg += [np.inf] * (N - 1)
         J = self._objective(xs, us, XREF)
-        Wsub = ca.vertcat(X0, V)
-        J, gv = ca.substitute([J, ca.vertcat(*g)], [W], [Wsub])
-        nlp = {"x": V, "p": ca.vertcat(X0, XREF, FEET), "f": J, "g": gv}
+        nlp = {"x": V, "p": ca.vertcat(X0, XREF, FEET, NB, OBS), "f": J, "g": ca.vertcat(*g)}
         opts = {
             "print_time": False,
             "ipopt": {
@@ -211,47 +240,77 @@ class Nmpc:
             },
         }
         self._nlp = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
-        ng_stage = NX + _N_PYR * N_LEGS
-        lbg = np.zeros((N, ng_stage))
-        lbg[:, NX:] = -np.inf
-        self._lbg = lbg.ravel()
-        self._ubg = np.zeros(N * ng_stage)
+        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self._ng_stage = ng_stage
 
-    def _build_hpipm(self, W, X0, XREF, FEET, C, xs, us, gaps):
+    def _build_hpipm(self, X0, XREF, FEET, C, NB, OBS):
         N = self.N
         mu, fz_max = self.mu, self.fz_max
-        rows, lbg, ubg = [], [], []
+        nxa = NX + (2 if self.hocbf else 0)  # stage-wise HOCBF: the state carries h(x_k-1), h(x_k-2)
+        self._nxa = nxa
+        nw = nxa * (N + 1) + NU * N  # z_0 u_0 z_1 u_1 ... z_N
+        self._nw = nw
+        W = ca.SX.sym("w", nw)
+        zs = [W[k * (nxa + NU):k * (nxa + NU) + nxa] for k in range(N + 1)]
+        us = [W[k * (nxa + NU) + nxa:(k + 1) * (nxa + NU)] for k in range(N)]
+        xs = [z[:NX] for z in zs]
+        hs = [self._barrier(xs[k], NB, OBS, k) for k in range(N + 1)] if self.hocbf else None
+        rows, lbg, ubg, ng = [], [], [], []
+
+        def cbf_row(k):  # psi_2 >= 0 on stage k alone: (h(x_k-2), h(x_k-1)) from the state, h(x_k) from x_k
+            rows.append(_PSI2_ROW_SCALE * psi2(zs[k][NX + 1], zs[k][NX], hs[k], self.alpha1, self.alpha2))
+            lbg.append(ca.DM(0.0))
+            ubg.append(ca.DM(ca.inf))
+
+        gaps = []
         for k in range(N):
-            rows += [gaps[k], _pyramid(us[k], mu)]
-            lbg += [ca.DM.zeros(NX), -ca.inf * ca.DM.ones(_N_PYR * N_LEGS)]
-            ubg += [ca.DM.zeros(NX), ca.DM.zeros(_N_PYR * N_LEGS)]
+            gap = srb_step(xs[k], us[k], FEET[12 * k:12 * (k + 1)], self.model, self.dt) - xs[k + 1]
+            gaps.append(gap)
+            if self.hocbf:  # z_k+1 = (x_k+1, h(x_k), h(x_k-1))
+                gap = ca.vertcat(gap, hs[k] - zs[k + 1][NX], zs[k][NX] - zs[k + 1][NX + 1])
+            rows.append(gap)
+            lbg.append(ca.DM.zeros(nxa))
+            ubg.append(ca.DM.zeros(nxa))
+            rows.append(_pyramid(us[k], mu))
+            lbg.append(-ca.inf * ca.DM.ones(_N_PYR * N_LEGS))
+            ubg.append(ca.DM.zeros(_N_PYR * N_LEGS))
+            ng.append(_N_PYR * N_LEGS)
+            if self.hocbf and k >= 2:  # the paper's constraint k-2 (k-2 = 0 .. N-2)
+                cbf_row(k)
+                ng[-1] += 1
+        ng.append(0)
+        if self.hocbf and N >= 2:
+            cbf_row(N)
+            ng[-1] = 1
+        self._defect_fn = ca.Function("defect", [W, FEET], [ca.mmax(ca.fabs(ca.vertcat(*gaps)))])
         G = ca.vertcat(*rows)
         A = ca.jacobian(G, W)
         b = ca.mtimes(A, W) - G  # G(w) ~ G(wbar) + A (w - wbar)  =>  A w in [lbg + b, ubg + b]
         lba, uba = ca.vertcat(*lbg) + b, ca.vertcat(*ubg) + b
-        J = self._objective(xs, us, XREF)
+        J = self._objective([z[:NX] for z in zs], us, XREF)
         H, grad = ca.hessian(J, W)
         if ca.depends_on(H, ca.vertcat(W, XREF)):  # pragma: no cover - the LJ term will need Gauss-Newton here
             raise NotImplementedError("nmpc: the cost is not quadratic; a Gauss-Newton Hessian is needed")
         H_dm = ca.DM(ca.evalf(H))
         gq = grad - ca.mtimes(H_dm, W)  # J = 1/2 w'Hw + gq'w + const
-        # bounds: x_0 fixed, stance/swing force boxes from the schedule, states free
-        lbx, ubx = [X0], [X0]
+        # bounds: z_0 fixed (x0 and, for the HOCBF, h(x0) twice: never read by a constraint),
+        # stance/swing force boxes from the schedule, states free
+        z0 = X0 if not self.hocbf else ca.vertcat(X0, hs[0], hs[0])
+        z0 = ca.substitute(z0, W, ca.vertcat(X0, ca.DM.zeros(nw - NX)))  # h(x_0) from the measured x0
+        lbx, ubx = [z0], [z0]
         per_ub = np.tile([mu * fz_max, mu * fz_max, fz_max], N_LEGS)
         per_lb = np.tile([mu * fz_max, mu * fz_max, 0.0], N_LEGS)
         for k in range(N):
             c = ca.vertcat(*[C[N_LEGS * k + i] for i in range(N_LEGS) for _ in range(3)])
             lbx.append(-c * ca.DM(per_lb))
             ubx.append(c * ca.DM(per_ub))
-            lbx.append(-ca.inf * ca.DM.ones(NX))
-            ubx.append(ca.inf * ca.DM.ones(NX))
+            lbx.append(-ca.inf * ca.DM.ones(nxa))
+            ubx.append(ca.inf * ca.DM.ones(nxa))
         lbx, ubx = ca.vertcat(*lbx), ca.vertcat(*ubx)
-        qp_data = ca.Function("qp_data", [W, X0, XREF, FEET, C], [gq, A, lba, uba, lbx, ubx])
+        qp_data = ca.Function("qp_data", [W, X0, XREF, FEET, C, NB, OBS], [gq, A, lba, uba, lbx, ubx])
         self._qp_data, self._H = qp_data, H_dm
-        nx = [NX] * (N + 1)
+        nx = [nxa] * (N + 1)
         nu = [NU] * N + [0]  # CasADi 3.8: length N+1, trailing 0 (DESIGN.md)
-        ng = [_N_PYR * N_LEGS] * N + [0]
         self._qp = ca.conic("nmpc_qp", "hpipm", {"h": H_dm.sparsity(), "a": A.sparsity()}, {
             "N": N, "nx": nx, "nu": nu, "ng": ng,
             "inf": self.cfg.hpipm_inf,
@@ -264,18 +323,20 @@ class Nmpc:
         # One call per step: linearise, solve the QP, check the nonlinear defect. One packed input
         # vector and one packed output vector: CasADi's numpy <-> DM conversion costs ~15 us per
         # argument, more than the linearisation itself.
-        sizes = [self._nw, NX, NX * (N + 1), 12 * N, N_LEGS * N]
+        sizes = [nw, NX, NX * (N + 1), 12 * N, N_LEGS * N, NB.numel(), OBS.numel()]
         PIN = ca.MX.sym("p", sum(sizes))
-        Wm, X0m, XREFm, FEETm, Cm = ca.vertsplit(PIN, list(np.cumsum([0] + sizes)))
-        gq_m, A_m, lba_m, uba_m, lbx_m, ubx_m = qp_data(Wm, X0m, XREFm, FEETm, Cm)
+        Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm = ca.vertsplit(PIN, list(np.cumsum([0] + sizes)))
+        gq_m, A_m, lba_m, uba_m, lbx_m, ubx_m = qp_data(Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm)
         sol = self._qp(h=ca.MX(H_dm), g=gq_m, a=A_m, lba=lba_m, uba=uba_m, lbx=lbx_m, ubx=ubx_m, x0=Wm,
-                       lam_x0=ca.MX.zeros(self._nw), lam_a0=ca.MX.zeros(A.size1()))
+                       lam_x0=ca.MX.zeros(nw), lam_a0=ca.MX.zeros(A.size1()))
         defect = self._defect_fn(sol["x"], FEETm)
         # every output of the conic is wired out: CasADi 3.8's HPIPM interface writes lam_a, lam_x and
         # cost without checking for a null output pointer (a segfault inside an MX graph otherwise)
-        self._rti = ca.Function("nmpc_rti", [PIN], [ca.vertcat(sol["x"], defect, sol["cost"], sol["lam_a"], sol["lam_x"])])
+        out = ca.vertcat(sol["x"], defect, sol["cost"], sol["lam_a"], sol["lam_x"])
+        self._rti = ca.Function("nmpc_rti", [PIN], [out])
         self._rti_in = np.empty(sum(sizes))
-        self._rti_views = np.split(self._rti_in, np.cumsum(sizes)[:-1])  # views: w, x0, x_ref, feet, contacts
+        # views into the packed input: w, x0, x_ref, feet, contacts, neighbours, obstacles
+        self._rti_views = np.split(self._rti_in, np.cumsum(sizes)[:-1])
 
     # ------------------------------------------------------------------ solve (many)
     def cost(self, x: np.ndarray, u: np.ndarray, x_ref: np.ndarray) -> float:
@@ -285,7 +346,8 @@ class Nmpc:
         return float(e2[:-1].sum(axis=0) @ self.q + e2[-1] @ self.p + (np.asarray(u) ** 2).sum(axis=0) @ self.r)
 
     def reset(self) -> None:
-        self._prev, self._prev_contacts, self._lam = None, None, None
+        """Forget the previous solution (warm start, fallback)."""
+        self._prev, self._prev_contacts, self._lam, self._prev_hist = None, None, None, None
 
     def hover_u(self, contacts: np.ndarray) -> np.ndarray:
         """m g shared equally by each stage's stance legs (N, 12)."""
@@ -328,10 +390,10 @@ class Nmpc:
         res = NmpcResult(x=x, u=u, status=FALLBACK, solve_ms=(time.perf_counter() - t0) * 1e3, iterations=0,
                          solver=self.solver, message=f"{why}; returned the {src}")
         self._prev = res  # a later fallback keeps shifting
-        self._lam = None
+        self._lam, self._prev_hist = None, None
         return res
 
-    def _check_inputs(self, x0, x_ref, contacts, feet):
+    def _check_inputs(self, x0, x_ref, contacts, feet, neighbours, obstacles):
         """Shapes are a programming error (ValueError); non-finite values a FALLBACK (the reason)."""
         N = self.N
         try:
@@ -357,7 +419,44 @@ class Nmpc:
             return None, "non-finite stance foot position"
         # yaw: the reference nearest to the measured yaw (rot_to_zyx wraps to (-pi, pi])
         x_ref[:, _YAW] += _TWO_PI * np.round((x0[_YAW] - x_ref[0, _YAW]) / _TWO_PI)
-        return (x0, x_ref, contacts, feet), ""
+        nb, obs = self._hocbf_params(x0, neighbours, obstacles)
+        if not (np.isfinite(nb).all() and np.isfinite(obs).all()):
+            return None, "non-finite neighbour or obstacle position"
+        return (x0, x_ref, contacts, feet, nb, obs), ""
+
+    def _hocbf_params(self, x0, neighbours, obstacles) -> tuple[np.ndarray, np.ndarray]:
+        """Neighbours (N+1, J, 2) and obstacles (L, 2|3) packed for the solver, unused slots parked
+        _PARK_M away from x0 (their h never binds)."""
+        N, J, L = self.N, self.n_neighbours, self.n_obstacles
+        nb = np.empty((N + 1, J, 2))
+        nb[:] = x0[:2] + _PARK_M
+        if neighbours is not None and np.size(neighbours):
+            a = np.asarray(neighbours, dtype=float)
+            if a.ndim != 3 or a.shape[0] != N + 1 or a.shape[2] != 2 or a.shape[1] > J:
+                raise ValueError(f"nmpc.solve: neighbours must be ({N + 1}, <= {J}, 2), got {a.shape}")
+            nb[:, :a.shape[1]] = a
+        obs = np.zeros((3, L))
+        obs[:2] = (x0[:2] + _PARK_M)[:, None]
+        if obstacles is not None and np.size(obstacles):
+            o = np.asarray(obstacles, dtype=float)
+            if o.ndim != 2 or o.shape[1] not in (2, 3) or o.shape[0] > L:
+                raise ValueError(f"nmpc.solve: obstacles must be (<= {L}, 2 or 3), got {o.shape}")
+            obs[:o.shape[1], :o.shape[0]] = o.T
+        # solver layout: neighbours stage-major (x, y); obstacles x_1 y_1 ... x_L y_L, r_1 ... r_L
+        return nb.ravel(), np.concatenate([obs[:2].T.ravel(), obs[2]])
+
+    def barrier(self, x: np.ndarray, neighbours=None, obstacles=None) -> np.ndarray:
+        """h(x_k) of a plan x (N+1, 12) (paper eq. 6, min form), for the HOCBF's inputs; (N+1,)."""
+        x = np.asarray(x, dtype=float)
+        nb, obs = self._hocbf_params(x[0], neighbours, obstacles)
+        N, J, L = self.N, self.n_neighbours, self.n_obstacles
+        h = np.full(N + 1, np.inf)
+        if J:
+            h = np.minimum(h, distance_barrier(x[:, :2], nb.reshape(N + 1, J, 2), self.d_th))
+        if L:
+            pts = obs[:2 * L].reshape(L, 2)
+            h = np.minimum(h, distance_barrier(x[:, :2], np.broadcast_to(pts, (N + 1, L, 2)), self.d_th, obs[2 * L:]))
+        return h
 
     def _guess(self, x0, x_ref, contacts, *, project: bool) -> tuple[np.ndarray, np.ndarray]:
         """The shifted previous solution (yaw moved by whole turns next to x0's), x_0 = x0; at the
@@ -376,33 +475,18 @@ class Nmpc:
         x[0] = x0
         return x, u
 
-    def _pack(self, x: np.ndarray, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """(x (N+1, 12), u (N, 12)) -> w = x_0 u_0 x_1 u_1 ... x_N."""
-        N = self.N
-        w = np.empty(self._nw) if out is None else out
-        blk = w[:N * (NX + NU)].reshape(N, NX + NU)
-        blk[:, :NX], blk[:, NX:] = x[:N], u
-        w[N * (NX + NU):] = x[N]
-        return w
-
-    def _unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        N = self.N
-        blk = w[:N * (NX + NU)].reshape(N, NX + NU)
-        x = np.empty((N + 1, NX))
-        x[:N], x[N] = blk[:, :NX], w[N * (NX + NU):]
-        return x, blk[:, NX:].copy()
-
-    def solve(self, x0, x_ref, contacts, feet) -> NmpcResult:
+    def solve(self, x0, x_ref, contacts, feet, neighbours=None, obstacles=None) -> NmpcResult:
+        """One NMPC step (see the class doc for the arguments); never raises on non-finite data."""
         t0 = time.perf_counter()
-        args, why = self._check_inputs(x0, x_ref, contacts, feet)
+        args, why = self._check_inputs(x0, x_ref, contacts, feet, neighbours, obstacles)
         if args is None:
             return self._fallback(t0, why, None, None, None if why.startswith("non-finite contact") else contacts)
-        x0, x_ref, contacts, feet = args
+        x0, x_ref, contacts = args[:3]
         try:
             if self.solver == "ipopt":
-                out = self._solve_ipopt(x0, x_ref, contacts, feet)
+                out = self._solve_ipopt(*args)
             else:
-                out = self._solve_rti(x0, x_ref, contacts, feet)
+                out = self._solve_rti(*args)
         except RuntimeError as exc:  # CasADi raises on evaluation errors
             return self._fallback(t0, f"{self.solver} raised: {str(exc).splitlines()[0]}", x0, x_ref, contacts)
         x, u, status, iters, defect, msg = out
@@ -420,15 +504,26 @@ class Nmpc:
         return res
 
     # -------------------------------------------------------------- sqp_hpipm (RTI)
-    def _solve_rti(self, x0, x_ref, contacts, feet):
+    def _solve_rti(self, x0, x_ref, contacts, feet, nb, obs):
+        N, nxa = self.N, self._nxa
         xg, ug = self._guess(x0, x_ref, contacts, project=False)
-        w0, x0p, xrp, fp, cp = self._rti_views
-        self._pack(xg, ug, out=w0)
-        x0p[:], xrp[:], fp[:], cp[:] = x0, x_ref.ravel(), feet.ravel(), contacts.ravel()
+        w0, x0p, xrp, fp, cp, nbp, obp = self._rti_views
+        blk = w0[:N * (nxa + NU)].reshape(N, nxa + NU)
+        blk[:, :NX], blk[:, nxa:] = xg[:N], ug
+        w0[N * (nxa + NU):N * (nxa + NU) + NX] = xg[N]
+        if self.hocbf:  # the h history states: shifted from the last QP (they enter the QP linearly)
+            hist = np.zeros((N + 1, 2)) if self._prev_hist is None else np.vstack([self._prev_hist[1:],
+                                                                                  self._prev_hist[-1:]])
+            blk[:, NX:nxa] = hist[:N]
+            w0[-2:] = hist[N]
+        x0p[:], xrp[:], fp[:], cp[:], nbp[:], obp[:] = x0, x_ref.ravel(), feet.ravel(), contacts.ravel(), nb, obs
         out = np.array(self._rti(self._rti_in).nonzeros())
         st = self._rti.stats()  # the MX function reports its conic's stats
         w, defect = out[:self._nw], out[self._nw]
-        x, u = self._unpack(w)
+        blk = w[:N * (nxa + NU)].reshape(N, nxa + NU)
+        x = np.empty((N + 1, NX))
+        x[:N], x[N] = blk[:, :NX], w[N * (nxa + NU):N * (nxa + NU) + NX]
+        u = blk[:, nxa:].copy()
         ret = st.get("return_status", -1)
         iters = int(st.get("iter_count", -1))
         if ret == 0:
@@ -436,42 +531,53 @@ class Nmpc:
         elif ret == 1:  # iteration limit: accepted if its GRFs are admissible (solve checks)
             status, msg = MAX_ITER, "hpipm: iteration limit"
         else:
-            return x, u, FALLBACK, iters, math.nan, f"hpipm: return status {ret} ({st.get('unified_return_status', '')})"
+            why = f"hpipm: return status {ret} ({st.get('unified_return_status', '')})"
+            return x, u, FALLBACK, iters, math.nan, why
+        if self.hocbf:
+            self._prev_hist = np.vstack([blk[:, NX:nxa], w[-2:][None]])
         x[0] = x0
         return x, u, status, iters, float(defect), msg
 
     # ---------------------------------------------------------------- ipopt (paper)
-    def _shift_stages(self, v: np.ndarray, n_stage: int) -> np.ndarray:
-        b = v.reshape(self.N, n_stage)
-        return np.vstack([b[1:], b[-1:]]).ravel()
-
-    def _solve_ipopt(self, x0, x_ref, contacts, feet):
+    def _shift_blocks(self, v: np.ndarray, n_stage: int) -> np.ndarray:
+        """Shift the N stage blocks of v (N * n_stage, then any tail of HOCBF rows) by one stage."""
         N = self.N
+        b = v[:N * n_stage].reshape(N, n_stage)
+        out = [b[1:].ravel(), b[-1]]
+        tail = v[N * n_stage:]
+        if tail.size:
+            out += [tail[1:], tail[-1:]]
+        return np.concatenate(out)
+
+    def _solve_ipopt(self, x0, x_ref, contacts, feet, nb, obs):
+        N, blk = self.N, NU + NX
         xg, ug = self._guess(x0, x_ref, contacts, project=True)
-        v0 = self._pack(xg, ug)[NX:]
+        v0 = np.empty((N, blk))
+        v0[:, :NU], v0[:, NU:] = ug, xg[1:]
         lb_u, ub_u = force_bounds(contacts, self.mu, self.fz_max)
-        lbx = np.full((N, NU + NX), -np.inf)
-        ubx = np.full((N, NU + NX), np.inf)
+        lbx = np.full((N, blk), -np.inf)
+        ubx = np.full((N, blk), np.inf)
         lbx[:, :NU], ubx[:, :NU] = lb_u, ub_u
-        args = dict(x0=v0, p=np.concatenate([x0, x_ref.ravel(), feet.ravel()]), lbx=lbx.ravel(), ubx=ubx.ravel(),
-                    lbg=self._lbg, ubg=self._ubg)
+        args = dict(x0=v0.ravel(), p=np.concatenate([x0, x_ref.ravel(), feet.ravel(), nb, obs]),
+                    lbx=lbx.ravel(), ubx=ubx.ravel(), lbg=self._lbg, ubg=self._ubg)
         if self._lam is not None:
             lam_x, lam_g = self._lam
-            lam_x = self._shift_stages(lam_x, NU + NX).reshape(N, NU + NX)
+            lam_x = self._shift_blocks(lam_x, blk).reshape(N, blk)
             if self._prev_contacts is not None:  # a leg whose contact flips gets no stale bound multiplier
                 old = np.vstack([self._prev_contacts[1:], self._prev_contacts[-1:]])
                 flip = np.repeat(old != contacts, 3, axis=1)
                 lam_x[:, :NU][flip] = 0.0
             args["lam_x0"] = lam_x.ravel()
-            args["lam_g0"] = self._shift_stages(lam_g, self._ng_stage)
+            args["lam_g0"] = self._shift_blocks(lam_g, self._ng_stage)
         sol = self._nlp(**args)
         st = self._nlp.stats()
-        v = np.asarray(sol["x"]).ravel()
-        x, u = self._unpack(np.concatenate([x0, v]))
+        v = np.asarray(sol["x"]).reshape(N, blk)
+        x = np.vstack([x0, v[:, NU:]])
+        u = v[:, :NU].copy()
         self._lam = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
         rs = st.get("return_status", "")
         iters = int(st.get("iter_count", -1))
-        g = np.asarray(sol["g"]).reshape(N, self._ng_stage)
+        g = np.asarray(sol["g"]).ravel()[:N * self._ng_stage].reshape(N, self._ng_stage)
         defect = float(np.max(np.abs(g[:, :NX])))
         if rs in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
             return x, u, OK, iters, defect, ""

@@ -21,6 +21,7 @@ import numpy as np
 from ..common import a1
 from ..common.config import RobotConfig
 from .gait import GaitScheduler
+from .cbf import distance_barrier, psi2
 from .nmpc import Nmpc, force_violation
 from .reference import from_velocity
 from .srb import N_LEGS, SrbModel, rot_zyx, srb_step
@@ -54,8 +55,11 @@ def _stats(a) -> dict:
 class _Loop:
     """One solver's SRB closed loop."""
 
-    def __init__(self, robot_cfg: RobotConfig, srb: a1.SrbParams, solver: str, cmd, hip_xy, plant_dt: float):
-        self.nmpc = Nmpc(robot_cfg, srb, solver=solver)
+    def __init__(self, robot_cfg: RobotConfig, srb: a1.SrbParams, solver: str, cmd, hip_xy, plant_dt: float,
+                 obstacles=None):
+        self.obstacles = None if obstacles is None or not len(obstacles) else np.asarray(obstacles, dtype=float)
+        n_obs = 0 if self.obstacles is None else len(self.obstacles)
+        self.nmpc = Nmpc(robot_cfg, srb, solver=solver, n_obstacles=n_obs)
         self.model = SrbModel.from_params(srb)
         self.N, self.dt = self.nmpc.N, self.nmpc.dt
         self.h = robot_cfg.stand.nominal_height_m
@@ -69,7 +73,8 @@ class _Loop:
         self.x[2] = self.h
         self.feet = raibert_foothold(self.x[:2], 0.0, np.zeros(2), np.zeros(2), hip_xy, self.t_stance)
         self.was_stance = np.ones(N_LEGS, dtype=bool)
-        self.log: dict[str, list] = {k: [] for k in ("t", "x", "solve_ms", "iters", "status", "viol", "defect")}
+        self.log: dict[str, list] = {k: [] for k in ("t", "x", "solve_ms", "iters", "status", "viol", "defect",
+                                                     "psi2_min")}
 
     def _v_cmd_world(self, yaw: float) -> np.ndarray:
         c, s = np.cos(yaw), np.sin(yaw)
@@ -108,7 +113,7 @@ class _Loop:
         contacts = self.gait.schedule(t, self.N, self.dt)
         x_ref = from_velocity(self.x, self.cmd, self.N, self.dt, self.h)
         feet = self._horizon_feet(x_ref, contacts)
-        res = self.nmpc.solve(self.x, x_ref, contacts, feet)
+        res = self.nmpc.solve(self.x, x_ref, contacts, feet, obstacles=self.obstacles)
         lg = self.log
         lg["t"].append(t)
         lg["x"].append(self.x.copy())
@@ -118,6 +123,9 @@ class _Loop:
         v = force_violation(res.u, contacts, self.nmpc.mu, self.nmpc.fz_max)
         lg["viol"].append([v["pyramid"], v["fz_bounds"], v["swing"]])
         lg["defect"].append(res.defect)
+        if self.nmpc.hocbf:  # the HOCBF of the returned plan: psi_2(h_k, h_k+1, h_k+2), k = 0 .. N-2
+            h = self.nmpc.barrier(res.x, obstacles=self.obstacles)
+            lg["psi2_min"].append(float(np.min(psi2(h[:-2], h[1:-1], h[2:], self.nmpc.alpha1, self.nmpc.alpha2))))
         u0 = res.u[0]
         for j in range(self.sub):
             stance = self._touchdowns(t + j * self.plant_dt)
@@ -151,15 +159,30 @@ class _Loop:
                             "swing": float(viol[:, 2].max())},
             "defect_max": float(np.nanmax(lg["defect"])) if np.any(np.isfinite(lg["defect"])) else float("nan"),
             "steps": int(len(t)),
+            **self._hocbf_report(X),
         }
+
+    def _hocbf_report(self, X: np.ndarray) -> dict:
+        if not self.nmpc.hocbf:
+            return {}
+        L = len(self.obstacles)
+        radii = self.obstacles[:, 2] if self.obstacles.shape[1] > 2 else None
+        h = distance_barrier(X[:, :2], np.broadcast_to(self.obstacles[:, :2], (len(X), L, 2)), self.nmpc.d_th, radii)
+        return {"min_h_m": float(np.min(h)), "min_psi2_of_plans": float(np.min(self.log["psi2_min"])),
+                "final_x_m": float(X[-1, 0]), "final_y_m": float(X[-1, 1])}
 
 
 def run(robot_cfg: RobotConfig, seconds: float = 10.0, solvers=("ipopt", "sqp_hpipm"), *, cmd=(0.5, 0.0, 0.0),
-        plant_dt: float = 0.001, steady_from_s: float = 2.0, srb: a1.SrbParams | None = None) -> dict:
-    """Run ``solvers`` side by side for ``seconds`` of simulated trot; return the report dict."""
+        plant_dt: float = 0.001, steady_from_s: float = 2.0, srb: a1.SrbParams | None = None,
+        obstacles=None) -> dict:
+    """Run ``solvers`` side by side for ``seconds`` of simulated trot; return the report dict.
+
+    ``obstacles`` ((L, 2) xy or (L, 3) xy + radius): builds each NMPC with the HOCBF and adds
+    ``min_h_m`` (the plant's), ``min_psi2_of_plans`` and the final position to each report.
+    """
     srb = srb or a1.srb_params(robot_cfg)
     hip_xy = hip_offsets(robot_cfg, srb)
-    loops = {s: _Loop(robot_cfg, srb, s, cmd, hip_xy, plant_dt) for s in solvers}
+    loops = {s: _Loop(robot_cfg, srb, s, cmd, hip_xy, plant_dt, obstacles) for s in solvers}
     dt = robot_cfg.nmpc.ts_s
     for lp in loops.values():
         lp.gait.request("trot", 0.0)
@@ -172,7 +195,8 @@ def run(robot_cfg: RobotConfig, seconds: float = 10.0, solvers=("ipopt", "sqp_hp
     out = {
         "config": {"seconds": seconds, "cmd": list(cmd), "horizon": robot_cfg.nmpc.horizon, "ts_s": dt,
                    "plant_dt_s": plant_dt, "step_time_s": robot_cfg.gait.step_time_s,
-                   "cost_scale": robot_cfg.nmpc.cost_scale, "ipopt_max_iter": robot_cfg.nmpc.ipopt_max_iter},
+                   "cost_scale": robot_cfg.nmpc.cost_scale, "ipopt_max_iter": robot_cfg.nmpc.ipopt_max_iter,
+                   "obstacles": None if obstacles is None else np.asarray(obstacles, dtype=float).tolist()},
         "solvers": {s: lp.report(min(steady_from_s, seconds / 2), h) for s, lp in loops.items()},
     }
     if "ipopt" in loops:
