@@ -24,7 +24,7 @@ nmpc:
   ts_s: 0.01               # paper V-A: Ts = 10 ms
   q_p: [1.0e5, 1.0e5, 8.0e6]       # paper V-A: Q_p
   q_pdot: [5.0e5, 5.0e5, 8.0e6]    # paper V-A: Q_pdot
-  q_theta: [1.0e4, 1.0e4, 1.0e4]   # paper V-A: Q_Theta
+  q_theta: [1.0e6, 1.0e6, 1.0e6]   # paper V-A: Q_Theta = diag(1e4, 1e4, 1e4). Deviation: with 1e4 the trunk pitched nose-down to 0.23 rad over a 10 m MuJoCo walk (leg inertia the SRB omits); 1e6 holds |pitch| < 0.02
   q_omega: [1.0e4, 1.0e4, 1.0e4]   # paper V-A: Q_omega
   p_scale: 100.0           # paper V-A: P = 100 Q
   r: 1.0                   # paper V-A: R = I

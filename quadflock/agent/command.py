@@ -19,6 +19,25 @@ from .srb import NX
 _YAW = 8
 
 
+def trapezoid(distance: float, speed: float, accel: float, tau: float) -> tuple[float, float]:
+    """Arc length and speed at time ``tau`` >= 0 of a rest-to-rest trapezoidal profile over
+    ``distance`` (inf: accelerate to ``speed`` and cruise) with acceleration bound ``accel``."""
+    if speed <= 0.0 or distance <= 0.0:
+        return 0.0, 0.0
+    v = min(speed, math.sqrt(accel * distance)) if math.isfinite(distance) else speed
+    t_acc = v / accel
+    d_acc = 0.5 * v * t_acc
+    t_cruise = (distance - 2.0 * d_acc) / v if math.isfinite(distance) else math.inf
+    if tau <= t_acc:
+        return 0.5 * accel * tau * tau, accel * tau
+    if tau <= t_acc + t_cruise:
+        return d_acc + v * (tau - t_acc), v
+    td = tau - t_acc - t_cruise
+    if td >= t_acc:
+        return distance, 0.0
+    return distance - d_acc + v * td - 0.5 * accel * td * td, v - accel * td
+
+
 @dataclass
 class CommandReference:
     v_world: np.ndarray  # (2,) commanded COM velocity, world frame (m/s)
@@ -26,6 +45,7 @@ class CommandReference:
     t_start: float  # the command starts (the robot has settled)
     height: float  # COM reference height above the ground (m)
     goal: np.ndarray | None = None  # (2,) stop there
+    accel: float = 0.5  # m/s^2 and rad/s^2: start and stop ramps
     max_lead_m: float = 0.25
     max_lead_yaw: float = 0.35
     _anchor_xy: np.ndarray | None = field(default=None, repr=False)
@@ -55,20 +75,23 @@ class CommandReference:
         return self.wz if self.active(t) else 0.0
 
     def _pose_at(self, tau: float) -> tuple[np.ndarray, float, np.ndarray, float]:
-        """Reference (xy, yaw, v_xy, wz) at time ``tau`` (the anchor must be set)."""
-        dt = max(tau - self._anchor_t, 0.0) if tau >= self.t_start else 0.0
-        xy = self._anchor_xy + self.v_world * dt
-        v = self.v_world.copy() if tau >= self.t_start else np.zeros(2)
-        if self.goal is not None and np.any(self.v_world != 0.0):
-            # stop at the goal's projection on the commanded line
-            d = self.goal - self._anchor_xy
-            speed = float(np.hypot(*self.v_world))
-            s_goal = float(d @ self.v_world) / speed
-            if speed * dt >= s_goal:
-                xy = self._anchor_xy + self.v_world / speed * max(s_goal, 0.0)
-                v = np.zeros(2)
-        yaw = self._anchor_yaw + (self.wz * dt if tau >= self.t_start else 0.0)
-        return xy, yaw, v, (self.wz if tau >= self.t_start else 0.0)
+        """Reference (xy, yaw, v_xy, wz) at time ``tau`` (the anchor must be set): from the
+        anchor along the commanded direction with a trapezoidal speed profile, stopping at
+        the goal's projection on the commanded line."""
+        dt = max(tau - self._anchor_t, 0.0)
+        speed = float(np.hypot(*self.v_world))
+        xy, v = self._anchor_xy.copy(), np.zeros(2)
+        if speed > 0.0:
+            u = self.v_world / speed
+            dist = math.inf if self.goal is None else max(float((self.goal - self._anchor_xy) @ u), 0.0)
+            s_arc, s_dot = trapezoid(dist, speed, self.accel, dt)
+            xy += u * s_arc
+            v = u * s_dot
+        wz = math.copysign(min(abs(self.wz), self.accel * dt), self.wz) if self.wz else 0.0
+        t_ramp = abs(self.wz) / self.accel
+        yaw_arc = 0.5 * self.accel * min(dt, t_ramp) ** 2 + abs(self.wz) * max(dt - t_ramp, 0.0)
+        yaw = self._anchor_yaw + math.copysign(yaw_arc, self.wz) if self.wz else self._anchor_yaw
+        return xy, yaw, v, wz
 
     def horizon(self, t: float, x0: np.ndarray, n: int, dt: float) -> np.ndarray:
         """(n+1, 12) SRB reference at t, t + dt, ...: COM xy and yaw from the anchored command,
