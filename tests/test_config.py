@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from conftest import QUADFLOCK, REPO, compose_dict, scenario_dict, write_yaml
-from quadflock.common.config import (CONFIG_DIR, ComposeConfig, ConfigError, RobotConfig, ScenarioConfig,
+from quadflock.common.config import (CONFIG_DIR, PAPER_FIELDS, ComposeConfig, ConfigError, RobotConfig, ScenarioConfig,
                                      load_compose, load_robot, load_scenario, resolve_scenario_path)
 
 SCENARIOS = sorted((CONFIG_DIR / "scenarios").glob("*.yaml"))
@@ -68,20 +68,29 @@ def test_a1_yaml_has_the_papers_values():
     """Paper Sec. V-A. Read from the YAML itself too, so a default in config.py cannot mask a missing entry."""
     raw = _floats(yaml.safe_load((CONFIG_DIR / "robots" / "a1.yaml").read_text()))
     r = load_robot("a1")
+    paper = {"q_p": [1e5, 1e5, 8e6], "q_pdot": [5e5, 5e5, 8e6], "q_theta": [1e4, 1e4, 1e4],
+             "q_omega": [1e4, 1e4, 1e4], "p_scale": 100.0, "r": 1.0, "horizon": 10, "ts_s": 0.01,
+             "ipopt_max_iter": 8, "d_th": 0.6, "alpha1": 0.1, "alpha2": 0.05, "eps": 50.0, "sigma": 0.85,
+             "w": 1e9, "step_time_s": 0.18}
     for src in (raw, r.model_dump()):
-        n = src["nmpc"]
-        assert n["q_p"] == [1e5, 1e5, 8e6]
-        assert n["q_pdot"] == [5e5, 5e5, 8e6]
-        assert n["q_theta"] == [1e4, 1e4, 1e4]
-        assert n["q_omega"] == [1e4, 1e4, 1e4]
-        assert n["p_scale"] == 100.0  # P = 100 Q
-        assert n["r"] == 1.0  # R = I
-        assert n["horizon"] == 10
-        assert n["ts_s"] == 0.01
-        assert n["ipopt_max_iter"] == 8
-        assert src["hocbf"] == {"d_th": 0.6, "alpha1": 0.1, "alpha2": 0.05}
-        assert src["consensus"] == {"w": 1e9, "eps": 50.0, "sigma": 0.85}
-        assert src["gait"]["step_time_s"] == 0.18
+        assert src["paper"] == paper  # the paper's values, verbatim and visible
+        # every value in use equals the paper's unless it is a documented deviation
+        for name, (sec, field) in PAPER_FIELDS.items():
+            key = f"{sec}.{field}"
+            if key in src["deviations"]:
+                assert src[sec][field] != paper[name] and len(src["deviations"][key]) > 20, key
+            else:
+                assert src[sec][field] == paper[name], key
+
+
+def test_an_undocumented_deviation_is_refused(tmp_path):
+    raw = yaml.safe_load((CONFIG_DIR / "robots" / "a1.yaml").read_text())
+    raw["hocbf"]["d_th"] = 0.5
+    p = tmp_path / "a1.yaml"
+    p.write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError) as e:
+        load_robot(p)
+    assert str(p) in str(e.value) and "hocbf.d_th" in str(e.value) and "\n" not in str(e.value)
 
 
 def test_a1_model_values_and_types():

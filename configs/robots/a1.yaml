@@ -2,6 +2,30 @@
 # ours, with its reason. The model itself (masses, inertias, limits) comes from the
 # example-robot-data URDF, never from here.
 name: a1
+# The paper's Section V-A, verbatim. The values in use are in the sections below; each one
+# that differs is named under deviations with its reason (loading refuses an undocumented one).
+paper:
+  q_p: [1.0e5, 1.0e5, 8.0e6]
+  q_pdot: [5.0e5, 5.0e5, 8.0e6]
+  q_theta: [1.0e4, 1.0e4, 1.0e4]
+  q_omega: [1.0e4, 1.0e4, 1.0e4]
+  p_scale: 100.0
+  r: 1.0
+  horizon: 10
+  ts_s: 0.01
+  ipopt_max_iter: 8
+  d_th: 0.6
+  alpha1: 0.1
+  alpha2: 0.05
+  eps: 50.0
+  sigma: 0.85
+  w: 1.0e9
+  step_time_s: 0.18
+deviations:
+  nmpc.q_theta: >-
+    With the paper's 1e4 the trunk pitched nose-down to 0.23 rad over a 10 m MuJoCo walk
+    (the SRB omits the legs' inertia and the NMPC trades the pitch error for GRF effort);
+    1e6 holds |pitch| < 0.02 rad at 0.5 m/s.
 model:
   urdf_package: example-robot-data
   urdf_relpath: robots/a1_description/urdf/a1.urdf

@@ -134,8 +134,43 @@ class WbcCfg(_Strict):
     qp_max_iter: Annotated[int, Field(ge=1)] = 100  # ProxSuite iterations per tick
 
 
+class PaperCfg(_Strict):
+    """The paper's Section V-A values, verbatim; what the robot uses lives in the sections
+    above, and every difference must be named in ``deviations`` with its reason."""
+
+    q_p: Vec3 = [1e5, 1e5, 8e6]
+    q_pdot: Vec3 = [5e5, 5e5, 8e6]
+    q_theta: Vec3 = [1e4, 1e4, 1e4]
+    q_omega: Vec3 = [1e4, 1e4, 1e4]
+    p_scale: Pos = 100.0
+    r: Pos = 1.0
+    horizon: int = 10
+    ts_s: Pos = 0.01
+    ipopt_max_iter: int = 8
+    d_th: Pos = 0.6
+    alpha1: Pos = 0.1
+    alpha2: Pos = 0.05
+    eps: Pos = 50.0
+    sigma: Pos = 0.85
+    w: NonNeg = 1e9
+    step_time_s: Pos = 0.18
+
+
+# paper field -> (section, field) of the value in use
+PAPER_FIELDS = {
+    "q_p": ("nmpc", "q_p"), "q_pdot": ("nmpc", "q_pdot"), "q_theta": ("nmpc", "q_theta"),
+    "q_omega": ("nmpc", "q_omega"), "p_scale": ("nmpc", "p_scale"), "r": ("nmpc", "r"),
+    "horizon": ("nmpc", "horizon"), "ts_s": ("nmpc", "ts_s"), "ipopt_max_iter": ("nmpc", "ipopt_max_iter"),
+    "d_th": ("hocbf", "d_th"), "alpha1": ("hocbf", "alpha1"), "alpha2": ("hocbf", "alpha2"),
+    "eps": ("consensus", "eps"), "sigma": ("consensus", "sigma"), "w": ("consensus", "w"),
+    "step_time_s": ("gait", "step_time_s"),
+}
+
+
 class RobotConfig(_Strict):
     name: str = "a1"
+    paper: PaperCfg = PaperCfg()
+    deviations: dict[str, str] = {}  # "section.field": why the value in use differs from the paper's
     model: ModelCfg = ModelCfg()
     stand: StandCfg = StandCfg()
     safety: SafetyCfg = SafetyCfg()
@@ -144,6 +179,28 @@ class RobotConfig(_Strict):
     hocbf: HocbfCfg = HocbfCfg()
     consensus: ConsensusCfg = ConsensusCfg()
     wbc: WbcCfg = WbcCfg()
+
+    @model_validator(mode="after")
+    def _deviations_documented(self) -> "RobotConfig":
+        differing = {f"{sec}.{f}" for p, (sec, f) in PAPER_FIELDS.items()
+                     if getattr(getattr(self, sec), f) != getattr(self.paper, p)}
+        undocumented = sorted(differing - set(self.deviations))
+        if undocumented:
+            raise ValueError(f"{undocumented[0]} differs from the paper's value: name it in deviations with the reason")
+        stale = sorted(k for k in self.deviations if k in {f"{a}.{b}" for a, b in PAPER_FIELDS.values()}
+                       and k not in differing)
+        if stale:
+            raise ValueError(f"deviations.{stale[0]}: listed, but the value equals the paper's")
+        return self
+
+    def paper_deviations(self) -> dict[str, tuple]:
+        """``section.field`` -> (paper value, value in use) for every documented deviation."""
+        out = {}
+        for p, (sec, f) in PAPER_FIELDS.items():
+            used, paper = getattr(getattr(self, sec), f), getattr(self.paper, p)
+            if used != paper:
+                out[f"{sec}.{f}"] = (paper, used)
+        return out
 
 
 # --------------------------------------------------------------------------- scenario
