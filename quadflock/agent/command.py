@@ -93,9 +93,9 @@ class CommandReference:
         yaw = self._anchor_yaw + math.copysign(yaw_arc, self.wz) if self.wz else self._anchor_yaw
         return xy, yaw, v, wz
 
-    def horizon(self, t: float, x0: np.ndarray, n: int, dt: float) -> np.ndarray:
+    def horizon(self, t: float, x0: np.ndarray, n: int, dt: float, ground: float = 0.0) -> np.ndarray:
         """(n+1, 12) SRB reference at t, t + dt, ...: COM xy and yaw from the anchored command,
-        height ``height``, level trunk, velocity and yaw rate as commanded."""
+        ``height`` above ``ground``, level trunk, velocity and yaw rate as commanded."""
         x0 = np.asarray(x0, float)
         if self._anchor_xy is None:
             self._anchor_xy, self._anchor_yaw, self._anchor_t = x0[:2].copy(), float(x0[_YAW]), max(t, self.t_start)
@@ -115,7 +115,7 @@ class CommandReference:
         for k in range(n + 1):
             xy, yaw, v, wz = self._pose_at(t + k * dt)
             ref[k, 0:2] = xy
-            ref[k, 2] = self.height
+            ref[k, 2] = ground + self.height
             ref[k, 3:5] = v
             ref[k, _YAW] = yaw
             ref[k, 11] = wz

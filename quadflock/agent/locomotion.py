@@ -26,6 +26,7 @@ from .state import Measurement
 from .swing import SwingLegs
 from .wbc import Wbc, WbcReference, reference_from_plan, wire_to_pin
 
+GROUND_FILTER = 0.2  # per NMPC step: the ground estimate settles over ~50 ms
 _STATUS = {"OK": "STATUS_OPTIMAL", MAX_ITER: "STATUS_ACCEPTABLE", FALLBACK: "STATUS_FALLBACK"}
 
 
@@ -73,6 +74,7 @@ class LocomotionController:
         self._v = np.zeros(a1.NV)
         self._zeros = np.zeros(12)
         self.mode_name = "stand"
+        self._ground: float | None = None
         self.last_status = ""
         self.wbc_failures = 0
         self._Plan = msgs.cls("Plan")
@@ -90,7 +92,12 @@ class LocomotionController:
     def plan(self, m: Measurement) -> PlanResult:
         t, x0 = m.t, m.x
         cmd = self.command_ref
-        x_ref = cmd.horizon(t, x0, self.N, self.ts)
+        feet_now = self._feet_now(m)
+        stance_now, _, t_left = self.gait.leg_phase(t)
+        if stance_now.any():  # the ground under the robot: where its stance feet stand (low-passed)
+            g = float(feet_now[stance_now, 2].mean()) - self.foot_radius
+            self._ground = g if self._ground is None else self._ground + GROUND_FILTER * (g - self._ground)
+        x_ref = cmd.horizon(t, x0, self.N, self.ts, ground=self._ground or 0.0)
         trotting = self.gait.active is self.gait.trot
         if cmd.active(t) and not trotting:
             self.gait.request("trot", t)
@@ -102,7 +109,6 @@ class LocomotionController:
         contacts = self.gait.schedule(t, self.N, self.ts)
         stance_now, _, t_left = self.gait.leg_phase(t)
         t_left = np.minimum(t_left, self.gait.trot.period_s)  # standing: inf
-        feet_now = self._feet_now(m)
         yaw = float(x0[8])
         v_des = cmd.velocity_world(t)
         holds = fs.footholds(m.base_pos[:2], yaw, x0[3:5], v_des, cmd.yaw_rate(t), self.hip_xy,

@@ -8,6 +8,7 @@ import sys
 import typer
 
 from ..common import a1
+from ..common.terrain import height_map
 from ..common.config import ConfigError, RobotConfig, ScenarioConfig, ZenohCfg, load_robot, load_scenario
 from ..common.keys import Keys
 from ..common.transport import Transport, ZenohTransport
@@ -28,7 +29,7 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig) -> Ag
     else:
         from .locomotion import LocomotionController
 
-        controller = LocomotionController(robot, srb, agent, name=scenario.controller)
+        controller = LocomotionController(robot, srb, agent, name=scenario.controller, terrain=height_map(scenario))
     ticks_per_step = int(round(robot.nmpc.ts_s * robot.wbc.rate_hz))
     return AgentCore(agent_id, robot, controller, srb.com_offset_body, ticks_per_step)
 
