@@ -71,6 +71,7 @@ _YAW = 8
 _TWO_PI = 2.0 * np.pi
 _N_PYR = 4  # friction pyramid rows per leg
 _PSI2_ROW_SCALE = 100.0  # sqp_hpipm: the QP row is 100 psi_2 >= 0 (exact; psi_2 ~ 1e-3 m is small for the IPM)
+_EMPTY = np.zeros(0)
 _PARK_M = 1.0e3  # unused neighbour/obstacle slots sit this far (x and y) from the robot
 ACCEPT_VIOLATION_N = 1e-3  # an iterate stopped by an iteration limit is used if its GRFs violate no bound by more
 
@@ -332,7 +333,8 @@ class Nmpc:
         defect = self._defect_fn(sol["x"], FEETm)
         # every output of the conic is wired out: CasADi 3.8's HPIPM interface writes lam_a, lam_x and
         # cost without checking for a null output pointer (a segfault inside an MX graph otherwise)
-        out = ca.vertcat(sol["x"], defect, sol["cost"], sol["lam_a"], sol["lam_x"])
+        # (summed into one number, never read: their buffers only need to exist)
+        out = ca.vertcat(sol["x"], defect, sol["cost"] + ca.sum1(sol["lam_a"]) + ca.sum1(sol["lam_x"]))
         self._rti = ca.Function("nmpc_rti", [PIN], [out])
         self._rti_in = np.empty(sum(sizes))
         # views into the packed input: w, x0, x_ref, feet, contacts, neighbours, obstacles
@@ -419,6 +421,8 @@ class Nmpc:
             return None, "non-finite stance foot position"
         # yaw: the reference nearest to the measured yaw (rot_to_zyx wraps to (-pi, pi])
         x_ref[:, _YAW] += _TWO_PI * np.round((x0[_YAW] - x_ref[0, _YAW]) / _TWO_PI)
+        if not self.hocbf:
+            return (x0, x_ref, contacts, feet, _EMPTY, _EMPTY), ""
         nb, obs = self._hocbf_params(x0, neighbours, obstacles)
         if not (np.isfinite(nb).all() and np.isfinite(obs).all()):
             return None, "non-finite neighbour or obstacle position"
@@ -516,7 +520,9 @@ class Nmpc:
                                                                                   self._prev_hist[-1:]])
             blk[:, NX:nxa] = hist[:N]
             w0[-2:] = hist[N]
-        x0p[:], xrp[:], fp[:], cp[:], nbp[:], obp[:] = x0, x_ref.ravel(), feet.ravel(), contacts.ravel(), nb, obs
+        x0p[:], xrp[:], fp[:], cp[:] = x0, x_ref.ravel(), feet.ravel(), contacts.ravel()
+        if self.hocbf:
+            nbp[:], obp[:] = nb, obs
         out = np.array(self._rti(self._rti_in).nonzeros())
         st = self._rti.stats()  # the MX function reports its conic's stats
         w, defect = out[:self._nw], out[self._nw]

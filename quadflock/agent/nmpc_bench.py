@@ -12,7 +12,8 @@ included), iterations, status counts, tracking in steady state (velocity RMS aga
 command, height RMS against the nominal height, from ``steady_from_s`` on), the worst
 friction-pyramid / force-bound / swing-force violation over every returned plan (whole
 horizon), the worst nonlinear dynamics defect of a returned plan; and the median/p99 ratios
-against IPOPT.
+against IPOPT. With ``obstacles`` the NMPCs carry the HOCBF, and the report adds the plant's
+smallest h and the smallest psi_2 of any returned plan.
 """
 from __future__ import annotations
 
