@@ -1,0 +1,163 @@
+"""Locomotion in MuJoCo, lockstep: the SRB NMPC over the WBC walks, turns and rides out a push.
+
+Checked the way a user would: summary.json and the MCAP log of real runs.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import uuid
+
+import numpy as np
+import pytest
+import yaml
+
+from quadflock.agent.locomotion import LocomotionController
+from quadflock.agent.state import Measurement
+from quadflock.common import a1
+from quadflock.common.config import CONFIG_DIR, AgentCfg, ScenarioConfig, load_robot, load_scenario, parse
+from quadflock.ops.inprocess import run_inprocess
+from quadflock.ops.logs import odom_tracks
+
+ROBOT = load_robot("a1")
+NOMINAL = ROBOT.stand.nominal_height_m
+
+
+def _run(scn: ScenarioConfig, tmp_path):
+    out = tmp_path / scn.name
+    summary = run_inprocess(scn, ROBOT, out)
+    return summary, odom_tracks(out / "log.mcap")
+
+
+def _scenario(name: str, **changes) -> ScenarioConfig:
+    base = load_scenario(CONFIG_DIR / "scenarios" / f"{name}.yaml").model_dump()
+    base.update(changes)
+    return parse(base, ScenarioConfig, name)
+
+
+def _ground(scn: ScenarioConfig):
+    from quadflock.common.terrain import height_map
+
+    return height_map(scn)
+
+
+def _check_gait(d, scn, t_from=0.0):
+    """Trunk height within 3 cm of nominal above the ground under it, |roll|, |pitch| < 0.15 rad."""
+    hm = _ground(scn)
+    m = d["t"] >= t_from
+    # the ground under the robot: the mean terrain height at its four feet's nominal places
+    q = a1.stand_q(ROBOT)
+    hips = a1.foot_positions(a1.load_pinocchio(), q)[:, :2] - q[:2]
+    ground = []
+    for (x, y), yaw in zip(d["pos"][m, :2], d["rpy"][m, 2]):
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        ground.append(np.mean([hm(x + c * hx - s_ * hy, y + s_ * hx + c * hy) for hx, hy in hips]))
+    ground = np.array(ground)
+    h = d["pos"][m, 2] - ground
+    assert np.abs(h - NOMINAL).max() < 0.03, f"trunk height {h.min():.3f}..{h.max():.3f} m"
+    assert np.abs(d["rpy"][:, 0]).max() < 0.15 and np.abs(d["rpy"][:, 1]).max() < 0.15, "tilt"
+
+
+def test_walk_flat_10m(tmp_path):
+    scn = _scenario("walk_flat")
+    s, tracks = _run(scn, tmp_path)
+    a = s["agents"]["1"]
+    assert s["success"] and a["reached"] and not a["fell"], s
+    d = tracks[1]
+    assert d["pos"][-1, 0] > 9.7
+    assert np.abs(d["pos"][:, 1]).max() < 0.3  # within 0.3 m of the straight line
+    _check_gait(d, scn)
+    walk = (d["t"] > 3.0) & (d["t"] < 19.0)
+    assert abs(d["vel"][walk, 0].mean() - 0.5) < 0.05  # 0.5 m/s commanded, within 10 %
+    assert s["nmpc_solve_ms"]["p99"] < 10.0
+
+
+def test_walk_rough_blocks(tmp_path):
+    scn = _scenario("walk_rough")
+    assert scn.terrain.type == "blocks" and scn.terrain.max_height_m == 0.05
+    s, tracks = _run(scn, tmp_path)
+    a = s["agents"]["1"]
+    assert s["success"] and a["reached"] and not a["fell"], s
+    # a shin may brush a block's edge ("body-ground"); the trunk never touches down
+    assert not [c for c in s["collisions"] if c["kind"] != "body-ground"], s["collisions"]
+    d = tracks[1]
+    assert d["pos"][:, 2].max() > 0.3  # it did climb the blocks
+    _check_gait(d, scn)
+
+
+def test_push_mid_walk(tmp_path):
+    scn = _scenario("push")
+    push = scn.disturbances[0]
+    assert push.duration_s == 0.2 and abs(push.force[1]) >= 60.0
+    s, tracks = _run(scn, tmp_path)
+    a = s["agents"]["1"]
+    assert s["success"] and a["reached"] and not a["fell"], s
+    d = tracks[1]
+    during = (d["t"] > push.t) & (d["t"] < push.t + 0.5)
+    assert np.abs(d["vel"][during, 1]).max() > 0.1  # the push was felt
+
+
+@pytest.mark.parametrize("cmd", [(0.0, 0.0, 0.0), (0.8, 0.0, 0.0), (0.0, 0.3, 0.0), (0.0, -0.3, 0.0),
+                                 (0.0, 0.0, 0.5), (0.0, 0.0, -0.5)],
+                         ids=["stand-still", "fwd0.8", "left0.3", "right0.3", "yaw+0.5", "yaw-0.5"])
+def test_velocity_tracking_steady_state(tmp_path, cmd):
+    vx, vy, wz = cmd
+    scn = parse({"name": "vel", "duration_s": 5.0, "controller": "srb_nmpc",
+                 "agents": [{"id": 1, "start": [0.0, 0.0, 0.0], "velocity_reference": [vx, vy],
+                             "yaw_rate_reference": wz}]}, ScenarioConfig, "vel")
+    s, tracks = _run(scn, tmp_path)
+    assert s["success"] and not s["agents"]["1"]["fell"], s
+    d = tracks[1]
+    steady = d["t"] > 2.5  # ramps (0.5 m/s^2) are over by 2.1 s
+    v = d["vel"][steady, :2].mean(0)
+    w = d["omega"][steady, 2].mean()
+    for got, want in ((v[0], vx), (v[1], vy), (w, wz)):
+        assert abs(got - want) <= 0.1 * abs(want) + 0.02, (cmd, v, w)
+    _check_gait(d, scn)
+
+
+def _measurement(nan_field: str | None) -> Measurement:
+    q = a1.stand_q(ROBOT)
+    fields = dict(tick=10, t=0.01, q=q[7:].copy(), dq=np.zeros(12), foot_contact=np.ones(4, bool),
+                  base_pos=q[:3].copy(), base_quat=np.array([1.0, 0, 0, 0]), base_vel=np.zeros(3),
+                  base_omega=np.zeros(3), x=np.r_[q[:3], np.zeros(9)])
+    if nan_field:
+        fields[nan_field] = fields[nan_field].astype(float)
+        fields[nan_field][0] = np.nan
+    return Measurement(**fields)
+
+
+@pytest.mark.parametrize("field", ["q", "dq", "base_pos", "base_quat", "base_vel", "base_omega", "x"])
+def test_nan_state_never_gives_a_non_finite_torque(field):
+    srb = a1.srb_params(ROBOT)
+    ctl = LocomotionController(ROBOT, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    ctl.plan(_measurement(None))
+    good = ctl.command(_measurement(None))
+    assert np.isfinite(good.tau).all()
+    bad = _measurement(field)
+    plan = ctl.plan(bad)
+    assert np.isfinite(plan.x).all() and np.isfinite(plan.u).all()
+    cmd = ctl.command(bad)
+    for v in (cmd.tau, cmd.q_des, cmd.dq_des, cmd.kp, cmd.kd):
+        assert np.isfinite(v).all()
+    assert (np.abs(cmd.tau) <= a1.torque_limits() + 1e-9).all()
+
+
+@pytest.mark.zenoh
+def test_walk_over_zenoh_multiprocess(tmp_path):
+    """The default deployment: sim-host and agent as OS processes, two agent threads, over Zenoh."""
+    scn = {"name": f"zwalk{uuid.uuid4().hex[:6]}", "duration_s": 4.0, "controller": "srb_nmpc",
+           "agents": [{"id": 1, "start": [0.0, 0.0, 0.0], "velocity_reference": [0.5, 0.0]}]}
+    path = tmp_path / "scn.yaml"
+    path.write_text(yaml.safe_dump(scn))
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "quadflock.ops", "run", str(path), "--out", str(out), "-q"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    a = s["agents"]["1"]
+    assert s["success"] and not a["fell"] and a["distance_traveled_m"] > 1.4, s
+    assert s["deadline_misses"] == 0 and s["nmpc_solve_ms"]["median"] > 0
+    d = odom_tracks(out / "log.mcap")[1]
+    assert d["pos"][-1, 0] > 1.4 and np.abs(d["rpy"][:, :2]).max() < 0.15
