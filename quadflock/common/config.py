@@ -397,3 +397,17 @@ def obstacle_list(scn: ScenarioConfig) -> list[ObstacleCfg]:
         obs += [ObstacleCfg(x=float(x), y=float(y), radius=ro.radius) for x, y in zip(xs, ys)]
     return obs
 
+
+def perceived_obstacles(scn: ScenarioConfig) -> tuple[np.ndarray, np.ndarray]:
+    """True obstacle centres and the perceived ones (true + seeded error of at most the uncertainty)."""
+    import numpy as np
+
+    obs = obstacle_list(scn)
+    true = np.array([[o.x, o.y] for o in obs], float).reshape(-1, 2)
+    u = scn.obstacle_uncertainty_m
+    if u <= 0 or not len(true):
+        return true, true.copy()
+    rng = np.random.default_rng([scn.seed, 7])
+    r = u * np.sqrt(rng.uniform(0, 1, len(true)))
+    th = rng.uniform(0, 2 * np.pi, len(true))
+    return true, true + np.c_[r * np.cos(th), r * np.sin(th)]

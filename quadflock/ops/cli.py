@@ -98,6 +98,30 @@ def generated_compose(scn: ScenarioConfig, mode: str):
                   "services": services}, ComposeConfig, "<generated compose>")
 
 
+@app.command()
+def plan(scenario: Path = typer.Argument(..., help="scenario YAML"),
+         output: Path = typer.Option(..., "-o", "--output", help="plan file (JSON)"),
+         speed: float = typer.Option(0.5, "--speed", help="commanded speed (m/s)"),
+         perceived: bool = typer.Option(True, "--perceived/--true",
+                                        help="plan on the perceived obstacles (true + seeded uncertainty)")) -> None:
+    """Plan every agent's reference x_ref(t) (A* + potential field) and write the plan file."""
+    from ..common.config import obstacle_list, perceived_obstacles
+    from ..planner import PlanningError, plan_scenario, save_plan
+
+    try:
+        scn = load_scenario(scenario)
+        robot = load_robot(scn.robot)
+        radii = [o.radius for o in obstacle_list(scn)]
+        true_xy, seen_xy = perceived_obstacles(scn)
+        xy = seen_xy if perceived else true_xy
+        obstacles = [(float(x), float(y), r) for (x, y), r in zip(xy, radii)]
+        p = plan_scenario(scn, robot, obstacles, speed=speed)
+        save_plan(output, p)
+    except (ConfigError, PlanningError, ValueError) as exc:
+        _fail(str(exc))
+    typer.echo(f"plan for {len([a for a in scn.agents if a.goal is not None])} agent(s) written to {output}")
+
+
 @bench_app.command("transport")
 def bench_transport(samples: int = typer.Option(5000, "--samples", "-n"),
                     rate_hz: float = typer.Option(1000.0, "--rate")) -> None:

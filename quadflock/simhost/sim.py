@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 
 from ..common import msgs
-from ..common.config import RobotConfig, ScenarioConfig, obstacle_list
+from ..common.config import RobotConfig, ScenarioConfig, obstacle_list, perceived_obstacles
 from ..common.keys import Keys, parse_alive
 from ..common.timing import LoopTimer
 from ..common.transport import Transport
@@ -46,19 +46,6 @@ class SimOptions:
     wait_for_agents: bool = True
     final_status_timeout_s: float = 2.0
     record: bool = True
-
-
-def perceived_obstacles(scn: ScenarioConfig) -> tuple[np.ndarray, np.ndarray]:
-    """True obstacle centres and the perceived ones (true + seeded error of at most the uncertainty)."""
-    obs = obstacle_list(scn)
-    true = np.array([[o.x, o.y] for o in obs], float).reshape(-1, 2)
-    u = scn.obstacle_uncertainty_m
-    if u <= 0 or not len(true):
-        return true, true.copy()
-    rng = np.random.default_rng([scn.seed, 7])
-    r = u * np.sqrt(rng.uniform(0, 1, len(true)))
-    th = rng.uniform(0, 2 * np.pi, len(true))
-    return true, true + np.c_[r * np.cos(th), r * np.sin(th)]
 
 
 class SimHost:
