@@ -6,13 +6,16 @@ Time model (DESIGN.md, "Time"):
   every robot with a live agent answered LowCmd k (or the wall-clock timeout passed:
   then the last command is reused and a deadline miss counted), then steps physics.
   Nothing depends on the machine's speed, so a run is reproducible bit for bit.
-* ``realtime``: ticks are paced to the wall clock; each step uses the newest command.
+* ``realtime``: ticks are paced to the wall clock, as a robot's motor board is: LowState k
+  goes out at k dt, and physics steps at (k+1) dt with the newest command; a command for
+  tick k that has not arrived by then is a deadline miss (the previous one is reused).
 
 A robot without a live agent (no liveliness token) is in damping mode.
 """
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -187,9 +190,13 @@ class SimHost:
             time.sleep(0.02)
         return [i for i in self.ids if not self.shims[i].alive]
 
-    def _await_commands(self, t: float, states: dict[int, W.RobotState]) -> None:
-        deadline = time.monotonic() + self.opt.lockstep_timeout_s
-        resend_at = time.monotonic() + self.opt.lockstep_timeout_s / 4
+    def _await_commands(self, t: float, states: dict[int, W.RobotState], deadline: float | None = None) -> None:
+        """Wait for every live agent's LowCmd of this tick, until ``deadline`` (monotonic; default
+        the lockstep timeout from now). Lockstep re-sends a LowState once if its answer is slow."""
+        lockstep = deadline is None
+        if lockstep:
+            deadline = time.monotonic() + self.opt.lockstep_timeout_s
+        resend_at = time.monotonic() + self.opt.lockstep_timeout_s / 4 if lockstep else math.inf
         for i in self.ids:
             sh = self.shims[i]
             with sh.cond:
@@ -208,7 +215,6 @@ class SimHost:
                     sh.cond.wait(min(deadline, resend_at) - now)
 
     def _select_commands(self, t: float) -> None:
-        lockstep = self.opt.mode == "lockstep"
         for i in self.ids:
             sh = self.shims[i]
             with sh.cond:
@@ -221,10 +227,9 @@ class SimHost:
                     continue
                 if sh.latest is None:
                     sh.damping = True  # alive but nothing commanded yet
-                    if lockstep:
-                        sh.deadline_misses += 1
+                    sh.deadline_misses += 1
                     continue
-                if lockstep and sh.latest.tick != self.tick:
+                if sh.latest.tick != self.tick:  # late: the last command is reused
                     sh.deadline_misses += 1
                 sh.damping = False
                 sh.applied = sh.latest
@@ -237,8 +242,9 @@ class SimHost:
         for i, f in forces.items():
             W.apply_push(self.data, self.world.robots[i], f)
 
-    def step_once(self) -> None:
-        """One tick: publish, (await), apply, step, measure."""
+    def step_once(self, deadline: float | None = None) -> None:
+        """One tick: publish, measure, await the commands (lockstep: all of them, or the
+        timeout; realtime: until ``deadline``), apply, step."""
         t = self.tick * self.dt
         m, d = self.model, self.data
         states = {i: W.read_state(m, d, self.world.robots[i], self._states[i]) for i in self.ids}
@@ -250,10 +256,9 @@ class SimHost:
         if self.tick % OBSTACLES_EVERY == 0:
             self._publish_world(t)
         self._measure(t)  # the state at t, measured while the agents compute their answers
-        if self.opt.mode == "lockstep":
-            w0 = time.perf_counter()
-            self._await_commands(t, states)
-            self.wait_timer.add((time.perf_counter() - w0) * 1e3)
+        w0 = time.perf_counter()
+        self._await_commands(t, states, None if self.opt.mode == "lockstep" else deadline)
+        self.wait_timer.add((time.perf_counter() - w0) * 1e3)
         self._select_commands(t)
         for i in self.ids:
             sh, st = self.shims[i], states[i]
@@ -282,7 +287,7 @@ class SimHost:
         realtime = self.opt.mode == "realtime"
         while self.tick < self.n_ticks and not self._stop.is_set():
             t0 = time.perf_counter()
-            self.step_once()
+            self.step_once(start + (self.tick + 1) * self.dt if realtime else None)
             self.tick_timer.add((time.perf_counter() - t0) * 1e3)
             if realtime:
                 ahead = start + self.tick * self.dt - time.monotonic()
