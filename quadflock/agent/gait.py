@@ -81,6 +81,14 @@ class GaitScheduler:
         self._anchor = 0.0  # trot time origin
         self._stop_at: float | None = None
 
+    def state(self) -> tuple[bool, float, float | None]:
+        """(trotting, anchor, pending stop time): enough to mirror this scheduler elsewhere."""
+        return self.active is self.trot, self._anchor, self._stop_at
+
+    def set_state(self, state: tuple[bool, float, float | None]) -> None:
+        trotting, self._anchor, self._stop_at = state
+        self.active = self.trot if trotting else STAND
+
     def request(self, name: str, t: float) -> None:
         if name == "trot":
             self._stop_at = None

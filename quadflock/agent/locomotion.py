@@ -1,11 +1,14 @@
-"""The locomotion controller: gait, footholds, the SRB NMPC (NMPC thread) and the WBC (WBC thread).
+"""The locomotion controller: gait, footholds and the SRB NMPC (the plan half) over the WBC
+(the command half).
 
-``plan`` (every 10 ms, paper Sec. III): the gait's contact schedule over the horizon, the
-feet where they are (stance) or will land (Raibert + capture point), the reference from
-the command, then the NMPC of eq. 14. ``command`` (every 1 ms, paper Sec. IV): the newest
-plan interpolated at this tick, swing-foot trajectories to the footholds, then the WBC
-QP. Plan and command share the plan and footholds under a lock; in lockstep the plan of
-a step boundary is computed before that tick's command, so a run is reproducible.
+``LocomotionPlanner.plan`` (every 10 ms, paper Sec. III): the gait's contact schedule over
+the horizon, the feet where they are (stance) or will land (Raibert + capture point, on the
+known terrain), the reference from the command above the ground the stance feet stand on,
+then the NMPC of eq. 14; it returns a ``PlanPacket``, plain data, so the planner can run in
+the agent's NMPC thread or in a child process (``nmpc_process``). ``LocomotionController``
+holds the command half (every 1 ms, paper Sec. IV): the newest packet interpolated at this
+tick, swing-foot trajectories to the footholds, then the WBC QP. In lockstep the plan of a
+step boundary is accepted before that tick's command, so a run is reproducible.
 """
 from __future__ import annotations
 
@@ -18,10 +21,10 @@ import pinocchio as pin
 from ..common import a1, msgs
 from ..common.config import AgentCfg, RobotConfig
 from . import footsteps as fs
+from .command import CommandReference
 from .controller import JointCommand, PlanResult
 from .gait import GaitScheduler
 from .nmpc import FALLBACK, MAX_ITER, Nmpc
-from .command import CommandReference
 from .state import Measurement
 from .swing import SwingLegs
 from .wbc import Wbc, WbcReference, reference_from_plan, wire_to_pin
@@ -31,29 +34,28 @@ _STATUS = {"OK": "STATUS_OPTIMAL", MAX_ITER: "STATUS_ACCEPTABLE", FALLBACK: "STA
 
 
 @dataclass
-class _Shared:
-    """What the NMPC thread hands the WBC thread (replaced whole, under the lock)."""
+class PlanPacket:
+    """What the plan half hands the command half (plain arrays: it may cross a process)."""
 
     t0: float
-    x: np.ndarray  # (N+1, 12)
-    u: np.ndarray  # (N, 12)
-    footholds: np.ndarray  # (4, 3) foot-sphere centres at the next touch-down of each leg
+    x: np.ndarray  # (N+1, 12) predicted SRB states
+    u: np.ndarray  # (N, 12) GRFs
+    footholds: np.ndarray  # (4, 3) foot-sphere centres at each leg's next touch-down
+    gait: tuple  # GaitScheduler.state()
+    status: int  # Plan.STATUS_*
+    solver: str
+    mode: str  # "stand" | "trot"
+    message: str = ""
 
 
-class LocomotionController:
-    """SRB NMPC over the WBC, for one robot. ``name``: the scenario's controller."""
+class LocomotionPlanner:
+    """The plan half: gait scheduling, footholds, reference and the NMPC."""
 
-    def __init__(self, robot: RobotConfig, srb: a1.SrbParams, agent: AgentCfg, name: str = "srb_nmpc",
-                 terrain=fs.flat):
-        self.name = name
-        self.robot = robot
-        self.srb = srb
+    def __init__(self, robot: RobotConfig, srb: a1.SrbParams, agent: AgentCfg, terrain=fs.flat):
         self.N, self.ts = robot.nmpc.horizon, robot.nmpc.ts_s
         self.nmpc = Nmpc(robot, srb)
-        self.wbc = Wbc(robot)
         self.gait = GaitScheduler(robot.gait.step_time_s)
         self.t_stance = self.gait.trot.stance_s
-        self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)
         # the NMPC's x is the COM: its reference height is the trunk's nominal one plus the COM offset
         self.command_ref = CommandReference.from_agent(
             agent, robot.stand.nominal_height_m + float(srb.com_offset_body[2]))
@@ -62,65 +64,51 @@ class LocomotionController:
         self.fh_params = fs.FootholdParams(k=robot.gait.raibert_k, reach=robot.gait.foot_reach_m,
                                            foot_radius=self.foot_radius)
         model = a1.load_pinocchio(robot.model)
-        self._pin_model = model
-        self._pin_data = model.createData()  # the NMPC thread's own (the WBC has its own)
+        self._pin_model, self._pin_data = model, model.createData()
         self._foot_ids = [model.getFrameId(f) for f in a1.FOOT_FRAMES]
         q_stand = a1.stand_q(robot)
         self.hip_xy = fs.hip_offsets_from_feet(a1.foot_positions(model, q_stand) - q_stand[:3])
-        self._lock = threading.Lock()
-        self._shared: _Shared | None = None
-        self._ref = WbcReference()
         self._q = np.zeros(a1.NQ)
-        self._v = np.zeros(a1.NV)
-        self._zeros = np.zeros(12)
-        self.mode_name = "stand"
         self._ground: float | None = None
-        self.last_status = ""
-        self.wbc_failures = 0
+        self.mode = "stand"
         self._Plan = msgs.cls("Plan")
 
-    @property
-    def mode(self) -> str:
-        return self.mode_name
-
-    # ------------------------------------------------------------------ NMPC thread
     def _feet_now(self, m: Measurement) -> np.ndarray:
-        q, _ = wire_to_pin(m.base_pos, m.base_quat, m.base_vel, m.base_omega, m.q, m.dq, self._q.copy(), None)
+        q, _ = wire_to_pin(m.base_pos, m.base_quat, m.base_vel, m.base_omega, m.q, m.dq, self._q, None)
         pin.framesForwardKinematics(self._pin_model, self._pin_data, q)
         return np.array([self._pin_data.oMf[f].translation for f in self._foot_ids])
 
-    def plan(self, m: Measurement) -> PlanResult:
+    def plan(self, m: Measurement) -> PlanPacket:
         t, x0 = m.t, m.x
         cmd = self.command_ref
         feet_now = self._feet_now(m)
         stance_now, _, t_left = self.gait.leg_phase(t)
-        if stance_now.any():  # the ground under the robot: where its stance feet stand (low-passed)
+        if stance_now.any() and np.isfinite(feet_now).all():
+            # the ground under the robot: where its stance feet stand (low-passed)
             g = float(feet_now[stance_now, 2].mean()) - self.foot_radius
             self._ground = g if self._ground is None else self._ground + GROUND_FILTER * (g - self._ground)
         x_ref = cmd.horizon(t, x0, self.N, self.ts, ground=self._ground or 0.0)
         trotting = self.gait.active is self.gait.trot
         if cmd.active(t) and not trotting:
             self.gait.request("trot", t)
-            self.mode_name = "trot"
+            self.mode = "trot"
         elif trotting and not cmd.active(t):
             self.gait.request("stand", t)  # at the goal: stop at the next step boundary
-            self.mode_name = "stand"
+            self.mode = "stand"
         self.gait.update(t)
         contacts = self.gait.schedule(t, self.N, self.ts)
         stance_now, _, t_left = self.gait.leg_phase(t)
         t_left = np.minimum(t_left, self.gait.trot.period_s)  # standing: inf
-        yaw = float(x0[8])
-        v_des = cmd.velocity_world(t)
-        holds = fs.footholds(m.base_pos[:2], yaw, x0[3:5], v_des, cmd.yaw_rate(t), self.hip_xy,
-                             np.where(stance_now, t_left + self.gait.trot.swing_s, t_left), self.t_stance,
-                             max(float(x0[2]) - self.terrain(float(x0[0]), float(x0[1])), 0.05),
+        holds = fs.footholds(m.base_pos[:2], float(x0[8]), x0[3:5], cmd.velocity_world(t), cmd.yaw_rate(t),
+                             self.hip_xy, np.where(stance_now, t_left + self.gait.trot.swing_s, t_left),
+                             self.t_stance, max(float(x0[2]) - self.terrain(float(x0[0]), float(x0[1])), 0.05),
                              self.fh_params, self.terrain)
         feet = self._horizon_feet(contacts, stance_now, feet_now, holds)
         res = self.nmpc.solve(x0, x_ref, contacts, feet)
-        with self._lock:
-            self._shared = _Shared(t, res.x, res.u, holds)
-        self.last_status = res.status if not res.message else f"{res.status}: {res.message}"
-        return PlanResult(res.x, res.u, int(getattr(self._Plan, _STATUS[res.status])), res.solver)
+        if not np.isfinite(holds).all():  # a non-finite state: keep the feet where they are
+            holds = np.where(np.isfinite(feet_now), feet_now, 0.0)
+        return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
+                          res.solver, self.mode, res.message)
 
     def _horizon_feet(self, contacts: np.ndarray, stance_now: np.ndarray, feet_now: np.ndarray,
                       holds: np.ndarray) -> np.ndarray:
@@ -135,18 +123,54 @@ class LocomotionController:
         feet[:, :, 2] -= self.foot_radius  # sphere centre -> contact point
         return feet
 
-    # ------------------------------------------------------------------ WBC thread
+
+class LocomotionController:
+    """SRB NMPC over the WBC, for one robot. ``name``: the scenario's controller.
+
+    ``planner``: where the plan half runs — a ``LocomotionPlanner`` in this process (the
+    default) or a ``nmpc_process.RemotePlanner`` (the NMPC in a child process, so its solver
+    never holds the WBC's interpreter lock)."""
+
+    def __init__(self, robot: RobotConfig, srb: a1.SrbParams, agent: AgentCfg, name: str = "srb_nmpc",
+                 terrain=fs.flat, planner=None):
+        self.name = name
+        self.ts = robot.nmpc.ts_s
+        self.planner = planner if planner is not None else LocomotionPlanner(robot, srb, agent, terrain)
+        self.wbc = Wbc(robot)
+        self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
+        self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)
+        self._lock = threading.Lock()
+        self._packet: PlanPacket | None = None
+        self._ref = WbcReference()
+        self._q = np.zeros(a1.NQ)
+        self._v = np.zeros(a1.NV)
+        self._zeros = np.zeros(12)
+        self.wbc_failures = 0
+
+    @property
+    def mode(self) -> str:
+        p = self._packet
+        return p.mode if p is not None else "stand"
+
+    def plan(self, m: Measurement) -> PlanResult:
+        pk = self.planner.plan(m)
+        with self._lock:
+            self._packet = pk
+        return PlanResult(pk.x, pk.u, pk.status, pk.solver)
+
     def command(self, m: Measurement) -> JointCommand:
         with self._lock:
-            sh = self._shared
+            pk = self._packet
         q, v = wire_to_pin(m.base_pos, m.base_quat, m.base_vel, m.base_omega, m.q, m.dq, self._q, self._v)
-        if sh is None:  # no plan yet: hold the stance by joint damping (never happens in lockstep)
+        if pk is None:  # no plan yet (realtime start): joint damping until the first one
             return JointCommand(self.wbc.fallback_torques(v), self._zeros, self._zeros, self._zeros, self._zeros)
-        ref = reference_from_plan(m.t, sh.t0, self.ts, sh.x, sh.u, self._ref)
+        if self.gait.state() != pk.gait:
+            self.gait.set_state(pk.gait)
+        ref = reference_from_plan(m.t, pk.t0, self.ts, pk.x, pk.u, self._ref)
         stance, progress, _ = self.gait.leg_phase(m.t)
         ref.contact = stance
         feet_now = self.wbc.foot_positions(q)
-        pos, vel, acc = self.swing.update(stance, progress, feet_now, sh.footholds)
+        pos, vel, acc = self.swing.update(stance, progress, feet_now, pk.footholds)
         ref.foot_pos, ref.foot_vel, ref.foot_acc = pos, vel, acc
         out = self.wbc.step(q, v, ref)
         if not out.ok:
@@ -154,3 +178,7 @@ class LocomotionController:
         tau = out.tau if np.isfinite(out.tau).all() else self.wbc.fallback_torques(v)
         return JointCommand(tau, self._zeros, self._zeros, self._zeros, self._zeros)
 
+    def close(self) -> None:
+        close = getattr(self.planner, "close", None)
+        if close is not None:
+            close()

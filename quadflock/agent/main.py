@@ -18,7 +18,9 @@ from .stand import StandController
 log = logging.getLogger("quadflock.agent")
 
 
-def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig) -> AgentCore:
+def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_process: bool = False) -> AgentCore:
+    """``nmpc_process``: run the NMPC in a child process (the multi-process agent's default;
+    the in-process Monte-Carlo runner keeps it in this process)."""
     ids = [a.id for a in scenario.agents]
     if agent_id not in ids:
         raise ConfigError(f"--id: agent {agent_id} is not in scenario {scenario.name!r} (agents {ids})")
@@ -29,14 +31,20 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig) -> Ag
     else:
         from .locomotion import LocomotionController
 
-        controller = LocomotionController(robot, srb, agent, name=scenario.controller, terrain=height_map(scenario))
+        planner = None
+        if nmpc_process:
+            from .nmpc_process import RemotePlanner
+
+            planner = RemotePlanner(robot, agent, scenario)
+        controller = LocomotionController(robot, srb, agent, name=scenario.controller, terrain=height_map(scenario),
+                                          planner=planner)
     ticks_per_step = int(round(robot.nmpc.ts_s * robot.wbc.rate_hz))
     return AgentCore(agent_id, robot, controller, srb.com_offset_body, ticks_per_step)
 
 
 def run_agent(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, transport: Transport, team: str,
-              lockstep: bool) -> int:
-    core = make_core(agent_id, scenario, robot)
+              lockstep: bool, nmpc_process: bool = True) -> int:
+    core = make_core(agent_id, scenario, robot, nmpc_process=nmpc_process)
     rt = AgentRuntime(core, transport, Keys(team), threaded=True, lockstep=lockstep)
 
     def _sig(signum, _frame):
@@ -49,6 +57,9 @@ def run_agent(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, trans
     code = rt.wait()
     log.info("agent %d exits %d: %s", agent_id, code, rt.exit_reason)
     rt.close()
+    close = getattr(core.controller, "close", None)
+    if close is not None:
+        close()
     return code
 
 
@@ -62,6 +73,8 @@ def cli(
     listen: list[str] = typer.Option([], "--listen", help="Zenoh listen endpoint (repeatable)"),
     connect: list[str] = typer.Option([], "--connect", help="Zenoh connect endpoint (repeatable)"),
     multicast: bool = typer.Option(True, "--multicast/--no-multicast"),
+    nmpc_process: bool = typer.Option(True, "--nmpc-process/--nmpc-thread",
+                                      help="the NMPC in a child process (default) or a thread of this one"),
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
@@ -75,7 +88,7 @@ def cli(
         raise typer.Exit(2)
     tx = ZenohTransport(zc)
     try:
-        code = run_agent(id, scn, rob, tx, team, lockstep=(mode == "lockstep"))
+        code = run_agent(id, scn, rob, tx, team, lockstep=(mode == "lockstep"), nmpc_process=nmpc_process)
     finally:
         tx.close()
     raise typer.Exit(code)

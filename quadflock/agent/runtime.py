@@ -49,6 +49,7 @@ class AgentCore:
         self._LowCmd, self._Plan = msgs.cls("LowCmd"), msgs.cls("Plan")
         self.last_plan: Any = None
         self.placeholder_plan = False
+        self.stale_plan_inputs = 0  # realtime: measurements replaced before the NMPC took them
 
     def reject(self, topic: str) -> None:
         self.rejected[topic] = self.rejected.get(topic, 0) + 1
@@ -104,6 +105,8 @@ class AgentRuntime:
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._nmpc_in: queue.SimpleQueue = queue.SimpleQueue()
         self._nmpc_done = threading.Event()
+        self._nmpc_slot_lock = threading.Lock()
+        self._nmpc_pending: Measurement | None = None
         self.done = threading.Event()
         self.exit_code = 0
         self.exit_reason = ""
@@ -153,8 +156,9 @@ class AgentRuntime:
         self._q.put(("stop", b""))
         self._nmpc_in.put(None)
 
-    def _intake(self, kind: str, payload: bytes) -> None:
-        """Decode one sample; when LowState k and Odom k are both in, answer tick k."""
+    def _intake(self, kind: str, payload: bytes, act: bool = True) -> None:
+        """Decode one sample; when LowState k and Odom k are both in, answer tick k
+        (``act=False``: only store it; the WBC loop answers the newest tick of a backlog)."""
         short = "LowState" if kind == "ls" else "Odom"
         try:
             m = msgs.decode(payload, short)
@@ -171,7 +175,7 @@ class AgentRuntime:
         if self._answered is not None and tick < self._answered[0]:
             return  # stale
         (self._ls if kind == "ls" else self._od)[tick] = m
-        if tick in self._ls and tick in self._od:
+        if act and tick in self._ls and tick in self._od:
             ls, od = self._ls.pop(tick), self._od.pop(tick)
             for d in (self._ls, self._od):  # anything older is stale now
                 for k in [k for k in d if k < tick]:
@@ -186,10 +190,18 @@ class AgentRuntime:
         m = core.measure(ls, od)
         if core.is_plan_tick(tick):
             if self.threaded:
-                self._nmpc_done.clear()
-                self._nmpc_in.put(m)
                 if self.lockstep:
+                    self._nmpc_done.clear()
+                    self._nmpc_in.put(m)
                     self._nmpc_done.wait()
+                else:  # the newest measurement replaces one the NMPC has not started on
+                    with self._nmpc_slot_lock:
+                        stale = self._nmpc_pending is not None
+                        self._nmpc_pending = m
+                    if stale:
+                        self.core.stale_plan_inputs += 1
+                    else:
+                        self._nmpc_in.put("slot")
             else:
                 self._pub_plan(core.plan(m))
         t1 = time.perf_counter()  # the WBC tick: measurement to published command, the plan excluded
@@ -211,7 +223,30 @@ class AgentRuntime:
                 return
             if kind == "stop":
                 return
-            self._intake(kind, payload)
+            # Behind the clock (realtime): take everything that is waiting and answer only the
+            # newest complete tick; answering a backlog in order would never catch up.
+            backlog = []
+            while True:
+                try:
+                    backlog.append(self._q.get_nowait())
+                except queue.Empty:
+                    break
+            if not backlog:
+                self._intake(kind, payload)
+                continue
+            backlog.insert(0, (kind, payload))
+            if any(k == "stop" for k, _ in backlog):
+                return
+            for k, p in backlog:
+                self._intake(k, p, act=False)
+            both = sorted(set(self._ls) & set(self._od))
+            if both:
+                tick = both[-1]
+                ls, od = self._ls.pop(tick), self._od.pop(tick)
+                for d in (self._ls, self._od):
+                    for old in [o for o in d if o < tick]:
+                        del d[old]
+                self._tick(ls, od)
 
     def _nmpc_loop(self) -> None:
         while True:
@@ -219,6 +254,9 @@ class AgentRuntime:
             if item is None:
                 self._nmpc_done.set()
                 return
+            if item == "slot":
+                with self._nmpc_slot_lock:
+                    item, self._nmpc_pending = self._nmpc_pending, None
             try:
                 self._pub_plan(self.core.plan(item))
             except Exception:

@@ -171,7 +171,7 @@ def tick_stats(tick_s: np.ndarray) -> dict[str, float]:
             "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
 
 
-def run(robot_cfg: RobotConfig, seconds: float = 5.0) -> dict:
+def run(robot_cfg: RobotConfig, seconds: float = 5.0, gil: bool = True) -> dict:
     """``quadflock bench wbc``: WBC tick time (ms: median, p95, p99, max) during a MuJoCo trot
     in place of ``seconds``, with how the trot went."""
     wall0 = time.perf_counter()
@@ -179,7 +179,7 @@ def run(robot_cfg: RobotConfig, seconds: float = 5.0) -> dict:
     t = log["t"]
     trot = t >= 0.5
     z, rpy = log["pos"][:, 2], log["rpy"]
-    return {
+    report = {
         "wbc_tick_ms": tick_stats(log["tick_s"]),
         "ticks": int(len(t)),
         "qp_failures": int((~log["ok"]).sum()),
@@ -192,3 +192,19 @@ def run(robot_cfg: RobotConfig, seconds: float = 5.0) -> dict:
         "sim_time_s": float(t[-1] + 1e-3) if len(t) else 0.0,
         "wall_time_s": time.perf_counter() - wall0,
     }
+    if gil:  # the WBC's 1 kHz slots with the NMPC beside it: in a thread, and in a child process
+        from . import gilbench
+
+        g = gilbench.run(robot_cfg, seconds)
+        c = gilbench.run_child(robot_cfg, seconds)["together_nmpc_in_child_process"]
+        report["deadline_miss_share"] = {
+            "wbc_alone": g["wbc_alone"]["wbc_missed_share"],
+            "nmpc_thread": g["together"]["wbc_missed_share"],
+            "nmpc_child_process": c["wbc_missed_share"],
+        }
+        report["wbc_tick_ms_with_nmpc"] = {"nmpc_thread": g["together"]["wbc_tick_ms"],
+                                           "nmpc_child_process": c["wbc_tick_ms"]}
+        report["nmpc_solve_ms_beside_wbc"] = {"alone": g["nmpc_alone"]["nmpc_solve_ms"],
+                                              "nmpc_thread": g["together"]["nmpc_solve_ms"],
+                                              "nmpc_child_process": c["nmpc_solve_ms"]}
+    return report

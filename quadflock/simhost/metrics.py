@@ -124,6 +124,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "max_trunk_height_m": _num(tr.max_height),
             "max_tilt_rad": _num(tr.max_tilt),
             "deadline_misses": sh.deadline_misses,
+            "late_commands": sh.late_commands,
             "rejected_commands": sh.rejected,
             "agent_died_at_s": _num(sh.died_at) if sh.died_at is not None else None,
             "damped_at_s": _num(sh.damped_at) if sh.damped_at is not None else None,

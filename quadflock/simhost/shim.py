@@ -42,6 +42,7 @@ class RobotShim:
     reject_reasons: dict[str, int] = field(default_factory=dict)
     received: int = 0
     deadline_misses: int = 0
+    late_commands: int = 0  # realtime: answered one tick late (used for the next step)
     died_at: float | None = None
     damped_at: float | None = None
     current_tick: int | None = None  # set by the sim loop; a command for a later tick is refused

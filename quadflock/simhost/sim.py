@@ -7,8 +7,10 @@ Time model (DESIGN.md, "Time"):
   then the last command is reused and a deadline miss counted), then steps physics.
   Nothing depends on the machine's speed, so a run is reproducible bit for bit.
 * ``realtime``: ticks are paced to the wall clock, as a robot's motor board is: LowState k
-  goes out at k dt, and physics steps at (k+1) dt with the newest command; a command for
-  tick k that has not arrived by then is a deadline miss (the previous one is reused).
+  goes out at k dt, and physics steps at (k+1) dt with the newest command. A command for
+  tick k that arrives after that is late and drives the next step (an asynchronous
+  pipeline's one tick of latency, counted as ``late_commands``); a robot whose newest
+  command is older than tick k-1 misses its deadline.
 
 A robot without a live agent (no liveliness token) is in damping mode.
 """
@@ -229,8 +231,13 @@ class SimHost:
                     sh.damping = True  # alive but nothing commanded yet
                     sh.deadline_misses += 1
                     continue
-                if sh.latest.tick != self.tick:  # late: the last command is reused
-                    sh.deadline_misses += 1
+                if sh.latest.tick != self.tick:  # late: the newest command is used
+                    # lockstep: every late answer is a miss. realtime: a command one tick old
+                    # is the asynchronous pipeline's normal latency (counted as late); older is a miss
+                    if self.opt.mode == "lockstep" or sh.latest.tick < self.tick - 1:
+                        sh.deadline_misses += 1
+                    else:
+                        sh.late_commands += 1
                 sh.damping = False
                 sh.applied = sh.latest
 

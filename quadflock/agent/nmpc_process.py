@@ -1,0 +1,71 @@
+"""The NMPC in a child process of the agent.
+
+Measured (``quadflock bench wbc``'s GIL figures, DESIGN.md "The GIL"): CasADi holds the
+interpreter lock while it evaluates, so an NMPC thread beside the 1 kHz WBC thread made
+the WBC miss ~12 % of its 1 ms slots. A child process has its own interpreter: the WBC
+thread is never blocked by a solve. The agent's NMPC thread hands the child one
+``Measurement`` per step over a pipe and blocks (lock released) until the ``PlanPacket``
+comes back; the numbers are the same as in-process (same code, same inputs, pickled exactly).
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+from typing import Any
+
+from ..common.config import AgentCfg, RobotConfig, ScenarioConfig
+from .state import Measurement
+
+
+def _serve(conn, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent owns the lifecycle
+    from ..common import a1
+    from ..common.terrain import height_map
+    from .locomotion import LocomotionPlanner
+
+    planner = LocomotionPlanner(robot, a1.srb_params(robot), agent, height_map(scenario))
+    conn.send("ready")
+    while True:
+        try:
+            m = conn.recv()
+        except (EOFError, OSError):
+            return
+        if m is None:
+            return
+        try:
+            conn.send(planner.plan(m))
+        except Exception as exc:  # report, keep serving
+            conn.send(RuntimeError(f"NMPC child: {type(exc).__name__}: {exc}"))
+
+
+class RemotePlanner:
+    """``LocomotionPlanner``'s interface, served by a child process."""
+
+    def __init__(self, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig, start_timeout_s: float = 60.0):
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_serve, args=(child, robot, agent, scenario), name=f"nmpc-{agent.id}",
+                                daemon=True)
+        self.proc.start()
+        child.close()
+        if not self._conn.poll(start_timeout_s) or self._conn.recv() != "ready":
+            self.close()
+            raise RuntimeError(f"NMPC child for agent {agent.id} did not start within {start_timeout_s:.0f} s")
+
+    def plan(self, m: Measurement) -> Any:
+        self._conn.send(m)
+        out = self._conn.recv()
+        if isinstance(out, Exception):
+            raise out
+        return out
+
+    def close(self) -> None:
+        try:
+            self._conn.send(None)
+        except (OSError, BrokenPipeError):
+            pass
+        self.proc.join(timeout=2.0)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(timeout=2.0)
+        self._conn.close()

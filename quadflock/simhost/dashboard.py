@@ -1,0 +1,629 @@
+"""Rerun dashboard: the run's samples as Rerun entities, one code path for live and replay.
+
+``Dashboard.feed(key, payload)`` takes one sample as it is on the wire (and, byte for
+byte, in the MCAP log): the sim-host's live samples (``LiveDashboard``, a subscriber on
+the sim-host's own transport) and a log's (``quadflock replay``) go through the same
+method, so the live view and a replay show the same entities.
+
+What it shows (entity paths; sim time, ``sim_time``, is the timeline):
+
+* 3D, decimated to ``rate_3d_hz`` (default 25 Hz):
+  ``world/terrain/*`` (the scenario's ground, ``common.terrain.height_map``),
+  ``world/obstacles/true`` (the scenario's) and ``world/obstacles/perceived`` (the
+  ``world/obstacles`` topic), per robot ``world/robot<i>/trunk`` (odom pose, a box child),
+  ``world/robot<i>/feet`` and ``.../legs`` (LowState joints through Pinocchio),
+  ``world/robot<i>/nmpc_path`` (Plan.x COM), ``world/robot<i>/grf`` (Plan.u[0] at the feet),
+  ``world/robot<i>/footprint/d_th`` (a circle of radius ``hocbf.d_th``).
+* time series, batched (``send_columns``): per robot ``plots/robot<i>/vx|vy/measured``
+  (odom, ``series_hz``) and ``.../reference`` (the NMPC's x*_1), ``plots/robot<i>/grf_z``
+  (Plan.u[0] z, FL FR RL RR), ``plots/robot<i>/nmpc_ms/solve|budget``,
+  ``plots/robot<i>/wbc_ms/median|p99|budget`` (AgentStatus), ``plots/robot<i>/deadline_misses``;
+  for the team ``plots/team/distance/robot<i>-robot<j>`` and ``.../d_th``,
+  ``plots/team/min_h/robot<i>`` and ``.../zero``. h is the summary's:
+  ``min(min_j |p_i - p_j|, min_l |p_i - o_l|) - d_th`` (xy, base to base / obstacle centre).
+
+``LiveDashboard`` keeps this off the 1 kHz loop: the transport callback only looks at the
+key and the sample's tick (no decode), drops what the view decimates away and puts the
+rest on a bounded queue without blocking (a full queue drops the sample); one worker
+thread decodes and logs, skips 3D frames while it is behind, and yields the GIL after
+every sample.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import re
+import struct
+import threading
+import time
+import xml.etree.ElementTree as ET
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..common import a1, msgs
+from ..common.config import RobotConfig, ScenarioConfig, obstacle_list, perceived_obstacles
+from ..common.keys import Keys
+from ..common.terrain import HFIELD_BASE_M, HeightMap, height_map
+
+log = logging.getLogger("quadflock.dashboard")
+
+TIMELINE = "sim_time"
+DEFAULT_RATE_3D_HZ = 25.0
+DEFAULT_SERIES_HZ = 100.0  # 1 kHz odom decimated to this for the velocity and distance plots
+TICK_HZ = 1000.0  # LowState / odom rate (DESIGN.md topics table)
+NMPC_BUDGET_MS = 10.0  # one NMPC period (100 Hz)
+WBC_BUDGET_MS = 1.0  # one WBC tick (1 kHz)
+GRF_SCALE_M_PER_N = 0.004  # arrow length per newton (a standing A1 carries ~34 N a foot)
+FLUSH_PERIOD_S = 0.25  # live: time series are sent in batches this often (wall clock)
+LEGS = a1.LEGS
+_GRAY = (150, 150, 150)
+_OBSTACLE_TRUE = (200, 60, 40)
+_OBSTACLE_SEEN = (250, 200, 40, 160)
+_ROBOT_COLOURS = ((31, 119, 180), (44, 160, 44), (148, 103, 189), (255, 127, 14), (23, 190, 207),
+                  (227, 119, 194), (140, 86, 75), (188, 189, 34))
+_HEAD = struct.Struct("<Qd")  # Odom, LowState, Plan all open with uint64 tick/step, float64 sim_time
+_ROUTE = re.compile(r"^qf/([^/]+)/")
+
+
+def robot_colour(i: int) -> tuple[int, int, int]:
+    return _ROBOT_COLOURS[(i - 1) % len(_ROBOT_COLOURS)]
+
+
+def peek_head(payload: bytes) -> tuple[int, float] | None:
+    """(tick, sim_time) of an Odom/LowState/Plan payload without decoding it (little-endian
+    CDR: 4-byte encapsulation header, then uint64 at offset 4, float64 at 12); None if the
+    payload is not little-endian CDR or too short (then the caller decodes)."""
+    if len(payload) < 20 or payload[1] != 1:
+        return None
+    return _HEAD.unpack_from(payload, 4)
+
+
+# --------------------------------------------------------------------------- the scene
+def _trunk_size(robot: RobotConfig | None) -> tuple[float, float, float]:
+    """The trunk's collision box from the A1 URDF (one model source)."""
+    try:
+        root = ET.fromstring(a1.urdf_text(robot.model if robot else None, visuals=False))
+        for link in root.iter("link"):
+            if link.get("name") == a1.TRUNK_LINK:
+                box = link.find("collision/geometry/box")
+                if box is not None:
+                    sx, sy, sz = (float(v) for v in box.get("size").split())
+                    return sx, sy, sz
+    except Exception:  # a drawing detail: never fail the run for it
+        pass
+    return 0.267, 0.194, 0.114
+
+
+@dataclass
+class Scene:
+    """What the dashboard draws that is not in the samples: the scenario's ground and true
+    obstacles, the agents, d_th, the robot's trunk box. ``None`` fields are unknown (a
+    replay without its scenario): the samples still show."""
+
+    ids: list[int] = field(default_factory=list)
+    d_th: float = 0.6
+    heightmap: HeightMap = field(default_factory=HeightMap)
+    terrain_square: tuple[float, float, float, float] = (-15.0, -15.0, 15.0, 15.0)
+    obstacles_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # x, y, radius, height
+    obstacles_perceived: np.ndarray | None = None  # (L, 2) from the scenario's seeded error
+    trunk_size: tuple[float, float, float] = (0.267, 0.194, 0.114)
+    name: str = "quadflock"
+    robot: RobotConfig | None = None
+
+    @classmethod
+    def from_scenario(cls, scn: ScenarioConfig, robot: RobotConfig) -> "Scene":
+        obs = obstacle_list(scn)
+        sx, sy = scn.terrain.size_m
+        _true, seen = perceived_obstacles(scn)
+        return cls(ids=[a.id for a in scn.agents], d_th=float(robot.hocbf.d_th), heightmap=height_map(scn),
+                   terrain_square=(-sx / 2, -sy / 2, sx / 2, sy / 2),
+                   obstacles_true=np.array([[o.x, o.y, o.radius, o.height] for o in obs], float).reshape(-1, 4),
+                   obstacles_perceived=seen, trunk_size=_trunk_size(robot), name=scn.name, robot=robot)
+
+
+def barrier_h(p_xy: np.ndarray, others_xy: np.ndarray, obstacles_xy: np.ndarray, d_th: float) -> float:
+    """``min(min_j |p - p_j|, min_l |p - o_l|) - d_th`` in xy (summary.json's min_h, per robot);
+    inf when there is nothing to keep away from."""
+    d = math.inf
+    if len(others_xy):
+        d = min(d, float(np.min(np.linalg.norm(others_xy - p_xy, axis=1))))
+    if len(obstacles_xy):
+        d = min(d, float(np.min(np.linalg.norm(obstacles_xy - p_xy, axis=1))))
+    return d - d_th
+
+
+# --------------------------------------------------------------------------- sinks
+def parse_sink(spec: str) -> tuple[str, str | None]:
+    """``spawn`` | ``connect`` | ``connect:URL`` | ``save:PATH`` -> (kind, argument)."""
+    kind, _, arg = spec.partition(":")
+    if kind == "spawn" and not arg:
+        return "spawn", None
+    if kind == "connect":
+        return "connect", arg or None
+    if kind == "save" and arg:
+        return "save", arg
+    raise ValueError(f"--rerun: expected spawn, connect[:URL] or save:PATH, got {spec!r}")
+
+
+def open_recording(spec: str, name: str = "quadflock", recording_id: str | None = None):
+    """A Rerun recording stream on the sink that ``spec`` names (see ``parse_sink``)."""
+    import rerun as rr
+
+    kind, arg = parse_sink(spec)
+    rec = rr.RecordingStream(f"quadflock/{name}", recording_id=recording_id)
+    rec.set_log_time_enabled(False)  # sim time is the timeline
+    rec.set_log_tick_enabled(False)
+    if kind == "save":
+        rec.save(arg)
+    elif kind == "spawn":
+        rec.spawn()
+    else:
+        rec.connect_grpc(arg)
+    return rec
+
+
+# --------------------------------------------------------------------------- the dashboard
+@dataclass
+class _Robot:
+    pos: np.ndarray | None = None  # base position (odom), world
+    quat_xyzw: np.ndarray | None = None
+    feet: np.ndarray | None = None  # (4, 3) world
+    plan_bucket: int = -1  # last 3D bucket of this robot's plan
+
+
+class _Series:
+    """Buffered (t, values) rows of one entity, sent with ``send_columns``."""
+
+    __slots__ = ("t", "v", "width")
+
+    def __init__(self, width: int):
+        self.t: list[float] = []
+        self.v: list[Any] = []
+        self.width = width
+
+
+class Dashboard:
+    """Samples -> Rerun entities (see the module docstring). Not thread-safe: one thread
+    feeds it (``LiveDashboard``'s worker, or the replay loop)."""
+
+    def __init__(self, scene: Scene, rec, rate_3d_hz: float = DEFAULT_RATE_3D_HZ,
+                 series_hz: float = DEFAULT_SERIES_HZ):
+        import rerun as rr
+
+        self.rr, self.rec, self.scene = rr, rec, scene
+        self.rate_3d_hz = float(rate_3d_hz)
+        if not self.rate_3d_hz > 0 or not series_hz > 0:
+            raise ValueError("dashboard: rates must be > 0")
+        self.every_3d = max(1, int(round(TICK_HZ / self.rate_3d_hz)))
+        self.every_series = max(1, int(round(TICK_HZ / series_hz)))
+        self._model = a1.load_pinocchio(scene.robot.model if scene.robot else None)
+        self._data = self._model.createData()
+        self._jids = [[self._model.getJointId(f"{leg}_{k}_joint") for k in a1.JOINT_KINDS] for leg in LEGS]
+        self._robots: dict[int, _Robot] = defaultdict(_Robot)
+        self._series: dict[str, _Series] = {}
+        self._routes: dict[str, tuple[str, int] | None] = {}
+        self._team_pos: dict[int, dict[int, np.ndarray]] = defaultdict(dict)
+        self._seen_obstacles: np.ndarray | None = None
+        self._blueprint_ids: list[int] | None = None
+        self.counts: dict[str, int] = defaultdict(int)  # decoded samples per type
+        self.rejected = 0
+        self.frames_skipped = 0
+        self.t_first: float | None = None
+        self.t_last: float | None = None
+        self._static_done = False
+
+    # -- intake -------------------------------------------------------------------------
+    def route(self, key: str) -> tuple[str, int] | None:
+        """(message type, robot/agent id or 0) of a key, or None for keys not shown."""
+        r = self._routes.get(key, False)
+        if r is not False:
+            return r
+        m = _ROUTE.match(key)
+        typ = Keys(m.group(1)).topic_type(key) if m else None
+        r = None
+        if typ in ("Odom", "LowState", "Plan", "AgentStatus"):
+            r = (typ, int(key.split("/")[-2]))
+        elif typ == "Obstacles":
+            r = (typ, 0)
+        self._routes[key] = r
+        return r
+
+    def wanted(self, key: str, payload: bytes) -> bool:
+        """Cheap pre-filter (no decode): is this sample shown at all at the configured rates?"""
+        r = self.route(key)
+        if r is None:
+            return False
+        if r[0] in ("Odom", "LowState"):
+            head = peek_head(payload)
+            if head is not None:
+                tick = head[0]
+                if r[0] == "LowState":
+                    return tick % self.every_3d == 0
+                return tick % self.every_series == 0 or tick % self.every_3d == 0
+        return True
+
+    def feed(self, key: str, payload: bytes, frames: bool = True) -> None:
+        """One sample. ``frames=False``: time series only (the live worker when it is behind)."""
+        if not self.wanted(key, payload):
+            return
+        typ, i = self._routes[key]
+        try:
+            msg = msgs.decode_checked(payload, typ)
+        except msgs.MessageError:
+            self.rejected += 1
+            return
+        self.counts[typ] += 1
+        if not self._static_done:
+            self.log_static()
+        t = float(msg.sim_time)
+        self.t_first = t if self.t_first is None else min(self.t_first, t)
+        self.t_last = t if self.t_last is None else max(self.t_last, t)
+        if typ == "Odom":
+            self._on_odom(i, msg, frames)
+        elif typ == "LowState":
+            if frames:
+                self._on_lowstate(i, msg)
+        elif typ == "Plan":
+            self._on_plan(i, msg, frames)
+        elif typ == "AgentStatus":
+            self._on_status(int(msg.agent_id), msg)
+        else:
+            self._on_obstacles(msg)
+
+    # -- series buffers -----------------------------------------------------------------
+    def _add(self, path: str, t: float, value, names: tuple[str, ...] | None = None) -> None:
+        s = self._series.get(path)
+        if s is None:
+            width = len(names) if names else 1
+            s = self._series[path] = _Series(width)
+            rr = self.rr
+            if names:
+                self.rec.log(path, rr.SeriesLines(names=list(names)), static=True)
+            else:
+                self.rec.log(path, rr.SeriesLines(names=[path.rsplit("/", 1)[-1]]), static=True)
+        s.t.append(t)
+        s.v.append(value)
+
+    def flush(self) -> None:
+        """Send every buffered time series (one ``send_columns`` per entity)."""
+        rr = self.rr
+        for path, s in self._series.items():
+            if not s.t:
+                continue
+            t = np.asarray(s.t, float)
+            v = np.asarray(s.v, float)
+            cols = rr.Scalars.columns(scalars=v.reshape(-1))
+            if s.width > 1:
+                cols = cols.partition([s.width] * len(t))
+            self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=cols)
+            s.t.clear()
+            s.v.clear()
+
+    # -- static -------------------------------------------------------------------------
+    def log_static(self) -> None:
+        """Terrain, true obstacles, trunk boxes, d_th circles and (ids known) the blueprint."""
+        self._static_done = True
+        rr, rec, sc = self.rr, self.rec, self.scene
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._log_terrain()
+        if len(sc.obstacles_true):
+            o = sc.obstacles_true
+            rec.log("world/obstacles/true", rr.Cylinders3D(
+                lengths=o[:, 3], radii=o[:, 2], centers=np.c_[o[:, 0], o[:, 1], o[:, 3] / 2],
+                colors=[_OBSTACLE_TRUE], labels=[f"obstacle {k}" for k in range(len(o))], show_labels=False),
+                static=True)
+        for i in sc.ids:
+            self._log_robot_static(i)
+        if sc.ids:
+            self.send_blueprint(sc.ids)
+
+    def _log_terrain(self) -> None:
+        rr, rec, hm = self.rr, self.rec, self.scene.heightmap
+        x0, y0, x1, y1 = self.scene.terrain_square
+        floor = -HFIELD_BASE_M if hm.kind == "hfield" else 0.0
+        rec.log("world/terrain/floor", rr.Boxes3D(centers=[[(x0 + x1) / 2, (y0 + y1) / 2, floor - 0.005]],
+                                                  half_sizes=[[(x1 - x0) / 2, (y1 - y0) / 2, 0.005]],
+                                                  colors=[(90, 90, 90)], fill_mode="solid"), static=True)
+        if hm.kind == "cells":
+            r, c = np.nonzero(hm.heights > 0)
+            h = hm.heights[r, c]
+            if len(h):
+                shade = (80 + 150 * h / max(float(h.max()), 1e-9)).astype(np.uint8)
+                rec.log("world/terrain/blocks", rr.Boxes3D(
+                    centers=np.c_[hm.x0 + (c + 0.5) * hm.dx, hm.y0 + (r + 0.5) * hm.dy, h / 2],
+                    half_sizes=np.c_[np.full(len(h), hm.dx / 2), np.full(len(h), hm.dy / 2), h / 2],
+                    colors=np.c_[shade, shade, shade], fill_mode="solid"), static=True)
+        elif hm.kind == "hfield":
+            z = hm.heights
+            step = max(1, int(math.ceil(max(z.shape) / 200)))  # at most ~200 x 200 vertices
+            zs = z[::step, ::step]
+            nr, nc = zs.shape
+            xs = hm.x0 + hm.dx * step * np.arange(nc)
+            ys = hm.y0 + hm.dy * step * np.arange(nr)
+            X, Y = np.meshgrid(xs, ys)
+            verts = np.c_[X.ravel(), Y.ravel(), zs.ravel()]
+            idx = np.arange(nr * nc).reshape(nr, nc)
+            a, b, c_, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+            tris = np.r_[np.c_[a, b, d], np.c_[a, d, c_]]
+            shade = (70 + 160 * zs.ravel() / max(float(zs.max()), 1e-9)).astype(np.uint8)
+            rec.log("world/terrain/heightfield", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris,
+                                                           vertex_colors=np.c_[shade, shade, shade]), static=True)
+
+    def _log_robot_static(self, i: int) -> None:
+        rr, rec = self.rr, self.rec
+        sx, sy, sz = self.scene.trunk_size
+        col = robot_colour(i)
+        rec.log(f"world/robot{i}/trunk/body", rr.Boxes3D(half_sizes=[[sx / 2, sy / 2, sz / 2]], colors=[col],
+                                                         labels=[f"robot {i}"], fill_mode="solid"), static=True)
+        th = np.linspace(0, 2 * np.pi, 65)
+        r = self.scene.d_th
+        rec.log(f"world/robot{i}/footprint/d_th", rr.LineStrips3D([np.c_[r * np.cos(th), r * np.sin(th),
+                                                                          np.full(65, 0.01)]], colors=[col]),
+                static=True)
+
+    def send_blueprint(self, ids: list[int]) -> None:
+        """The layout: the 3D world beside per-robot tabs of time series and the team's plots."""
+        import rerun.blueprint as rrb
+
+        ids = sorted(ids)
+        if self._blueprint_ids == ids:
+            return
+        self._blueprint_ids = ids
+        tabs = []
+        for i in ids:
+            p = f"/plots/robot{i}"
+            tabs.append(rrb.Grid(
+                rrb.TimeSeriesView(origin=f"{p}/vx", name=f"robot {i}: vx (m/s)"),
+                rrb.TimeSeriesView(origin=f"{p}/vy", name=f"robot {i}: vy (m/s)"),
+                rrb.TimeSeriesView(origin=f"{p}/grf_z", name=f"robot {i}: NMPC GRF z (N)"),
+                rrb.TimeSeriesView(origin=f"{p}/nmpc_ms", name=f"robot {i}: NMPC solve (ms)"),
+                rrb.TimeSeriesView(origin=f"{p}/wbc_ms", name=f"robot {i}: WBC tick (ms)"),
+                rrb.TimeSeriesView(origin=f"{p}/deadline_misses", name=f"robot {i}: deadline misses"),
+                grid_columns=2, name=f"robot {i}"))
+        team = [rrb.TimeSeriesView(origin="/plots/team/min_h", name="min h (m)")]
+        if len(ids) > 1:
+            team.insert(0, rrb.TimeSeriesView(origin="/plots/team/distance", name="inter-agent distance (m)"))
+        bp = rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Spatial3DView(origin="/world", name="world"),
+                rrb.Vertical(rrb.Tabs(*tabs), rrb.Horizontal(*team), row_shares=[3, 1]),
+                column_shares=[1, 1]),
+            rrb.TimePanel(state="expanded"), collapse_panels=True)
+        self.rec.send_blueprint(bp)
+
+    def _ensure_robot(self, i: int) -> None:
+        if i not in self.scene.ids:
+            self.scene.ids.append(i)
+            self._log_robot_static(i)
+            self.send_blueprint(self.scene.ids)
+
+    # -- per type -----------------------------------------------------------------------
+    def _on_odom(self, i: int, m, frames: bool) -> None:
+        self._ensure_robot(i)
+        t, tick = float(m.sim_time), int(m.tick)
+        rb = self._robots[i]
+        pos = np.asarray(m.position, float)
+        q = m.orientation
+        rb.pos = pos
+        rb.quat_xyzw = np.array([q[1], q[2], q[3], q[0]])
+        if tick % self.every_series == 0:
+            v = m.linear_velocity
+            self._add(f"plots/robot{i}/vx/measured", t, float(v[0]))
+            self._add(f"plots/robot{i}/vy/measured", t, float(v[1]))
+            self._team(tick, t, i, pos)
+        if frames and tick % self.every_3d == 0:
+            rr, rec = self.rr, self.rec
+            rec.set_time(TIMELINE, duration=t)
+            rec.log(f"world/robot{i}/trunk", rr.Transform3D(translation=pos, quaternion=rb.quat_xyzw))
+            z = self.scene.heightmap(float(pos[0]), float(pos[1]))
+            rec.log(f"world/robot{i}/footprint", rr.Transform3D(translation=[pos[0], pos[1], z]))
+
+    def _team(self, tick: int, t: float, i: int, pos: np.ndarray) -> None:
+        ids = self.scene.ids
+        at = self._team_pos[tick]
+        at[i] = pos[:2].copy()
+        if len(at) < len(ids):
+            return
+        del self._team_pos[tick]
+        for old in [k for k in self._team_pos if k < tick]:  # a robot whose sample never came
+            del self._team_pos[old]
+        d_th = self.scene.d_th
+        xy = {j: at[j] for j in ids if j in at}
+        order = sorted(xy)
+        for a_ in range(len(order)):
+            for b_ in range(a_ + 1, len(order)):
+                ja, jb = order[a_], order[b_]
+                self._add(f"plots/team/distance/robot{ja}-robot{jb}", t, float(np.linalg.norm(xy[ja] - xy[jb])))
+        if len(order) > 1:
+            self._add("plots/team/distance/d_th", t, d_th)
+        obs = self._obstacle_xy()
+        if len(order) > 1 or len(obs):
+            for j in order:
+                others = np.array([xy[k] for k in order if k != j]).reshape(-1, 2)
+                self._add(f"plots/team/min_h/robot{j}", t, barrier_h(xy[j], others, obs, d_th))
+            self._add("plots/team/min_h/zero", t, 0.0)
+
+    def _obstacle_xy(self) -> np.ndarray:
+        if len(self.scene.obstacles_true):
+            return self.scene.obstacles_true[:, :2]
+        if self._seen_obstacles is not None:
+            return self._seen_obstacles[:, :2]
+        return np.zeros((0, 2))
+
+    def _on_lowstate(self, i: int, m) -> None:
+        rb = self._robots[i]
+        if rb.pos is None:
+            return
+        if int(m.tick) % self.every_3d:
+            return
+        model, data = self._model, self._data
+        q = np.concatenate([rb.pos, rb.quat_xyzw, m.q])
+        feet = a1.foot_positions(model, q, data)  # forward kinematics of ``data`` done here
+        rb.feet = feet
+        legs = [np.vstack([data.oMi[j].translation for j in jl] + [feet[k]]) for k, jl in enumerate(self._jids)]
+        rr, rec = self.rr, self.rec
+        rec.set_time(TIMELINE, duration=float(m.sim_time))
+        col = robot_colour(i)
+        contact = np.asarray(m.foot_contact, bool)
+        rec.log(f"world/robot{i}/legs", rr.LineStrips3D(legs, colors=[col], radii=[0.012]))
+        rec.log(f"world/robot{i}/feet", rr.Points3D(feet, radii=[0.022], labels=list(LEGS), show_labels=False,
+                                                     colors=np.where(contact[:, None], [[20, 20, 20]], [[230, 230, 230]])))
+
+    def _on_plan(self, i: int, m, frames: bool) -> None:
+        self._ensure_robot(i)
+        t = float(m.sim_time)
+        n = int(m.horizon)
+        x = m.x.reshape(n + 1, 12)
+        u0 = m.u[:12].reshape(4, 3)
+        self._add(f"plots/robot{i}/vx/reference", t, float(x[1, 3]))
+        self._add(f"plots/robot{i}/vy/reference", t, float(x[1, 4]))
+        self._add(f"plots/robot{i}/grf_z", t, u0[:, 2].copy(), names=LEGS)
+        self._add(f"plots/robot{i}/nmpc_ms/solve", t, float(m.solve_ms))
+        self._add(f"plots/robot{i}/nmpc_ms/budget", t, NMPC_BUDGET_MS)
+        rb = self._robots[i]
+        bucket = int(math.floor(t * self.rate_3d_hz + 1e-6))
+        if not frames or bucket == rb.plan_bucket:
+            return
+        rb.plan_bucket = bucket
+        rr, rec = self.rr, self.rec
+        rec.set_time(TIMELINE, duration=t)
+        col = robot_colour(i)
+        rec.log(f"world/robot{i}/nmpc_path", rr.LineStrips3D([x[:, :3]], colors=[col], radii=[0.008]))
+        if rb.feet is not None:
+            rec.log(f"world/robot{i}/grf", rr.Arrows3D(origins=rb.feet, vectors=u0 * GRF_SCALE_M_PER_N,
+                                                        colors=[(220, 40, 40)], radii=[0.006]))
+
+    def _on_status(self, i: int, m) -> None:
+        t = float(m.sim_time)
+        w = m.wbc_tick_ms
+        if int(w.count) > 0:
+            self._add(f"plots/robot{i}/wbc_ms/median", t, float(w.median))
+            self._add(f"plots/robot{i}/wbc_ms/p99", t, float(w.p99))
+            self._add(f"plots/robot{i}/wbc_ms/budget", t, WBC_BUDGET_MS)
+        self._add(f"plots/robot{i}/deadline_misses", t, float(m.deadline_misses))
+
+    def _on_obstacles(self, m) -> None:
+        o = np.c_[m.x, m.y, m.radius]
+        if self._seen_obstacles is not None and self._seen_obstacles.shape == o.shape and \
+                np.array_equal(self._seen_obstacles, o):
+            return  # re-sent for late joiners: unchanged
+        self._seen_obstacles = o
+        rr, rec = self.rr, self.rec
+        rec.set_time(TIMELINE, duration=float(m.sim_time))
+        if not len(o):
+            rec.log("world/obstacles/perceived", rr.Clear(recursive=False))
+            return
+        heights = self.scene.obstacles_true[:, 3] if len(self.scene.obstacles_true) == len(o) else np.full(len(o), 0.6)
+        rec.log("world/obstacles/perceived", rr.Cylinders3D(
+            lengths=heights, radii=o[:, 2], centers=np.c_[o[:, 0], o[:, 1], heights / 2], colors=[_OBSTACLE_SEEN],
+            fill_mode="MajorWireframe"))
+
+    def close(self) -> None:
+        """Flush the series, send the blueprint for the robots seen, and finish the sink."""
+        if not self._static_done:
+            self.log_static()
+        self.flush()
+        if self.scene.ids:
+            self.send_blueprint(self.scene.ids)
+        self.rec.flush()
+        try:
+            self.rec.disconnect()  # a file sink writes its footer
+        except Exception:  # pragma: no cover - older SDKs
+            pass
+
+
+# --------------------------------------------------------------------------- live
+_STOP = object()
+
+
+class LiveDashboard:
+    """The dashboard on a worker thread, fed from a transport without blocking it.
+
+    ``offer`` runs on the transport's threads (and, for the sim-host's own samples, on the
+    1 kHz loop): a dict lookup and, for odom/LowState, a 12-byte peek at the tick; what the
+    view shows goes on a bounded queue with ``put_nowait`` (full: the sample is dropped and
+    counted). The worker decodes and logs, sends the time series every FLUSH_PERIOD_S, logs
+    no 3D frames while more than ``behind`` samples wait, and yields the GIL after each one.
+    """
+
+    def __init__(self, dash: Dashboard, maxsize: int = 4096, behind: int = 256):
+        self.dash = dash
+        self._q: queue.Queue = queue.Queue(maxsize)
+        self.behind = behind
+        self.dropped = 0
+        self._handles: list = []
+        self._thread = threading.Thread(target=self._run, name="dashboard", daemon=True)
+        self._thread.start()
+        self._closed = False
+
+    def attach(self, tx, keys: Keys) -> "LiveDashboard":
+        """Subscribe to the topics the dashboard shows (not LowCmd nor the clock)."""
+        for expr in (f"{keys.root}/robot/*/odom", f"{keys.root}/robot/*/lowstate", keys.plan("*"),
+                     keys.status("*"), keys.obstacles):
+            self._handles.append(tx.subscribe(expr, self.offer))
+        return self
+
+    def offer(self, key: str, payload: bytes) -> None:
+        if not self.dash.wanted(key, payload):
+            return
+        try:
+            self._q.put_nowait((key, bytes(payload)))
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        d = self.dash
+        next_flush = time.monotonic() + FLUSH_PERIOD_S
+        while True:
+            try:
+                item = self._q.get(timeout=FLUSH_PERIOD_S)
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                return
+            if item is not None:
+                frames = self._q.qsize() <= self.behind
+                if not frames:
+                    d.frames_skipped += 1
+                try:
+                    d.feed(item[0], item[1], frames=frames)
+                except Exception:  # the view must never take the sim-host down
+                    log.exception("dashboard: sample on %s failed", item[0])
+            now = time.monotonic()
+            if now >= next_flush:
+                next_flush = now + FLUSH_PERIOD_S
+                try:
+                    d.flush()
+                except Exception:
+                    log.exception("dashboard: flush failed")
+            time.sleep(0)  # hand the GIL back to the loop between samples
+
+    def close(self) -> None:
+        """Unsubscribe, drain what is queued, finish the recording."""
+        if self._closed:
+            return
+        self._closed = True
+        for h in self._handles:
+            try:
+                h.close()
+            except Exception:
+                pass
+        self._q.put(_STOP)
+        self._thread.join(timeout=30)
+        self.dash.close()
+        if self.dropped or self.dash.frames_skipped:
+            log.info("dashboard: %d samples dropped (queue full), %d without their 3D frame (behind)",
+                     self.dropped, self.dash.frames_skipped)
+
+
+def start_live(spec: str, scenario: ScenarioConfig, robot: RobotConfig, tx, keys: Keys,
+               rate_3d_hz: float = DEFAULT_RATE_3D_HZ) -> LiveDashboard:
+    """The sim-host's live dashboard on sink ``spec`` (``spawn`` | ``connect[:URL]`` | ``save:PATH``)."""
+    rec = open_recording(spec, scenario.name)
+    dash = Dashboard(Scene.from_scenario(scenario, robot), rec, rate_3d_hz=rate_3d_hz)
+    dash.log_static()
+    return LiveDashboard(dash).attach(tx, keys)
