@@ -12,6 +12,7 @@ Ctrl-C stops the group: SIGINT, then SIGTERM, then SIGKILL, each after the servi
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import json
 import os
 import signal
@@ -101,6 +102,7 @@ def start_order(compose: ComposeConfig) -> list[str]:
     return order
 
 
+@functools.lru_cache(maxsize=1)
 def _git_rev() -> str | None:
     try:
         root = Path(__file__).resolve().parents[2]
