@@ -2,7 +2,7 @@
 ``ticks_per_step`` ticks) and a command step (WBC thread, every tick)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -22,6 +22,16 @@ class JointCommand:
 
 
 @dataclass
+class PlanContext:
+    """What the team and the world say at an NMPC step: neighbours' predictions (OSDCP) and
+    the perceived obstacles. Plain data (it may cross to the NMPC's child process)."""
+
+    step: int
+    neighbours: list = field(default_factory=list)  # [osdcp.NeighbourEstimate]
+    obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (L, 3) x, y, radius
+
+
+@dataclass
 class PlanResult:
     x: np.ndarray  # (N+1, 12) predicted SRB states
     u: np.ndarray  # (N, 12) world-frame GRFs, FL, FR, RL, RR
@@ -36,6 +46,6 @@ class Controller(Protocol):
     @property
     def mode(self) -> str: ...
 
-    def plan(self, m: Measurement) -> PlanResult: ...
+    def plan(self, m: Measurement, ctx: PlanContext | None = None) -> PlanResult: ...
 
     def command(self, m: Measurement) -> JointCommand: ...

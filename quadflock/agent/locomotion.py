@@ -22,7 +22,7 @@ from ..common import a1, msgs
 from ..common.config import AgentCfg, RobotConfig
 from . import footsteps as fs
 from .command import CommandReference
-from .controller import JointCommand, PlanResult
+from .controller import JointCommand, PlanContext, PlanResult
 from .gait import GaitScheduler
 from .nmpc import FALLBACK, MAX_ITER, Nmpc
 from .state import Measurement
@@ -51,9 +51,13 @@ class PlanPacket:
 class LocomotionPlanner:
     """The plan half: gait scheduling, footholds, reference and the NMPC."""
 
-    def __init__(self, robot: RobotConfig, srb: a1.SrbParams, agent: AgentCfg, terrain=fs.flat):
+    def __init__(self, robot: RobotConfig, srb: a1.SrbParams, agent: AgentCfg, terrain=fs.flat,
+                 n_neighbours: int = 0, n_obstacles: int = 0):
         self.N, self.ts = robot.nmpc.horizon, robot.nmpc.ts_s
-        self.nmpc = Nmpc(robot, srb)
+        # n_neighbours / n_obstacles > 0: the HOCBF constraints of eq. 14 are in the problem
+        self.safety = n_neighbours > 0 or n_obstacles > 0
+        self.n_neighbours = n_neighbours
+        self.nmpc = Nmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
         self.gait = GaitScheduler(robot.gait.step_time_s)
         self.t_stance = self.gait.trot.stance_s
         # the NMPC's x is the COM: its reference height is the trunk's nominal one plus the COM offset
@@ -78,7 +82,7 @@ class LocomotionPlanner:
         pin.framesForwardKinematics(self._pin_model, self._pin_data, q)
         return np.array([self._pin_data.oMf[f].translation for f in self._foot_ids])
 
-    def plan(self, m: Measurement) -> PlanPacket:
+    def plan(self, m: Measurement, ctx: PlanContext | None = None) -> PlanPacket:
         t, x0 = m.t, m.x
         cmd = self.command_ref
         feet_now = self._feet_now(m)
@@ -104,11 +108,25 @@ class LocomotionPlanner:
                              self.t_stance, max(float(x0[2]) - self.terrain(float(x0[0]), float(x0[1])), 0.05),
                              self.fh_params, self.terrain)
         feet = self._horizon_feet(contacts, stance_now, feet_now, holds)
-        res = self.nmpc.solve(x0, x_ref, contacts, feet)
+        res = self.nmpc.solve(x0, x_ref, contacts, feet, **self._team_args(ctx))
         if not np.isfinite(holds).all():  # a non-finite state: keep the feet where they are
             holds = np.where(np.isfinite(feet_now), feet_now, 0.0)
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
                           res.solver, self.mode, res.message)
+
+    def _team_args(self, ctx: PlanContext | None) -> dict:
+        """The HOCBF's inputs (paper eq. 14): neighbours' predicted COMs by OSDCP and the
+        perceived obstacles (the NMPC keeps the nearest in its fixed slots); a neighbour gone
+        for good is a static obstacle, its margin as radius."""
+        if not self.safety or ctx is None:
+            return {}
+        live = [e.xy for e in ctx.neighbours if e.alive]
+        gone = [[e.xy[0, 0], e.xy[0, 1], e.margin_m] for e in ctx.neighbours if not e.alive]
+        obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
+        if gone:
+            obs = np.concatenate([obs, np.asarray(gone, float)])
+        return {"neighbours": np.stack(live, axis=1) if live else None,
+                "obstacles": obs if len(obs) else None}
 
     def _horizon_feet(self, contacts: np.ndarray, stance_now: np.ndarray, feet_now: np.ndarray,
                       holds: np.ndarray) -> np.ndarray:
@@ -132,10 +150,11 @@ class LocomotionController:
     never holds the WBC's interpreter lock)."""
 
     def __init__(self, robot: RobotConfig, srb: a1.SrbParams, agent: AgentCfg, name: str = "srb_nmpc",
-                 terrain=fs.flat, planner=None):
+                 terrain=fs.flat, planner=None, n_neighbours: int = 0, n_obstacles: int = 0):
         self.name = name
         self.ts = robot.nmpc.ts_s
-        self.planner = planner if planner is not None else LocomotionPlanner(robot, srb, agent, terrain)
+        self.planner = planner if planner is not None else LocomotionPlanner(
+            robot, srb, agent, terrain, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
         self.wbc = Wbc(robot)
         self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
         self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)
@@ -152,8 +171,8 @@ class LocomotionController:
         p = self._packet
         return p.mode if p is not None else "stand"
 
-    def plan(self, m: Measurement) -> PlanResult:
-        pk = self.planner.plan(m)
+    def plan(self, m: Measurement, ctx: PlanContext | None = None) -> PlanResult:
+        pk = self.planner.plan(m, ctx)
         with self._lock:
             self._packet = pk
         return PlanResult(pk.x, pk.u, pk.status, pk.solver)

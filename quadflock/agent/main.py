@@ -5,12 +5,14 @@ import logging
 import signal
 import sys
 
+import numpy as np
 import typer
 
 from ..common import a1
-from ..common.terrain import height_map
-from ..common.config import ConfigError, RobotConfig, ScenarioConfig, ZenohCfg, load_robot, load_scenario
+from ..common.config import (ConfigError, RobotConfig, ScenarioConfig, ZenohCfg, load_robot, load_scenario,
+                             obstacle_list, perceived_obstacles)
 from ..common.keys import Keys
+from ..common.terrain import height_map
 from ..common.transport import Transport, ZenohTransport
 from .runtime import AgentCore, AgentRuntime
 from .stand import StandController
@@ -26,20 +28,27 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_
         raise ConfigError(f"--id: agent {agent_id} is not in scenario {scenario.name!r} (agents {ids})")
     srb = a1.srb_params(robot)
     agent = next(a for a in scenario.agents if a.id == agent_id)
+    radii = [o.radius for o in obstacle_list(scenario)]
+    obstacles = np.c_[perceived_obstacles(scenario)[1], radii] if radii else np.zeros((0, 3))
     if scenario.controller == "stand":
         controller = StandController(robot, srb.mass)
     else:
         from .locomotion import LocomotionController
 
+        safety = scenario.controller == "hocbf_dnmpc"
+        # the NMPC's fixed slots (the nearest in range fill them): never more than the scenario has
+        n_nb = min(len(ids) - 1, robot.hocbf.max_neighbours) if safety else 0
+        n_ob = min(len(obstacles), robot.hocbf.max_obstacles) if safety else 0
         planner = None
         if nmpc_process:
             from .nmpc_process import RemotePlanner
 
-            planner = RemotePlanner(robot, agent, scenario)
+            planner = RemotePlanner(robot, agent, scenario, n_neighbours=n_nb, n_obstacles=n_ob)
         controller = LocomotionController(robot, srb, agent, name=scenario.controller, terrain=height_map(scenario),
-                                          planner=planner)
+                                          planner=planner, n_neighbours=n_nb, n_obstacles=n_ob)
     ticks_per_step = int(round(robot.nmpc.ts_s * robot.wbc.rate_hz))
-    return AgentCore(agent_id, robot, controller, srb.com_offset_body, ticks_per_step)
+    return AgentCore(agent_id, robot, controller, srb.com_offset_body, ticks_per_step,
+                     neighbour_ids=tuple(i for i in ids if i != agent_id), obstacles=obstacles)
 
 
 def run_agent(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, transport: Transport, team: str,

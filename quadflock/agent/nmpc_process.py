@@ -17,13 +17,15 @@ from ..common.config import AgentCfg, RobotConfig, ScenarioConfig
 from .state import Measurement
 
 
-def _serve(conn, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig) -> None:
+def _serve(conn, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig, n_neighbours: int,
+           n_obstacles: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent owns the lifecycle
     from ..common import a1
     from ..common.terrain import height_map
     from .locomotion import LocomotionPlanner
 
-    planner = LocomotionPlanner(robot, a1.srb_params(robot), agent, height_map(scenario))
+    planner = LocomotionPlanner(robot, a1.srb_params(robot), agent, height_map(scenario), n_neighbours=n_neighbours,
+                                n_obstacles=n_obstacles)
     conn.send("ready")
     while True:
         try:
@@ -33,7 +35,7 @@ def _serve(conn, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig) 
         if m is None:
             return
         try:
-            conn.send(planner.plan(m))
+            conn.send(planner.plan(*m))
         except Exception as exc:  # report, keep serving
             conn.send(RuntimeError(f"NMPC child: {type(exc).__name__}: {exc}"))
 
@@ -41,10 +43,11 @@ def _serve(conn, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig) 
 class RemotePlanner:
     """``LocomotionPlanner``'s interface, served by a child process."""
 
-    def __init__(self, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig, start_timeout_s: float = 60.0):
+    def __init__(self, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig, n_neighbours: int = 0,
+                 n_obstacles: int = 0, start_timeout_s: float = 60.0):
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_serve, args=(child, robot, agent, scenario), name=f"nmpc-{agent.id}",
+        self.proc = ctx.Process(target=_serve, args=(child, robot, agent, scenario, n_neighbours, n_obstacles), name=f"nmpc-{agent.id}",
                                 daemon=True)
         self.proc.start()
         child.close()
@@ -52,8 +55,8 @@ class RemotePlanner:
             self.close()
             raise RuntimeError(f"NMPC child for agent {agent.id} did not start within {start_timeout_s:.0f} s")
 
-    def plan(self, m: Measurement) -> Any:
-        self._conn.send(m)
+    def plan(self, m: Measurement, ctx: Any = None) -> Any:
+        self._conn.send((m, ctx))
         out = self._conn.recv()
         if isinstance(out, Exception):
             raise out

@@ -21,10 +21,11 @@ import numpy as np
 
 from ..common import msgs
 from ..common.config import RobotConfig
-from ..common.keys import Keys
+from ..common.keys import Keys, parse_alive
 from ..common.timing import LoopTimer
 from ..common.transport import Transport
-from .controller import Controller
+from .controller import Controller, PlanContext
+from .osdcp import PlanBuffer
 from .state import Measurement, measure
 
 log = logging.getLogger("quadflock.agent")
@@ -36,8 +37,15 @@ class AgentCore:
     """Per-agent logic with no threads: LowState k + Odom k -> LowCmd k (and a Plan at step boundaries)."""
 
     def __init__(self, agent_id: int, robot: RobotConfig, controller: Controller, com_offset_body: np.ndarray,
-                 ticks_per_step: int):
+                 ticks_per_step: int, neighbour_ids: tuple[int, ...] = (), obstacles: np.ndarray | None = None):
         self.id = agent_id
+        # the team (OSDCP): neighbours' plans by stamp; the world: perceived obstacles (x, y, r),
+        # known from the scenario at start and replaced by world/obstacles online
+        self.neighbour_ids = tuple(neighbour_ids)
+        self.team = PlanBuffer(agent_id, robot.nmpc.horizon, robot.nmpc.ts_s)
+        self.obstacles = np.zeros((0, 3)) if obstacles is None else np.asarray(obstacles, float).reshape(-1, 3)
+        self.late_neighbour_plans = 0
+        self.team_note = ""
         self.robot = robot
         self.controller = controller
         self.com_offset = np.asarray(com_offset_body, float)
@@ -60,9 +68,16 @@ class AgentCore:
     def measure(self, ls: Any, od: Any) -> Measurement:
         return measure(ls, od, self.com_offset)
 
+    def context(self, step: int) -> PlanContext:
+        est = self.team.estimate(step)
+        stale = [f"{e.agent_id}: {'gone, held' if not e.alive else f'{e.age_steps} steps old'}"
+                 for e in est if e.age_steps > 0 or not e.alive]
+        self.team_note = ("stale neighbours " + ", ".join(stale)) if stale else ""
+        return PlanContext(step, est, self.obstacles)
+
     def plan(self, m: Measurement) -> bytes:
         t0 = time.perf_counter()
-        r = self.controller.plan(m)
+        r = self.controller.plan(m, self.context(m.tick // self.ticks_per_step))
         ms = (time.perf_counter() - t0) * 1e3
         if r.timed:
             self.nmpc_timer.add(ms)
@@ -80,7 +95,7 @@ class AgentCore:
 
     def status(self, sim_time: float, final: bool = False) -> bytes:
         mode = "final" if final else self.controller.mode
-        note = "NMPC placeholder: the plan repeats the measured state" if self.placeholder_plan else ""
+        note = "NMPC placeholder: the plan repeats the measured state" if self.placeholder_plan else self.team_note
         st = msgs.cls("AgentStatus")(
             sim_time=sim_time, agent_id=self.id, mode=mode, controller=self.controller.name,
             nmpc_solve_ms=self.nmpc_timer.to_msg(), wbc_tick_ms=self.wbc_timer.to_msg(),
@@ -91,7 +106,8 @@ class AgentCore:
 
 class AgentRuntime:
     def __init__(self, core: AgentCore, transport: Transport, keys: Keys, *, threaded: bool = True,
-                 lockstep: bool = True, idle_timeout_s: float = 30.0):
+                 lockstep: bool = True, idle_timeout_s: float = 30.0, plan_wait_s: float = 0.2):
+        self.plan_wait_s = plan_wait_s
         self.core, self.tx, self.keys = core, transport, keys
         self.threaded, self.lockstep = threaded, lockstep
         self.idle_timeout_s = idle_timeout_s
@@ -128,8 +144,34 @@ class AgentRuntime:
             self.tx.subscribe(k.lowstate(i), lambda _k, b: self._intake("ls", b))
             self.tx.subscribe(k.odom(i), lambda _k, b: self._intake("od", b))
         self.tx.subscribe(k.clock, self._on_clock)
+        self.tx.subscribe(k.plan("*"), self._on_plan)
+        self.tx.subscribe(k.obstacles, self._on_obstacles)
+        self.tx.watch_alive(k.alive("agent", "*"), self._on_agent_alive)
         self.tx.watch_alive(k.alive("simhost", "*"), self._on_simhost)
         self._token = self.tx.declare_token(k.alive("agent", i))
+
+    def _on_plan(self, key: str, payload: bytes) -> None:
+        try:
+            p = msgs.decode_checked(payload, "Plan")
+            if key != self.keys.plan(int(p.agent_id)):
+                raise msgs.MessageError(f"Plan.agent_id: {p.agent_id} on {key}")
+        except (msgs.MessageError, ValueError):
+            self.core.reject("plan")
+            return
+        self.core.team.offer(int(p.agent_id), int(p.step), p.x.reshape(int(p.horizon) + 1, 12), float(p.ts))
+
+    def _on_obstacles(self, _key: str, payload: bytes) -> None:
+        try:
+            o = msgs.decode_checked(payload, "Obstacles")
+        except msgs.MessageError:
+            self.core.reject("obstacles")
+            return
+        self.core.obstacles = np.c_[o.x, o.y, o.radius]
+
+    def _on_agent_alive(self, key: str, alive: bool) -> None:
+        parsed = parse_alive(key)
+        if parsed is not None and parsed[1].isdigit():
+            self.core.team.set_alive(int(parsed[1]), alive)
 
     def _on_clock(self, _key: str, payload: bytes) -> None:
         try:
@@ -188,6 +230,11 @@ class AgentRuntime:
         tick = int(ls.tick)
         self._last_t = float(ls.sim_time)
         m = core.measure(ls, od)
+        if core.is_plan_tick(tick) and self.lockstep and tick > 0 and core.neighbour_ids:
+            # OSDCP in lockstep: the plans stamped t-1 of every live neighbour, by stamp
+            late = core.team.wait_for(tick // core.ticks_per_step - 1, list(core.neighbour_ids),
+                                      self.plan_wait_s)
+            core.late_neighbour_plans += len(late)
         if core.is_plan_tick(tick):
             if self.threaded:
                 if self.lockstep:

@@ -40,7 +40,7 @@ class StandController:
     def mode(self) -> str:
         return "stand"
 
-    def plan(self, m: Measurement) -> PlanResult:
+    def plan(self, m: Measurement, ctx=None) -> PlanResult:
         x = np.tile(m.x, (self.horizon + 1, 1))
         u = np.zeros((self.horizon, 12))
         u[:, 2::3] = self.mass * 9.81 / 4.0

@@ -109,12 +109,24 @@ class HocbfCfg(_Strict):
     d_th: Pos = 0.6  # paper V-A
     alpha1: Annotated[float, Field(gt=0, le=1)] = 0.1  # paper V-A
     alpha2: Annotated[float, Field(gt=0, le=1)] = 0.05  # paper V-A
+    # "min": one h = min(min_j h_ij, min_l h_il) (paper V-A); "per_pair": one psi_2 >= 0 per slot
+    formulation: Literal["min", "per_pair"] = "min"
+    # range cut (ours): obstacles whose surface is farther, neighbours whose predicted COM is
+    # never nearer, are left out; the nearest fill a fixed number of slots (Nmpc's n_obstacles /
+    # n_neighbours: pass max_obstacles / max_neighbours), so the problem does not grow with the map
+    obstacle_range_m: Pos = 3.0
+    neighbour_range_m: Pos = 10.0
+    max_obstacles: Annotated[int, Field(ge=0, le=64)] = 8
+    max_neighbours: Annotated[int, Field(ge=0, le=16)] = 3
 
 
 class ConsensusCfg(_Strict):
     w: NonNeg = 1e9  # paper V-A
     eps: Pos = 50.0  # paper V-A
     sigma: Pos = 0.85  # paper V-A (m)
+    # ours: below rho_lin_m the LJ potential continues along its tangent (repulsion clipped to
+    # |U'(rho_lin_m)|); None: the plain LJ potential
+    rho_lin_m: Pos | None = 0.85
 
 
 class WbcCfg(_Strict):
@@ -261,9 +273,9 @@ class ScenarioConfig(_Strict):
     agents: Annotated[list[AgentCfg], Field(min_length=1)]
     spawn_pose: Literal["stand", "lying"] = "stand"  # robots appear standing, or lying on their bellies
     disturbances: list[DisturbanceCfg] = []
-    # stand: joint-PD stand (foundation); srb_nmpc: the SRB NMPC over the WBC (locomotion, no
-    # collision terms yet). hocbf_dnmpc, euclid_lip, wbc_cbf join with the team-safety issue.
-    controller: Literal["stand", "srb_nmpc"] = "stand"
+    # stand: joint-PD stand (foundation); srb_nmpc: the SRB NMPC over the WBC, no collision
+    # terms; hocbf_dnmpc: the paper's — HOCBF on neighbours (OSDCP) and perceived obstacles.
+    controller: Literal["stand", "srb_nmpc", "hocbf_dnmpc"] = "stand"
 
     @model_validator(mode="after")
     def _consistent(self) -> "ScenarioConfig":
