@@ -15,7 +15,7 @@ from quadflock.common.config import RobotConfig, ScenarioConfig
 from quadflock.planner import (Plan, PlanFileError, PlannerParams, PlanningError, load_plan, plan_scenario,
                                save_plan)
 from quadflock.planner.field import fillet_path
-from quadflock.planner.plan import plan_to_dict
+from quadflock.common.planfile import plan_to_dict
 from quadflock.planner.trajectory import time_parameterise
 
 ROBOT = RobotConfig()  # d_th 0.6 (paper V-A), nominal height 0.28

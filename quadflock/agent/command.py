@@ -122,3 +122,45 @@ class CommandReference:
         if self.goal is not None and np.all(ref[:, 3:5] == 0.0) and t >= self.t_start and self.moving:
             self._done = True  # at the goal: the gait comes to a stand
         return ref
+
+
+@dataclass
+class PlannedReference:
+    """The high-level planner's x_ref(t) (``common.planfile.Plan``) as the NMPC's reference.
+
+    The plan's clock is held back while the robot lags more than ``max_lead_m`` behind it
+    (an NMPC that yields to a neighbour or an obstacle is not dragged along a reference that
+    has run away); past the plan's end the goal is held and the gait comes to a stand.
+    """
+
+    plan: object  # common.planfile.Plan
+    agent_id: int
+    height: float  # COM reference height above the ground (m)
+    com_dz: float  # COM minus base height: the plan's height is the trunk's nominal one
+    max_lead_m: float = 0.25
+    _tau: float | None = None  # the plan's clock
+    _last_t: float | None = None
+
+    def _clock(self, t: float) -> float:
+        return t if self._tau is None else self._tau
+
+    def active(self, t: float) -> bool:
+        return self._clock(t) < self.plan.end_time(self.agent_id)
+
+    def velocity_world(self, t: float) -> np.ndarray:
+        return self.plan.reference(self.agent_id, self._clock(t), 1)[0, 3:5].copy()
+
+    def yaw_rate(self, t: float) -> float:
+        return float(self.plan.reference(self.agent_id, self._clock(t), 1)[0, 11])
+
+    def horizon(self, t: float, x0: np.ndarray, n: int, dt: float, ground: float = 0.0) -> np.ndarray:
+        if self._tau is None:
+            self._tau, self._last_t = t, t
+        step = max(t - self._last_t, 0.0)
+        self._last_t = t
+        ahead = self.plan.reference(self.agent_id, self._tau + step, 1)[0, :2]
+        if float(np.hypot(*(ahead - np.asarray(x0)[:2]))) <= self.max_lead_m or step == 0.0:
+            self._tau += step  # the plan's clock runs while the robot keeps up
+        ref = self.plan.reference(self.agent_id, self._tau, n + 1, dt)
+        ref[:, 2] = ground + self.height
+        return ref

@@ -21,7 +21,7 @@ import pinocchio as pin
 from ..common import a1, msgs
 from ..common.config import AgentCfg, RobotConfig
 from . import footsteps as fs
-from .command import CommandReference
+from .command import CommandReference, PlannedReference
 from .controller import JointCommand, PlanContext, PlanResult
 from .gait import GaitScheduler
 from .nmpc import FALLBACK, MAX_ITER, Nmpc
@@ -52,7 +52,7 @@ class LocomotionPlanner:
     """The plan half: gait scheduling, footholds, reference and the NMPC."""
 
     def __init__(self, robot: RobotConfig, srb: a1.SrbParams, agent: AgentCfg, terrain=fs.flat,
-                 n_neighbours: int = 0, n_obstacles: int = 0):
+                 n_neighbours: int = 0, n_obstacles: int = 0, plan=None):
         self.N, self.ts = robot.nmpc.horizon, robot.nmpc.ts_s
         # n_neighbours / n_obstacles > 0: the HOCBF constraints of eq. 14 are in the problem
         self.safety = n_neighbours > 0 or n_obstacles > 0
@@ -60,9 +60,16 @@ class LocomotionPlanner:
         self.nmpc = Nmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
         self.gait = GaitScheduler(robot.gait.step_time_s)
         self.t_stance = self.gait.trot.stance_s
-        # the NMPC's x is the COM: its reference height is the trunk's nominal one plus the COM offset
-        self.command_ref = CommandReference.from_agent(
-            agent, robot.stand.nominal_height_m + float(srb.com_offset_body[2]))
+        # the NMPC's x is the COM: its reference height is the trunk's nominal one plus the COM offset.
+        # The reference: the agent's velocity command, or else the planner's x_ref(t) to its goal
+        com_height = robot.stand.nominal_height_m + float(srb.com_offset_body[2])
+        if agent.velocity_reference is None and agent.goal is not None:
+            if plan is None:
+                raise ValueError(f"agent {agent.id}: has a goal and no velocity_reference, but no plan was given "
+                                 "(quadflock plan SCENARIO -o FILE; quadflock-agent --plan FILE)")
+            self.command_ref = PlannedReference(plan, agent.id, com_height, float(srb.com_offset_body[2]))
+        else:
+            self.command_ref = CommandReference.from_agent(agent, com_height)
         self.terrain = terrain
         self.foot_radius = robot.model.foot_radius_m
         self.fh_params = fs.FootholdParams(k=robot.gait.raibert_k, reach=robot.gait.foot_reach_m,
@@ -150,11 +157,11 @@ class LocomotionController:
     never holds the WBC's interpreter lock)."""
 
     def __init__(self, robot: RobotConfig, srb: a1.SrbParams, agent: AgentCfg, name: str = "srb_nmpc",
-                 terrain=fs.flat, planner=None, n_neighbours: int = 0, n_obstacles: int = 0):
+                 terrain=fs.flat, planner=None, n_neighbours: int = 0, n_obstacles: int = 0, plan=None):
         self.name = name
         self.ts = robot.nmpc.ts_s
         self.planner = planner if planner is not None else LocomotionPlanner(
-            robot, srb, agent, terrain, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
+            robot, srb, agent, terrain, n_neighbours=n_neighbours, n_obstacles=n_obstacles, plan=plan)
         self.wbc = Wbc(robot)
         self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
         self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)

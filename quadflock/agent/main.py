@@ -20,7 +20,8 @@ from .stand import StandController
 log = logging.getLogger("quadflock.agent")
 
 
-def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_process: bool = False) -> AgentCore:
+def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_process: bool = False,
+              plan_path: str | None = None, plan=None) -> AgentCore:
     """``nmpc_process``: run the NMPC in a child process (the multi-process agent's default;
     the in-process Monte-Carlo runner keeps it in this process)."""
     ids = [a.id for a in scenario.agents]
@@ -43,17 +44,21 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_
         if nmpc_process:
             from .nmpc_process import RemotePlanner
 
-            planner = RemotePlanner(robot, agent, scenario, n_neighbours=n_nb, n_obstacles=n_ob)
+            planner = RemotePlanner(robot, agent, scenario, n_neighbours=n_nb, n_obstacles=n_ob, plan_path=plan_path)
+        elif plan is None and plan_path:
+            from ..common.planfile import load_plan
+
+            plan = load_plan(plan_path)
         controller = LocomotionController(robot, srb, agent, name=scenario.controller, terrain=height_map(scenario),
-                                          planner=planner, n_neighbours=n_nb, n_obstacles=n_ob)
+                                          planner=planner, n_neighbours=n_nb, n_obstacles=n_ob, plan=plan)
     ticks_per_step = int(round(robot.nmpc.ts_s * robot.wbc.rate_hz))
     return AgentCore(agent_id, robot, controller, srb.com_offset_body, ticks_per_step,
                      neighbour_ids=tuple(i for i in ids if i != agent_id), obstacles=obstacles)
 
 
 def run_agent(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, transport: Transport, team: str,
-              lockstep: bool, nmpc_process: bool = True) -> int:
-    core = make_core(agent_id, scenario, robot, nmpc_process=nmpc_process)
+              lockstep: bool, nmpc_process: bool = True, plan_path: str | None = None) -> int:
+    core = make_core(agent_id, scenario, robot, nmpc_process=nmpc_process, plan_path=plan_path)
     rt = AgentRuntime(core, transport, Keys(team), threaded=True, lockstep=lockstep)
 
     def _sig(signum, _frame):
@@ -82,6 +87,7 @@ def cli(
     listen: list[str] = typer.Option([], "--listen", help="Zenoh listen endpoint (repeatable)"),
     connect: list[str] = typer.Option([], "--connect", help="Zenoh connect endpoint (repeatable)"),
     multicast: bool = typer.Option(True, "--multicast/--no-multicast"),
+    plan: str = typer.Option("", "--plan", help="plan file of quadflock plan (agents with a goal, no velocity reference)"),
     nmpc_process: bool = typer.Option(True, "--nmpc-process/--nmpc-thread",
                                       help="the NMPC in a child process (default) or a thread of this one"),
 ) -> None:
@@ -97,7 +103,8 @@ def cli(
         raise typer.Exit(2)
     tx = ZenohTransport(zc)
     try:
-        code = run_agent(id, scn, rob, tx, team, lockstep=(mode == "lockstep"), nmpc_process=nmpc_process)
+        code = run_agent(id, scn, rob, tx, team, lockstep=(mode == "lockstep"), nmpc_process=nmpc_process,
+                         plan_path=plan or None)
     finally:
         tx.close()
     raise typer.Exit(code)

@@ -38,18 +38,37 @@ this step's force bounds, so the WBC still gets a feasible GRF plan), or, with n
 solution, a hover plan; ``message`` says why. An iterate stopped by an iteration limit
 (``MAX_ITER``) is used only if its GRFs are admissible to ``ACCEPT_VIOLATION_N``.
 
-HOCBF (paper eqs. 8-12, 14; built when ``n_neighbours + n_obstacles > 0``): one barrier
-``h = min(min_j ||p_xy - p_j|| - d_th, min_l ||p_xy - o_l|| - d_th - r_l)`` (Sec. V-A's min
-form; ``r_l`` an optional obstacle radius, ours), ``psi_2(h_k, h_k+1, h_k+2) >= 0`` for
-k = 0 .. N-2 with ``cbf.psi2``. IPOPT takes it as written. For HPIPM it is made stage-wise
-(DESIGN.md): the QP state carries ``h(x_k-1)`` and ``h(x_k-2)`` (z = (x, h_-1, h_-2), 14), so
-the constraint at stage k (k = 2 .. N) touches stage k alone; h is linearised with the
-dynamics, and the row is scaled by ``_PSI2_ROW_SCALE`` (exact). Neighbours' predicted COMs
-(OSDCP) and obstacles are per-step inputs; unused slots are parked ``_PARK_M`` away.
+HOCBF (paper eqs. 8-12, 14; built when ``n_neighbours + n_obstacles > 0``), two forms
+(``hocbf.formulation``, or the ``formulation`` argument):
 
-Consensus (eq. 16, Lennard-Jones): not built yet. ``n_neighbours`` already sizes the
-neighbour inputs it will share with the HOCBF; with it the HPIPM path needs a Gauss-Newton
-(convexified) Hessian, and DESIGN.md's warning on the paper's w = 1e9 applies.
+- ``min`` (Sec. V-A's reformulation): one barrier ``h = min(min_j h_ij, min_l h_il)`` with
+  ``h_ij = ||p_xy - p_j|| - d_th``, ``h_il = ||p_xy - o_l|| - d_th - r_l`` (``r_l`` an optional
+  obstacle radius, ours) and ``psi_2(h_k, h_k+1, h_k+2) >= 0`` for k = 0 .. N-2 (``cbf.psi2``);
+- ``per_pair`` (eq. 7 as written): one ``psi_2 >= 0`` per neighbour slot and per obstacle slot.
+
+IPOPT takes them as written. For HPIPM they are made stage-wise (DESIGN.md): the QP state
+carries ``h(x_k-1)`` and ``h(x_k-2)`` of every barrier (z = (x, h_-1, h_-2), 12 + 2 n_h, n_h = 1
+for ``min``, J + L for ``per_pair``), so the constraint at stage k (k = 2 .. N) touches stage k
+alone; h is linearised with the dynamics, and the row is scaled by ``_PSI2_ROW_SCALE`` (exact).
+
+Range cut and fixed slots (ours): ``solve`` takes any number of neighbours and obstacles.
+Obstacles whose surface is farther than ``hocbf.obstacle_range_m`` from x0, and neighbours whose
+predicted COM never comes nearer than ``hocbf.neighbour_range_m``, are left out; the nearest of
+the rest fill the ``n_obstacles`` / ``n_neighbours`` slots the problem was built with (in range
+but without a slot: counted in ``NmpcResult``); an unused slot is parked ``_PARK_M`` away and
+masked (its h is the constant ``_H_PARKED``, its consensus weight 0). The problem's size is
+fixed by the slots, never by the map.
+
+Consensus (eqs. 15-16, ``consensus.py``; built when ``consensus.w > 0`` and there are neighbour
+slots, ``consensus=False`` leaves it out): ``+ w sum_k U(x_k, p_hat_k)`` over k = 0 .. N-1, U the
+Lennard-Jones potential on the xy distances to the neighbours' predicted COMs (the same OSDCP
+inputs as the HOCBF), continued linearly below ``consensus.rho_lin_m`` (repulsion clipped). IPOPT
+takes its exact Hessian. The RTI's QP must stay convex: the LJ term enters with its exact
+gradient and the positive part of its 2x2 xy Hessian at the linearisation point (eigenvalues
+U'' along the line to the neighbour and U'/rho across it, each clipped at 0;
+``consensus.convexified_hessian``), so the QP Hessian is no longer constant and is an output
+of the one RTI function. The paper's w = 1e9 makes the term swamp tracking (DESIGN.md);
+a1.yaml's ``consensus.w`` is the documented deviation.
 """
 from __future__ import annotations
 
@@ -63,9 +82,11 @@ import numpy as np
 from ..common.a1 import SrbParams
 from ..common.config import RobotConfig
 from .cbf import distance_barrier, psi2
+from .consensus import consensus_potential, convexified_hessian
 from .srb import G0, NU, NX, N_LEGS, SrbModel, srb_step
 
 SOLVERS = ("ipopt", "sqp_hpipm")
+FORMULATIONS = ("min", "per_pair")
 OK, MAX_ITER, FALLBACK = "OK", "MAX_ITER", "FALLBACK"
 _YAW = 8
 _TWO_PI = 2.0 * np.pi
@@ -73,6 +94,7 @@ _N_PYR = 4  # friction pyramid rows per leg
 _PSI2_ROW_SCALE = 100.0  # sqp_hpipm: the QP row is 100 psi_2 >= 0 (exact; psi_2 ~ 1e-3 m is small for the IPM)
 _EMPTY = np.zeros(0)
 _PARK_M = 1.0e3  # unused neighbour/obstacle slots sit this far (x and y) from the robot
+_H_PARKED = 10.0  # h of an unused (masked) slot: constant, never binding (psi_2 = alpha1 alpha2 10 > 0)
 ACCEPT_VIOLATION_N = 1e-3  # an iterate stopped by an iteration limit is used if its GRFs violate no bound by more
 
 
@@ -90,6 +112,11 @@ class NmpcResult:
     cost: float = math.nan  # paper units, of the returned (x, u)
     defect: float = math.nan  # max |x_{k+1} - f(x_k, u_k)| of the returned plan, nonlinear model
     message: str = ""
+    # range cut and slots: how many were put in the problem, and how many were in range without a slot
+    neighbours_used: int = 0
+    neighbours_dropped: int = 0
+    obstacles_used: int = 0
+    obstacles_dropped: int = 0
 
 
 def cost_weights(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -139,14 +166,21 @@ class Nmpc:
     ``solve(x0, x_ref, contacts, feet, neighbours=None, obstacles=None)``: x0 (12), x_ref
     (N+1, 12), contacts (N, 4) bool (stage k's stance legs), feet (N, 4, 3) world contact
     points per stage (only stance legs' entries are read: swing legs' may be NaN);
-    with the HOCBF built (``n_neighbours`` + ``n_obstacles`` > 0): neighbours (N+1, J, 2),
+    with the HOCBF built (``n_neighbours`` + ``n_obstacles`` > 0): neighbours (N+1, M, 2),
     the neighbours' predicted COM xy at t, t+1, ..., t+N (OSDCP: the plans they published at
-    t-1, shifted by one step: the caller's job), J <= n_neighbours; obstacles (L, 2) xy or
-    (L, 3) xy + radius (added to d_th), L <= n_obstacles. Unused slots are parked far away.
+    t-1, shifted by one step: the caller's job), any M; obstacles (M, 2) xy or (M, 3) xy +
+    radius (added to d_th), any M (the whole map may be passed). The range cut and the
+    nearest-first slot filling are done here (module doc).
+
+    Constructor options: ``n_neighbours`` / ``n_obstacles`` the slots (``hocbf.max_neighbours`` /
+    ``hocbf.max_obstacles`` are the configured ones); ``formulation`` ``"min"`` | ``"per_pair"``
+    (default ``hocbf.formulation``); ``consensus`` False leaves the LJ term out (default: on
+    when ``consensus.w > 0`` and ``n_neighbours > 0``).
     """
 
     def __init__(self, robot_cfg: RobotConfig, srb: SrbParams, *, solver: str | None = None,
-                 n_neighbours: int = 0, n_obstacles: int = 0):
+                 n_neighbours: int = 0, n_obstacles: int = 0, formulation: str | None = None,
+                 consensus: bool | None = None):
         cfg = robot_cfg.nmpc
         self.cfg = cfg
         self.solver = solver or cfg.solver
@@ -156,7 +190,16 @@ class Nmpc:
             raise ValueError("nmpc: n_neighbours and n_obstacles must be >= 0")
         self.n_neighbours, self.n_obstacles = int(n_neighbours), int(n_obstacles)
         self.hocbf = self.n_neighbours + self.n_obstacles > 0
-        self.d_th, self.alpha1, self.alpha2 = robot_cfg.hocbf.d_th, robot_cfg.hocbf.alpha1, robot_cfg.hocbf.alpha2
+        hc, cc = robot_cfg.hocbf, robot_cfg.consensus
+        self.d_th, self.alpha1, self.alpha2 = hc.d_th, hc.alpha1, hc.alpha2
+        self.formulation = formulation or hc.formulation
+        if self.formulation not in FORMULATIONS:
+            raise ValueError(f"nmpc: formulation {self.formulation!r} is not one of {FORMULATIONS} (hocbf.formulation)")
+        self.obstacle_range_m, self.neighbour_range_m = hc.obstacle_range_m, hc.neighbour_range_m
+        # barriers: one (min) or one per slot (per_pair)
+        self.n_h = 0 if not self.hocbf else (1 if self.formulation == "min" else self.n_neighbours + self.n_obstacles)
+        self.w, self.eps, self.sigma, self.rho_lin = cc.w, cc.eps, cc.sigma, cc.rho_lin_m
+        self.consensus = bool(self.n_neighbours > 0 and self.w > 0 and (consensus is None or consensus))
         self.N, self.dt = cfg.horizon, cfg.ts_s
         self.mu, self.fz_max = cfg.mu, cfg.fz_max_n
         self.model = SrbModel.from_params(srb)
@@ -165,12 +208,13 @@ class Nmpc:
         self._prev: NmpcResult | None = None
         self._prev_contacts: np.ndarray | None = None
         self._prev_hist: np.ndarray | None = None  # sqp_hpipm with HOCBF: the h history states of the last QP
+        self._sel = (0, 0, 0, 0)  # neighbours used/dropped, obstacles used/dropped of the last inputs
         self._lam: tuple[np.ndarray, np.ndarray] | None = None  # IPOPT duals (lam_x, lam_g) of the last solve
         self._build()
 
     # ------------------------------------------------------------------ build (once)
     def _objective(self, xs, us, xref):
-        """Eq. 14's cost (eq. 15 without the consensus term), divided by cost_scale."""
+        """Eq. 14's tracking cost (eq. 15 without the consensus term), divided by cost_scale."""
         N = self.N
         Q, P, R = (ca.DM(v / self.cost_scale) for v in (self.q, self.p, self.r))
         J = 0
@@ -180,15 +224,36 @@ class Nmpc:
         e = xs[N] - xref[N * NX:]
         return J + ca.dot(P * e, e)
 
-    def _barrier(self, p, NB, OBS, k: int):
-        """h(x_k) (paper eq. 6, Sec. V-A's min form): neighbours at stage k, obstacles."""
-        nb = NB[2 * self.n_neighbours * k:2 * self.n_neighbours * (k + 1)]
-        h_nb = distance_barrier(p[:2], nb, self.d_th) if self.n_neighbours else None
-        if not self.n_obstacles:
-            return h_nb
-        L = self.n_obstacles
-        h_obs = distance_barrier(p[:2], OBS[:2 * L], self.d_th, OBS[2 * L:])
-        return h_obs if h_nb is None else ca.fmin(h_nb, h_obs)
+    def _nb_stage(self, NB, k: int):
+        return NB[2 * self.n_neighbours * k:2 * self.n_neighbours * (k + 1)]
+
+    def _consensus_stage(self, p, NB, ACT, k: int):
+        """w U(x_k, p_hat_k) (eq. 15's consensus term, eq. 16), divided by cost_scale."""
+        return (self.w / self.cost_scale) * consensus_potential(
+            p[:2], self._nb_stage(NB, k), self.eps, self.sigma, ACT[:self.n_neighbours], self.rho_lin)
+
+    def _consensus_hessian(self, p, NB, ACT, k: int):
+        """The PSD part of the consensus term's xy Hessian at stage k (RTI), divided by cost_scale."""
+        return (self.w / self.cost_scale) * convexified_hessian(
+            p[:2], self._nb_stage(NB, k), self.eps, self.sigma, ACT[:self.n_neighbours], self.rho_lin)
+
+    def _barriers(self, p, NB, OBS, ACT, k: int):
+        """h(x_k) (paper eq. 6): the min form (one, Sec. V-A) or one per slot (per_pair), as a
+        column of n_h. A masked (unused) slot's h is the constant _H_PARKED."""
+        J, L = self.n_neighbours, self.n_obstacles
+        hs = []
+        nb = self._nb_stage(NB, k)
+        for j in range(J):
+            hs.append(distance_barrier(p[:2], nb[2 * j:2 * j + 2], self.d_th))
+        for m in range(L):
+            hs.append(distance_barrier(p[:2], OBS[2 * m:2 * m + 2], self.d_th, OBS[2 * L + m:2 * L + m + 1]))
+        hs = [ACT[i] * h + (1 - ACT[i]) * _H_PARKED for i, h in enumerate(hs)]
+        if self.formulation == "min":
+            h = hs[0]
+            for hi in hs[1:]:
+                h = ca.fmin(h, hi)
+            return h
+        return ca.vertcat(*hs)
 
     def _build(self):
         N = self.N
@@ -198,13 +263,14 @@ class Nmpc:
         C = ca.SX.sym("contacts", N_LEGS * N)
         NB = ca.SX.sym("neighbours", 2 * self.n_neighbours * (N + 1))  # stage-major (x, y) per neighbour
         OBS = ca.SX.sym("obstacles", 3 * self.n_obstacles)  # x_1 y_1 x_2 y_2 ... r_1 r_2 ...
-        self._n_par = {"nb": NB.numel(), "obs": OBS.numel()}
+        ACT = ca.SX.sym("active", self.n_neighbours + self.n_obstacles)  # 1: a real slot, 0: parked
+        self._n_par = {"nb": NB.numel(), "obs": OBS.numel(), "act": ACT.numel()}
         if self.solver == "ipopt":
-            self._build_ipopt(X0, XREF, FEET, NB, OBS)
+            self._build_ipopt(X0, XREF, FEET, NB, OBS, ACT)
         else:
-            self._build_hpipm(X0, XREF, FEET, C, NB, OBS)
+            self._build_hpipm(X0, XREF, FEET, C, NB, OBS, ACT)
 
-    def _build_ipopt(self, X0, XREF, FEET, NB, OBS):
+    def _build_ipopt(self, X0, XREF, FEET, NB, OBS, ACT):
         N = self.N
         blk = NU + NX
         V = ca.SX.sym("v", N * blk)  # u_0 x_1 u_1 ... x_N: the paper's 240 decision variables (x_0 a parameter)
@@ -219,15 +285,18 @@ class Nmpc:
         lbg[:, NX:] = -np.inf
         lbg, ubg = list(lbg.ravel()), [0.0] * (N * ng_stage)
         self._n_cbf_rows = 0
-        if self.hocbf:  # paper eq. 14 (HOCBF): psi_2(h_k, h_k+1, h_k+2) >= 0, k = 0 .. N-2
-            hs = [self._barrier(xs[k], NB, OBS, k) for k in range(N + 1)]
+        if self.hocbf:  # paper eq. 14 (HOCBF): psi_2(h_k, h_k+1, h_k+2) >= 0, k = 0 .. N-2 (n_h rows each)
+            hs = [self._barriers(xs[k], NB, OBS, ACT, k) for k in range(N + 1)]
             for k in range(N - 1):
                 g.append(psi2(hs[k], hs[k + 1], hs[k + 2], self.alpha1, self.alpha2))
-            self._n_cbf_rows = N - 1
-            lbg += [0.0] * (N - 1)
-            ubg += [np.inf] * (N - 1)
+            self._n_cbf_rows = (N - 1) * self.n_h
+            lbg += [0.0] * self._n_cbf_rows
+            ubg += [np.inf] * self._n_cbf_rows
         J = self._objective(xs, us, XREF)
-        nlp = {"x": V, "p": ca.vertcat(X0, XREF, FEET, NB, OBS), "f": J, "g": ca.vertcat(*g)}
+        if self.consensus:  # eq. 15: + w U, k = 1 .. N-1 (k = 0 is x(t) itself, a constant)
+            for k in range(1, N):
+                J += self._consensus_stage(xs[k], NB, ACT, k)
+        nlp = {"x": V, "p": ca.vertcat(X0, XREF, FEET, NB, OBS, ACT), "f": J, "g": ca.vertcat(*g)}
         opts = {
             "print_time": False,
             "ipopt": {
@@ -244,10 +313,15 @@ class Nmpc:
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self._ng_stage = ng_stage
 
-    def _build_hpipm(self, X0, XREF, FEET, C, NB, OBS):
+    def _build_hpipm(self, X0, XREF, FEET, C, NB, OBS, ACT):
         N = self.N
         mu, fz_max = self.mu, self.fz_max
-        nxa = NX + (2 if self.hocbf else 0)  # stage-wise HOCBF: the state carries h(x_k-1), h(x_k-2)
+        nh = self.n_h
+        # stage-wise HOCBF, the smaller of two exact augmentations: the state carries h(x_k-1),
+        # h(x_k-2) of each barrier (2 n_h states; min form) or the COM xy of x_k-1, x_k-2 (4 states,
+        # whatever the number of barriers; per_pair), from which stage k evaluates every h itself
+        self._hist = "" if not self.hocbf else ("h" if 2 * nh < 4 else "p")
+        nxa = NX + {"": 0, "h": 2 * nh, "p": 4}[self._hist]
         self._nxa = nxa
         nw = nxa * (N + 1) + NU * N  # z_0 u_0 z_1 u_1 ... z_N
         self._nw = nw
@@ -255,20 +329,27 @@ class Nmpc:
         zs = [W[k * (nxa + NU):k * (nxa + NU) + nxa] for k in range(N + 1)]
         us = [W[k * (nxa + NU) + nxa:(k + 1) * (nxa + NU)] for k in range(N)]
         xs = [z[:NX] for z in zs]
-        hs = [self._barrier(xs[k], NB, OBS, k) for k in range(N + 1)] if self.hocbf else None
+        hs = [self._barriers(xs[k], NB, OBS, ACT, k) for k in range(N + 1)] if self.hocbf else None
         rows, lbg, ubg, ng = [], [], [], []
 
         def cbf_row(k):  # psi_2 >= 0 on stage k alone: (h(x_k-2), h(x_k-1)) from the state, h(x_k) from x_k
-            rows.append(_PSI2_ROW_SCALE * psi2(zs[k][NX + 1], zs[k][NX], hs[k], self.alpha1, self.alpha2))
-            lbg.append(ca.DM(0.0))
-            ubg.append(ca.DM(ca.inf))
+            if self._hist == "h":
+                h1, h2 = zs[k][NX:NX + nh], zs[k][NX + nh:NX + 2 * nh]
+            else:
+                h1 = self._barriers(zs[k][NX:NX + 2], NB, OBS, ACT, k - 1)
+                h2 = self._barriers(zs[k][NX + 2:NX + 4], NB, OBS, ACT, k - 2)
+            rows.append(_PSI2_ROW_SCALE * psi2(h2, h1, hs[k], self.alpha1, self.alpha2))
+            lbg.append(ca.DM.zeros(nh))
+            ubg.append(ca.inf * ca.DM.ones(nh))
 
         gaps = []
         for k in range(N):
             gap = srb_step(xs[k], us[k], FEET[12 * k:12 * (k + 1)], self.model, self.dt) - xs[k + 1]
             gaps.append(gap)
-            if self.hocbf:  # z_k+1 = (x_k+1, h(x_k), h(x_k-1))
-                gap = ca.vertcat(gap, hs[k] - zs[k + 1][NX], zs[k][NX] - zs[k + 1][NX + 1])
+            if self._hist == "h":  # z_k+1 = (x_k+1, h(x_k), h(x_k-1))
+                gap = ca.vertcat(gap, hs[k] - zs[k + 1][NX:NX + nh], zs[k][NX:NX + nh] - zs[k + 1][NX + nh:])
+            elif self._hist == "p":  # z_k+1 = (x_k+1, p_xy(x_k), p_xy(x_k-1)): linear, exact
+                gap = ca.vertcat(gap, xs[k][:2] - zs[k + 1][NX:NX + 2], zs[k][NX:NX + 2] - zs[k + 1][NX + 2:])
             rows.append(gap)
             lbg.append(ca.DM.zeros(nxa))
             ubg.append(ca.DM.zeros(nxa))
@@ -278,25 +359,37 @@ class Nmpc:
             ng.append(_N_PYR * N_LEGS)
             if self.hocbf and k >= 2:  # the paper's constraint k-2 (k-2 = 0 .. N-2)
                 cbf_row(k)
-                ng[-1] += 1
+                ng[-1] += nh
         ng.append(0)
         if self.hocbf and N >= 2:
             cbf_row(N)
-            ng[-1] = 1
+            ng[-1] = nh
         self._defect_fn = ca.Function("defect", [W, FEET], [ca.mmax(ca.fabs(ca.vertcat(*gaps)))])
         G = ca.vertcat(*rows)
         A = ca.jacobian(G, W)
         b = ca.mtimes(A, W) - G  # G(w) ~ G(wbar) + A (w - wbar)  =>  A w in [lbg + b, ubg + b]
         lba, uba = ca.vertcat(*lbg) + b, ca.vertcat(*ubg) + b
-        J = self._objective([z[:NX] for z in zs], us, XREF)
+        J = self._objective(xs, us, XREF)
         H, grad = ca.hessian(J, W)
-        if ca.depends_on(H, ca.vertcat(W, XREF)):  # pragma: no cover - the LJ term will need Gauss-Newton here
-            raise NotImplementedError("nmpc: the cost is not quadratic; a Gauss-Newton Hessian is needed")
+        if ca.depends_on(H, ca.vertcat(W, XREF)):  # pragma: no cover - the tracking cost is quadratic
+            raise NotImplementedError("nmpc: the tracking cost is not quadratic")
         H_dm = ca.DM(ca.evalf(H))
-        gq = grad - ca.mtimes(H_dm, W)  # J = 1/2 w'Hw + gq'w + const
-        # bounds: z_0 fixed (x0 and, for the HOCBF, h(x0) twice: never read by a constraint),
-        # stance/swing force boxes from the schedule, states free
-        z0 = X0 if not self.hocbf else ca.vertcat(X0, hs[0], hs[0])
+        if self.consensus:
+            # eq. 15's LJ term, k = 1 .. N-1: exact gradient, PSD part of its xy Hessian (module doc)
+            H_lj = ca.SX(nw, nw)
+            for k in range(1, N):
+                i = k * (nxa + NU)  # x_k's p_x in w
+                J += self._consensus_stage(xs[k], NB, ACT, k)
+                H_lj[i:i + 2, i:i + 2] = self._consensus_hessian(xs[k], NB, ACT, k)
+            grad = ca.gradient(J, W)
+            H_qp = ca.SX(H_dm) + H_lj  # sparsity: tracking's diagonal and the xy blocks
+        else:
+            H_qp = ca.SX(H_dm)
+        gq = grad - ca.mtimes(H_qp, W)  # J ~ 1/2 w'Hw + gq'w + const about the linearisation point
+        # bounds: z_0 fixed (x0 and, for the HOCBF, h(x0) or p_xy(x0) twice: never read by a
+        # constraint), stance/swing force boxes from the schedule, states free
+        z0 = {"": X0, "h": ca.vertcat(X0, hs[0], hs[0]) if self.hocbf else X0,
+              "p": ca.vertcat(X0, X0[:2], X0[:2])}[self._hist]
         z0 = ca.substitute(z0, W, ca.vertcat(X0, ca.DM.zeros(nw - NX)))  # h(x_0) from the measured x0
         lbx, ubx = [z0], [z0]
         per_ub = np.tile([mu * fz_max, mu * fz_max, fz_max], N_LEGS)
@@ -308,11 +401,11 @@ class Nmpc:
             lbx.append(-ca.inf * ca.DM.ones(nxa))
             ubx.append(ca.inf * ca.DM.ones(nxa))
         lbx, ubx = ca.vertcat(*lbx), ca.vertcat(*ubx)
-        qp_data = ca.Function("qp_data", [W, X0, XREF, FEET, C, NB, OBS], [gq, A, lba, uba, lbx, ubx])
+        qp_data = ca.Function("qp_data", [W, X0, XREF, FEET, C, NB, OBS, ACT], [H_qp, gq, A, lba, uba, lbx, ubx])
         self._qp_data, self._H = qp_data, H_dm
         nx = [nxa] * (N + 1)
         nu = [NU] * N + [0]  # CasADi 3.8: length N+1, trailing 0 (DESIGN.md)
-        self._qp = ca.conic("nmpc_qp", "hpipm", {"h": H_dm.sparsity(), "a": A.sparsity()}, {
+        self._qp = ca.conic("nmpc_qp", "hpipm", {"h": H_qp.sparsity(), "a": A.sparsity()}, {
             "N": N, "nx": nx, "nu": nu, "ng": ng,
             "inf": self.cfg.hpipm_inf,
             "error_on_fail": False,
@@ -324,11 +417,13 @@ class Nmpc:
         # One call per step: linearise, solve the QP, check the nonlinear defect. One packed input
         # vector and one packed output vector: CasADi's numpy <-> DM conversion costs ~15 us per
         # argument, more than the linearisation itself.
-        sizes = [nw, NX, NX * (N + 1), 12 * N, N_LEGS * N, NB.numel(), OBS.numel()]
+        sizes = [nw, NX, NX * (N + 1), 12 * N, N_LEGS * N, NB.numel(), OBS.numel(), ACT.numel()]
         PIN = ca.MX.sym("p", sum(sizes))
-        Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm = ca.vertsplit(PIN, list(np.cumsum([0] + sizes)))
-        gq_m, A_m, lba_m, uba_m, lbx_m, ubx_m = qp_data(Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm)
-        sol = self._qp(h=ca.MX(H_dm), g=gq_m, a=A_m, lba=lba_m, uba=uba_m, lbx=lbx_m, ubx=ubx_m, x0=Wm,
+        Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm, ACTm = ca.vertsplit(PIN, list(np.cumsum([0] + sizes)))
+        H_m, gq_m, A_m, lba_m, uba_m, lbx_m, ubx_m = qp_data(Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm, ACTm)
+        if not self.consensus:
+            H_m = ca.MX(H_dm)  # constant: no Hessian evaluation per call
+        sol = self._qp(h=H_m, g=gq_m, a=A_m, lba=lba_m, uba=uba_m, lbx=lbx_m, ubx=ubx_m, x0=Wm,
                        lam_x0=ca.MX.zeros(nw), lam_a0=ca.MX.zeros(A.size1()))
         defect = self._defect_fn(sol["x"], FEETm)
         # every output of the conic is wired out: CasADi 3.8's HPIPM interface writes lam_a, lam_x and
@@ -337,19 +432,36 @@ class Nmpc:
         out = ca.vertcat(sol["x"], defect, sol["cost"] + ca.sum1(sol["lam_a"]) + ca.sum1(sol["lam_x"]))
         self._rti = ca.Function("nmpc_rti", [PIN], [out])
         self._rti_in = np.empty(sum(sizes))
-        # views into the packed input: w, x0, x_ref, feet, contacts, neighbours, obstacles
+        # views into the packed input: w, x0, x_ref, feet, contacts, neighbours, obstacles, active
         self._rti_views = np.split(self._rti_in, np.cumsum(sizes)[:-1])
 
     # ------------------------------------------------------------------ solve (many)
-    def cost(self, x: np.ndarray, u: np.ndarray, x_ref: np.ndarray) -> float:
-        """Eq. 14's objective of a plan (x (N+1, 12), u (N, 12)), paper units (unscaled)."""
+    def cost(self, x: np.ndarray, u: np.ndarray, x_ref: np.ndarray, neighbours=None) -> float:
+        """Eq. 14's objective of a plan (x (N+1, 12), u (N, 12)), paper units (unscaled); with the
+        consensus built and ``neighbours`` given (as to ``solve``), eq. 15's w U over k = 0 .. N-1."""
         e = np.asarray(x) - np.asarray(x_ref)
         e2 = e * e
-        return float(e2[:-1].sum(axis=0) @ self.q + e2[-1] @ self.p + (np.asarray(u) ** 2).sum(axis=0) @ self.r)
+        J = float(e2[:-1].sum(axis=0) @ self.q + e2[-1] @ self.p + (np.asarray(u) ** 2).sum(axis=0) @ self.r)
+        if self.consensus and neighbours is not None:
+            J += self.consensus_cost(x, neighbours)
+        return J
+
+    def consensus_cost(self, x: np.ndarray, neighbours) -> float:
+        """w sum_{k<N} U(x_k, p_hat_k) (eq. 15-16) of a plan, paper units, the neighbours selected
+        and masked as ``solve`` does (0 when the consensus is not built)."""
+        if not self.consensus:
+            return 0.0
+        x = np.asarray(x, dtype=float)
+        nb, _, act = self._hocbf_params(x[0], neighbours, None)
+        J = self.n_neighbours
+        pts = nb.reshape(self.N + 1, J, 2)[:self.N]
+        return float(self.w * consensus_potential(x[:self.N, :2], pts, self.eps, self.sigma, act[:J],
+                                                  self.rho_lin).sum())
 
     def reset(self) -> None:
         """Forget the previous solution (warm start, fallback)."""
         self._prev, self._prev_contacts, self._lam, self._prev_hist = None, None, None, None
+        self._sel = (0, 0, 0, 0)
 
     def hover_u(self, contacts: np.ndarray) -> np.ndarray:
         """m g shared equally by each stage's stance legs (N, 12)."""
@@ -422,45 +534,85 @@ class Nmpc:
         # yaw: the reference nearest to the measured yaw (rot_to_zyx wraps to (-pi, pi])
         x_ref[:, _YAW] += _TWO_PI * np.round((x0[_YAW] - x_ref[0, _YAW]) / _TWO_PI)
         if not self.hocbf:
-            return (x0, x_ref, contacts, feet, _EMPTY, _EMPTY), ""
-        nb, obs = self._hocbf_params(x0, neighbours, obstacles)
-        if not (np.isfinite(nb).all() and np.isfinite(obs).all()):
-            return None, "non-finite neighbour or obstacle position"
-        return (x0, x_ref, contacts, feet, nb, obs), ""
+            if (neighbours is not None and np.size(neighbours)) or (obstacles is not None and np.size(obstacles)):
+                raise ValueError("nmpc.solve: neighbours/obstacles given to an Nmpc built without slots "
+                                 "(n_neighbours = n_obstacles = 0)")
+            return (x0, x_ref, contacts, feet, _EMPTY, _EMPTY, _EMPTY), ""
+        for what, a in (("neighbour", neighbours), ("obstacle", obstacles)):
+            if a is not None and np.size(a) and not np.isfinite(np.asarray(a, dtype=float)).all():
+                return None, f"non-finite {what} position"
+        nb, obs, act = self._hocbf_params(x0, neighbours, obstacles, record=True)
+        return (x0, x_ref, contacts, feet, nb, obs, act), ""
 
-    def _hocbf_params(self, x0, neighbours, obstacles) -> tuple[np.ndarray, np.ndarray]:
-        """Neighbours (N+1, J, 2) and obstacles (L, 2|3) packed for the solver, unused slots parked
-        _PARK_M away from x0 (their h never binds)."""
+    def _hocbf_params(self, x0, neighbours, obstacles, record: bool = False):
+        """The range cut and the slots: neighbours (N+1, M, 2) and obstacles (M, 2|3), any M, packed
+        for the solver as (neighbours, obstacles, active mask). Kept: obstacles whose surface is
+        within ``obstacle_range_m`` of x0, neighbours whose predicted COM comes within
+        ``neighbour_range_m``; the nearest fill the slots. Unused slots are parked _PARK_M away
+        from x0 and masked (active 0)."""
         N, J, L = self.N, self.n_neighbours, self.n_obstacles
+        p0 = np.asarray(x0, dtype=float)[:2]
         nb = np.empty((N + 1, J, 2))
-        nb[:] = x0[:2] + _PARK_M
+        nb[:] = p0 + _PARK_M
+        act = np.zeros(J + L)
+        nb_used = nb_drop = ob_used = ob_drop = 0
         if neighbours is not None and np.size(neighbours):
             a = np.asarray(neighbours, dtype=float)
-            if a.ndim != 3 or a.shape[0] != N + 1 or a.shape[2] != 2 or a.shape[1] > J:
-                raise ValueError(f"nmpc.solve: neighbours must be ({N + 1}, <= {J}, 2), got {a.shape}")
-            nb[:, :a.shape[1]] = a
+            if a.ndim != 3 or a.shape[0] != N + 1 or a.shape[2] != 2 or (J == 0 and a.shape[1]):
+                raise ValueError(f"nmpc.solve: neighbours must be ({N + 1}, M, 2) with neighbour slots "
+                                 f"(n_neighbours = {J}), got {a.shape}")
+            d = np.linalg.norm(a - p0, axis=2).min(axis=0)  # nearest approach over the horizon, per neighbour
+            near = np.flatnonzero(d <= self.neighbour_range_m)
+            near = near[np.argsort(d[near], kind="stable")]
+            nb_used, nb_drop = min(len(near), J), max(len(near) - J, 0)
+            nb[:, :nb_used] = a[:, near[:nb_used]]
+            act[:nb_used] = 1.0
         obs = np.zeros((3, L))
-        obs[:2] = (x0[:2] + _PARK_M)[:, None]
+        obs[:2] = (p0 + _PARK_M)[:, None]
         if obstacles is not None and np.size(obstacles):
             o = np.asarray(obstacles, dtype=float)
-            if o.ndim != 2 or o.shape[1] not in (2, 3) or o.shape[0] > L:
-                raise ValueError(f"nmpc.solve: obstacles must be (<= {L}, 2 or 3), got {o.shape}")
-            obs[:o.shape[1], :o.shape[0]] = o.T
+            if o.ndim != 2 or o.shape[1] not in (2, 3) or (L == 0 and o.shape[0]):
+                raise ValueError(f"nmpc.solve: obstacles must be (M, 2 or 3) with obstacle slots "
+                                 f"(n_obstacles = {L}), got {o.shape}")
+            r = o[:, 2] if o.shape[1] == 3 else np.zeros(len(o))
+            s = np.linalg.norm(o[:, :2] - p0, axis=1) - r  # to the surface
+            near = np.flatnonzero(s <= self.obstacle_range_m)
+            near = near[np.argsort(s[near], kind="stable")]
+            ob_used, ob_drop = min(len(near), L), max(len(near) - L, 0)
+            obs[:2, :ob_used] = o[near[:ob_used], :2].T
+            obs[2, :ob_used] = r[near[:ob_used]]
+            act[J:J + ob_used] = 1.0
+        if record:
+            self._sel = (nb_used, nb_drop, ob_used, ob_drop)
         # solver layout: neighbours stage-major (x, y); obstacles x_1 y_1 ... x_L y_L, r_1 ... r_L
-        return nb.ravel(), np.concatenate([obs[:2].T.ravel(), obs[2]])
+        return nb.ravel(), np.concatenate([obs[:2].T.ravel(), obs[2]]), act
+
+    def barrier_pairs(self, x: np.ndarray, neighbours=None, obstacles=None) -> np.ndarray:
+        """h of every slot over a plan x (N+1, 12): (N+1, n_neighbours + n_obstacles), the slots
+        filled and masked as ``solve`` does for x0 = x[0] (a masked slot: _H_PARKED)."""
+        x = np.asarray(x, dtype=float)
+        nb, obs, act = self._hocbf_params(x[0], neighbours, obstacles)
+        N, J, L = self.N, self.n_neighbours, self.n_obstacles
+        cols = []
+        nbp = nb.reshape(N + 1, J, 2)
+        for j in range(J):
+            cols.append(distance_barrier(x[:, :2], nbp[:, j:j + 1], self.d_th))
+        pts = obs[:2 * L].reshape(L, 2)
+        for m in range(L):
+            cols.append(distance_barrier(x[:, :2], np.broadcast_to(pts[m], (N + 1, 1, 2)), self.d_th, obs[2 * L + m:2 * L + m + 1]))
+        h = np.column_stack(cols) if cols else np.zeros((N + 1, 0))
+        return np.where(act[None] > 0.5, h, _H_PARKED)
 
     def barrier(self, x: np.ndarray, neighbours=None, obstacles=None) -> np.ndarray:
-        """h(x_k) of a plan x (N+1, 12) (paper eq. 6, min form), for the HOCBF's inputs; (N+1,)."""
-        x = np.asarray(x, dtype=float)
-        nb, obs = self._hocbf_params(x[0], neighbours, obstacles)
-        N, J, L = self.N, self.n_neighbours, self.n_obstacles
-        h = np.full(N + 1, np.inf)
-        if J:
-            h = np.minimum(h, distance_barrier(x[:, :2], nb.reshape(N + 1, J, 2), self.d_th))
-        if L:
-            pts = obs[:2 * L].reshape(L, 2)
-            h = np.minimum(h, distance_barrier(x[:, :2], np.broadcast_to(pts, (N + 1, L, 2)), self.d_th, obs[2 * L:]))
-        return h
+        """h(x_k) of a plan x (N+1, 12) (paper eq. 6, Sec. V-A's min form), for the HOCBF's inputs,
+        after the range cut (``barrier_pairs``' smallest); (N+1,)."""
+        h = self.barrier_pairs(x, neighbours, obstacles)
+        return h.min(axis=1) if h.shape[1] else np.full(h.shape[0], np.inf)
+
+    def hocbf_values(self, x: np.ndarray, neighbours=None, obstacles=None) -> np.ndarray:
+        """The barriers the problem constrains, over a plan: (N+1, n_h) (``min``: one column)."""
+        h = self.barrier_pairs(x, neighbours, obstacles)
+        return h.min(axis=1, keepdims=True) if self.formulation == "min" else h
 
     def _guess(self, x0, x_ref, contacts, *, project: bool) -> tuple[np.ndarray, np.ndarray]:
         """The shifted previous solution (yaw moved by whole turns next to x0's), x_0 = x0; at the
@@ -502,27 +654,45 @@ class Nmpc:
                 return self._fallback(t0, f"{msg}, iterate violates the force constraints by {worst:.3g} N",
                                       x0, x_ref, contacts)
         cost = self.cost(x, u, x_ref)
+        if self.consensus:  # eq. 15's w U, with the slots of this solve
+            J = self.n_neighbours
+            pts = args[4].reshape(self.N + 1, J, 2)[:self.N]
+            cost += float(self.w * consensus_potential(x[:self.N, :2], pts, self.eps, self.sigma, args[6][:J],
+                                                       self.rho_lin).sum())
+        nu, nd, ou, od = self._sel
+        if nd or od:
+            msg = (msg + "; " if msg else "") + f"range cut: {nd} neighbour(s), {od} obstacle(s) in range without a slot"
         res = NmpcResult(x=x, u=u, status=status, solve_ms=(time.perf_counter() - t0) * 1e3, iterations=iters,
-                         solver=self.solver, cost=cost, defect=defect, message=msg)
+                         solver=self.solver, cost=cost, defect=defect, message=msg, neighbours_used=nu,
+                         neighbours_dropped=nd, obstacles_used=ou, obstacles_dropped=od)
         self._prev, self._prev_contacts = res, contacts
         return res
 
     # -------------------------------------------------------------- sqp_hpipm (RTI)
-    def _solve_rti(self, x0, x_ref, contacts, feet, nb, obs):
+    def _solve_rti(self, x0, x_ref, contacts, feet, nb, obs, act):
         N, nxa = self.N, self._nxa
+        nha = nxa - NX
         xg, ug = self._guess(x0, x_ref, contacts, project=False)
-        w0, x0p, xrp, fp, cp, nbp, obp = self._rti_views
+        w0, x0p, xrp, fp, cp, nbp, obp, acp = self._rti_views
         blk = w0[:N * (nxa + NU)].reshape(N, nxa + NU)
         blk[:, :NX], blk[:, nxa:] = xg[:N], ug
         w0[N * (nxa + NU):N * (nxa + NU) + NX] = xg[N]
-        if self.hocbf:  # the h history states: shifted from the last QP (they enter the QP linearly)
-            hist = np.zeros((N + 1, 2)) if self._prev_hist is None else np.vstack([self._prev_hist[1:],
-                                                                                  self._prev_hist[-1:]])
+        if self._hist == "h":  # the h history states: shifted from the last QP (they enter the QP linearly)
+            hist = np.zeros((N + 1, nha)) if self._prev_hist is None else np.vstack([self._prev_hist[1:],
+                                                                                    self._prev_hist[-1:]])
             blk[:, NX:nxa] = hist[:N]
-            w0[-2:] = hist[N]
+            w0[-nha:] = hist[N]
+        elif self._hist == "p":  # the xy history states: the guess's own previous stages
+            pxy = xg[:, :2]
+            hist = np.empty((N + 1, 4))
+            hist[0, :2] = hist[0, 2:] = hist[1, 2:] = pxy[0]
+            hist[1:, :2] = pxy[:-1]
+            hist[2:, 2:] = pxy[:-2]
+            blk[:, NX:nxa] = hist[:N]
+            w0[-4:] = hist[N]
         x0p[:], xrp[:], fp[:], cp[:] = x0, x_ref.ravel(), feet.ravel(), contacts.ravel()
         if self.hocbf:
-            nbp[:], obp[:] = nb, obs
+            nbp[:], obp[:], acp[:] = nb, obs, act
         out = np.array(self._rti(self._rti_in).nonzeros())
         st = self._rti.stats()  # the MX function reports its conic's stats
         w, defect = out[:self._nw], out[self._nw]
@@ -539,23 +709,25 @@ class Nmpc:
         else:
             why = f"hpipm: return status {ret} ({st.get('unified_return_status', '')})"
             return x, u, FALLBACK, iters, math.nan, why
-        if self.hocbf:
-            self._prev_hist = np.vstack([blk[:, NX:nxa], w[-2:][None]])
+        if self._hist == "h":
+            self._prev_hist = np.vstack([blk[:, NX:nxa], w[-nha:][None]])
         x[0] = x0
         return x, u, status, iters, float(defect), msg
 
     # ---------------------------------------------------------------- ipopt (paper)
     def _shift_blocks(self, v: np.ndarray, n_stage: int) -> np.ndarray:
-        """Shift the N stage blocks of v (N * n_stage, then any tail of HOCBF rows) by one stage."""
+        """Shift the N stage blocks of v (N * n_stage, then any tail of HOCBF rows, n_h per stage)
+        by one stage."""
         N = self.N
         b = v[:N * n_stage].reshape(N, n_stage)
         out = [b[1:].ravel(), b[-1]]
         tail = v[N * n_stage:]
         if tail.size:
-            out += [tail[1:], tail[-1:]]
+            nh = self.n_h
+            out += [tail[nh:], tail[-nh:]]
         return np.concatenate(out)
 
-    def _solve_ipopt(self, x0, x_ref, contacts, feet, nb, obs):
+    def _solve_ipopt(self, x0, x_ref, contacts, feet, nb, obs, act):
         N, blk = self.N, NU + NX
         xg, ug = self._guess(x0, x_ref, contacts, project=True)
         v0 = np.empty((N, blk))
@@ -564,7 +736,7 @@ class Nmpc:
         lbx = np.full((N, blk), -np.inf)
         ubx = np.full((N, blk), np.inf)
         lbx[:, :NU], ubx[:, :NU] = lb_u, ub_u
-        args = dict(x0=v0.ravel(), p=np.concatenate([x0, x_ref.ravel(), feet.ravel(), nb, obs]),
+        args = dict(x0=v0.ravel(), p=np.concatenate([x0, x_ref.ravel(), feet.ravel(), nb, obs, act]),
                     lbx=lbx.ravel(), ubx=ubx.ravel(), lbg=self._lbg, ubg=self._ubg)
         if self._lam is not None:
             lam_x, lam_g = self._lam

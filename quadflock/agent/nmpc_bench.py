@@ -14,16 +14,29 @@ friction-pyramid / force-bound / swing-force violation over every returned plan 
 horizon), the worst nonlinear dynamics defect of a returned plan; and the median/p99 ratios
 against IPOPT. With ``obstacles`` the NMPCs carry the HOCBF, and the report adds the plant's
 smallest h and the smallest psi_2 of any returned plan.
+
+Teams (``run_team``, ``run_consensus``, ``run_dnmpc``): several SRB closed loops, one Nmpc
+each, stepped in lockstep; OSDCP as in the paper: at step t every agent gets each
+neighbour's plan of step t-1 shifted by one step (its last stage extrapolated at constant
+velocity; at t = 0, the neighbour's state extrapolated), so each solves its own problem
+with the others' predictions as parameters. ``run_consensus``: two agents side by side on
+anchored straight references (the runtime's ``CommandReference``), with and without the LJ
+term. ``run_dnmpc``: solve time per configuration (agents x obstacles x formulation x solver)
+for ``quadflock bench nmpc --agents 2,4 --obstacles 5,20,80``.
 """
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
 from ..common import a1
 from ..common.config import RobotConfig
+from .command import CommandReference
+from .consensus import lj_equilibrium
 from .gait import GaitScheduler
 from .cbf import distance_barrier, psi2
-from .nmpc import Nmpc, force_violation
+from .nmpc import FORMULATIONS, SOLVERS, Nmpc, force_violation
 from .reference import from_velocity
 from .srb import N_LEGS, SrbModel, rot_zyx, srb_step
 
@@ -54,13 +67,20 @@ def _stats(a) -> dict:
 
 
 class _Loop:
-    """One solver's SRB closed loop."""
+    """One solver's SRB closed loop (one agent).
+
+    ``start`` (x, y, yaw); ``n_neighbours`` neighbour slots; ``n_obstacles`` obstacle slots
+    (default: one per obstacle given, no range cut at work); ``anchored``: the reference is
+    the runtime's time-anchored ``CommandReference`` (a world-frame line from the start),
+    else ``from_velocity`` re-integrated from the state every step (the original bench)."""
 
     def __init__(self, robot_cfg: RobotConfig, srb: a1.SrbParams, solver: str, cmd, hip_xy, plant_dt: float,
-                 obstacles=None):
+                 obstacles=None, *, start=(0.0, 0.0, 0.0), n_neighbours: int = 0, n_obstacles: int | None = None,
+                 formulation: str | None = None, consensus: bool | None = None, anchored: bool = False):
         self.obstacles = None if obstacles is None or not len(obstacles) else np.asarray(obstacles, dtype=float)
-        n_obs = 0 if self.obstacles is None else len(self.obstacles)
-        self.nmpc = Nmpc(robot_cfg, srb, solver=solver, n_obstacles=n_obs)
+        n_obs = (0 if self.obstacles is None else len(self.obstacles)) if n_obstacles is None else n_obstacles
+        self.nmpc = Nmpc(robot_cfg, srb, solver=solver, n_neighbours=n_neighbours, n_obstacles=n_obs,
+                         formulation=formulation, consensus=consensus)
         self.model = SrbModel.from_params(srb)
         self.N, self.dt = self.nmpc.N, self.nmpc.dt
         self.h = robot_cfg.stand.nominal_height_m
@@ -71,11 +91,26 @@ class _Loop:
         self.gait = GaitScheduler(robot_cfg.gait.step_time_s)
         self.t_stance = robot_cfg.gait.step_time_s
         self.x = np.zeros(12)
+        self.x[0], self.x[1], self.x[8] = start
         self.x[2] = self.h
-        self.feet = raibert_foothold(self.x[:2], 0.0, np.zeros(2), np.zeros(2), hip_xy, self.t_stance)
+        self.feet = raibert_foothold(self.x[:2], self.x[8], np.zeros(2), np.zeros(2), hip_xy, self.t_stance)
         self.was_stance = np.ones(N_LEGS, dtype=bool)
-        self.log: dict[str, list] = {k: [] for k in ("t", "x", "solve_ms", "iters", "status", "viol", "defect",
-                                                     "psi2_min")}
+        self.anchor = None
+        if anchored:
+            self.anchor = CommandReference(np.array(self._v_cmd_world(self.x[8])), float(self.cmd[2]), 0.0, self.h)
+        self.plan: np.ndarray | None = None  # (N+1, 12): the last returned plan (OSDCP: published)
+        self.log: dict[str, list] = {k: [] for k in ("t", "x", "solve_ms", "cpu_ms", "iters", "status", "viol",
+                                                     "defect", "psi2_min", "obs_used", "obs_dropped")}
+
+    def predicted(self) -> np.ndarray:
+        """OSDCP: this agent's COM xy over t, ..., t+N as a neighbour sees it at step t: the plan of
+        t-1 shifted by one step, the last stage extrapolated at constant velocity (no plan yet:
+        the state extrapolated); (N+1, 2)."""
+        if self.plan is None:
+            k = np.arange(self.N + 1)[:, None]
+            return self.x[None, :2] + k * self.dt * self.x[None, 3:5]
+        x = self.plan
+        return np.vstack([x[1:, :2], x[-1:, :2] + self.dt * x[-1:, 3:5]])
 
     def _v_cmd_world(self, yaw: float) -> np.ndarray:
         c, s = np.cos(yaw), np.sin(yaw)
@@ -83,8 +118,12 @@ class _Loop:
 
     def _horizon_feet(self, x_ref: np.ndarray, contacts: np.ndarray) -> np.ndarray:
         """(N, 4, 3): a stance foot stays where it is; a swing foot that lands inside the horizon
-        is predicted at the Raibert foothold of the reference state at its touchdown stage."""
+        is predicted at the Raibert foothold of the reference state at its touchdown stage, the
+        reference moved onto the robot (x_ref[0]'s xy at x0's: an anchored reference may be off
+        the robot, and the foot lands where the robot is, as ``_touchdowns`` does)."""
         feet = np.full((self.N, N_LEGS, 3), np.nan)
+        x_ref = x_ref.copy()
+        x_ref[:, :2] += self.x[:2] - x_ref[0, :2]
         for leg in range(N_LEGS):
             cur = self.feet[leg] if contacts[0, leg] else None
             for k in range(self.N):
@@ -108,25 +147,38 @@ class _Loop:
         self.was_stance = stance
         return stance
 
-    def step(self, t: float) -> None:
+    def step(self, t: float, neighbours=None) -> None:
+        """One NMPC period: solve (``neighbours`` (N+1, M, 2): the others' OSDCP predictions), then
+        integrate the plant over it."""
         self.gait.update(t)
         self._touchdowns(t)
         contacts = self.gait.schedule(t, self.N, self.dt)
-        x_ref = from_velocity(self.x, self.cmd, self.N, self.dt, self.h)
+        if self.anchor is not None:
+            x_ref = self.anchor.horizon(t, self.x, self.N, self.dt)
+        else:
+            x_ref = from_velocity(self.x, self.cmd, self.N, self.dt, self.h)
         feet = self._horizon_feet(x_ref, contacts)
-        res = self.nmpc.solve(self.x, x_ref, contacts, feet, obstacles=self.obstacles)
+        c0 = time.thread_time()
+        res = self.nmpc.solve(self.x, x_ref, contacts, feet, neighbours=neighbours, obstacles=self.obstacles)
+        cpu_ms = (time.thread_time() - c0) * 1e3
         lg = self.log
         lg["t"].append(t)
         lg["x"].append(self.x.copy())
         lg["solve_ms"].append(res.solve_ms)
+        lg["cpu_ms"].append(cpu_ms)
         lg["iters"].append(res.iterations)
         lg["status"].append(res.status)
+        lg["obs_used"].append(res.obstacles_used)
+        lg["obs_dropped"].append(res.obstacles_dropped)
         v = force_violation(res.u, contacts, self.nmpc.mu, self.nmpc.fz_max)
         lg["viol"].append([v["pyramid"], v["fz_bounds"], v["swing"]])
         lg["defect"].append(res.defect)
         if self.nmpc.hocbf:  # the HOCBF of the returned plan: psi_2(h_k, h_k+1, h_k+2), k = 0 .. N-2
-            h = self.nmpc.barrier(res.x, obstacles=self.obstacles)
-            lg["psi2_min"].append(float(np.min(psi2(h[:-2], h[1:-1], h[2:], self.nmpc.alpha1, self.nmpc.alpha2))))
+            if res.status != "FALLBACK":
+                h = self.nmpc.hocbf_values(res.x, neighbours, self.obstacles)
+                lg["psi2_min"].append(float(np.min(psi2(h[:-2], h[1:-1], h[2:], self.nmpc.alpha1,
+                                                        self.nmpc.alpha2))))
+        self.plan = res.x
         u0 = res.u[0]
         for j in range(self.sub):
             stance = self._touchdowns(t + j * self.plant_dt)
@@ -145,6 +197,7 @@ class _Loop:
         viol = np.asarray(lg["viol"])
         return {
             "solve_ms": _stats(lg["solve_ms"]),
+            "cpu_ms": _stats(lg["cpu_ms"]),
             "iterations": {"median": float(np.median(lg["iters"])), "max": int(np.max(lg["iters"]))},
             "status_counts": {str(s): int(c) for s, c in zip(statuses, counts)},
             "tracking": {
@@ -166,11 +219,17 @@ class _Loop:
     def _hocbf_report(self, X: np.ndarray) -> dict:
         if not self.nmpc.hocbf:
             return {}
-        L = len(self.obstacles)
-        radii = self.obstacles[:, 2] if self.obstacles.shape[1] > 2 else None
-        h = distance_barrier(X[:, :2], np.broadcast_to(self.obstacles[:, :2], (len(X), L, 2)), self.nmpc.d_th, radii)
-        return {"min_h_m": float(np.min(h)), "min_psi2_of_plans": float(np.min(self.log["psi2_min"])),
-                "final_x_m": float(X[-1, 0]), "final_y_m": float(X[-1, 1])}
+        out = {"min_psi2_of_plans": float(np.min(self.log["psi2_min"])) if self.log["psi2_min"] else float("nan"),
+               "final_x_m": float(X[-1, 0]), "final_y_m": float(X[-1, 1])}
+        if self.obstacles is not None:  # the plant's h against every obstacle (no range cut)
+            L = len(self.obstacles)
+            radii = self.obstacles[:, 2] if self.obstacles.shape[1] > 2 else None
+            h = distance_barrier(X[:, :2], np.broadcast_to(self.obstacles[:, :2], (len(X), L, 2)), self.nmpc.d_th,
+                                 radii)
+            out["min_h_m"] = float(np.min(h))
+            out["obstacles_used"] = {"mean": float(np.mean(self.log["obs_used"])), "max": int(np.max(self.log["obs_used"]))}
+            out["obstacles_dropped_max"] = int(np.max(self.log["obs_dropped"]))
+        return out
 
 
 def run(robot_cfg: RobotConfig, seconds: float = 10.0, solvers=("ipopt", "sqp_hpipm"), *, cmd=(0.5, 0.0, 0.0),
@@ -206,3 +265,161 @@ def run(robot_cfg: RobotConfig, seconds: float = 10.0, solvers=("ipopt", "sqp_hp
                                      "p99": r["solve_ms"]["p99"] / base["p99"]}
                                  for s, r in out["solvers"].items() if s != "ipopt"}
     return out
+
+
+# ------------------------------------------------------------------------------------ teams
+def _osdcp(loops: list[_Loop]) -> list[np.ndarray | None]:
+    """For each agent, its neighbours' predictions (N+1, n-1, 2) at this step (OSDCP)."""
+    preds = [lp.predicted() for lp in loops]
+    if len(loops) < 2:
+        return [None] * len(loops)
+    return [np.stack([p for j, p in enumerate(preds) if j != i], axis=1) for i in range(len(loops))]
+
+
+def run_team(robot_cfg: RobotConfig, starts, cmds, *, seconds: float = 4.0, solver: str | None = None,
+             obstacles=None, n_obstacles: int | None = None, formulation: str | None = None,
+             consensus: bool | None = None, anchored: bool = True, plant_dt: float = 0.001,
+             srb: a1.SrbParams | None = None, hip_xy: np.ndarray | None = None, steady_from_s: float = 2.0) -> dict:
+    """A team of SRB closed loops, one Nmpc per agent (neighbour slots n - 1), OSDCP between them.
+
+    ``starts`` [(x, y, yaw)], ``cmds`` [(vx, vy, yaw_rate)] body frame, one per agent;
+    ``obstacles`` (L, 2|3) the whole map, given to every agent (the range cut picks); the
+    obstacle slots ``n_obstacles`` (default ``hocbf.max_obstacles`` when obstacles are given).
+    Returns per-agent reports (``agents``), the inter-agent COM distance series (``distance``,
+    ``t``) and ``min_h_agents_m`` / ``min_h_obstacles_m`` of the plant (no range cut: every
+    obstacle), the smallest psi_2 of any returned plan, and the pooled solve-time statistics.
+    """
+    srb = srb or a1.srb_params(robot_cfg)
+    hip_xy = hip_offsets(robot_cfg, srb) if hip_xy is None else hip_xy
+    n = len(starts)
+    obs = None if obstacles is None or not len(obstacles) else np.asarray(obstacles, dtype=float)
+    if obs is not None and n_obstacles is None:
+        n_obstacles = robot_cfg.hocbf.max_obstacles
+    loops = [_Loop(robot_cfg, srb, solver or robot_cfg.nmpc.solver, cmds[i], hip_xy, plant_dt, obs,
+                   start=starts[i], n_neighbours=n - 1, n_obstacles=n_obstacles or 0, formulation=formulation,
+                   consensus=consensus, anchored=anchored) for i in range(n)]
+    for lp in loops:
+        lp.gait.request("trot", 0.0)
+    dt = robot_cfg.nmpc.ts_s
+    for k in range(int(round(seconds / dt))):
+        t = k * dt
+        nbs = _osdcp(loops)
+        for lp, nb in zip(loops, nbs):
+            lp.step(t, nb)
+    X = np.stack([np.asarray(lp.log["x"]) for lp in loops])  # (n, T, 12)
+    t = np.asarray(loops[0].log["t"])
+    d_th = robot_cfg.hocbf.d_th
+    out: dict = {"n_agents": n, "t": t.tolist(), "seconds": seconds}
+    if n > 1:
+        pair = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        dist = np.stack([np.linalg.norm(X[i, :, :2] - X[j, :, :2], axis=1) for i, j in pair])  # (P, T)
+        out["distance"] = dist.tolist()
+        out["pairs"] = pair
+        out["min_h_agents_m"] = float(dist.min() - d_th)
+    if obs is not None:
+        radii = obs[:, 2] if obs.shape[1] > 2 else np.zeros(len(obs))
+        d = np.linalg.norm(X[:, :, None, :2] - obs[None, None, :, :2], axis=-1) - radii
+        out["min_h_obstacles_m"] = float(d.min() - d_th)
+    reps = [lp.report(min(steady_from_s, seconds / 2), lp.h) for lp in loops]
+    out["agents"] = reps
+    psi = [r["min_psi2_of_plans"] for r in reps if "min_psi2_of_plans" in r]
+    out["min_psi2_of_plans"] = float(np.nanmin(psi)) if psi else float("nan")
+    out["solve_ms"] = _stats(np.concatenate([lp.log["solve_ms"] for lp in loops]))
+    out["cpu_ms"] = _stats(np.concatenate([lp.log["cpu_ms"] for lp in loops]))
+    statuses = np.concatenate([lp.log["status"] for lp in loops])
+    out["status_counts"] = {str(s): int(c) for s, c in zip(*np.unique(statuses, return_counts=True))}
+    return out
+
+
+def run_consensus(robot_cfg: RobotConfig, *, seconds: float = 6.0, solver: str | None = None, spacing: float = 1.0,
+                  speed: float = 0.5, settle_from_s: float = 3.0, srb: a1.SrbParams | None = None) -> dict:
+    """Two agents side by side, ``spacing`` apart, on straight anchored references at ``speed``
+    (+x), with and without the consensus term. Reported for each: the inter-agent distance at
+    the end, its mean absolute gap to the LJ equilibrium 2^(1/6) sigma from ``settle_from_s`` on,
+    the first time it comes within half of the initial gap (``t_half_s``), and each agent's
+    tracking (velocity RMS, lateral drift from its reference line, height, tilt)."""
+    srb = srb or a1.srb_params(robot_cfg)
+    hip_xy = hip_offsets(robot_cfg, srb)
+    eq = lj_equilibrium(robot_cfg.consensus.sigma)
+    starts = [(0.0, 0.0, 0.0), (0.0, spacing, 0.0)]
+    cmds = [(speed, 0.0, 0.0)] * 2
+    out = {"equilibrium_m": eq, "spacing_m": spacing, "w": robot_cfg.consensus.w,
+           "rho_lin_m": robot_cfg.consensus.rho_lin_m}
+    for name, on in (("consensus_on", True), ("consensus_off", False)):
+        r = run_team(robot_cfg, starts, cmds, seconds=seconds, solver=solver, consensus=on, srb=srb, hip_xy=hip_xy,
+                     steady_from_s=settle_from_s)
+        d = np.asarray(r["distance"][0])
+        t = np.asarray(r["t"])
+        gap0 = abs(spacing - eq)
+        within = np.flatnonzero(np.abs(d - eq) <= 0.5 * gap0)
+        m = t >= settle_from_s
+        out[name] = {
+            "final_distance_m": float(d[-1]),
+            "mean_abs_gap_m": float(np.mean(np.abs(d[m] - eq))),
+            "distance_min_m": float(d.min()), "distance_max_m": float(d.max()),
+            "t_half_s": float(t[within[0]]) if len(within) else None,
+            "status_counts": r["status_counts"],
+            "solve_ms": r["solve_ms"], "cpu_ms": r["cpu_ms"],
+            "tracking": [a["tracking"] for a in r["agents"]],
+            "min_h_agents_m": r["min_h_agents_m"],
+        }
+    return out
+
+
+def _random_obstacles(n: int, rng: np.random.Generator, keep_out: np.ndarray, clearance: float,
+                      density_per_m2: float, radius: float) -> np.ndarray:
+    """``n`` obstacles (x, y, r) uniform in a square centred on the team at constant density (the
+    map grows with n), none within ``clearance`` of a start in ``keep_out`` (M, 2)."""
+    half = 0.5 * np.sqrt(n / density_per_m2)
+    c = keep_out.mean(axis=0)
+    pts = []
+    while len(pts) < n:
+        p = c + rng.uniform(-half, half, 2)
+        if np.all(np.linalg.norm(keep_out - p, axis=1) > clearance):
+            pts.append(p)
+    return np.column_stack([np.array(pts), np.full(n, radius)])
+
+
+def run_dnmpc(robot_cfg: RobotConfig, agents=(2, 4), obstacles=(5, 20, 80), *, solvers=SOLVERS,
+              formulations=FORMULATIONS, seconds: float = 2.0, seed: int = 0, speed: float = 0.5,
+              density_per_m2: float = 0.25, radius: float = 0.1, srb: a1.SrbParams | None = None) -> dict:
+    """Solve time of the HOCBF-DNMPC per configuration: for each team size in ``agents`` (side by
+    side, 1 m apart, walking +x at ``speed``), each obstacle count in ``obstacles`` (random,
+    seeded, ``density_per_m2``: the map grows with the count, so the range cut keeps the
+    problem's obstacles to ``hocbf.max_obstacles`` slots), each formulation and each solver: a
+    ``seconds`` SRB closed loop of the whole team with OSDCP, consensus as configured.
+
+    Returns ``{"config": ..., "runs": [{"agents", "obstacles", "formulation", "solver",
+    "solve_ms" {median, p95, p99, max, mean} (wall, all agents' solves pooled), "cpu_ms" (thread
+    CPU time, the same statistics: less sensitive to a shared machine), "status_counts",
+    "obstacles_used_mean", "obstacles_dropped_max", "min_h_agents_m", "min_h_obstacles_m",
+    "min_psi2_of_plans"}, ...]}``.
+    """
+    srb = srb or a1.srb_params(robot_cfg)
+    hip_xy = hip_offsets(robot_cfg, srb)
+    rng_seed = np.random.SeedSequence(seed)
+    runs = []
+    for n_ag in agents:
+        starts = [(0.0, float(i), 0.0) for i in range(n_ag)]
+        cmds = [(speed, 0.0, 0.0)] * n_ag
+        keep = np.array([s[:2] for s in starts], dtype=float)
+        for n_obs in obstacles:
+            rng = np.random.default_rng([rng_seed.entropy, n_ag, n_obs])
+            obs = _random_obstacles(n_obs, rng, keep, robot_cfg.hocbf.d_th + radius + 0.3, density_per_m2, radius)
+            for form in formulations:
+                for solver in solvers:
+                    r = run_team(robot_cfg, starts, cmds, seconds=seconds, solver=solver, obstacles=obs,
+                                 formulation=form, srb=srb, hip_xy=hip_xy)
+                    runs.append({
+                        "agents": n_ag, "obstacles": n_obs, "formulation": form, "solver": solver,
+                        "solve_ms": r["solve_ms"], "cpu_ms": r["cpu_ms"], "status_counts": r["status_counts"],
+                        "obstacles_used_mean": float(np.mean([a["obstacles_used"]["mean"] for a in r["agents"]])),
+                        "obstacles_dropped_max": int(max(a["obstacles_dropped_max"] for a in r["agents"])),
+                        "min_h_agents_m": r.get("min_h_agents_m"), "min_h_obstacles_m": r.get("min_h_obstacles_m"),
+                        "min_psi2_of_plans": r["min_psi2_of_plans"],
+                    })
+    hc = robot_cfg.hocbf
+    return {"config": {"seconds": seconds, "speed": speed, "seed": seed, "density_per_m2": density_per_m2,
+                       "radius_m": radius, "obstacle_range_m": hc.obstacle_range_m, "max_obstacles": hc.max_obstacles,
+                       "consensus_w": robot_cfg.consensus.w, "horizon": robot_cfg.nmpc.horizon},
+            "runs": runs}

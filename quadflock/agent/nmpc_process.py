@@ -18,14 +18,17 @@ from .state import Measurement
 
 
 def _serve(conn, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig, n_neighbours: int,
-           n_obstacles: int) -> None:
+           n_obstacles: int, plan_path: str | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent owns the lifecycle
     from ..common import a1
     from ..common.terrain import height_map
     from .locomotion import LocomotionPlanner
 
+    from ..common.planfile import load_plan
+
+    plan = load_plan(plan_path) if plan_path else None
     planner = LocomotionPlanner(robot, a1.srb_params(robot), agent, height_map(scenario), n_neighbours=n_neighbours,
-                                n_obstacles=n_obstacles)
+                                n_obstacles=n_obstacles, plan=plan)
     conn.send("ready")
     while True:
         try:
@@ -44,10 +47,10 @@ class RemotePlanner:
     """``LocomotionPlanner``'s interface, served by a child process."""
 
     def __init__(self, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig, n_neighbours: int = 0,
-                 n_obstacles: int = 0, start_timeout_s: float = 60.0):
+                 n_obstacles: int = 0, plan_path: str | None = None, start_timeout_s: float = 60.0):
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_serve, args=(child, robot, agent, scenario, n_neighbours, n_obstacles), name=f"nmpc-{agent.id}",
+        self.proc = ctx.Process(target=_serve, args=(child, robot, agent, scenario, n_neighbours, n_obstacles, plan_path), name=f"nmpc-{agent.id}",
                                 daemon=True)
         self.proc.start()
         child.close()

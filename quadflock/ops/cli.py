@@ -89,7 +89,9 @@ def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
 def generated_compose(scn: ScenarioConfig, mode: str):
     from ..common.config import ComposeConfig
 
-    services = {"simhost": {"role": "simhost"}}
+    services: dict = {"simhost": {"role": "simhost"}}
+    if any(a.goal is not None and a.velocity_reference is None for a in scn.agents):
+        services["planner"] = {"role": "planner"}
     for a in scn.agents:
         services[f"agent{a.id}"] = {"role": "agent", "id": a.id, "depends_on": ["simhost"]}
     # A team of its own per run: two runs on one machine never hear each other.
@@ -167,11 +169,19 @@ def bench_wbc(seconds: float = typer.Option(5.0, "--seconds"),
 
 @bench_app.command("loop")
 def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulated seconds"),
-               record: bool = typer.Option(True, "--record/--no-record")) -> None:
+               record: bool = typer.Option(True, "--record/--no-record"),
+               rerun: str = typer.Option("", "--rerun", help="with the live dashboard: save:PATH | spawn | connect[:URL]")) -> None:
     """The sim-host and two PD agents in lockstep over Zenoh: sim seconds per wall second, share of missed ticks."""
     from .bench import loop_bench
 
-    loop_bench(duration, record)
+    if rerun:
+        from ..simhost.dashboard import parse_sink
+
+        try:
+            parse_sink(rerun)
+        except ValueError as exc:
+            _fail(str(exc))
+    loop_bench(duration, record, rerun)
 
 
 def main() -> None:

@@ -12,8 +12,19 @@ from ..agent.main import make_core
 from ..agent.runtime import AgentRuntime
 from ..common.config import RobotConfig, ScenarioConfig
 from ..common.keys import Keys
+from ..common.planfile import save_plan
 from ..common.transport import InprocBus, InprocTransport
 from ..simhost.sim import SimHost, SimOptions
+
+
+def plan_for(scenario: ScenarioConfig, robot: RobotConfig):
+    """The high-level plan on the perceived obstacles, as ``quadflock plan`` makes it."""
+    from ..common.config import obstacle_list, perceived_obstacles
+    from ..planner import plan_scenario
+
+    radii = [o.radius for o in obstacle_list(scenario)]
+    seen = perceived_obstacles(scenario)[1]
+    return plan_scenario(scenario, robot, [(float(x), float(y), r) for (x, y), r in zip(seen, radii)])
 
 
 def run_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | Path | None, *,
@@ -26,10 +37,15 @@ def run_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | P
     sim = SimHost(scenario, robot, sim_tx, keys, SimOptions(mode="lockstep", record=record and out_dir is not None,
                                                             startup_timeout_s=5.0, final_status_timeout_s=0.5),
                   out_dir=out_dir)
+    plan = None
+    if any(a.goal is not None and a.velocity_reference is None for a in scenario.agents):
+        plan = plan_for(scenario, robot)
+        if out_dir is not None:
+            save_plan(Path(out_dir) / "plan.json", plan)
     agents = []
     for a in scenario.agents:
         tx = InprocTransport(bus)
-        rt = AgentRuntime(make_core(a.id, scenario, robot), tx, keys, threaded=False, lockstep=True)
+        rt = AgentRuntime(make_core(a.id, scenario, robot, plan=plan), tx, keys, threaded=False, lockstep=True)
         rt.start()
         agents.append((rt, tx))
     try:

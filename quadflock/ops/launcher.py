@@ -33,11 +33,16 @@ from ..common.config import (ComposeConfig, ScenarioConfig, ServiceCfg, ZenohCfg
 from ..common.keys import Keys, parse_alive
 from ..common.transport import ZenohTransport
 
+PLAN_FILE = "plan.json"  # the planner service's output in the run folder, read by every agent
 COLOURS = ("cyan", "magenta", "green", "yellow", "blue", "bright_red", "bright_cyan", "bright_magenta")
 console = Console(highlight=False, soft_wrap=True)
 
 
 class LaunchError(RuntimeError):
+    pass
+
+
+class _OneShotFailed(Exception):
     pass
 
 
@@ -78,8 +83,11 @@ def service_argv(name: str, svc: ServiceCfg, compose: ComposeConfig, scenario_pa
                 "--startup-timeout-s", str(compose.startup_timeout_s)]
     elif svc.role == "agent":
         base = [sys.executable, "-m", "quadflock.agent", "--id", str(svc.id), *common]
-    else:
-        raise LaunchError(f"service {name!r}: role {svc.role!r} has no process yet; give it a command")
+        if any(s.role == "planner" for s in compose.services.values()):
+            base += ["--plan", str(run_dir / PLAN_FILE)]
+    else:  # planner: one-shot, before everything else; no Zenoh
+        return [sys.executable, "-m", "quadflock.ops", "plan", str(scenario_path), "-o", str(run_dir / PLAN_FILE),
+                *svc.args]
     return base + (_zenoh_args(svc.zenoh) if not svc.command else []) + list(svc.args)
 
 
@@ -295,7 +303,15 @@ class Launcher:
         prev = signal.signal(signal.SIGINT, lambda *_: self._stopping.set())
         prev_term = signal.signal(signal.SIGTERM, lambda *_: self._stopping.set())
         try:
-            for n in order:
+            # one-shot services (the planner) run to completion before the rest start
+            for n in [n for n in order if self.procs[n].svc.role == "planner"]:
+                p = self.procs[n]
+                self._spawn(p)
+                p.popen.wait()
+                failed += self._reap()
+                if p.returncode != 0:
+                    raise _OneShotFailed(n)
+            for n in [n for n in order if self.procs[n].svc.role != "planner"]:
                 self._spawn(self.procs[n])
             self._write_records()  # now with the pids
             expected = self._expected_tokens()
@@ -328,6 +344,8 @@ class Launcher:
                 while time.monotonic() < grace and any(p.popen.poll() is None for p in self.procs.values()):
                     time.sleep(0.05)
                 failed += self._reap()
+        except _OneShotFailed as exc:
+            self.say(f"{exc.args[0]} failed: nothing else was started", "bold red")
         finally:
             self.stop_all()
             failed += self._reap()

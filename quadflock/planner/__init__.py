@@ -10,7 +10,7 @@ per-agent x_ref(t), saved as a JSON plan file.
     save_plan("plan.json", plan); plan = load_plan("plan.json")
     x_ref = plan.reference(agent_id, t0, n, dt)      # (n, 12) SRB states
 """
-from .plan import AgentPlan, Plan, PlanFileError, PlannerParams, PlanningError, load_plan, save_plan
+from ..common.planfile import AgentPlan, Plan, PlanFileError, PlannerParams, PlanningError, load_plan, save_plan
 from .planner import PathPlanner, PathResult, plan_scenario
 
 __all__ = ["AgentPlan", "PathPlanner", "PathResult", "Plan", "PlanFileError", "PlannerParams", "PlanningError",

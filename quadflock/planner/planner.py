@@ -10,7 +10,7 @@ from ..common.config import RobotConfig, ScenarioConfig, obstacle_list
 from . import astar as A
 from .field import field_path, fillet_path, relax
 from .grid import TOL, Grid, bounding_box, build_grid, keepout_radii, nearest_violation, obstacle_array, path_clearance
-from .plan import AgentPlan, Plan, PlannerParams, PlanningError
+from ..common.planfile import AgentPlan, Plan, PlannerParams, PlanningError
 from .trajectory import densify, time_parameterise
 
 

@@ -16,24 +16,10 @@ goal the samples hold it (zero velocity, zero yaw rate).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-
-@dataclass(frozen=True)
-class Samples:
-    """x_ref sampled at ``t = k * dt``, k = 0 .. T-1; the last sample is the goal, at rest."""
-
-    dt: float
-    p_xy: np.ndarray  # (T, 2)
-    v_xy: np.ndarray  # (T, 2)
-    yaw: np.ndarray  # (T,), unwrapped
-    yaw_rate: np.ndarray  # (T,)
-
-    @property
-    def duration(self) -> float:
-        return (len(self.yaw) - 1) * self.dt
+from ..common.planfile import Samples  # noqa: F401  (the plan file's contract)
 
 
 def densify(path, ds: float) -> np.ndarray:

@@ -14,12 +14,26 @@ from pathlib import Path
 
 import numpy as np
 
-from .trajectory import Samples
 
 FORMAT = "quadflock-plan"
 VERSION = 1
 NX = 12
 _MAY_BE_ZERO = ("margin_m", "buffer_m", "buffer_cost", "padding_m", "smooth_iterations")
+
+
+@dataclass(frozen=True)
+class Samples:
+    """x_ref sampled at ``t = k * dt``, k = 0 .. T-1; the last sample is the goal, at rest."""
+
+    dt: float
+    p_xy: np.ndarray  # (T, 2)
+    v_xy: np.ndarray  # (T, 2)
+    yaw: np.ndarray  # (T,), unwrapped
+    yaw_rate: np.ndarray  # (T,)
+
+    @property
+    def duration(self) -> float:
+        return (len(self.yaw) - 1) * self.dt
 
 
 class PlanningError(RuntimeError):
