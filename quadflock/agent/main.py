@@ -10,7 +10,7 @@ import typer
 
 from ..common import a1
 from ..common.config import (ConfigError, RobotConfig, ScenarioConfig, ZenohCfg, load_robot, load_scenario,
-                             obstacle_list, perceived_obstacles)
+                             obstacle_list, perceived_obstacles, robot_for)
 from ..common.keys import Keys
 from ..common.terrain import height_map
 from ..common.transport import Transport, ZenohTransport
@@ -96,7 +96,7 @@ def cli(
         if mode not in ("lockstep", "realtime"):
             raise ConfigError(f"--mode: expected lockstep or realtime, got {mode!r}")
         scn = load_scenario(scenario)
-        rob = load_robot(robot or scn.robot)
+        rob = robot_for(scn, robot or None)
         zc = ZenohCfg(mode=zenoh_mode, listen=listen, connect=connect, multicast=multicast)
     except (ConfigError, ValueError) as exc:
         print(f"quadflock-agent: {str(exc).splitlines()[0]}", file=sys.stderr)

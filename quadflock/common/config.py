@@ -266,6 +266,9 @@ class ScenarioConfig(_Strict):
     seed: Annotated[int, Field(ge=0)] = 0
     duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)]
     robot: str = "a1"  # configs/robots/<robot>.yaml
+    # changes to that robot config for this scenario only, e.g. {consensus: {w: 0.0}}; merged
+    # section by section and validated as a robot config (deviations from the paper included)
+    robot_overrides: dict[str, dict[str, Any]] = {}
     terrain: TerrainCfg = TerrainCfg()
     obstacles: list[ObstacleCfg] = []
     random_obstacles: RandomObstaclesCfg | None = None
@@ -378,6 +381,19 @@ def load_robot(name_or_path: str | Path = "a1") -> RobotConfig:
     if p.suffix not in (".yaml", ".yml"):
         p = CONFIG_DIR / "robots" / f"{name_or_path}.yaml"
     return load_yaml(p, RobotConfig)
+
+
+def robot_for(scenario: ScenarioConfig, name_or_path: str | Path | None = None) -> RobotConfig:
+    """The scenario's robot config (``robot``, or ``name_or_path``) with its ``robot_overrides``."""
+    robot = load_robot(name_or_path or scenario.robot)
+    if not scenario.robot_overrides:
+        return robot
+    data = robot.model_dump()
+    for section, fields in scenario.robot_overrides.items():
+        if section not in data or not isinstance(data[section], dict):
+            raise ConfigError(f"scenario {scenario.name}: robot_overrides.{section}: no such robot config section")
+        data[section] = {**data[section], **fields}
+    return parse(data, RobotConfig, f"scenario {scenario.name}: robot_overrides")
 
 
 def load_scenario(path: str | Path) -> ScenarioConfig:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from ..common.config import ConfigError, ZenohCfg, load_robot, load_scenario
+from ..common.config import ConfigError, ZenohCfg, load_robot, robot_for, load_scenario
 from ..common.keys import Keys
 from ..common.transport import ZenohTransport
 from .sim import SimHost, SimOptions
@@ -30,14 +30,22 @@ def cli(
     listen: list[str] = typer.Option([], "--listen"),
     connect: list[str] = typer.Option([], "--connect"),
     multicast: bool = typer.Option(True, "--multicast/--no-multicast"),
+    rerun: str = typer.Option("", "--rerun", help="live Rerun dashboard: spawn | connect[:URL] | save:PATH"),
+    rerun_rate_hz: float = typer.Option(25.0, "--rerun-rate-hz", help="3D view rate of the dashboard (Hz)"),
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         if mode not in ("lockstep", "realtime"):
             raise ConfigError(f"--mode: expected lockstep or realtime, got {mode!r}")
         scn = load_scenario(scenario)
-        rob = load_robot(robot or scn.robot)
+        rob = robot_for(scn, robot or None)
         zc = ZenohCfg(mode=zenoh_mode, listen=listen, connect=connect, multicast=multicast)
+        if rerun:
+            from .dashboard import parse_sink
+
+            parse_sink(rerun)
+            if not rerun_rate_hz > 0:
+                raise ConfigError(f"--rerun-rate-hz: must be > 0, got {rerun_rate_hz}")
     except (ConfigError, ValueError) as exc:
         print(f"quadflock-simhost: {str(exc).splitlines()[0]}", file=sys.stderr)
         raise typer.Exit(2)
@@ -45,6 +53,11 @@ def cli(
                       record=record and bool(out))
     tx = ZenohTransport(zc)
     sim = SimHost(scn, rob, tx, Keys(team), opts, out_dir=Path(out) if out else None)
+    dash = None
+    if rerun:
+        from .dashboard import start_live
+
+        dash = start_live(rerun, scn, rob, tx, Keys(team), rate_3d_hz=rerun_rate_hz)
 
     def _sig(signum, _frame):
         sim.request_stop(f"signal {signal.Signals(signum).name}")
@@ -54,6 +67,8 @@ def cli(
     try:
         summary = sim.run()
     finally:
+        if dash is not None:
+            dash.close()
         sim.close()
         tx.close()
     log.info("finished: success=%s sim %.2f s in %.2f s wall", summary["success"], summary["sim_time_s"],
