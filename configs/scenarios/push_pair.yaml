@@ -2,7 +2,7 @@
 # toward robot 2, which must move away and keep the distance.
 name: push_pair
 seed: 0
-duration_s: 16.0
+duration_s: 24.0
 terrain: {type: flat}
 agents:
   - {id: 1, start: [0.0, 0.55, 0.0], goal: [6.0, 0.55], velocity_reference: [0.4, 0.0]}

@@ -38,6 +38,9 @@ def trapezoid(distance: float, speed: float, accel: float, tau: float) -> tuple[
     return distance - d_acc + v * td - 0.5 * accel * td * td, v - accel * td
 
 
+ARRIVE_M = 0.2  # a robot farther than half of this from a standing reference walks to it
+
+
 @dataclass
 class CommandReference:
     v_world: np.ndarray  # (2,) commanded COM velocity, world frame (m/s)
@@ -52,6 +55,7 @@ class CommandReference:
     _anchor_yaw: float = 0.0
     _anchor_t: float = 0.0
     _done: bool = False
+    _away: bool = False
 
     @classmethod
     def from_agent(cls, agent: AgentCfg, height: float) -> "CommandReference":
@@ -65,8 +69,9 @@ class CommandReference:
         return bool(np.any(self.v_world != 0.0) or self.wz != 0.0)
 
     def active(self, t: float) -> bool:
-        """The robot should be walking at ``t``."""
-        return self.moving and t >= self.t_start and not self._done
+        """The robot should be walking at ``t``: commanded and not yet at the goal, or away
+        from where the reference stands (a standing robot cannot shift its COM by much)."""
+        return (self.moving and t >= self.t_start and not self._done) or self._away
 
     def velocity_world(self, t: float) -> np.ndarray:
         return self.v_world if self.active(t) else np.zeros(2)
@@ -102,12 +107,16 @@ class CommandReference:
         if t < self.t_start:  # standing: hold where the robot is now
             self._anchor_xy[:] = x0[:2]
             self._anchor_t = self.t_start
-        # lead limits: slide the anchor so the reference now is near the robot
+        # lead limit: slide the anchor back along the commanded line so that the reference now
+        # leads the robot by at most max_lead_m along it; a sideways offset (an avoidance
+        # manoeuvre, a push) stays an error the NMPC pulls back from, so the line is kept
         xy, yaw, _, _ = self._pose_at(t)
-        lead = xy - x0[:2]
-        dist = float(np.hypot(*lead))
-        if dist > self.max_lead_m:
-            self._anchor_xy -= lead * (1.0 - self.max_lead_m / dist)
+        speed = float(np.hypot(*self.v_world))
+        if speed > 0.0:
+            u = self.v_world / speed
+            along = float((xy - x0[:2]) @ u)
+            if along > self.max_lead_m:
+                self._anchor_xy -= u * (along - self.max_lead_m)
         dyaw = math.remainder(yaw - float(x0[_YAW]), 2.0 * math.pi)
         if abs(dyaw) > self.max_lead_yaw:
             self._anchor_yaw -= dyaw - math.copysign(self.max_lead_yaw, dyaw)
@@ -119,8 +128,10 @@ class CommandReference:
             ref[k, 3:5] = v
             ref[k, _YAW] = yaw
             ref[k, 11] = wz
+        off = float(np.hypot(*(ref[0, 0:2] - x0[:2])))
+        self._away = off > (0.5 * ARRIVE_M if not self._away else 0.25 * ARRIVE_M)  # hysteresis
         if self.goal is not None and np.all(ref[:, 3:5] == 0.0) and t >= self.t_start and self.moving:
-            self._done = True  # at the goal: the gait comes to a stand
+            self._done = True  # the reference is at the goal: once the robot is too, it stands
         return ref
 
 
@@ -140,12 +151,13 @@ class PlannedReference:
     max_lead_m: float = 0.25
     _tau: float | None = None  # the plan's clock
     _last_t: float | None = None
+    _away: bool = False
 
     def _clock(self, t: float) -> float:
         return t if self._tau is None else self._tau
 
     def active(self, t: float) -> bool:
-        return self._clock(t) < self.plan.end_time(self.agent_id)
+        return self._clock(t) < self.plan.end_time(self.agent_id) or self._away
 
     def velocity_world(self, t: float) -> np.ndarray:
         return self.plan.reference(self.agent_id, self._clock(t), 1)[0, 3:5].copy()
@@ -163,4 +175,6 @@ class PlannedReference:
             self._tau += step  # the plan's clock runs while the robot keeps up
         ref = self.plan.reference(self.agent_id, self._tau, n + 1, dt)
         ref[:, 2] = ground + self.height
+        off = float(np.hypot(*(ref[0, 0:2] - np.asarray(x0)[:2])))
+        self._away = off > (0.5 * ARRIVE_M if not self._away else 0.25 * ARRIVE_M)
         return ref
