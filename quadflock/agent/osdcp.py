@@ -97,12 +97,13 @@ class PlanBuffer:
                 continue
             s = max(usable)
             x, ts = plans[s]
-            shift = step - s  # 1 for the protocol's own one-step delay
+            age = step - s - 1  # steps beyond the protocol's own one-step delay
+            shift = step - s
             if not alive:  # gone: extrapolated at most DEAD_EXTRAPOLATION_S past its last plan, then held
                 shift = min(shift, 1 + int(round(DEAD_EXTRAPOLATION_S / ts)))
             xy = shifted_xy(x, shift, self.N, ts, held=not alive)
-            age = shift - 1
-            out.append(NeighbourEstimate(i, xy, age, alive, self.margin_per_s * age * self.ts))
+            # the margin grows with the time the estimate is extrapolated over (a held one stops growing)
+            out.append(NeighbourEstimate(i, xy, age, alive, self.margin_per_s * (shift - 1) * ts))
         return out
 
 
