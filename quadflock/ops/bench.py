@@ -153,8 +153,9 @@ def print_report(title: str, report: dict, out: Path | None = None) -> None:
         console.print(f"report written to {out}")
 
 
-def loop_bench(duration_s: float, record: bool) -> dict:
-    """quadflock up on a stand scenario of ``duration_s``: the whole multi-process stack in lockstep."""
+def loop_bench(duration_s: float, record: bool, rerun: str = "") -> dict:
+    """quadflock up on a stand scenario of ``duration_s``: the whole multi-process stack in lockstep.
+    ``rerun``: the sim-host's live dashboard sink (``save:PATH`` etc.; empty: off)."""
     import yaml
 
     from ..common.config import load_scenario, parse
@@ -165,9 +166,10 @@ def loop_bench(duration_s: float, record: bool) -> dict:
     base = load_scenario(CONFIG_DIR / "scenarios" / "stand.yaml")
     scn = parse({**base.model_dump(), "duration_s": duration_s, "name": "bench-loop"}, ScenarioConfig, "bench")
     compose = generated_compose(scn, "lockstep")
-    if not record:
+    sim_args = ([] if record else ["--no-record"]) + (["--rerun", rerun] if rerun else [])
+    if sim_args:
         svcs = compose.model_dump()
-        svcs["services"]["simhost"]["args"] = ["--no-record"]
+        svcs["services"]["simhost"]["args"] = sim_args
         from ..common.config import ComposeConfig
 
         compose = parse(svcs, ComposeConfig, "bench")
@@ -178,7 +180,7 @@ def loop_bench(duration_s: float, record: bool) -> dict:
         summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
     ticks = summary["sim_time_s"] * 1000.0
     miss = summary["deadline_misses"] / max(ticks * len(scn.agents), 1)
-    res = {"exit_code": code, "sim_s": summary["sim_time_s"], "record": record,
+    res = {"exit_code": code, "sim_s": summary["sim_time_s"], "record": record, "rerun": rerun or None,
            "sim_seconds_per_wall_second": summary["sim_seconds_per_wall_second"],
            "missed_tick_share": miss, "deadline_misses": summary["deadline_misses"],
            "wbc_tick_ms": summary["wbc_tick_ms"]}

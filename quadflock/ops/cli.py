@@ -124,6 +124,65 @@ def plan(scenario: Path = typer.Argument(..., help="scenario YAML"),
     typer.echo(f"plan for {len([a for a in scn.agents if a.goal is not None])} agent(s) written to {output}")
 
 
+@app.command()
+def replay(log: Path = typer.Argument(..., help="a run's log.mcap"),
+           rrd: Optional[Path] = typer.Option(None, "--rrd", help="write the dashboard to this .rrd file"),
+           spawn: bool = typer.Option(False, "--spawn", help="show the dashboard in a spawned Rerun viewer"),
+           connect: Optional[str] = typer.Option(None, "--connect", help="send the dashboard to a running viewer (gRPC URL)"),
+           speed: Optional[float] = typer.Option(None, "--speed",
+                                                 help="sim seconds per wall second (default: 1 with --zenoh/--spawn, "
+                                                      "else as fast as possible)"),
+           t_from: Optional[float] = typer.Option(None, "--from", help="start at this sim time (s)"),
+           t_to: Optional[float] = typer.Option(None, "--to", help="stop at this sim time (s)"),
+           zenoh: bool = typer.Option(False, "--zenoh", help="re-publish the logged topics on Zenoh at the logged timing"),
+           team: Optional[str] = typer.Option(None, "--team", help="with --zenoh: publish under qf/<team>/"),
+           scenario: Optional[Path] = typer.Option(None, "--scenario",
+                                                   help="the run's scenario (default: scenario.yaml beside the log)"),
+           rate: float = typer.Option(25.0, "--rate", help="3D view rate (Hz)"),
+           screenshot: Optional[Path] = typer.Option(None, "--screenshot",
+                                                     help="also save a PNG of the dashboard (web viewer, headless Chromium)")) -> None:
+    """Replay a logged run: the live dashboard from the MCAP (--rrd / --spawn / --connect) and/or back on Zenoh."""
+    from .replay import replay as do_replay
+
+    sinks = [s for s in ((f"save:{rrd}" if rrd else None), ("spawn" if spawn else None),
+                         (f"connect:{connect}" if connect else None)) if s]
+    if len(sinks) > 1:
+        _fail("replay: choose one of --rrd, --spawn, --connect")
+    if screenshot is not None and not rrd:
+        _fail("replay: --screenshot needs --rrd FILE (the viewer opens that file)")
+    if not sinks and not zenoh:
+        _fail("replay: nothing to do: give --rrd FILE, --spawn, --connect URL or --zenoh")
+    if not rate > 0:
+        _fail(f"--rate: must be > 0, got {rate}")
+    try:
+        do_replay(log, sink=sinks[0] if sinks else None, speed=speed, t_from=t_from, t_to=t_to, zenoh=zenoh, team=team,
+                  scenario=scenario, rate_3d_hz=rate, echo=typer.echo)
+    except (ConfigError, ValueError, OSError) as exc:
+        _fail(str(exc))
+    if screenshot is not None:
+        from .screenshot import ScreenshotError, screenshot_rrd
+
+        try:
+            screenshot_rrd(rrd, screenshot)
+        except ScreenshotError as exc:
+            _fail(str(exc), 1)
+        typer.echo(f"screenshot written to {screenshot}")
+
+
+@app.command()
+def report(run_dir: Path = typer.Argument(..., help="a run folder (log.mcap, summary.json, scenario.yaml)"),
+           out: Optional[Path] = typer.Option(None, "--out", help="folder for the figures and report.md "
+                                                                   "(default RUN_DIR/report)")) -> None:
+    """PNG figures of a run (the paper's Figs. 5 and 6 from our logs) and a Markdown page with the summary."""
+    from .report import write_report
+
+    try:
+        page = write_report(run_dir, out)
+    except (ConfigError, ValueError, OSError) as exc:
+        _fail(str(exc))
+    typer.echo(f"report written to {page}")
+
+
 @bench_app.command("transport")
 def bench_transport(samples: int = typer.Option(5000, "--samples", "-n"),
                     rate_hz: float = typer.Option(1000.0, "--rate")) -> None:

@@ -1,7 +1,9 @@
 """Reading a run's MCAP log back into arrays (for tests, reports and evaluation)."""
 from __future__ import annotations
 
+import struct
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +13,25 @@ from ..common import msgs
 from ..common.keys import Keys
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def is_complete(path: str | Path) -> bool:
+    """Whether the log was finished (it ends with the MCAP magic after its footer)."""
+    with open(path, "rb") as f:
+        f.seek(0, 2)
+        if f.tell() < 2 * len(MCAP_MAGIC):
+            return False
+        f.seek(-len(MCAP_MAGIC), 2)
+        return f.read() == MCAP_MAGIC
+
+
 def iter_samples(path: str | Path, suffix: str):
-    """(topic, log_time_ns, payload) for every sample whose topic ends with ``suffix``."""
+    """(topic, log_time_ns, payload) for every sample whose topic ends with ``suffix``; from a log
+    cut off by a killed process, every sample of its complete chunks (``iter_log``)."""
+    if not is_complete(path):
+        yield from iter_log(path, None, (suffix,))
+        return
     with open(path, "rb") as f:
         reader = make_reader(f)
         for _schema, channel, message in reader.iter_messages():
@@ -62,3 +81,76 @@ def topic_counts(path: str | Path, keys: Keys | None = None) -> dict[str, int]:
     for topic, _t, _d in iter_samples(path, ""):
         counts[topic] += 1
     return dict(counts)
+
+
+# --------------------------------------------------------------------------- robust reading
+@dataclass
+class LogReadStats:
+    """What ``iter_log`` read: ``complete`` (the footer was reached) or cut off at ``bytes_read``
+    of ``file_bytes`` (a killed recorder: its last, unwritten chunk is lost)."""
+
+    messages: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    complete: bool = False
+    error: str | None = None
+    bytes_read: int = 0
+    file_bytes: int = 0
+
+    @property
+    def sim_seconds(self) -> float:
+        return 0.0 if self.first_ns is None else (self.last_ns - self.first_ns) / 1e9
+
+    def describe(self) -> str:
+        span = (f"sim {self.first_ns / 1e9:.3f}-{self.last_ns / 1e9:.3f} s ({self.sim_seconds:.3f} s)"
+                if self.first_ns is not None else "no sim time")
+        if self.complete:
+            return f"{self.messages} messages, {span}; log complete"
+        return (f"log cut off after byte {self.bytes_read} of {self.file_bytes} ({self.error}): recovered "
+                f"{self.messages} messages, {span}")
+
+
+def iter_log(path: str | Path, stats: LogReadStats | None = None, suffixes: tuple[str, ...] = ()):
+    """(topic, log_time_ns, payload) in file (arrival) order, reading the records one by one so that
+    a log cut off by a killed process yields every message of its complete chunks; ``stats`` (if
+    given) says how much was read and whether the file was complete. ``suffixes``: only topics
+    ending with one of them (all if empty)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Footer, Message
+    from mcap.stream_reader import StreamReader
+
+    st = stats if stats is not None else LogReadStats()
+    st.file_bytes = Path(path).stat().st_size
+    topics: dict[int, str | None] = {}
+    with open(path, "rb") as f:
+        reader = StreamReader(f, emit_chunks=False)
+        try:
+            for rec in reader.records:
+                st.bytes_read = f.tell()  # the end of the last complete record read
+                if isinstance(rec, Message):
+                    topic = topics.get(rec.channel_id, False)
+                    if topic is False:
+                        continue  # a message before its channel: not a valid log
+                    st.messages += 1  # every complete message, shown or not
+                    t = rec.log_time
+                    st.first_ns = t if st.first_ns is None or t < st.first_ns else st.first_ns
+                    st.last_ns = t if st.last_ns is None or t > st.last_ns else st.last_ns
+                    if topic is not None:
+                        yield topic, t, rec.data
+                elif isinstance(rec, Channel):
+                    keep = not suffixes or rec.topic.endswith(suffixes)
+                    topics[rec.id] = rec.topic if keep else None
+                elif isinstance(rec, Footer):
+                    st.complete = True
+        except (McapError, struct.error, EOFError, ValueError, OSError) as exc:  # a truncated tail
+            st.error = (f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__).splitlines()[0][:160]
+    if not st.complete and st.error is None:
+        st.error = "no footer"
+
+
+def statuses(path: str | Path) -> dict[int, list]:
+    """Per agent, every AgentStatus message in order."""
+    out: dict[int, list] = defaultdict(list)
+    for topic, _t, data in iter_samples(path, "/status"):
+        out[_robot_of(topic)].append(msgs.decode(data, "AgentStatus"))
+    return dict(out)

@@ -1,9 +1,9 @@
 """Rerun dashboard: the run's samples as Rerun entities, one code path for live and replay.
 
 ``Dashboard.feed(key, payload)`` takes one sample as it is on the wire (and, byte for
-byte, in the MCAP log): the sim-host's live samples (``LiveDashboard``, a subscriber on
-the sim-host's own transport) and a log's (``quadflock replay``) go through the same
-method, so the live view and a replay show the same entities.
+byte, in the MCAP log): the sim-host's live samples (``LiveDashboard``, tapping what the
+sim-host's recorder records, or subscribed on its transport) and a log's (``quadflock
+replay``) go through the same method, so the live view and a replay show the same entities.
 
 What it shows (entity paths; sim time, ``sim_time``, is the timeline):
 
@@ -14,38 +14,37 @@ What it shows (entity paths; sim time, ``sim_time``, is the timeline):
   ``world/robot<i>/feet`` and ``.../legs`` (LowState joints through Pinocchio),
   ``world/robot<i>/nmpc_path`` (Plan.x COM), ``world/robot<i>/grf`` (Plan.u[0] at the feet),
   ``world/robot<i>/footprint/d_th`` (a circle of radius ``hocbf.d_th``).
-* time series, batched (``send_columns``): per robot ``plots/robot<i>/vx|vy/measured``
-  (odom, ``series_hz``) and ``.../reference`` (the NMPC's x*_1), ``plots/robot<i>/grf_z``
-  (Plan.u[0] z, FL FR RL RR), ``plots/robot<i>/nmpc_ms/solve|budget``,
-  ``plots/robot<i>/wbc_ms/median|p99|budget`` (AgentStatus), ``plots/robot<i>/deadline_misses``;
-  for the team ``plots/team/distance/robot<i>-robot<j>`` and ``.../d_th``,
-  ``plots/team/min_h/robot<i>`` and ``.../zero``. h is the summary's:
-  ``min(min_j |p_i - p_j|, min_l |p_i - o_l|) - d_th`` (xy, base to base / obstacle centre).
+* time series, batched (``send_columns``; an entity's series named by ``SeriesLines``):
+  per robot ``plots/robot<i>/vx|vy/measured`` (odom, ``series_hz``) and ``.../reference``
+  (the NMPC's x*_1), ``plots/robot<i>/grf_z`` (Plan.u[0] z: FL FR RL RR),
+  ``plots/robot<i>/nmpc_ms`` (solve, budget 10 ms), ``plots/robot<i>/wbc_ms`` (AgentStatus
+  median, p99, budget 1 ms), ``plots/robot<i>/deadline_misses``; for the team
+  ``plots/team/distance`` (robot<i>-robot<j>, ..., d_th) and ``plots/team/min_h``
+  (robot<i>, ..., h = 0). h is the summary's: ``min(min_j |p_i - p_j|, min_l |p_i - o_l|) - d_th``
+  (xy, base to base / to the obstacle's centre).
 
-``LiveDashboard`` keeps this off the 1 kHz loop: the transport callback only looks at the
-key and the sample's tick (no decode), drops what the view decimates away and puts the
-rest on a bounded queue without blocking (a full queue drops the sample); one worker
-thread decodes and logs, skips 3D frames while it is behind, and yields the GIL after
-every sample.
+``LiveDashboard`` keeps this off the 1 kHz loop: the tap only looks at the key and the
+sample's tick (no decode), drops what the view decimates away and appends the rest to a
+bounded queue without blocking (full: the sample is dropped); one worker thread decodes
+and logs in batches (3D rows and time series alike go out with ``send_columns``), skips
+3D frames while it is behind, and yields the GIL after every sample.
 """
 from __future__ import annotations
 
 import logging
 import math
-import queue
 import re
 import struct
 import threading
 import time
 import xml.etree.ElementTree as ET
-from collections import defaultdict
+from collections import defaultdict, deque
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from ..common import a1, msgs
-from ..common.config import RobotConfig, ScenarioConfig, obstacle_list, perceived_obstacles
+from ..common.config import RobotConfig, ScenarioConfig, obstacle_list
 from ..common.keys import Keys
 from ..common.terrain import HFIELD_BASE_M, HeightMap, height_map
 
@@ -58,13 +57,16 @@ TICK_HZ = 1000.0  # LowState / odom rate (DESIGN.md topics table)
 NMPC_BUDGET_MS = 10.0  # one NMPC period (100 Hz)
 WBC_BUDGET_MS = 1.0  # one WBC tick (1 kHz)
 GRF_SCALE_M_PER_N = 0.004  # arrow length per newton (a standing A1 carries ~34 N a foot)
-FLUSH_PERIOD_S = 0.25  # live: time series are sent in batches this often (wall clock)
+AREA_MARGIN_M = 2.0  # floor drawn this far around the starts, goals and obstacles
+FLUSH_PERIOD_S = 1.0  # live: buffered rows are sent this often (wall clock; each send has a fixed cost)
 LEGS = a1.LEGS
-_GRAY = (150, 150, 150)
 _OBSTACLE_TRUE = (200, 60, 40)
 _OBSTACLE_SEEN = (250, 200, 40, 160)
 _ROBOT_COLOURS = ((31, 119, 180), (44, 160, 44), (148, 103, 189), (255, 127, 14), (23, 190, 207),
                   (227, 119, 194), (140, 86, 75), (188, 189, 34))
+_REFERENCE, _BUDGET, _P99 = (255, 160, 40), (230, 50, 50), (190, 190, 190)
+_PAIR_COLOURS = ((23, 190, 207), (227, 119, 194), (188, 189, 34), (140, 86, 75))
+_FOOT_STANCE, _FOOT_SWING = 0x141414FF, 0xE6E6E6FF  # RGBA: dark on the ground, light in the air
 _HEAD = struct.Struct("<Qd")  # Odom, LowState, Plan all open with uint64 tick/step, float64 sim_time
 _ROUTE = re.compile(r"^qf/([^/]+)/")
 
@@ -108,8 +110,8 @@ class Scene:
     d_th: float = 0.6
     heightmap: HeightMap = field(default_factory=HeightMap)
     terrain_square: tuple[float, float, float, float] = (-15.0, -15.0, 15.0, 15.0)
+    area: tuple[float, float, float, float] | None = None  # where the robots go: the floor drawn, the eye
     obstacles_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # x, y, radius, height
-    obstacles_perceived: np.ndarray | None = None  # (L, 2) from the scenario's seeded error
     trunk_size: tuple[float, float, float] = (0.267, 0.194, 0.114)
     name: str = "quadflock"
     robot: RobotConfig | None = None
@@ -118,11 +120,17 @@ class Scene:
     def from_scenario(cls, scn: ScenarioConfig, robot: RobotConfig) -> "Scene":
         obs = obstacle_list(scn)
         sx, sy = scn.terrain.size_m
-        _true, seen = perceived_obstacles(scn)
+        pts = [a.start[:2] for a in scn.agents] + [a.goal for a in scn.agents if a.goal is not None]
+        pts += [[o.x, o.y] for o in obs]
+        pts += [[a.start[0] + a.velocity_reference[0] * scn.duration_s, a.start[1] + a.velocity_reference[1] * scn.duration_s]
+                for a in scn.agents if a.velocity_reference is not None and a.goal is None]
+        lo, hi = np.min(pts, axis=0) - AREA_MARGIN_M, np.max(pts, axis=0) + AREA_MARGIN_M
+        sq = (-sx / 2, -sy / 2, sx / 2, sy / 2)
+        area = (max(lo[0], sq[0]), max(lo[1], sq[1]), min(hi[0], sq[2]), min(hi[1], sq[3]))
         return cls(ids=[a.id for a in scn.agents], d_th=float(robot.hocbf.d_th), heightmap=height_map(scn),
-                   terrain_square=(-sx / 2, -sy / 2, sx / 2, sy / 2),
+                   terrain_square=sq, area=area if area[0] < area[2] and area[1] < area[3] else None,
                    obstacles_true=np.array([[o.x, o.y, o.radius, o.height] for o in obs], float).reshape(-1, 4),
-                   obstacles_perceived=seen, trunk_size=_trunk_size(robot), name=scn.name, robot=robot)
+                   trunk_size=_trunk_size(robot), name=scn.name, robot=robot)
 
 
 def barrier_h(p_xy: np.ndarray, others_xy: np.ndarray, obstacles_xy: np.ndarray, d_th: float) -> float:
@@ -154,7 +162,7 @@ def open_recording(spec: str, name: str = "quadflock", recording_id: str | None 
     import rerun as rr
 
     kind, arg = parse_sink(spec)
-    rec = rr.RecordingStream(f"quadflock/{name}", recording_id=recording_id)
+    rec = rr.RecordingStream(f"quadflock_{name}", recording_id=recording_id)
     rec.set_log_time_enabled(False)  # sim time is the timeline
     rec.set_log_tick_enabled(False)
     if kind == "save":
@@ -176,14 +184,28 @@ class _Robot:
 
 
 class _Series:
-    """Buffered (t, values) rows of one entity, sent with ``send_columns``."""
+    """Buffered (t, values) rows of one entity, sent with ``send_columns``; a row may hold several
+    named series (``names``), and the count may change (a robot that joins late)."""
 
-    __slots__ = ("t", "v", "width")
+    __slots__ = ("t", "v", "n", "names")
 
-    def __init__(self, width: int):
+    def __init__(self):
         self.t: list[float] = []
-        self.v: list[Any] = []
-        self.width = width
+        self.v: list[float] = []
+        self.n: list[int] = []
+        self.names: tuple[str, ...] | None = None
+
+
+class _Frames:
+    """Buffered 3D rows of one entity (one archetype), sent with ``send_columns``: each row's
+    fields are arrays of ``n`` instances (``n`` None: one instance, no partition)."""
+
+    __slots__ = ("archetype", "n", "t", "fields")
+
+    def __init__(self, archetype, n: int | None):
+        self.archetype, self.n = archetype, n
+        self.t: list[float] = []
+        self.fields: dict[str, list] = defaultdict(list)
 
 
 class Dashboard:
@@ -205,7 +227,11 @@ class Dashboard:
         self._jids = [[self._model.getJointId(f"{leg}_{k}_joint") for k in a1.JOINT_KINDS] for leg in LEGS]
         self._robots: dict[int, _Robot] = defaultdict(_Robot)
         self._series: dict[str, _Series] = {}
+        self._frames: dict[str, _Frames] = {}
+        self._pending = 0  # rows buffered since the last flush
+        self.autoflush_rows = 20000
         self._routes: dict[str, tuple[str, int] | None] = {}
+        self._last_tick: dict[str, int] = {}
         self._team_pos: dict[int, dict[int, np.ndarray]] = defaultdict(dict)
         self._seen_obstacles: np.ndarray | None = None
         self._blueprint_ids: list[int] | None = None
@@ -247,10 +273,17 @@ class Dashboard:
         return True
 
     def feed(self, key: str, payload: bytes, frames: bool = True) -> None:
-        """One sample. ``frames=False``: time series only (the live worker when it is behind)."""
+        """One sample. ``frames=False``: time series only (the live worker when it is behind).
+        A tick's odom/LowState re-sent by the lockstep loop (same tick) is shown once."""
         if not self.wanted(key, payload):
             return
         typ, i = self._routes[key]
+        if typ in ("Odom", "LowState"):
+            head = peek_head(payload)
+            if head is not None:
+                if head[0] <= self._last_tick.get(key, -1):
+                    return
+                self._last_tick[key] = head[0]
         try:
             msg = msgs.decode_checked(payload, typ)
         except msgs.MessageError:
@@ -275,33 +308,68 @@ class Dashboard:
             self._on_obstacles(msg)
 
     # -- series buffers -----------------------------------------------------------------
-    def _add(self, path: str, t: float, value, names: tuple[str, ...] | None = None) -> None:
+    def _add(self, path: str, t: float, values, names: tuple[str, ...] | None = None, colors=None) -> None:
+        """One row of ``path``'s time series: a float, or several (one per name; ``colors`` with them)."""
         s = self._series.get(path)
         if s is None:
-            width = len(names) if names else 1
-            s = self._series[path] = _Series(width)
-            rr = self.rr
-            if names:
-                self.rec.log(path, rr.SeriesLines(names=list(names)), static=True)
-            else:
-                self.rec.log(path, rr.SeriesLines(names=[path.rsplit("/", 1)[-1]]), static=True)
+            s = self._series[path] = _Series()
+        if isinstance(values, float):
+            values = (values,)
+        names = names or (path.rsplit("/", 1)[-1],)
+        if names != s.names:
+            s.names = names
+            self.rec.log(path, self.rr.SeriesLines(names=list(names), colors=colors), static=True)
         s.t.append(t)
-        s.v.append(value)
+        s.v.extend(values)
+        s.n.append(len(values))
+        self._pending += 1
+        if self._pending >= self.autoflush_rows:
+            self.flush()
 
-    def flush(self) -> None:
-        """Send every buffered time series (one ``send_columns`` per entity)."""
+    def _frame(self, path: str, archetype, t: float, n: int | None = None, **fields) -> None:
+        """Buffer one 3D row of ``path`` (sent by ``flush``, columnar, not one ``log`` call a frame)."""
+        f = self._frames.get(path)
+        if f is None:
+            f = self._frames[path] = _Frames(archetype, n)
+        f.t.append(t)
+        for k, v in fields.items():
+            if archetype is self.rr.LineStrips3D:
+                f.fields[k].extend(v)  # a list of strips
+            else:
+                f.fields[k].append(v)
+        self._pending += 1
+
+    def flush(self, yield_gil: bool = False) -> None:
+        """Send every buffered 3D row and time series (one ``send_columns`` per entity)."""
         rr = self.rr
+        self._pending = 0
+        for path, f in self._frames.items():
+            if not f.t:
+                continue
+            if f.archetype is rr.LineStrips3D:
+                arrays = {k: v for k, v in f.fields.items()}
+            else:
+                arrays = {k: (np.concatenate(v) if f.n is not None else np.asarray(v)) for k, v in f.fields.items()}
+            cols = f.archetype.columns(**arrays)
+            if f.n is not None:
+                cols = cols.partition([f.n] * len(f.t))
+            self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(f.t))], columns=cols)
+            f.t.clear()
+            f.fields.clear()
+            if yield_gil:
+                time.sleep(0)  # the live worker: one entity at a time, the loop runs in between
         for path, s in self._series.items():
             if not s.t:
                 continue
-            t = np.asarray(s.t, float)
-            v = np.asarray(s.v, float)
-            cols = rr.Scalars.columns(scalars=v.reshape(-1))
-            if s.width > 1:
-                cols = cols.partition([s.width] * len(t))
-            self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=cols)
+            cols = rr.Scalars.columns(scalars=np.asarray(s.v, float))
+            if len(s.v) != len(s.t):
+                cols = cols.partition(s.n)
+            self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(s.t))], columns=cols)
             s.t.clear()
             s.v.clear()
+            s.n.clear()
+            if yield_gil:
+                time.sleep(0)
 
     # -- static -------------------------------------------------------------------------
     def log_static(self) -> None:
@@ -323,7 +391,7 @@ class Dashboard:
 
     def _log_terrain(self) -> None:
         rr, rec, hm = self.rr, self.rec, self.scene.heightmap
-        x0, y0, x1, y1 = self.scene.terrain_square
+        x0, y0, x1, y1 = self.scene.area or self.scene.terrain_square
         floor = -HFIELD_BASE_M if hm.kind == "hfield" else 0.0
         rec.log("world/terrain/floor", rr.Boxes3D(centers=[[(x0 + x1) / 2, (y0 + y1) / 2, floor - 0.005]],
                                                   half_sizes=[[(x1 - x0) / 2, (y1 - y0) / 2, 0.005]],
@@ -361,6 +429,11 @@ class Dashboard:
                                                          labels=[f"robot {i}"], fill_mode="solid"), static=True)
         th = np.linspace(0, 2 * np.pi, 65)
         r = self.scene.d_th
+        rec.log(f"world/robot{i}/legs", rr.LineStrips3D.from_fields(colors=[col], radii=[0.012]), static=True)
+        rec.log(f"world/robot{i}/feet", rr.Points3D.from_fields(radii=[0.022], labels=list(LEGS), show_labels=False),
+                static=True)
+        rec.log(f"world/robot{i}/nmpc_path", rr.LineStrips3D.from_fields(colors=[col], radii=[0.008]), static=True)
+        rec.log(f"world/robot{i}/grf", rr.Arrows3D.from_fields(colors=[(220, 40, 40)], radii=[0.006]), static=True)
         rec.log(f"world/robot{i}/footprint/d_th", rr.LineStrips3D([np.c_[r * np.cos(th), r * np.sin(th),
                                                                           np.full(65, 0.01)]], colors=[col]),
                 static=True)
@@ -387,12 +460,16 @@ class Dashboard:
         team = [rrb.TimeSeriesView(origin="/plots/team/min_h", name="min h (m)")]
         if len(ids) > 1:
             team.insert(0, rrb.TimeSeriesView(origin="/plots/team/distance", name="inter-agent distance (m)"))
+        x0, y0, x1, y1 = self.scene.area or (-2.0, -2.0, 2.0, 2.0)
+        c = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.2])
+        r = max(2.0, 0.6 * max(x1 - x0, y1 - y0))
+        eye = rrb.EyeControls3D(position=c + r * np.array([-0.8, -0.9, 0.7]), look_target=c, eye_up=[0, 0, 1])
         bp = rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Spatial3DView(origin="/world", name="world"),
+                rrb.Spatial3DView(origin="/world", name="world", eye_controls=eye),
                 rrb.Vertical(rrb.Tabs(*tabs), rrb.Horizontal(*team), row_shares=[3, 1]),
                 column_shares=[1, 1]),
-            rrb.TimePanel(state="expanded"), collapse_panels=True)
+            rrb.TimePanel(state="expanded", timeline=TIMELINE, play_state="following"), collapse_panels=True)
         self.rec.send_blueprint(bp)
 
     def _ensure_robot(self, i: int) -> None:
@@ -412,15 +489,15 @@ class Dashboard:
         rb.quat_xyzw = np.array([q[1], q[2], q[3], q[0]])
         if tick % self.every_series == 0:
             v = m.linear_velocity
-            self._add(f"plots/robot{i}/vx/measured", t, float(v[0]))
-            self._add(f"plots/robot{i}/vy/measured", t, float(v[1]))
+            col = [robot_colour(i)]
+            self._add(f"plots/robot{i}/vx/measured", t, float(v[0]), colors=col)
+            self._add(f"plots/robot{i}/vy/measured", t, float(v[1]), colors=col)
             self._team(tick, t, i, pos)
         if frames and tick % self.every_3d == 0:
-            rr, rec = self.rr, self.rec
-            rec.set_time(TIMELINE, duration=t)
-            rec.log(f"world/robot{i}/trunk", rr.Transform3D(translation=pos, quaternion=rb.quat_xyzw))
+            rr = self.rr
+            self._frame(f"world/robot{i}/trunk", rr.Transform3D, t, translation=pos, quaternion=rb.quat_xyzw)
             z = self.scene.heightmap(float(pos[0]), float(pos[1]))
-            rec.log(f"world/robot{i}/footprint", rr.Transform3D(translation=[pos[0], pos[1], z]))
+            self._frame(f"world/robot{i}/footprint", rr.Transform3D, t, translation=np.array([pos[0], pos[1], z]))
 
     def _team(self, tick: int, t: float, i: int, pos: np.ndarray) -> None:
         ids = self.scene.ids
@@ -434,18 +511,16 @@ class Dashboard:
         d_th = self.scene.d_th
         xy = {j: at[j] for j in ids if j in at}
         order = sorted(xy)
-        for a_ in range(len(order)):
-            for b_ in range(a_ + 1, len(order)):
-                ja, jb = order[a_], order[b_]
-                self._add(f"plots/team/distance/robot{ja}-robot{jb}", t, float(np.linalg.norm(xy[ja] - xy[jb])))
         if len(order) > 1:
-            self._add("plots/team/distance/d_th", t, d_th)
+            pairs = [(a_, b_) for k, a_ in enumerate(order) for b_ in order[k + 1:]]
+            self._add("plots/team/distance", t, [float(np.linalg.norm(xy[a_] - xy[b_])) for a_, b_ in pairs] + [d_th],
+                      names=tuple(f"robot{a_}-robot{b_}" for a_, b_ in pairs) + ("d_th",),
+                      colors=[_PAIR_COLOURS[k % len(_PAIR_COLOURS)] for k in range(len(pairs))] + [_BUDGET])
         obs = self._obstacle_xy()
         if len(order) > 1 or len(obs):
-            for j in order:
-                others = np.array([xy[k] for k in order if k != j]).reshape(-1, 2)
-                self._add(f"plots/team/min_h/robot{j}", t, barrier_h(xy[j], others, obs, d_th))
-            self._add("plots/team/min_h/zero", t, 0.0)
+            hs = [barrier_h(xy[j], np.array([xy[k] for k in order if k != j]).reshape(-1, 2), obs, d_th) for j in order]
+            self._add("plots/team/min_h", t, hs + [0.0], names=tuple(f"robot{j}" for j in order) + ("h = 0 (d_th)",),
+                      colors=[robot_colour(j) for j in order] + [_BUDGET])
 
     def _obstacle_xy(self) -> np.ndarray:
         if len(self.scene.obstacles_true):
@@ -465,13 +540,11 @@ class Dashboard:
         feet = a1.foot_positions(model, q, data)  # forward kinematics of ``data`` done here
         rb.feet = feet
         legs = [np.vstack([data.oMi[j].translation for j in jl] + [feet[k]]) for k, jl in enumerate(self._jids)]
-        rr, rec = self.rr, self.rec
-        rec.set_time(TIMELINE, duration=float(m.sim_time))
-        col = robot_colour(i)
+        rr, t = self.rr, float(m.sim_time)
         contact = np.asarray(m.foot_contact, bool)
-        rec.log(f"world/robot{i}/legs", rr.LineStrips3D(legs, colors=[col], radii=[0.012]))
-        rec.log(f"world/robot{i}/feet", rr.Points3D(feet, radii=[0.022], labels=list(LEGS), show_labels=False,
-                                                     colors=np.where(contact[:, None], [[20, 20, 20]], [[230, 230, 230]])))
+        self._frame(f"world/robot{i}/legs", rr.LineStrips3D, t, 4, strips=legs)
+        self._frame(f"world/robot{i}/feet", rr.Points3D, t, 4, positions=feet,
+                    colors=np.where(contact, _FOOT_STANCE, _FOOT_SWING).astype(np.uint32))
 
     def _on_plan(self, i: int, m, frames: bool) -> None:
         self._ensure_robot(i)
@@ -479,31 +552,27 @@ class Dashboard:
         n = int(m.horizon)
         x = m.x.reshape(n + 1, 12)
         u0 = m.u[:12].reshape(4, 3)
-        self._add(f"plots/robot{i}/vx/reference", t, float(x[1, 3]))
-        self._add(f"plots/robot{i}/vy/reference", t, float(x[1, 4]))
-        self._add(f"plots/robot{i}/grf_z", t, u0[:, 2].copy(), names=LEGS)
-        self._add(f"plots/robot{i}/nmpc_ms/solve", t, float(m.solve_ms))
-        self._add(f"plots/robot{i}/nmpc_ms/budget", t, NMPC_BUDGET_MS)
+        self._add(f"plots/robot{i}/vx/reference", t, float(x[1, 3]), colors=[_REFERENCE])
+        self._add(f"plots/robot{i}/vy/reference", t, float(x[1, 4]), colors=[_REFERENCE])
+        self._add(f"plots/robot{i}/grf_z", t, u0[:, 2].tolist(), names=LEGS)
+        self._add(f"plots/robot{i}/nmpc_ms", t, [float(m.solve_ms), NMPC_BUDGET_MS], names=("solve", "budget"),
+                  colors=[robot_colour(i), _BUDGET])
         rb = self._robots[i]
         bucket = int(math.floor(t * self.rate_3d_hz + 1e-6))
         if not frames or bucket == rb.plan_bucket:
             return
         rb.plan_bucket = bucket
-        rr, rec = self.rr, self.rec
-        rec.set_time(TIMELINE, duration=t)
-        col = robot_colour(i)
-        rec.log(f"world/robot{i}/nmpc_path", rr.LineStrips3D([x[:, :3]], colors=[col], radii=[0.008]))
+        rr = self.rr
+        self._frame(f"world/robot{i}/nmpc_path", rr.LineStrips3D, t, 1, strips=[x[:, :3].copy()])
         if rb.feet is not None:
-            rec.log(f"world/robot{i}/grf", rr.Arrows3D(origins=rb.feet, vectors=u0 * GRF_SCALE_M_PER_N,
-                                                        colors=[(220, 40, 40)], radii=[0.006]))
+            self._frame(f"world/robot{i}/grf", rr.Arrows3D, t, 4, origins=rb.feet, vectors=u0 * GRF_SCALE_M_PER_N)
 
     def _on_status(self, i: int, m) -> None:
         t = float(m.sim_time)
         w = m.wbc_tick_ms
         if int(w.count) > 0:
-            self._add(f"plots/robot{i}/wbc_ms/median", t, float(w.median))
-            self._add(f"plots/robot{i}/wbc_ms/p99", t, float(w.p99))
-            self._add(f"plots/robot{i}/wbc_ms/budget", t, WBC_BUDGET_MS)
+            self._add(f"plots/robot{i}/wbc_ms", t, [float(w.median), float(w.p99), WBC_BUDGET_MS],
+                      names=("median", "p99", "budget"), colors=[robot_colour(i), _P99, _BUDGET])
         self._add(f"plots/robot{i}/deadline_misses", t, float(m.deadline_misses))
 
     def _on_obstacles(self, m) -> None:
@@ -537,25 +606,26 @@ class Dashboard:
 
 
 # --------------------------------------------------------------------------- live
-_STOP = object()
-
-
 class LiveDashboard:
     """The dashboard on a worker thread, fed from a transport without blocking it.
 
     ``offer`` runs on the transport's threads (and, for the sim-host's own samples, on the
     1 kHz loop): a dict lookup and, for odom/LowState, a 12-byte peek at the tick; what the
-    view shows goes on a bounded queue with ``put_nowait`` (full: the sample is dropped and
-    counted). The worker decodes and logs, sends the time series every FLUSH_PERIOD_S, logs
-    no 3D frames while more than ``behind`` samples wait, and yields the GIL after each one.
+    view shows is appended to a bounded deque (no lock, no wake-up; full: the sample is
+    dropped and counted). The worker wakes every ``period_s``, decodes and logs what has
+    queued, yielding the GIL after each sample; it logs no 3D frames for the samples beyond
+    ``behind`` in one wake (it is behind: frames are dropped, the time series kept), and
+    sends the buffered rows every ``flush_s``.
     """
 
-    def __init__(self, dash: Dashboard, maxsize: int = 4096, behind: int = 256):
+    def __init__(self, dash: Dashboard, maxsize: int = 8192, behind: int = 512, period_s: float = 0.02,
+                 flush_s: float = FLUSH_PERIOD_S):
         self.dash = dash
-        self._q: queue.Queue = queue.Queue(maxsize)
-        self.behind = behind
+        self._q: deque = deque()
+        self.maxsize, self.behind, self.period_s, self.flush_s = maxsize, behind, period_s, flush_s
         self.dropped = 0
         self._handles: list = []
+        self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="dashboard", daemon=True)
         self._thread.start()
         self._closed = False
@@ -570,37 +640,38 @@ class LiveDashboard:
     def offer(self, key: str, payload: bytes) -> None:
         if not self.dash.wanted(key, payload):
             return
-        try:
-            self._q.put_nowait((key, bytes(payload)))
-        except queue.Full:
+        if len(self._q) >= self.maxsize:
             self.dropped += 1
+            return
+        self._q.append((key, bytes(payload)))
+
+    def _drain(self) -> None:
+        d, q = self.dash, self._q
+        n = 0
+        while q:
+            key, payload = q.popleft()
+            n += 1
+            frames = n <= self.behind
+            if not frames:
+                d.frames_skipped += 1
+            try:
+                d.feed(key, payload, frames=frames)
+            except Exception:  # the view must never take the sim-host down
+                log.exception("dashboard: sample on %s failed", key)
+            time.sleep(0)  # hand the GIL back to the loop between samples
 
     def _run(self) -> None:
-        d = self.dash
-        next_flush = time.monotonic() + FLUSH_PERIOD_S
-        while True:
-            try:
-                item = self._q.get(timeout=FLUSH_PERIOD_S)
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                return
-            if item is not None:
-                frames = self._q.qsize() <= self.behind
-                if not frames:
-                    d.frames_skipped += 1
-                try:
-                    d.feed(item[0], item[1], frames=frames)
-                except Exception:  # the view must never take the sim-host down
-                    log.exception("dashboard: sample on %s failed", item[0])
+        next_flush = time.monotonic() + self.flush_s
+        while not self._stop.wait(self.period_s):
+            self._drain()
             now = time.monotonic()
             if now >= next_flush:
-                next_flush = now + FLUSH_PERIOD_S
+                next_flush = now + self.flush_s
                 try:
-                    d.flush()
+                    self.dash.flush(yield_gil=True)
                 except Exception:
                     log.exception("dashboard: flush failed")
-            time.sleep(0)  # hand the GIL back to the loop between samples
+        self._drain()
 
     def close(self) -> None:
         """Unsubscribe, drain what is queued, finish the recording."""
@@ -612,7 +683,7 @@ class LiveDashboard:
                 h.close()
             except Exception:
                 pass
-        self._q.put(_STOP)
+        self._stop.set()
         self._thread.join(timeout=30)
         self.dash.close()
         if self.dropped or self.dash.frames_skipped:
@@ -621,9 +692,65 @@ class LiveDashboard:
 
 
 def start_live(spec: str, scenario: ScenarioConfig, robot: RobotConfig, tx, keys: Keys,
-               rate_3d_hz: float = DEFAULT_RATE_3D_HZ) -> LiveDashboard:
-    """The sim-host's live dashboard on sink ``spec`` (``spawn`` | ``connect[:URL]`` | ``save:PATH``)."""
+               rate_3d_hz: float = DEFAULT_RATE_3D_HZ, sim=None) -> LiveDashboard:
+    """The sim-host's live dashboard on sink ``spec`` (``spawn`` | ``connect[:URL]`` | ``save:PATH``).
+
+    With ``sim`` (a recording SimHost) it taps the samples as the recorder records them
+    (``SimHost.sample_observer``: a plain call on the loop's thread); otherwise it subscribes on
+    ``tx`` (a local Zenoh subscriber costs each of the loop's puts a GIL hand-off)."""
     rec = open_recording(spec, scenario.name)
     dash = Dashboard(Scene.from_scenario(scenario, robot), rec, rate_3d_hz=rate_3d_hz)
     dash.log_static()
-    return LiveDashboard(dash).attach(tx, keys)
+    live = LiveDashboard(dash)
+    if sim is not None and getattr(sim, "recorder", None) is not None:
+        sim.sample_observer = live.offer
+        return live
+    return live.attach(tx, keys)
+
+
+# --------------------------------------------------------------------------- reading back
+def read_rrd(path) -> dict[str, dict]:
+    """What an ``.rrd`` holds, per entity path (without the leading ``/``): ``components`` (set of
+    ``Archetype:field``), ``rows`` (temporal rows), ``static`` (has static data), ``timelines``,
+    ``t`` (sorted sim times, s, of its temporal rows) and ``names`` (SeriesLines names, if any)."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict] = {}
+    for ch in RrdReader(str(path)).stream():
+        rb = ch.to_record_batch()
+        e = out.setdefault(ch.entity_path.lstrip("/"), {"components": set(), "rows": 0, "static": False,
+                                                        "timelines": set(), "t": [], "names": None})
+        e["components"].update(n for n in rb.schema.names if ":" in n)
+        if ch.is_static:
+            e["static"] = True
+            if "SeriesLines:names" in rb.schema.names:
+                e["names"] = [v for row in rb.column("SeriesLines:names").to_pylist() for v in (row or [])]
+        else:
+            e["rows"] += ch.num_rows
+            e["timelines"].update(ch.timeline_names)
+            if TIMELINE in rb.schema.names:
+                e["t"].extend(v / 1e9 for v in rb.column(TIMELINE).cast("int64").to_pylist() if v is not None)
+    for e in out.values():
+        e["t"] = sorted(e["t"])
+    return out
+
+
+def rrd_scalars(path, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    """(sim times (n,), values (n, k)) of a time-series entity in an ``.rrd``, sorted by time."""
+    from rerun.chunk import RrdReader
+
+    ts, vs = [], []
+    for ch in RrdReader(str(path)).stream():
+        if ch.entity_path.lstrip("/") != entity or ch.is_static:
+            continue
+        rb = ch.to_record_batch()
+        if "Scalars:scalars" not in rb.schema.names:
+            continue
+        ts += [v / 1e9 for v in rb.column(TIMELINE).cast("int64").to_pylist()]
+        vs += rb.column("Scalars:scalars").to_pylist()
+    order = np.argsort(ts, kind="stable")
+    width = max((len(v) for v in vs), default=0)
+    vals = np.full((len(vs), width), np.nan)
+    for k, v in enumerate(vs):
+        vals[k, :len(v)] = v
+    return np.asarray(ts)[order], vals[order]

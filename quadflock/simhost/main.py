@@ -57,7 +57,7 @@ def cli(
     if rerun:
         from .dashboard import start_live
 
-        dash = start_live(rerun, scn, rob, tx, Keys(team), rate_3d_hz=rerun_rate_hz)
+        dash = start_live(rerun, scn, rob, tx, Keys(team), rate_3d_hz=rerun_rate_hz, sim=sim)
 
     def _sig(signum, _frame):
         sim.request_stop(f"signal {signal.Signals(signum).name}")

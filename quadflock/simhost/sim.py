@@ -81,6 +81,9 @@ class SimHost:
         self.obstacles_true, self.obstacles_perceived = perceived_obstacles(scenario)
         self.metrics = EpisodeMetrics(scenario, robot, self.obstacles_true)
         self.recorder = Recorder(self.out_dir / "log.mcap", keys) if (self.out_dir and options.record) else None
+        # Optional tap on every sample the recorder records, (key, payload) on the publishing or
+        # receiving thread (the live dashboard); it must return at once, never block.
+        self.sample_observer = None
         self._spawn()
         self._wire()
 
@@ -96,6 +99,8 @@ class SimHost:
 
         def pub(payload: bytes) -> None:
             rec.record(key, payload)
+            if self.sample_observer is not None:
+                self.sample_observer(key, payload)
             raw(payload)
 
         return pub
@@ -137,6 +142,8 @@ class SimHost:
 
     def _on_remote(self, key: str, payload: bytes) -> None:
         self.recorder.record(key, payload)
+        if self.sample_observer is not None:
+            self.sample_observer(key, payload)
         offer = self._cmd_route.get(key)
         if offer is not None:
             offer(payload)

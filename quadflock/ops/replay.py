@@ -1,0 +1,126 @@
+"""``quadflock replay LOG.mcap``: a logged run back as the live dashboard, and/or back on Zenoh.
+
+The log's samples go through the same ``simhost.dashboard.Dashboard.feed`` as the live
+view's, so a replay shows the same entities. ``--zenoh`` re-publishes every logged sample on
+its logged topic at the logged timing (``log_time`` is sim time, ns) scaled by ``--speed``,
+so a live dashboard or any other subscriber takes a replay for a run. A log cut off by a
+killed process is read as far as it is complete (``logs.iter_log``) and the replay says how
+much that was.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..common.config import ConfigError, RobotConfig, ScenarioConfig, load_robot, load_scenario, robot_for
+from .logs import LogReadStats, iter_log
+
+
+@dataclass
+class ReplayResult:
+    stats: LogReadStats
+    replayed: int = 0  # samples within [from, to]
+    shown: int = 0  # samples the dashboard decoded
+    published: int = 0  # samples put on Zenoh
+    wall_s: float = 0.0
+    scenario: str | None = None
+
+    def describe(self) -> str:
+        parts = [self.stats.describe(), f"{self.replayed} replayed"]
+        if self.shown:
+            parts.append(f"{self.shown} decoded for the dashboard")
+        if self.published:
+            parts.append(f"{self.published} re-published on Zenoh")
+        parts.append(f"scenario {self.scenario or 'unknown (no scenario.yaml beside the log)'}")
+        return "; ".join(parts) + f"; {self.wall_s:.2f} s wall"
+
+
+def find_scenario(log: Path, scenario: Path | None = None) -> tuple[ScenarioConfig | None, RobotConfig]:
+    """The run's scenario: ``scenario`` if given, else ``scenario.yaml`` beside the log (the run
+    folder's copy); and its robot with the scenario's overrides (a1 without a scenario)."""
+    path = scenario if scenario is not None else log.parent / "scenario.yaml"
+    if scenario is None and not path.exists():
+        return None, load_robot("a1")
+    scn = load_scenario(path)
+    return scn, robot_for(scn)
+
+
+def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_from: float | None = None,
+           t_to: float | None = None, zenoh: bool = False, team: str | None = None, scenario: Path | None = None,
+           rate_3d_hz: float = 25.0, zenoh_cfg=None, echo=None) -> ReplayResult:
+    """Replay ``log`` into the Rerun sink ``sink`` (``save:PATH`` | ``spawn`` | ``connect[:URL]``)
+    and/or onto Zenoh. ``speed``: sim seconds per wall second (None: as fast as possible without
+    Zenoh or a viewer, 1.0 with them); ``t_from``/``t_to``: sim-time window (s); ``team``: publish
+    under ``qf/<team>/`` instead of the logged team."""
+    if not log.exists():
+        raise ConfigError(f"replay: {log}: no such file")
+    if speed is not None and not speed > 0:
+        raise ConfigError(f"--speed: must be > 0, got {speed}")
+    if t_from is not None and t_to is not None and t_to < t_from:
+        raise ConfigError(f"--from/--to: empty window [{t_from}, {t_to}]")
+    live_view = sink is not None and not sink.startswith("save:")
+    if speed is None and (zenoh or live_view):
+        speed = 1.0
+    scn, robot = find_scenario(log, scenario)
+
+    dash = None
+    if sink is not None:
+        from ..simhost.dashboard import Dashboard, Scene, open_recording
+
+        scene = Scene.from_scenario(scn, robot) if scn is not None else Scene(robot=robot)
+        dash = Dashboard(scene, open_recording(sink, scene.name), rate_3d_hz=rate_3d_hz)
+        dash.log_static()
+    tx, pubs = None, {}
+    if zenoh:
+        from ..common.transport import ZenohTransport
+
+        tx = ZenohTransport(zenoh_cfg)
+        time.sleep(0.5)  # let subscribers' routes reach us before the first sample
+
+    stats = LogReadStats()
+    res = ReplayResult(stats, scenario=scn.name if scn is not None else None)
+    lo = None if t_from is None else int(round(t_from * 1e9))
+    hi = None if t_to is None else int(round(t_to * 1e9))
+    t0_ns = None
+    wall0 = time.monotonic()
+    next_flush = wall0 + 0.25
+    try:
+        for topic, t_ns, data in iter_log(log, stats):
+            if (lo is not None and t_ns < lo) or (hi is not None and t_ns > hi):
+                continue
+            if t0_ns is None:
+                t0_ns = t_ns
+            if speed is not None:
+                ahead = wall0 + (t_ns - t0_ns) / 1e9 / speed - time.monotonic()
+                if ahead > 0:
+                    time.sleep(ahead)
+            res.replayed += 1
+            if tx is not None:
+                key = topic if team is None else _retarget(topic, team)
+                pub = pubs.get(key)
+                if pub is None:
+                    pub = pubs[key] = tx.publisher(key)
+                pub(data)
+                res.published += 1
+            if dash is not None:
+                before = sum(dash.counts.values())
+                dash.feed(topic, data)
+                res.shown += sum(dash.counts.values()) - before
+                if speed is not None and time.monotonic() >= next_flush:  # a live viewer: keep it current
+                    dash.flush()
+                    next_flush = time.monotonic() + 0.25
+    finally:
+        if dash is not None:
+            dash.close()
+        if tx is not None:
+            tx.close()
+        res.wall_s = time.monotonic() - wall0
+    if echo is not None:
+        echo(res.describe())
+    return res
+
+
+def _retarget(topic: str, team: str) -> str:
+    parts = topic.split("/", 2)
+    return f"qf/{team}/{parts[2]}" if len(parts) == 3 and parts[0] == "qf" else topic
