@@ -153,8 +153,9 @@ def print_report(title: str, report: dict, out: Path | None = None) -> None:
         console.print(f"report written to {out}")
 
 
-def loop_bench(duration_s: float, record: bool, rerun: str = "") -> dict:
-    """quadflock up on a stand scenario of ``duration_s``: the whole multi-process stack in lockstep.
+def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path | None = None) -> dict:
+    """The whole multi-process stack in lockstep over Zenoh for ``duration_s`` simulated seconds,
+    on ``scenario`` (default: the stand scenario, two PD agents; e.g. walk_flat: one walking agent).
     ``rerun``: the sim-host's live dashboard sink (``save:PATH`` etc.; empty: off)."""
     import yaml
 
@@ -163,7 +164,7 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "") -> dict:
     from .cli import generated_compose
     from .launcher import Launcher
 
-    base = load_scenario(CONFIG_DIR / "scenarios" / "stand.yaml")
+    base = load_scenario(scenario or CONFIG_DIR / "scenarios" / "stand.yaml")
     scn = parse({**base.model_dump(), "duration_s": duration_s, "name": "bench-loop"}, ScenarioConfig, "bench")
     compose = generated_compose(scn, "lockstep")
     sim_args = ([] if record else ["--no-record"]) + (["--rerun", rerun] if rerun else [])

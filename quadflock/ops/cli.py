@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 import yaml
 
-from ..common.config import CONFIG_DIR, ConfigError, ScenarioConfig, load_robot, load_scenario, parse
+from ..common.config import CONFIG_DIR, ConfigError, ScenarioConfig, load_robot, load_scenario, parse, robot_for
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="quadflock: teams of A1s under HOCBF-DNMPC.")
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: figures, not pass/fail.")
@@ -61,7 +61,7 @@ def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
 
     try:
         scn = _with_overrides(load_scenario(scenario), controller, seed, str(scenario))
-        robot = load_robot(scn.robot)
+        robot = robot_for(scn)
         scenario_text = scenario.read_text() if controller is None and seed is None else \
             yaml.safe_dump(scn.model_dump(), sort_keys=False)
         if inprocess:
@@ -112,7 +112,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario YAML"),
 
     try:
         scn = load_scenario(scenario)
-        robot = load_robot(scn.robot)
+        robot = robot_for(scn)
         radii = [o.radius for o in obstacle_list(scn)]
         true_xy, seen_xy = perceived_obstacles(scn)
         xy = seen_xy if perceived else true_xy
@@ -229,8 +229,11 @@ def bench_wbc(seconds: float = typer.Option(5.0, "--seconds"),
 @bench_app.command("loop")
 def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulated seconds"),
                record: bool = typer.Option(True, "--record/--no-record"),
-               rerun: str = typer.Option("", "--rerun", help="with the live dashboard: save:PATH | spawn | connect[:URL]")) -> None:
-    """The sim-host and two PD agents in lockstep over Zenoh: sim seconds per wall second, share of missed ticks."""
+               rerun: str = typer.Option("", "--rerun", help="with the live dashboard: save:PATH | spawn | connect[:URL]"),
+               scenario: Optional[Path] = typer.Option(None, "--scenario",
+                                                       help="default: two PD agents standing; e.g. walk_flat.yaml")) -> None:
+    """The whole stack in lockstep over Zenoh (default: sim-host and two PD agents): sim seconds per wall second,
+    share of missed ticks."""
     from .bench import loop_bench
 
     if rerun:
@@ -240,7 +243,7 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
             parse_sink(rerun)
         except ValueError as exc:
             _fail(str(exc))
-    loop_bench(duration, record, rerun)
+    loop_bench(duration, record, rerun, scenario)
 
 
 def main() -> None:
