@@ -1,16 +1,18 @@
 """The NMPC of paper eq. 14 (agent/nmpc.py) with both solvers: built once, constraints
 respected, never a failed answer, and an SRB closed-loop trot (agent/nmpc_bench.py) tracked
-by both, the fast path several times faster than IPOPT-8."""
+by both, the fast path several times faster than IPOPT-8. The HOCBF: psi_1/psi_2 of every
+returned plan (hypothesis), min and per-pair formulations, the range cut, the DNMPC bench."""
 from __future__ import annotations
 
 import casadi as ca
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from quadflock.agent import nmpc_bench, reference
 from quadflock.agent.cbf import psi2
 from quadflock.agent.gait import GaitScheduler
-from quadflock.agent.nmpc import FALLBACK, MAX_ITER, OK, SOLVERS, Nmpc, force_violation
+from quadflock.agent.nmpc import FALLBACK, FORMULATIONS, MAX_ITER, OK, SOLVERS, Nmpc, force_violation
 from quadflock.common import a1
 from quadflock.common.config import load_robot
 
@@ -218,7 +220,144 @@ def test_hocbf_plan_satisfies_psi2_with_a_neighbour_and_obstacles(solver, robot,
         ref_res = free.solve(x0, x_ref, contacts, feet)
     assert res.x[-1, 0] < ref_res.x[-1, 0] - 1e-3
     with pytest.raises(ValueError, match="neighbours"):
-        m.solve(x0, x_ref, contacts, feet, neighbours=np.zeros((m.N + 1, 3, 2)))
+        m.solve(x0, x_ref, contacts, feet, neighbours=np.zeros((m.N, 1, 2)))  # not N+1 stages
+    with pytest.raises(ValueError, match="obstacles"):
+        Nmpc(robot, srb, solver=solver, n_neighbours=1).solve(x0, x_ref, contacts, feet, obstacles=obstacles)
+    # more neighbours than slots: the nearest two fill them, the third is counted
+    three = np.concatenate([neighbours, neighbours + [0.0, 1.0], neighbours + [0.0, 2.0]], axis=1)
+    res3 = m.solve(x0, x_ref, contacts, feet, neighbours=three, obstacles=obstacles)
+    assert (res3.neighbours_used, res3.neighbours_dropped) == (2, 1) and "range cut" in res3.message
+    assert (res3.obstacles_used, res3.obstacles_dropped) == (1, 0)  # (3, 3) is 4.2 m away: beyond the range cut
     bad = neighbours.copy()
     bad[2, 0, 1] = np.nan
     assert m.solve(x0, x_ref, contacts, feet, neighbours=bad, obstacles=obstacles).status == FALLBACK
+
+
+# ------------------------------------------------- HOCBF properties, formulations, range cut
+PSI_TOL = 1e-4  # psi_2 (m) of a converged answer: IPOPT's constr_viol_tol; the RTI's linearisation error is ~1e-5
+# the RTI's min form, where two barriers cross inside the horizon: the min's kink is linearised on
+# one branch (one re-linearisation, nmpc.hpipm_min_resolve, catches most); seen up to 4e-4 on the bench
+PSI_TOL_MIN_RTI = 1e-3
+
+
+@pytest.fixture(scope="module")
+def hocbf_nmpcs(robot, srb):
+    """Every solver x formulation, 2 neighbour and 4 obstacle slots."""
+    return {(s, f): Nmpc(robot, srb, solver=s, n_neighbours=2, n_obstacles=4, formulation=f)
+            for s in SOLVERS for f in FORMULATIONS}
+
+
+def _random_hocbf_case(robot, srb, rng):
+    """A trot problem at speed with 0-2 neighbours closing in and 0-4 obstacles, all in the safe set."""
+    N, dt = robot.nmpc.horizon, robot.nmpc.ts_s
+    x0, _, contacts, feet = _problem(robot, srb, t=float(rng.uniform(0, 0.36)))
+    x0 = x0.copy()
+    x0[3] = rng.uniform(0, 0.6)
+    x_ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), N, dt, robot.stand.nominal_height_m)
+    k = np.arange(N + 1)[:, None]
+    nbs = []
+    for _ in range(int(rng.integers(0, 3))):
+        r, th = rng.uniform(0.65, 1.5), rng.uniform(-1.2, 1.2)
+        p = r * np.array([np.cos(th), np.sin(th)])
+        nbs.append(p - k * dt * rng.uniform(0, 0.8) * p / r)  # coming at us
+    obs = []
+    for _ in range(int(rng.integers(0, 5))):
+        r, th, rad = rng.uniform(0.65, 2.5), rng.uniform(-1.5, 1.5), rng.uniform(0, 0.2)
+        obs.append([(r + rad) * np.cos(th), (r + rad) * np.sin(th), rad])
+    return x0, x_ref, contacts, feet, (np.stack(nbs, axis=1) if nbs else None), (np.array(obs) if obs else None)
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2 ** 16))
+def test_psi_of_the_returned_plan_satisfies_the_hocbf(seed, hocbf_nmpcs, robot, srb):
+    """psi_1 and psi_2 computed from each NMPC's own returned predictions (cold start and two warm
+    starts): every converged (OK) answer keeps psi_2 >= 0 to PSI_TOL (the RTI's min form to
+    PSI_TOL_MIN_RTI), and psi_1 >= 0 over the
+    horizon whenever x0 is in S_1 (psi_1(x_0) >= 0); an iteration-limited one (MAX_ITER: IPOPT-8,
+    or HPIPM at its iteration cap, stopped before their tolerance) misses by the
+    ``psi2_violation`` it reports (IPOPT up to ~6e-3 from a cold start, ~1e-3 warm)."""
+    x0, x_ref, contacts, feet, nb, obs = _random_hocbf_case(robot, srb, np.random.default_rng(seed))
+    a1_, a2_ = robot.hocbf.alpha1, robot.hocbf.alpha2
+    answered = 0
+    for (solver, form), m in hocbf_nmpcs.items():
+        m.reset()
+        for _ in range(3):
+            res = m.solve(x0, x_ref, contacts, feet, neighbours=nb, obstacles=obs)
+            if res.status == FALLBACK:
+                continue
+            answered += 1
+            h = m.hocbf_values(res.x, nb, obs)  # (N+1, 1) min form, (N+1, J+L) per pair
+            p2 = psi2(h[:-2], h[1:-1], h[2:], a1_, a2_)
+            assert res.psi2_violation == pytest.approx(max(0.0, -p2.min()), abs=1e-12)
+            if res.status == MAX_ITER:
+                assert p2.min() >= -2e-2, (solver, form, p2.min())
+            else:
+                tol = PSI_TOL_MIN_RTI if (solver, form) == ("sqp_hpipm", "min") else PSI_TOL
+                assert p2.min() >= -tol, (solver, form, res.status, p2.min())
+                p1 = h[1:] - h[:-1] + a1_ * h[:-1]
+                in_s1 = p1[0] >= 0
+                assert not in_s1.any() or p1[:, in_s1].min() >= -tol, (solver, form, p1.min())
+    assert answered >= 10  # (3 solves x 4 problems: FALLBACK is the exception)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_per_pair_keeps_every_pair_where_min_keeps_the_nearest(solver, robot, srb):
+    """Two obstacles either side of the path and a neighbour ahead: per_pair constrains each,
+    min the nearest; both answers keep every pair's h >= 0 over the horizon."""
+    x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
+    x0 = x0.copy()
+    x0[3] = 0.5
+    x_ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), robot.nmpc.horizon, robot.nmpc.ts_s,
+                                    robot.stand.nominal_height_m)
+    k = np.arange(robot.nmpc.horizon + 1)[:, None]
+    nb = np.hstack([0.7 - 0.3 * 0.01 * k, np.full_like(k, 0.05, dtype=float)])[:, None, :]
+    obs = np.array([[0.2, 0.68, 0.0], [0.2, -0.7, 0.05]])
+    for form in FORMULATIONS:
+        m = Nmpc(robot, srb, solver=solver, n_neighbours=1, n_obstacles=2, formulation=form)
+        assert m.n_h == (1 if form == "min" else 3)
+        for _ in range(6):
+            res = m.solve(x0, x_ref, contacts, feet, neighbours=nb, obstacles=obs)
+        assert res.status in (OK, MAX_ITER), res.message
+        pairs = m.barrier_pairs(res.x, nb, obs)
+        assert pairs.min() > 0, (form, pairs.min())
+        assert res.psi2_violation < (5e-3 if res.status == MAX_ITER and solver == "ipopt" else PSI_TOL)
+
+
+def test_problem_size_does_not_grow_with_the_map(robot, srb):
+    """The range cut: 5 or 500 obstacles in the map, the same compiled problem (8 slots), the
+    nearest in range used; the selection's cost is small beside the solve."""
+    import time
+
+    m = Nmpc(robot, srb, n_neighbours=1, n_obstacles=robot.hocbf.max_obstacles)
+    nw, fn = m._nw, m._rti
+    x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
+    rng = np.random.default_rng(0)
+    cpu = {}
+    for n in (5, 500):
+        obs = np.column_stack([rng.uniform(-15, 15, (n, 2)), np.full(n, 0.1)])
+        obs[:, :2][np.linalg.norm(obs[:, :2], axis=1) < 1.0] += 2.0  # none on the robot
+        m.reset()
+        ts = []
+        for _ in range(12):
+            c0 = time.thread_time()
+            res = m.solve(x0, x_ref, contacts, feet, obstacles=obs)
+            ts.append(time.thread_time() - c0)
+            assert res.status in (OK, MAX_ITER), res.message
+        in_range = int(np.sum(np.linalg.norm(obs[:, :2] - x0[:2], axis=1) - 0.1 <= robot.hocbf.obstacle_range_m))
+        assert res.obstacles_used == min(in_range, m.n_obstacles)
+        assert res.obstacles_dropped == max(in_range - m.n_obstacles, 0)
+        cpu[n] = float(np.median(ts))
+    assert m._nw == nw and m._rti is fn
+    print(f"\nsolve CPU ms median: 5 obstacles {cpu[5] * 1e3:.2f}, 500 obstacles {cpu[500] * 1e3:.2f}")
+    assert cpu[500] < 1.5 * cpu[5] + 0.5e-3
+
+
+def test_dnmpc_bench_runs_every_configuration(robot, srb):
+    r = nmpc_bench.run_dnmpc(robot, agents=(2,), obstacles=(5, 40), solvers=("sqp_hpipm",), seconds=0.3, srb=srb)
+    assert [(x["obstacles"], x["formulation"]) for x in r["runs"]] == [(5, "min"), (5, "per_pair"), (40, "min"),
+                                                                      (40, "per_pair")]
+    for x in r["runs"]:
+        assert FALLBACK not in x["status_counts"], x
+        assert {"median", "p99"} <= set(x["solve_ms"]) and {"median", "p99"} <= set(x["cpu_ms"])
+        assert x["obstacles_used_mean"] <= robot.hocbf.max_obstacles
+        assert x["min_h_agents_m"] > 0 and x["min_h_obstacles_m"] > 0

@@ -26,6 +26,15 @@ deviations:
     With the paper's 1e4 the trunk pitched nose-down to 0.23 rad over a 10 m MuJoCo walk
     (the SRB omits the legs' inertia and the NMPC trades the pitch error for GRF effort);
     1e6 holds |pitch| < 0.02 rad at 0.5 m/s.
+  consensus.w: >-
+    With the paper's 1e9 the LJ term outweighs tracking by ~1e6 (its radial stiffness
+    w U''(2^(1/6) sigma) = 4e12 per stage against P_p = 1e7) and the OSDCP neighbours
+    over-correct each other: on the SRB closed loop (two agents side by side) it diverged
+    from 2 m (IPOPT-8 and RTI) and from 0.7 and 3 m (RTI), and from 1 m kept the distance
+    only with 8 cm (RTI) / 30 cm (IPOPT) height RMS; 1e6 oscillated from 2 m and 3e5
+    began to (0.06 m/s lateral velocity RMS) and overshot from 0.62 m. 1e5 brings two agents
+    from 1 m to 0.954 m within 0.5 s and from 1.4 m within 2 s, both solvers, with the
+    tracking of the consensus-off run (nmpc_bench.run_consensus); stable from 0.62 to 3 m.
 model:
   urdf_package: example-robot-data
   urdf_relpath: robots/a1_description/urdf/a1.urdf
@@ -65,6 +74,7 @@ nmpc:
   hpipm_tol: 1.0e-5        # HPIPM residual bounds, on the scaled cost
   hpipm_warm_start: true   # primal warm start from the shifted previous solution
   hpipm_inf: 1.0e4         # finite stand-in for infinite bounds (CasADi's 1e8 stalls HPIPM)
+  hpipm_min_resolve: true  # min-form HOCBF: re-linearise once when the nearest branch switched (psi_2 to -1.8e-3 without, -2e-5 with)
 gait:
   step_time_s: 0.18        # paper V-A: trot, 180 ms steps
   swing_apex_m: 0.08       # paper: not given
@@ -74,10 +84,17 @@ hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
   alpha2: 0.05             # paper V-A: alpha_2(s) = 0.05 s
+  formulation: min         # paper V-A: h = min(min_j h_ij, min_l h_il); per_pair: one psi_2 >= 0 per slot (to compare)
+  obstacle_range_m: 3.0    # paper: not given; obstacles whose surface is farther are left out of the NMPC
+  neighbour_range_m: 10.0  # paper: not given; neighbours never predicted nearer are left out (HOCBF and LJ)
+  max_obstacles: 8         # paper: not given; obstacle slots (Nmpc n_obstacles), the nearest in range fill them
+  max_neighbours: 3        # paper: not given; neighbour slots for the paper's largest team (4 agents)
 consensus:
-  w: 1.0e9                 # paper V-A
+  w: 1.0e5                 # paper V-A: w = 1e9. Deviation (see deviations): 1e9 diverges on the SRB loop
   eps: 50.0                # paper V-A
   sigma: 0.85              # paper V-A (m)
+  rho_lin_m: 0.85          # paper: none. Below sigma, U continues along its tangent (repulsion clipped to 24 eps/sigma);
+                           # unclipped, two agents starting 0.62 m apart overshot to 1.10 m with 15 mm height RMS (clipped: 0.97 m, 2 mm)
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
   kp_pos: [100.0, 100.0, 150.0]   # paper: not given

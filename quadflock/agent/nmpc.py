@@ -25,18 +25,21 @@ Solvers (``nmpc.solver``), one interface:
   (240 variables), SX, exact Hessian, IPOPT limited to ``ipopt_max_iter`` iterations,
   warm-started from the shifted previous solution, primal and dual (lam_x, lam_g).
 - ``sqp_hpipm``: one SQP real-time iteration per call. The dynamics are linearised about
-  the shifted previous solution (x_0 replaced by the measured state); the cost is already
-  quadratic, so the Gauss-Newton Hessian is the exact one and constant; the constraints on
-  u are linear and enter unchanged. The QP keeps the stage-wise OCP structure (variables
-  x_0 u_0 x_1 ... x_N, rows gap_0 pyramid_0 gap_1 ...) and is solved by HPIPM through
-  CasADi's ``conic`` (a Riccati-based interior point). Linearisation, QP and the
-  nonlinear defect check are one CasADi function: one call per step.
+  the shifted previous solution (x_0 replaced by the measured state); the tracking cost is
+  quadratic, so its Hessian is the exact one and constant (the consensus term below adds a
+  convexified part); the constraints on u are linear and enter unchanged. The QP keeps the
+  stage-wise OCP structure (variables x_0 u_0 x_1 ... x_N, rows gap_0 pyramid_0 gap_1 ...)
+  and is solved by HPIPM through CasADi's ``conic`` (a Riccati-based interior point).
+  Linearisation, QP and the nonlinear defect check are one CasADi function: one call per step.
 
 Never a failed answer: a non-finite input, a solver failure or a non-finite solution gives
 status ``FALLBACK`` with the previous solution shifted by one step (inputs projected onto
 this step's force bounds, so the WBC still gets a feasible GRF plan), or, with no previous
 solution, a hover plan; ``message`` says why. An iterate stopped by an iteration limit
-(``MAX_ITER``) is used only if its GRFs are admissible to ``ACCEPT_VIOLATION_N``.
+(``MAX_ITER``) is used only if its GRFs are admissible to ``ACCEPT_VIOLATION_N``. Its HOCBF is
+not checked for acceptance: IPOPT-8's iterates miss psi_2 >= 0 by up to ~1e-3 in a head-on, and
+putting the shifted-plan fallback in their place cascaded into a collision on the SRB loop
+(measured); ``NmpcResult.psi2_violation`` reports every answer's miss instead.
 
 HOCBF (paper eqs. 8-12, 14; built when ``n_neighbours + n_obstacles > 0``), two forms
 (``hocbf.formulation``, or the ``formulation`` argument):
@@ -46,10 +49,18 @@ HOCBF (paper eqs. 8-12, 14; built when ``n_neighbours + n_obstacles > 0``), two 
   obstacle radius, ours) and ``psi_2(h_k, h_k+1, h_k+2) >= 0`` for k = 0 .. N-2 (``cbf.psi2``);
 - ``per_pair`` (eq. 7 as written): one ``psi_2 >= 0`` per neighbour slot and per obstacle slot.
 
-IPOPT takes them as written. For HPIPM they are made stage-wise (DESIGN.md): the QP state
-carries ``h(x_k-1)`` and ``h(x_k-2)`` of every barrier (z = (x, h_-1, h_-2), 12 + 2 n_h, n_h = 1
-for ``min``, J + L for ``per_pair``), so the constraint at stage k (k = 2 .. N) touches stage k
-alone; h is linearised with the dynamics, and the row is scaled by ``_PSI2_ROW_SCALE`` (exact).
+IPOPT takes them as written. For HPIPM they are made stage-wise (DESIGN.md), so that the
+constraint at stage k (k = 2 .. N) touches stage k alone, by one of two exact state
+augmentations, the smaller: ``min`` carries ``h(x_k-1)``, ``h(x_k-2)`` (z = (x, h_-1, h_-2), 14
+states); ``per_pair`` (n_h = J + L barriers) carries the COM xy of x_k-1 and x_k-2 instead (16
+states whatever n_h; stage k evaluates every h_-1, h_-2 from them and the neighbours' inputs of
+those stages). h is linearised with the dynamics; the row is scaled by ``_PSI2_ROW_SCALE``
+(exact). The min form's linearisation follows the branch (neighbour or obstacle) nearest at
+the linearisation point; where the solution's nearest differs at some stage (the min's kink:
+psi_2 then missed by up to 2e-3 on the SRB bench), one more SQP iteration about the solution
+is taken (``nmpc.hpipm_min_resolve``; ~1.5% of steps with 4 agents and 20 obstacles). Where
+two barriers cross inside the horizon even that can flip back: up to 4e-4 remained (4 agents,
+5 obstacles; h = 0.35 m there). ``per_pair`` has no kink (2e-5 on the same runs).
 
 Range cut and fixed slots (ours): ``solve`` takes any number of neighbours and obstacles.
 Obstacles whose surface is farther than ``hocbf.obstacle_range_m`` from x0, and neighbours whose
@@ -112,6 +123,7 @@ class NmpcResult:
     cost: float = math.nan  # paper units, of the returned (x, u)
     defect: float = math.nan  # max |x_{k+1} - f(x_k, u_k)| of the returned plan, nonlinear model
     message: str = ""
+    psi2_violation: float = 0.0  # max(0, -psi_2) over the returned plan's HOCBF rows (nonlinear, m)
     # range cut and slots: how many were put in the problem, and how many were in range without a slot
     neighbours_used: int = 0
     neighbours_dropped: int = 0
@@ -169,8 +181,10 @@ class Nmpc:
     with the HOCBF built (``n_neighbours`` + ``n_obstacles`` > 0): neighbours (N+1, M, 2),
     the neighbours' predicted COM xy at t, t+1, ..., t+N (OSDCP: the plans they published at
     t-1, shifted by one step: the caller's job), any M; obstacles (M, 2) xy or (M, 3) xy +
-    radius (added to d_th), any M (the whole map may be passed). The range cut and the
-    nearest-first slot filling are done here (module doc).
+    radius (added to d_th), any M (the whole map may be passed); keyword
+    ``neighbour_margins`` (M,) metres added to d_th per neighbour (default 0). The range cut and
+    the nearest-first slot filling are done here (module doc). ``NmpcResult`` says how many
+    were used and how many were in range without a slot, and the plan's ``psi2_violation``.
 
     Constructor options: ``n_neighbours`` / ``n_obstacles`` the slots (``hocbf.max_neighbours`` /
     ``hocbf.max_obstacles`` are the configured ones); ``formulation`` ``"min"`` | ``"per_pair"``
@@ -209,6 +223,10 @@ class Nmpc:
         self._prev_contacts: np.ndarray | None = None
         self._prev_hist: np.ndarray | None = None  # sqp_hpipm with HOCBF: the h history states of the last QP
         self._sel = (0, 0, 0, 0)  # neighbours used/dropped, obstacles used/dropped of the last inputs
+        self._min_resolve = cfg.hpipm_min_resolve
+        self._pts = np.empty((self.N + 1, self.n_neighbours + self.n_obstacles, 2))  # scratch (numpy h)
+        self._off = np.full(self.n_neighbours + self.n_obstacles, self.d_th)
+        self.branch_resolves = 0  # sqp_hpipm, min form: steps that took a second SQP iteration
         self._lam: tuple[np.ndarray, np.ndarray] | None = None  # IPOPT duals (lam_x, lam_g) of the last solve
         self._build()
 
@@ -243,8 +261,9 @@ class Nmpc:
         J, L = self.n_neighbours, self.n_obstacles
         hs = []
         nb = self._nb_stage(NB, k)
+        mrg = NB[2 * J * (self.N + 1):]  # per-neighbour margins, added to d_th
         for j in range(J):
-            hs.append(distance_barrier(p[:2], nb[2 * j:2 * j + 2], self.d_th))
+            hs.append(distance_barrier(p[:2], nb[2 * j:2 * j + 2], self.d_th, mrg[j:j + 1]))
         for m in range(L):
             hs.append(distance_barrier(p[:2], OBS[2 * m:2 * m + 2], self.d_th, OBS[2 * L + m:2 * L + m + 1]))
         hs = [ACT[i] * h + (1 - ACT[i]) * _H_PARKED for i, h in enumerate(hs)]
@@ -261,7 +280,8 @@ class Nmpc:
         XREF = ca.SX.sym("xref", NX * (N + 1))
         FEET = ca.SX.sym("feet", 12 * N)
         C = ca.SX.sym("contacts", N_LEGS * N)
-        NB = ca.SX.sym("neighbours", 2 * self.n_neighbours * (N + 1))  # stage-major (x, y) per neighbour
+        # stage-major (x, y) per neighbour, then one margin per neighbour
+        NB = ca.SX.sym("neighbours", 2 * self.n_neighbours * (N + 1) + self.n_neighbours)
         OBS = ca.SX.sym("obstacles", 3 * self.n_obstacles)  # x_1 y_1 x_2 y_2 ... r_1 r_2 ...
         ACT = ca.SX.sym("active", self.n_neighbours + self.n_obstacles)  # 1: a real slot, 0: parked
         self._n_par = {"nb": NB.numel(), "obs": OBS.numel(), "act": ACT.numel()}
@@ -436,6 +456,11 @@ class Nmpc:
         self._rti_views = np.split(self._rti_in, np.cumsum(sizes)[:-1])
 
     # ------------------------------------------------------------------ solve (many)
+    def _nb_xy(self, nb: np.ndarray) -> np.ndarray:
+        """The neighbours' predicted xy (N+1, J, 2) of a packed neighbour input."""
+        J = self.n_neighbours
+        return nb[:2 * J * (self.N + 1)].reshape(self.N + 1, J, 2)
+
     def cost(self, x: np.ndarray, u: np.ndarray, x_ref: np.ndarray, neighbours=None) -> float:
         """Eq. 14's objective of a plan (x (N+1, 12), u (N, 12)), paper units (unscaled); with the
         consensus built and ``neighbours`` given (as to ``solve``), eq. 15's w U over k = 0 .. N-1."""
@@ -454,7 +479,7 @@ class Nmpc:
         x = np.asarray(x, dtype=float)
         nb, _, act = self._hocbf_params(x[0], neighbours, None)
         J = self.n_neighbours
-        pts = nb.reshape(self.N + 1, J, 2)[:self.N]
+        pts = self._nb_xy(nb)[:self.N]
         return float(self.w * consensus_potential(x[:self.N, :2], pts, self.eps, self.sigma, act[:J],
                                                   self.rho_lin).sum())
 
@@ -507,7 +532,7 @@ class Nmpc:
         self._lam, self._prev_hist = None, None
         return res
 
-    def _check_inputs(self, x0, x_ref, contacts, feet, neighbours, obstacles):
+    def _check_inputs(self, x0, x_ref, contacts, feet, neighbours, obstacles, margins=None):
         """Shapes are a programming error (ValueError); non-finite values a FALLBACK (the reason)."""
         N = self.N
         try:
@@ -538,22 +563,24 @@ class Nmpc:
                 raise ValueError("nmpc.solve: neighbours/obstacles given to an Nmpc built without slots "
                                  "(n_neighbours = n_obstacles = 0)")
             return (x0, x_ref, contacts, feet, _EMPTY, _EMPTY, _EMPTY), ""
-        for what, a in (("neighbour", neighbours), ("obstacle", obstacles)):
+        for what, a in (("neighbour position", neighbours), ("obstacle position", obstacles),
+                        ("neighbour margin", margins)):
             if a is not None and np.size(a) and not np.isfinite(np.asarray(a, dtype=float)).all():
-                return None, f"non-finite {what} position"
-        nb, obs, act = self._hocbf_params(x0, neighbours, obstacles, record=True)
+                return None, f"non-finite {what}"
+        nb, obs, act = self._hocbf_params(x0, neighbours, obstacles, record=True, margins=margins)
         return (x0, x_ref, contacts, feet, nb, obs, act), ""
 
-    def _hocbf_params(self, x0, neighbours, obstacles, record: bool = False):
-        """The range cut and the slots: neighbours (N+1, M, 2) and obstacles (M, 2|3), any M, packed
-        for the solver as (neighbours, obstacles, active mask). Kept: obstacles whose surface is
-        within ``obstacle_range_m`` of x0, neighbours whose predicted COM comes within
-        ``neighbour_range_m``; the nearest fill the slots. Unused slots are parked _PARK_M away
-        from x0 and masked (active 0)."""
+    def _hocbf_params(self, x0, neighbours, obstacles, record: bool = False, margins=None):
+        """The range cut and the slots: neighbours (N+1, M, 2) (with ``margins`` (M,), m added to
+        d_th per neighbour) and obstacles (M, 2|3), any M, packed for the solver as (neighbours,
+        obstacles, active mask). Kept: obstacles whose surface is within ``obstacle_range_m`` of
+        x0, neighbours whose predicted COM comes within ``neighbour_range_m``; the nearest fill
+        the slots. Unused slots are parked _PARK_M away from x0 and masked (active 0)."""
         N, J, L = self.N, self.n_neighbours, self.n_obstacles
         p0 = np.asarray(x0, dtype=float)[:2]
         nb = np.empty((N + 1, J, 2))
         nb[:] = p0 + _PARK_M
+        mrg = np.zeros(J)
         act = np.zeros(J + L)
         nb_used = nb_drop = ob_used = ob_drop = 0
         if neighbours is not None and np.size(neighbours):
@@ -561,12 +588,20 @@ class Nmpc:
             if a.ndim != 3 or a.shape[0] != N + 1 or a.shape[2] != 2 or (J == 0 and a.shape[1]):
                 raise ValueError(f"nmpc.solve: neighbours must be ({N + 1}, M, 2) with neighbour slots "
                                  f"(n_neighbours = {J}), got {a.shape}")
-            d = np.linalg.norm(a - p0, axis=2).min(axis=0)  # nearest approach over the horizon, per neighbour
-            near = np.flatnonzero(d <= self.neighbour_range_m)
-            near = near[np.argsort(d[near], kind="stable")]
+            e = a - p0
+            d = (e * e).sum(axis=2).min(axis=0)  # nearest approach over the horizon, squared, per neighbour
+            near = np.flatnonzero(d <= self.neighbour_range_m ** 2)
+            if len(near) > J:  # more in range than slots: the nearest
+                near = near[np.argsort(d[near], kind="stable")]
             nb_used, nb_drop = min(len(near), J), max(len(near) - J, 0)
             nb[:, :nb_used] = a[:, near[:nb_used]]
             act[:nb_used] = 1.0
+            if margins is not None:
+                mg = np.asarray(margins, dtype=float).reshape(-1)
+                if mg.shape != (a.shape[1],) or (mg < 0).any():
+                    raise ValueError(f"nmpc.solve: neighbour_margins must be ({a.shape[1]},), >= 0 (m), "
+                                     f"one per neighbour, got {mg.shape}")
+                mrg[:nb_used] = mg[near[:nb_used]]
         obs = np.zeros((3, L))
         obs[:2] = (p0 + _PARK_M)[:, None]
         if obstacles is not None and np.size(obstacles):
@@ -575,43 +610,56 @@ class Nmpc:
                 raise ValueError(f"nmpc.solve: obstacles must be (M, 2 or 3) with obstacle slots "
                                  f"(n_obstacles = {L}), got {o.shape}")
             r = o[:, 2] if o.shape[1] == 3 else np.zeros(len(o))
-            s = np.linalg.norm(o[:, :2] - p0, axis=1) - r  # to the surface
+            e = o[:, :2] - p0
+            s = np.sqrt((e * e).sum(axis=1)) - r  # to the surface
             near = np.flatnonzero(s <= self.obstacle_range_m)
-            near = near[np.argsort(s[near], kind="stable")]
+            if len(near) > L:  # more in range than slots: the nearest
+                near = near[np.argsort(s[near], kind="stable")]
             ob_used, ob_drop = min(len(near), L), max(len(near) - L, 0)
             obs[:2, :ob_used] = o[near[:ob_used], :2].T
             obs[2, :ob_used] = r[near[:ob_used]]
             act[J:J + ob_used] = 1.0
         if record:
             self._sel = (nb_used, nb_drop, ob_used, ob_drop)
-        # solver layout: neighbours stage-major (x, y); obstacles x_1 y_1 ... x_L y_L, r_1 ... r_L
-        return nb.ravel(), np.concatenate([obs[:2].T.ravel(), obs[2]]), act
+        # solver layout: neighbours stage-major (x, y), then margins; obstacles x_1 y_1 ... x_L y_L, r_1 ... r_L
+        return np.concatenate([nb.ravel(), mrg]), np.concatenate([obs[:2].T.ravel(), obs[2]]), act
 
-    def barrier_pairs(self, x: np.ndarray, neighbours=None, obstacles=None) -> np.ndarray:
+    def _pairs_packed(self, xy: np.ndarray, nb: np.ndarray, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """h of every slot (N+1, J+L) over COM xy (N+1, 2), from the packed solver inputs."""
+        N, J, L = self.N, self.n_neighbours, self.n_obstacles
+        pts = self._pts
+        pts[:, :J] = nb[:2 * J * (N + 1)].reshape(N + 1, J, 2)
+        pts[:, J:] = obs[:2 * L].reshape(L, 2)
+        self._off[:J] = self.d_th + nb[2 * J * (N + 1):]
+        self._off[J:] = self.d_th + obs[2 * L:]
+        d = pts - xy[:, None]
+        h = np.sqrt((d * d).sum(axis=2)) - self._off
+        h[:, act < 0.5] = _H_PARKED
+        return h
+
+    def _psi2_violation(self, x: np.ndarray, nb, obs, act) -> float:
+        """max(0, -psi_2) over a plan's HOCBF rows (the formulation's barriers), nonlinear."""
+        h = self._pairs_packed(x[:, :2], nb, obs, act)
+        if self.formulation == "min":
+            h = h.min(axis=1)
+        return float(max(0.0, -psi2(h[:-2], h[1:-1], h[2:], self.alpha1, self.alpha2).min()))
+
+    def barrier_pairs(self, x: np.ndarray, neighbours=None, obstacles=None, neighbour_margins=None) -> np.ndarray:
         """h of every slot over a plan x (N+1, 12): (N+1, n_neighbours + n_obstacles), the slots
         filled and masked as ``solve`` does for x0 = x[0] (a masked slot: _H_PARKED)."""
         x = np.asarray(x, dtype=float)
-        nb, obs, act = self._hocbf_params(x[0], neighbours, obstacles)
-        N, J, L = self.N, self.n_neighbours, self.n_obstacles
-        cols = []
-        nbp = nb.reshape(N + 1, J, 2)
-        for j in range(J):
-            cols.append(distance_barrier(x[:, :2], nbp[:, j:j + 1], self.d_th))
-        pts = obs[:2 * L].reshape(L, 2)
-        for m in range(L):
-            cols.append(distance_barrier(x[:, :2], np.broadcast_to(pts[m], (N + 1, 1, 2)), self.d_th, obs[2 * L + m:2 * L + m + 1]))
-        h = np.column_stack(cols) if cols else np.zeros((N + 1, 0))
-        return np.where(act[None] > 0.5, h, _H_PARKED)
+        nb, obs, act = self._hocbf_params(x[0], neighbours, obstacles, margins=neighbour_margins)
+        return self._pairs_packed(x[:, :2], nb, obs, act)
 
-    def barrier(self, x: np.ndarray, neighbours=None, obstacles=None) -> np.ndarray:
+    def barrier(self, x: np.ndarray, neighbours=None, obstacles=None, neighbour_margins=None) -> np.ndarray:
         """h(x_k) of a plan x (N+1, 12) (paper eq. 6, Sec. V-A's min form), for the HOCBF's inputs,
         after the range cut (``barrier_pairs``' smallest); (N+1,)."""
-        h = self.barrier_pairs(x, neighbours, obstacles)
+        h = self.barrier_pairs(x, neighbours, obstacles, neighbour_margins)
         return h.min(axis=1) if h.shape[1] else np.full(h.shape[0], np.inf)
 
-    def hocbf_values(self, x: np.ndarray, neighbours=None, obstacles=None) -> np.ndarray:
+    def hocbf_values(self, x: np.ndarray, neighbours=None, obstacles=None, neighbour_margins=None) -> np.ndarray:
         """The barriers the problem constrains, over a plan: (N+1, n_h) (``min``: one column)."""
-        h = self.barrier_pairs(x, neighbours, obstacles)
+        h = self.barrier_pairs(x, neighbours, obstacles, neighbour_margins)
         return h.min(axis=1, keepdims=True) if self.formulation == "min" else h
 
     def _guess(self, x0, x_ref, contacts, *, project: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -631,10 +679,13 @@ class Nmpc:
         x[0] = x0
         return x, u
 
-    def solve(self, x0, x_ref, contacts, feet, neighbours=None, obstacles=None) -> NmpcResult:
-        """One NMPC step (see the class doc for the arguments); never raises on non-finite data."""
+    def solve(self, x0, x_ref, contacts, feet, neighbours=None, obstacles=None, *,
+              neighbour_margins=None) -> NmpcResult:
+        """One NMPC step (see the class doc for the arguments); never raises on non-finite data.
+        ``neighbour_margins`` (M,), one per neighbour given (m, >= 0): added to d_th for that
+        neighbour (e.g. a margin growing with the age of a stale plan); default 0."""
         t0 = time.perf_counter()
-        args, why = self._check_inputs(x0, x_ref, contacts, feet, neighbours, obstacles)
+        args, why = self._check_inputs(x0, x_ref, contacts, feet, neighbours, obstacles, neighbour_margins)
         if args is None:
             return self._fallback(t0, why, None, None, None if why.startswith("non-finite contact") else contacts)
         x0, x_ref, contacts = args[:3]
@@ -653,17 +704,23 @@ class Nmpc:
             if worst > ACCEPT_VIOLATION_N:
                 return self._fallback(t0, f"{msg}, iterate violates the force constraints by {worst:.3g} N",
                                       x0, x_ref, contacts)
+        # its HOCBF is not a reason to reject it: IPOPT-8's iterates miss psi_2 >= 0 by up to ~1e-3 in a
+        # head-on, and the shifted-plan fallback in their place cascaded into a collision (measured);
+        # the violation is reported instead
+        psi2_viol = self._psi2_violation(x, *args[4:7]) if self.hocbf else 0.0
         cost = self.cost(x, u, x_ref)
         if self.consensus:  # eq. 15's w U, with the slots of this solve
             J = self.n_neighbours
-            pts = args[4].reshape(self.N + 1, J, 2)[:self.N]
+            pts = self._nb_xy(args[4])[:self.N]
             cost += float(self.w * consensus_potential(x[:self.N, :2], pts, self.eps, self.sigma, args[6][:J],
                                                        self.rho_lin).sum())
         nu, nd, ou, od = self._sel
         if nd or od:
-            msg = (msg + "; " if msg else "") + f"range cut: {nd} neighbour(s), {od} obstacle(s) in range without a slot"
+            cut = f"range cut: {nd} neighbour(s), {od} obstacle(s) in range without a slot"
+            msg = f"{msg}; {cut}" if msg else cut
         res = NmpcResult(x=x, u=u, status=status, solve_ms=(time.perf_counter() - t0) * 1e3, iterations=iters,
-                         solver=self.solver, cost=cost, defect=defect, message=msg, neighbours_used=nu,
+                         solver=self.solver, cost=cost, defect=defect, message=msg, psi2_violation=psi2_viol,
+                         neighbours_used=nu,
                          neighbours_dropped=nd, obstacles_used=ou, obstacles_dropped=od)
         self._prev, self._prev_contacts = res, contacts
         return res
@@ -696,6 +753,20 @@ class Nmpc:
         out = np.array(self._rti(self._rti_in).nonzeros())
         st = self._rti.stats()  # the MX function reports its conic's stats
         w, defect = out[:self._nw], out[self._nw]
+        if self.hocbf and self.formulation == "min" and self._min_resolve and st.get("return_status", -1) in (0, 1):
+            # the min form is linearised on the branch (neighbour/obstacle) nearest at the guess; where
+            # the solution's nearest differs at some stage, one more SQP iteration about the solution
+            xy_g = np.vstack([blk[:, :2], w0[N * (nxa + NU):N * (nxa + NU) + 2][None]])
+            bw = w[:N * (nxa + NU)].reshape(N, nxa + NU)
+            xy_s = np.vstack([bw[:, :2], w[N * (nxa + NU):N * (nxa + NU) + 2][None]])
+            a_g = self._pairs_packed(xy_g, nb, obs, act).argmin(axis=1)
+            a_s = self._pairs_packed(xy_s, nb, obs, act).argmin(axis=1)
+            if np.any(a_g[1:] != a_s[1:]):
+                w0[:] = w
+                out = np.array(self._rti(self._rti_in).nonzeros())
+                st = self._rti.stats()
+                w, defect = out[:self._nw], out[self._nw]
+                self.branch_resolves += 1
         blk = w[:N * (nxa + NU)].reshape(N, nxa + NU)
         x = np.empty((N + 1, NX))
         x[:N], x[N] = blk[:, :NX], w[N * (nxa + NU):N * (nxa + NU) + NX]

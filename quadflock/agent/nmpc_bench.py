@@ -8,7 +8,8 @@ stepped in lockstep (solver A's step k, solver B's step k, ...) so that the shar
 load falls on all of them alike.
 
 Reported per solver: solve time median/p95/p99/max (ms, every step, the first, cold one
-included), iterations, status counts, tracking in steady state (velocity RMS against the
+included; ``solve_ms`` wall clock, ``cpu_ms`` the solving thread's CPU time, which a shared
+machine's load disturbs less), iterations, status counts, tracking in steady state (velocity RMS against the
 command, height RMS against the nominal height, from ``steady_from_s`` on), the worst
 friction-pyramid / force-bound / swing-force violation over every returned plan (whole
 horizon), the worst nonlinear dynamics defect of a returned plan; and the median/p99 ratios
@@ -19,7 +20,10 @@ Teams (``run_team``, ``run_consensus``, ``run_dnmpc``): several SRB closed loops
 each, stepped in lockstep; OSDCP as in the paper: at step t every agent gets each
 neighbour's plan of step t-1 shifted by one step (its last stage extrapolated at constant
 velocity; at t = 0, the neighbour's state extrapolated), so each solves its own problem
-with the others' predictions as parameters. ``run_consensus``: two agents side by side on
+with the others' predictions as parameters. Predicted footholds in the horizon follow the
+reference moved onto the robot (an anchored reference may run beside it: footholds
+predicted on the reference line, 2 cm off the robot, gave gait-synchronous lateral
+kicks that hid the consensus). ``run_consensus``: two agents side by side on
 anchored straight references (the runtime's ``CommandReference``), with and without the LJ
 term. ``run_dnmpc``: solve time per configuration (agents x obstacles x formulation x solver)
 for ``quadflock bench nmpc --agents 2,4 --obstacles 5,20,80``.
@@ -69,8 +73,9 @@ def _stats(a) -> dict:
 class _Loop:
     """One solver's SRB closed loop (one agent).
 
-    ``start`` (x, y, yaw); ``n_neighbours`` neighbour slots; ``n_obstacles`` obstacle slots
-    (default: one per obstacle given, no range cut at work); ``anchored``: the reference is
+    ``start`` (x, y, yaw) or (x, y, yaw, vx, vy) with a world-frame start velocity;
+    ``n_neighbours`` neighbour slots; ``n_obstacles`` obstacle slots
+    (default: one per obstacle given: none left out for want of a slot); ``anchored``: the reference is
     the runtime's time-anchored ``CommandReference`` (a world-frame line from the start),
     else ``from_velocity`` re-integrated from the state every step (the original bench)."""
 
@@ -91,9 +96,11 @@ class _Loop:
         self.gait = GaitScheduler(robot_cfg.gait.step_time_s)
         self.t_stance = robot_cfg.gait.step_time_s
         self.x = np.zeros(12)
-        self.x[0], self.x[1], self.x[8] = start
+        self.x[0], self.x[1], self.x[8] = start[:3]
+        if len(start) > 3:
+            self.x[3:5] = start[3:5]
         self.x[2] = self.h
-        self.feet = raibert_foothold(self.x[:2], self.x[8], np.zeros(2), np.zeros(2), hip_xy, self.t_stance)
+        self.feet = raibert_foothold(self.x[:2], self.x[8], self.x[3:5], self.x[3:5], hip_xy, self.t_stance)
         self.was_stance = np.ones(N_LEGS, dtype=bool)
         self.anchor = None
         if anchored:
@@ -227,7 +234,8 @@ class _Loop:
             h = distance_barrier(X[:, :2], np.broadcast_to(self.obstacles[:, :2], (len(X), L, 2)), self.nmpc.d_th,
                                  radii)
             out["min_h_m"] = float(np.min(h))
-            out["obstacles_used"] = {"mean": float(np.mean(self.log["obs_used"])), "max": int(np.max(self.log["obs_used"]))}
+            used = self.log["obs_used"]
+            out["obstacles_used"] = {"mean": float(np.mean(used)), "max": int(np.max(used))}
             out["obstacles_dropped_max"] = int(np.max(self.log["obs_dropped"]))
         return out
 
@@ -282,7 +290,7 @@ def run_team(robot_cfg: RobotConfig, starts, cmds, *, seconds: float = 4.0, solv
              srb: a1.SrbParams | None = None, hip_xy: np.ndarray | None = None, steady_from_s: float = 2.0) -> dict:
     """A team of SRB closed loops, one Nmpc per agent (neighbour slots n - 1), OSDCP between them.
 
-    ``starts`` [(x, y, yaw)], ``cmds`` [(vx, vy, yaw_rate)] body frame, one per agent;
+    ``starts`` [(x, y, yaw) or (x, y, yaw, vx, vy)], ``cmds`` [(vx, vy, yaw_rate)] body frame, one per agent;
     ``obstacles`` (L, 2|3) the whole map, given to every agent (the range cut picks); the
     obstacle slots ``n_obstacles`` (default ``hocbf.max_obstacles`` when obstacles are given).
     Returns per-agent reports (``agents``), the inter-agent COM distance series (``distance``,
