@@ -127,13 +127,16 @@ class LocomotionPlanner:
         for good is a static obstacle, its margin as radius."""
         if not self.safety or ctx is None:
             return {}
-        live = [e.xy for e in ctx.neighbours if e.alive]
+        live = [e for e in ctx.neighbours if e.alive]
         gone = [[e.xy[0, 0], e.xy[0, 1], e.margin_m] for e in ctx.neighbours if not e.alive]
         obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
         if gone:
             obs = np.concatenate([obs, np.asarray(gone, float)])
-        return {"neighbours": np.stack(live, axis=1) if live else None,
-                "obstacles": obs if len(obs) else None}
+        out = {"obstacles": obs if len(obs) else None}
+        if live:  # a stale plan's neighbour gets its margin added to d_th
+            out["neighbours"] = np.stack([e.xy for e in live], axis=1)
+            out["neighbour_margins"] = np.array([e.margin_m for e in live])
+        return out
 
     def _horizon_feet(self, contacts: np.ndarray, stance_now: np.ndarray, feet_now: np.ndarray,
                       holds: np.ndarray) -> np.ndarray:

@@ -39,7 +39,8 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_
         safety = scenario.controller == "hocbf_dnmpc"
         # the NMPC's fixed slots (the nearest in range fill them): never more than the scenario has
         n_nb = min(len(ids) - 1, robot.hocbf.max_neighbours) if safety else 0
-        n_ob = min(len(obstacles), robot.hocbf.max_obstacles) if safety else 0
+        # obstacle slots: the map's, plus one per neighbour (a vanished one is held as an obstacle)
+        n_ob = min(len(obstacles) + n_nb, robot.hocbf.max_obstacles) if safety else 0
         planner = None
         if nmpc_process:
             from .nmpc_process import RemotePlanner

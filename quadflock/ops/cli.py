@@ -196,16 +196,25 @@ def bench_transport(samples: int = typer.Option(5000, "--samples", "-n"),
 def bench_nmpc(seconds: float = typer.Option(10.0, "--seconds", help="simulated seconds of trot"),
                solvers: str = typer.Option("ipopt,sqp_hpipm", "--solvers"),
                vx: float = typer.Option(0.5, "--vx", help="forward command (m/s)"),
+               agents: str = typer.Option("", "--agents", help="HOCBF-DNMPC grid: agent counts, e.g. 2,4"),
+               obstacles: str = typer.Option("5,20,80", "--obstacles", help="with --agents: obstacle counts"),
                robot: str = typer.Option("a1", "--robot"),
                out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
-    """NMPC solve time per step over a SRB closed-loop walk, for each solver side by side in one run."""
+    """NMPC solve time per step over SRB closed loops, each solver side by side in one run: one walking
+    agent, or with --agents the HOCBF-DNMPC team grid (min and per-pair formulations)."""
     from ..agent import nmpc_bench
     from .bench import print_report
+
+    def ints(text: str) -> tuple[int, ...]:
+        return tuple(int(v) for v in text.split(",") if v.strip())
 
     try:
         rob = load_robot(robot)
         names = tuple(s.strip() for s in solvers.split(",") if s.strip())
-        report = nmpc_bench.run(rob, seconds, names, cmd=(vx, 0.0, 0.0))
+        if agents:
+            report = nmpc_bench.run_dnmpc(rob, ints(agents), ints(obstacles), solvers=names, seconds=min(seconds, 2.0))
+        else:
+            report = nmpc_bench.run(rob, seconds, names, cmd=(vx, 0.0, 0.0))
     except (ConfigError, ValueError) as exc:
         _fail(str(exc))
     print_report("NMPC solve time, SRB closed loop", report, out)
