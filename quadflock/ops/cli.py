@@ -107,19 +107,14 @@ def plan(scenario: Path = typer.Argument(..., help="scenario YAML"),
          perceived: bool = typer.Option(True, "--perceived/--true",
                                         help="plan on the perceived obstacles (true + seeded uncertainty)")) -> None:
     """Plan every agent's reference x_ref(t) (A* + potential field) and write the plan file."""
-    from ..common.config import obstacle_list, perceived_obstacles
-    from ..planner import PlanningError, plan_scenario, save_plan
+    from ..common.planfile import PlanFileError, PlanningError, save_plan
+    from .inprocess import plan_for
 
     try:
         scn = load_scenario(scenario)
-        robot = robot_for(scn)
-        radii = [o.radius for o in obstacle_list(scn)]
-        true_xy, seen_xy = perceived_obstacles(scn)
-        xy = seen_xy if perceived else true_xy
-        obstacles = [(float(x), float(y), r) for (x, y), r in zip(xy, radii)]
-        p = plan_scenario(scn, robot, obstacles, speed=speed)
+        p = plan_for(scn, robot_for(scn), perceived=perceived, speed=speed)
         save_plan(output, p)
-    except (ConfigError, PlanningError, ValueError) as exc:
+    except (ConfigError, PlanningError, PlanFileError, ValueError) as exc:
         _fail(str(exc))
     typer.echo(f"plan for {len([a for a in scn.agents if a.goal is not None])} agent(s) written to {output}")
 

@@ -17,14 +17,23 @@ from ..common.transport import InprocBus, InprocTransport
 from ..simhost.sim import SimHost, SimOptions
 
 
-def plan_for(scenario: ScenarioConfig, robot: RobotConfig):
-    """The high-level plan on the perceived obstacles, as ``quadflock plan`` makes it."""
+PLAN_MARGIN_M = 0.15  # the planner's keep-out beyond d_th (+ the perceived error): room for the HOCBF
+
+
+def plan_for(scenario: ScenarioConfig, robot: RobotConfig, *, perceived: bool = True, speed: float = 0.5):
+    """The high-level plan (``quadflock plan`` and in-process runs alike): on the perceived
+    obstacles, keeping d_th + PLAN_MARGIN_M + the perception error from each (the NMPC's
+    HOCBF then has room to act before the path's clearance is used up)."""
     from ..common.config import obstacle_list, perceived_obstacles
+    from ..common.planfile import PlannerParams
     from ..planner import plan_scenario
 
     radii = [o.radius for o in obstacle_list(scenario)]
-    seen = perceived_obstacles(scenario)[1]
-    return plan_scenario(scenario, robot, [(float(x), float(y), r) for (x, y), r in zip(seen, radii)])
+    true_xy, seen_xy = perceived_obstacles(scenario)
+    xy = seen_xy if perceived else true_xy
+    params = PlannerParams(margin_m=PLAN_MARGIN_M + scenario.obstacle_uncertainty_m)
+    return plan_scenario(scenario, robot, [(float(x), float(y), r) for (x, y), r in zip(xy, radii)], speed=speed,
+                         params=params)
 
 
 def run_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | Path | None, *,

@@ -1,0 +1,69 @@
+"""Team safety in MuJoCo, lockstep (paper Sec. V-B): HOCBF-DNMPC with OSDCP keeps d_th
+between robots and from obstacles, every robot reaches its goal, nobody falls."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from quadflock.common.config import CONFIG_DIR, load_scenario, robot_for
+from quadflock.ops.inprocess import run_inprocess
+from quadflock.ops.logs import odom_tracks
+
+TOL_M = 0.05  # the stated tolerance on d_th (COM to COM / obstacle centre, xy)
+
+
+def _run(name: str, tmp_path):
+    scn = load_scenario(CONFIG_DIR / "scenarios" / f"{name}.yaml")
+    robot = robot_for(scn)
+    s = run_inprocess(scn, robot, tmp_path / name)
+    return scn, robot, s
+
+
+def _check_safe_and_arrived(scn, robot, s):
+    d_th = robot.hocbf.d_th
+    physical = [c for c in s["collisions"] if c["kind"] in ("robot-robot", "robot-obstacle", "trunk-ground")]
+    assert not physical, physical
+    for i, a in s["agents"].items():
+        assert a["reached"] and not a["fell"], (i, a)
+    assert s["min_robot_robot_distance_m"] >= d_th - TOL_M, s["min_robot_robot_distance_m"]
+    if s["min_robot_obstacle_distance_m"] is not None:
+        assert s["min_robot_obstacle_distance_m"] >= d_th - TOL_M
+    assert s["min_h"] is not None and s["min_h"] >= -TOL_M
+    assert s["success"]
+
+
+@pytest.mark.parametrize("name", ["intersect", "push_pair"])
+def test_team_scenario_is_safe_and_arrives(name, tmp_path):
+    scn, robot, s = _run(name, tmp_path)
+    _check_safe_and_arrived(scn, robot, s)
+
+
+def test_intersect_bends_the_crossing_references_apart(tmp_path):
+    """Without the HOCBF the references would bring the COMs to 0 m at t ~ 7 s."""
+    scn, robot, s = _run("intersect", tmp_path)
+    tr = odom_tracks(tmp_path / "intersect" / "log.mcap")
+    d = np.hypot(*(tr[1]["pos"][:, :2] - tr[2]["pos"][:, :2]).T)
+    assert d.min() >= robot.hocbf.d_th - TOL_M
+    assert s["agents"]["1"]["reached"] and s["agents"]["2"]["reached"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["uncertain_obstacles", "four_agents"])
+def test_long_team_scenarios(name, tmp_path):
+    scn, robot, s = _run(name, tmp_path)
+    _check_safe_and_arrived(scn, robot, s)
+
+
+@pytest.mark.slow
+def test_consensus_keeps_the_pair_nearer_the_lj_equilibrium(tmp_path):
+    """Paper Fig. 6: once clear of the obstacles, w > 0 keeps the distance nearer 2^(1/6) sigma."""
+    out = {}
+    for name in ("consensus_on", "consensus_off"):
+        scn, robot, s = _run(name, tmp_path)
+        assert s["success"], s
+        tr = odom_tracks(tmp_path / name / "log.mcap")
+        clear = tr[1]["pos"][:, 0] > 6.0  # past the obstacles (region x < 5 m)
+        d = np.hypot(*(tr[1]["pos"][clear, :2] - tr[2]["pos"][clear, :2]).T)
+        eq = 2 ** (1 / 6) * robot.consensus.sigma
+        out[name] = float(np.mean(np.abs(d - eq)))
+    assert out["consensus_on"] < out["consensus_off"], out
