@@ -32,7 +32,7 @@ def _check_safe_and_arrived(scn, robot, s):
     assert s["success"]
 
 
-@pytest.mark.parametrize("name", ["intersect", "push_pair"])
+@pytest.mark.parametrize("name", ["push_pair"])
 def test_team_scenario_is_safe_and_arrives(name, tmp_path):
     scn, robot, s = _run(name, tmp_path)
     _check_safe_and_arrived(scn, robot, s)
@@ -41,6 +41,7 @@ def test_team_scenario_is_safe_and_arrives(name, tmp_path):
 def test_intersect_bends_the_crossing_references_apart(tmp_path):
     """Without the HOCBF the references would bring the COMs to 0 m at t ~ 7 s."""
     scn, robot, s = _run("intersect", tmp_path)
+    _check_safe_and_arrived(scn, robot, s)
     tr = odom_tracks(tmp_path / "intersect" / "log.mcap")
     d = np.hypot(*(tr[1]["pos"][:, :2] - tr[2]["pos"][:, :2]).T)
     assert d.min() >= robot.hocbf.d_th - TOL_M
