@@ -1,8 +1,6 @@
 """The SRB state (paper Sec. III, "Template Model") measured from odom: x = (p, p_dot, Theta, omega)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 
@@ -33,23 +31,36 @@ def srb_state(position: np.ndarray, quat: np.ndarray, lin_vel_world: np.ndarray,
     return np.concatenate([p, v, rot_to_zyx(R), ang_vel_body])
 
 
-@dataclass(frozen=True)
 class Measurement:
-    """What the controllers see each tick: LowState k and Odom k, plus the SRB state x."""
+    """What the controllers see each tick: LowState k and Odom k, and the SRB state ``x``
+    (p COM, p_dot, Theta ZYX, omega body), computed on first use (the 1 kHz path of a
+    controller that never asks for it does not pay for it)."""
 
-    tick: int
-    t: float
-    q: np.ndarray  # (12,) wire order
-    dq: np.ndarray
-    foot_contact: np.ndarray  # (4,) bool
-    base_pos: np.ndarray  # (3,) world
-    base_quat: np.ndarray  # (4,) w x y z
-    base_vel: np.ndarray  # (3,) world
-    base_omega: np.ndarray  # (3,) body
-    x: np.ndarray  # (12,) SRB state (p COM, p_dot, Theta ZYX, omega body)
+    __slots__ = ("tick", "t", "q", "dq", "foot_contact", "base_pos", "base_quat", "base_vel", "base_omega",
+                 "com_offset", "_x")
+
+    def __init__(self, tick: int, t: float, q, dq, foot_contact, base_pos, base_quat, base_vel, base_omega,
+                 x: np.ndarray | None = None, com_offset: np.ndarray | None = None):
+        self.tick, self.t = tick, t
+        self.q, self.dq, self.foot_contact = q, dq, foot_contact
+        self.base_pos, self.base_quat, self.base_vel, self.base_omega = base_pos, base_quat, base_vel, base_omega
+        self.com_offset = np.zeros(3) if com_offset is None else com_offset
+        self._x = x
+
+    @property
+    def x(self) -> np.ndarray:
+        if self._x is None:
+            self._x = srb_state(self.base_pos, self.base_quat, self.base_vel, self.base_omega, self.com_offset)
+        return self._x
+
+    def __getstate__(self):  # crosses to the NMPC's child process
+        return {k: getattr(self, k) for k in self.__slots__}
+
+    def __setstate__(self, state):
+        for k, v in state.items():
+            setattr(self, k, v)
 
 
 def measure(ls, od, com_offset_body: np.ndarray) -> Measurement:
-    x = srb_state(od.position, od.orientation, od.linear_velocity, od.angular_velocity, com_offset_body)
     return Measurement(int(ls.tick), float(ls.sim_time), ls.q, ls.dq, ls.foot_contact, od.position,
-                       od.orientation, od.linear_velocity, od.angular_velocity, x)
+                       od.orientation, od.linear_velocity, od.angular_velocity, com_offset=com_offset_body)
