@@ -19,6 +19,7 @@ from ..common import msgs
 from ..common.keys import Keys
 
 _STOP = object()
+BATCH_S = 0.005
 
 
 class Recorder:
@@ -63,19 +64,31 @@ class Recorder:
         return ch
 
     def _run(self) -> None:
+        # Batches: wake, write everything queued, sleep BATCH_S. Waking per sample (6 per
+        # tick at 1 kHz) cost the sim loop more in GIL hand-offs than the writing itself.
+        get, get_nowait = self._q.get, self._q.get_nowait
         while True:
-            item = self._q.get()
-            if item is _STOP:
-                return
-            key, payload, sim_ns, wall_ns = item
-            ch = self._channel(key)
-            if ch is None:
-                self.unknown_topics += 1
-                continue
-            seq = self._seq.get(key, 0)
-            self._seq[key] = seq + 1
-            self._writer.add_message(ch, log_time=sim_ns, data=payload, publish_time=wall_ns, sequence=seq)
-            self.counts[key] = seq + 1
+            batch = [get()]
+            while True:
+                try:
+                    batch.append(get_nowait())
+                except queue.Empty:
+                    break
+            for item in batch:
+                if item is _STOP:
+                    return
+                self._write(*item)
+            time.sleep(BATCH_S)
+
+    def _write(self, key: str, payload: bytes, sim_ns: int, wall_ns: int) -> None:
+        ch = self._channel(key)
+        if ch is None:
+            self.unknown_topics += 1
+            return
+        seq = self._seq.get(key, 0)
+        self._seq[key] = seq + 1
+        self._writer.add_message(ch, log_time=sim_ns, data=payload, publish_time=wall_ns, sequence=seq)
+        self.counts[key] = seq + 1
 
     # -- end ---------------------------------------------------------------------------
     def close(self) -> None:
