@@ -9,8 +9,8 @@ import numpy as np
 import typer
 
 from ..common import a1
-from ..common.config import (ConfigError, RobotConfig, ScenarioConfig, ZenohCfg, load_robot, load_scenario,
-                             obstacle_list, perceived_obstacles, robot_for)
+from ..common.config import (ConfigError, RobotConfig, ScenarioConfig, obstacle_list, perceived_obstacles,
+                             process_config)
 from ..common.keys import Keys
 from ..common.terrain import height_map
 from ..common.transport import Transport, ZenohTransport
@@ -94,11 +94,7 @@ def cli(
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        if mode not in ("lockstep", "realtime"):
-            raise ConfigError(f"--mode: expected lockstep or realtime, got {mode!r}")
-        scn = load_scenario(scenario)
-        rob = robot_for(scn, robot or None)
-        zc = ZenohCfg(mode=zenoh_mode, listen=listen, connect=connect, multicast=multicast)
+        scn, rob, zc = process_config(scenario, robot, mode, zenoh_mode, listen, connect, multicast)
     except (ConfigError, ValueError) as exc:
         print(f"quadflock-agent: {str(exc).splitlines()[0]}", file=sys.stderr)
         raise typer.Exit(2)

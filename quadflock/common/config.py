@@ -11,6 +11,7 @@ from typing import Annotated, Any, Literal, TypeVar
 
 import re
 
+import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -417,8 +418,6 @@ def resolve_scenario_path(compose_path: str | Path, compose: ComposeConfig) -> P
 
 def obstacle_list(scn: ScenarioConfig) -> list[ObstacleCfg]:
     """The scenario's true obstacles: the explicit list plus the seeded random ones."""
-    import numpy as np
-
     obs = list(scn.obstacles)
     ro = scn.random_obstacles
     if ro is not None and ro.count:
@@ -431,8 +430,6 @@ def obstacle_list(scn: ScenarioConfig) -> list[ObstacleCfg]:
 
 def perceived_obstacles(scn: ScenarioConfig) -> tuple[np.ndarray, np.ndarray]:
     """True obstacle centres and the perceived ones (true + seeded error of at most the uncertainty)."""
-    import numpy as np
-
     obs = obstacle_list(scn)
     true = np.array([[o.x, o.y] for o in obs], float).reshape(-1, 2)
     u = scn.obstacle_uncertainty_m
@@ -442,3 +439,14 @@ def perceived_obstacles(scn: ScenarioConfig) -> tuple[np.ndarray, np.ndarray]:
     r = u * np.sqrt(rng.uniform(0, 1, len(true)))
     th = rng.uniform(0, 2 * np.pi, len(true))
     return true, true + np.c_[r * np.cos(th), r * np.sin(th)]
+
+
+def process_config(scenario: str | Path, robot: str, mode: str, zenoh_mode: str, listen: list[str],
+                   connect: list[str], multicast: bool) -> tuple[ScenarioConfig, RobotConfig, ZenohCfg]:
+    """What every process of a run reads from its command line: scenario, robot, Zenoh;
+    a bad value raises ConfigError (or ValueError) in one line."""
+    if mode not in ("lockstep", "realtime"):
+        raise ConfigError(f"--mode: expected lockstep or realtime, got {mode!r}")
+    scn = load_scenario(scenario)
+    return scn, robot_for(scn, robot or None), ZenohCfg(mode=zenoh_mode, listen=listen, connect=connect,
+                                                        multicast=multicast)

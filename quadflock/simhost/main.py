@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from ..common.config import ConfigError, ZenohCfg, load_robot, robot_for, load_scenario
+from ..common.config import ConfigError, process_config
 from ..common.keys import Keys
 from ..common.transport import ZenohTransport
 from .sim import SimHost, SimOptions
@@ -35,11 +35,7 @@ def cli(
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        if mode not in ("lockstep", "realtime"):
-            raise ConfigError(f"--mode: expected lockstep or realtime, got {mode!r}")
-        scn = load_scenario(scenario)
-        rob = robot_for(scn, robot or None)
-        zc = ZenohCfg(mode=zenoh_mode, listen=listen, connect=connect, multicast=multicast)
+        scn, rob, zc = process_config(scenario, robot, mode, zenoh_mode, listen, connect, multicast)
         if rerun:
             from .dashboard import parse_sink
 
