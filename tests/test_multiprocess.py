@@ -17,6 +17,7 @@ import pytest
 from conftest import (QUADFLOCK, ProcGroup, compose_dict, free_port, mcap_raw, new_team, payloads, scenario_dict,
                       write_yaml)
 from quadflock.common import msgs
+from quadflock.common.config import CONFIG_DIR
 from quadflock.common.config import ScenarioConfig, ZenohCfg, load_robot
 from quadflock.common.keys import Keys
 
@@ -259,3 +260,42 @@ def test_killed_agent_is_named_and_its_robot_damped(tmp_path):
     lim = np.asarray(a1model.torque_limits())
     for k in range(k0 + 1, n, 97):
         np.testing.assert_allclose(states[k].tau_est, np.clip(-kd * states[k - 1].dq, -lim, lim), atol=1e-9)
+
+
+@pytest.mark.zenoh
+def test_killed_agent_in_a_team_keeps_the_other_clear(tmp_path):
+    """Team safety (OSDCP): agent 2 is SIGKILLed mid-walk; agent 1 keeps d_th from its robot's
+    last known position (held), reaches its goal, and its status names the stale neighbour."""
+    import yaml
+
+    team = new_team()
+    scn = yaml.safe_load((CONFIG_DIR / "scenarios" / "push_pair.yaml").read_text())
+    scn.update(duration_s=18.0, disturbances=[])
+    scn_path = write_yaml(tmp_path / "scenario.yaml", scn)
+    comp = write_yaml(tmp_path / "compose.yaml", compose_dict(team, scn_path.name))
+    runs = tmp_path / "runs"
+    watch = ClockWatch(team)
+    p = start_up(comp, runs)
+    try:
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        while watch.tick < 4000:  # mid-walk
+            assert p.popen.poll() is None, p.output[-3000:]
+            assert time.monotonic() < deadline, f"the run never reached tick 4000 (at {watch.tick})"
+            time.sleep(0.01)
+        victim = p.child_pid("-m quadflock.agent", "--id 2")
+        assert victim is not None, p.seen
+        os.kill(victim, signal.SIGKILL)
+        rc = p.wait(RUN_TIMEOUT_S)
+    finally:
+        p.kill()
+        watch.close()
+    assert rc != 0
+    run_dir = run_dir_of(runs)
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["failed_processes"] == ["agent2"]
+    a1 = s["agents"]["1"]
+    assert a1["reached"] and not a1["fell"], a1
+    assert s["min_robot_robot_distance_m"] >= 0.6 - 0.05, s["min_robot_robot_distance_m"]
+    assert not [c for c in s["collisions"] if c["kind"] == "robot-robot"], s["collisions"]
+    notes = {msgs.decode(d, "AgentStatus").note for t, d in mcap_raw(run_dir / "log.mcap")["agent/1/status"]}
+    assert any("2: gone, held" in n for n in notes), notes
