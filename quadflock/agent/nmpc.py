@@ -392,7 +392,7 @@ class Nmpc:
         J = self._objective(xs, us, XREF)
         H, grad = ca.hessian(J, W)
         if ca.depends_on(H, ca.vertcat(W, XREF)):  # pragma: no cover - the tracking cost is quadratic
-            raise NotImplementedError("nmpc: the tracking cost is not quadratic")
+            raise RuntimeError("nmpc: the RTI path needs a quadratic tracking cost; this one is not")
         H_dm = ca.DM(ca.evalf(H))
         if self.consensus:
             # eq. 15's LJ term, k = 1 .. N-1: exact gradient, PSD part of its xy Hessian (module doc)
