@@ -5,7 +5,7 @@ interpreter lock while it evaluates, so an NMPC thread beside the 1 kHz WBC thre
 the WBC miss ~12 % of its 1 ms slots. A child process has its own interpreter: the WBC
 thread is never blocked by a solve. The agent's NMPC thread hands the child one
 ``Measurement`` per step over a pipe and blocks (lock released) until the ``PlanPacket``
-comes back; the numbers are the same as in-process (same code, same inputs, pickled exactly).
+comes back; the child runs the same code on the same inputs (pickled exactly) as the in-process planner.
 """
 from __future__ import annotations
 
