@@ -216,3 +216,19 @@ def procs():
     finally:
         for p in started:
             p.kill()
+
+
+@pytest.fixture(scope="session")
+def robot():
+    """The shipped A1 config (configs/robots/a1.yaml)."""
+    from quadflock.common.config import load_robot
+
+    return load_robot("a1")
+
+
+@pytest.fixture(scope="session")
+def srb(robot):
+    """SRB mass, inertia and COM offset from the URDF at the stand pose."""
+    from quadflock.common import a1
+
+    return a1.srb_params(robot)

@@ -10,13 +10,10 @@ import pinocchio as pin
 import pytest
 
 from quadflock.common import a1
-from quadflock.common.config import RobotConfig, ScenarioConfig, load_robot, load_scenario
+from quadflock.common.config import RobotConfig, ScenarioConfig, load_scenario
 from quadflock.simhost import world as W
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotConfig:
-    return load_robot("a1")
 
 
 @pytest.fixture(scope="module")

@@ -14,8 +14,6 @@ from hypothesis import given, settings, strategies as st
 from quadflock.agent import nmpc_bench
 from quadflock.agent.cbf import distance_barrier, psi2
 from quadflock.agent.nmpc import _H_PARKED, FALLBACK, FORMULATIONS, Nmpc
-from quadflock.common import a1
-from quadflock.common.config import load_robot
 
 ALPHA1, ALPHA2 = 0.1, 0.05  # paper V-A
 PROP = settings(max_examples=60, deadline=None, derandomize=True)
@@ -26,14 +24,8 @@ H_TOL_M = 1e-3
 PSI_TOL = {"per_pair": 1e-4, "min": 1e-3}  # psi_2 of the RTI's plans; min: its kink (test_nmpc.PSI_TOL_MIN_RTI)
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot("a1")
 
 
-@pytest.fixture(scope="module")
-def srb(robot):
-    return a1.srb_params(robot)
 
 
 @pytest.fixture(scope="module")

@@ -13,22 +13,14 @@ from hypothesis import given, settings, strategies as st
 from quadflock.agent import consensus as lj
 from quadflock.agent import nmpc_bench
 from quadflock.agent.nmpc import FALLBACK, SOLVERS, Nmpc
-from quadflock.common import a1
-from quadflock.common.config import load_robot
 
 EPS, SIGMA = 50.0, 0.85  # paper V-A
 EQ = 2.0 ** (1.0 / 6.0) * SIGMA
 PROP = settings(max_examples=60, deadline=None, derandomize=True)
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot("a1")
 
 
-@pytest.fixture(scope="module")
-def srb(robot):
-    return a1.srb_params(robot)
 
 
 def test_equilibrium_zero_force_and_depth():

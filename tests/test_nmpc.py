@@ -13,20 +13,12 @@ from quadflock.agent import nmpc_bench, reference
 from quadflock.agent.cbf import psi2
 from quadflock.agent.gait import GaitScheduler
 from quadflock.agent.nmpc import FALLBACK, FORMULATIONS, MAX_ITER, OK, SOLVERS, Nmpc, force_violation
-from quadflock.common import a1
-from quadflock.common.config import load_robot
 
 TOL_N = 1e-4  # GRF constraint tolerance (N) of a returned plan, both solvers
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot("a1")
 
 
-@pytest.fixture(scope="module")
-def srb(robot):
-    return a1.srb_params(robot)
 
 
 @pytest.fixture(scope="module")
