@@ -52,7 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from proxsuite import proxqp
+from .proxsuite_portable import proxqp
 
 from ..common import a1
 from ..common.config import RobotConfig
