@@ -27,6 +27,8 @@ class RobotTrack:
     reached: bool = False
     reached_at: float | None = None
     armed: bool = False  # fall checks start once the trunk has been up (a lying start is no fall)
+    start: np.ndarray | None = None
+    progress: float = 0.0  # the farthest the COM got along start -> goal (m), the corridor's distance
 
 
 @dataclass
@@ -44,7 +46,7 @@ class EpisodeMetrics:
     def __post_init__(self) -> None:
         for a in self.scenario.agents:
             goal = np.array(a.goal, float) if a.goal is not None else None
-            self.tracks[a.id] = RobotTrack(a.id, goal)
+            self.tracks[a.id] = RobotTrack(a.id, goal, start=np.array(a.start[:2], float))
 
     def update(self, t: float, ids: list[int], com_xy: np.ndarray, base_z: np.ndarray, tilt: np.ndarray,
                contacts: list[tuple[str, int, int]]) -> None:
@@ -78,9 +80,15 @@ class EpisodeMetrics:
                     self._fall(tr, t, f"trunk height {z:.3f} m < {safety.fall_min_height_m} m")
                 elif tl > safety.fall_max_tilt_rad:
                     self._fall(tr, t, f"tilt {tl:.2f} rad > {safety.fall_max_tilt_rad} rad")
-            if tr.goal is not None and not tr.reached and \
-                    math.hypot(x - tr.goal[0], y - tr.goal[1]) < self.goal_tolerance_m:
-                tr.reached, tr.reached_at = True, t
+            if tr.goal is not None:
+                gx, gy = tr.goal[0] - tr.start[0], tr.goal[1] - tr.start[1]
+                glen = math.hypot(gx, gy)
+                if glen > 0:
+                    prog = ((x - tr.start[0]) * gx + (y - tr.start[1]) * gy) / glen
+                    if prog > tr.progress:
+                        tr.progress = prog
+                if not tr.reached and math.hypot(x - tr.goal[0], y - tr.goal[1]) < self.goal_tolerance_m:
+                    tr.reached, tr.reached_at = True, t
         if not contacts and not self._active_contacts:
             return
         active = set(contacts)
@@ -91,6 +99,23 @@ class EpisodeMetrics:
                 if kind == "trunk-ground" and not self.tracks[a].fell:
                     self._fall(self.tracks[a], t, "trunk touched the ground")
         self._active_contacts = active
+
+    def decided(self, t: float, settle_s: float) -> str | None:
+        """The episode's result once nothing later can change it (SimOptions.stop_when_decided):
+        a failure (a fall, a robot-robot or robot-obstacle collision) at once; success once every
+        agent with a goal has reached it and ``settle_s`` more seconds passed without a failure.
+        ``body-ground`` contacts (a calf on a block) are walking, not a failure. None: undecided."""
+        fell = [tr.robot_id for tr in self.tracks.values() if tr.fell]
+        if fell:
+            return f"fall: robot {fell[0]}"
+        for kind in ("robot-robot", "robot-obstacle"):
+            hit = next((c for c in self.collisions if c["kind"] == kind), None)
+            if hit is not None:
+                return f"{kind} collision: robot {hit['a']}"
+        goals = [tr for tr in self.tracks.values() if tr.goal is not None]
+        if goals and all(tr.reached for tr in goals) and t - max(tr.reached_at for tr in goals) >= settle_s:
+            return "goals reached"
+        return None
 
     @staticmethod
     def _fall(tr: RobotTrack, t: float, reason: str) -> None:
@@ -120,6 +145,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "fell_at_s": _num(tr.fell_at) if tr.fell_at is not None else None,
             "fall_reason": tr.fall_reason,
             "distance_traveled_m": _num(tr.distance),
+            "progress_m": _num(tr.progress) if tr.goal is not None else None,
             "min_trunk_height_m": _num(tr.min_height),
             "max_trunk_height_m": _num(tr.max_height),
             "max_tilt_rad": _num(tr.max_tilt),
@@ -134,6 +160,9 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "wbc_tick_ms": _stats(st.wbc_tick_ms) if st is not None else None,
             "agent_deadline_misses": int(st.deadline_misses) if st is not None else None,
             "agent_rejected_messages": int(st.rejected_messages) if st is not None else None,
+            "rejected_messages": _agent_rejected(st),
+            "worst_neighbour_plan_age_steps": int(st.worst_plan_age_steps) if st is not None else None,
+            "worst_neighbour_plan_age_s": _num(st.worst_plan_age_s) if st is not None else None,
         }
     collided = any(c["kind"] in ("robot-robot", "robot-obstacle") for c in m.collisions)
     goals_ok = all(tr.reached for tr in m.tracks.values() if tr.goal is not None)
@@ -153,10 +182,36 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
         "nmpc_solve_ms": _worst([a["nmpc_solve_ms"] for a in agents.values()]),
         "wbc_tick_ms": _worst([a["wbc_tick_ms"] for a in agents.values()]),
         "deadline_misses": sum(s.deadline_misses for s in shims.values()),
-        "rejected_messages": {"lowcmd": sum(s.rejected for s in shims.values())},
+        "rejected_messages": _team_rejected(shims, agents),
+        "worst_neighbour_plan_age_steps": _max_or_none(a["worst_neighbour_plan_age_steps"] for a in agents.values()),
+        "worst_neighbour_plan_age_s": _max_or_none(a["worst_neighbour_plan_age_s"] for a in agents.values()),
         "sim_time_s": _num(sim_time),
         "wall_time_s": _num(wall_time),
     }
+
+
+AGENT_TOPICS = ("lowstate", "odom", "plan", "obstacles", "clock")  # agent/runtime.py RECEIVED_TOPICS
+
+
+def _agent_rejected(st: Any) -> dict[str, int] | None:
+    """An agent's rejected messages per topic it receives, from its last status."""
+    if st is None:
+        return None
+    return {t: int(getattr(st, f"rejected_{t}")) for t in AGENT_TOPICS}
+
+
+def _team_rejected(shims: dict[int, Any], agents: dict[str, dict]) -> dict[str, int]:
+    """Per topic, everything the sim-host (lowcmd; the sim loop adds status) and the agents
+    (from their statuses) dropped; an agent that sent no status counts nothing."""
+    out = {"lowcmd": sum(s.rejected for s in shims.values())}
+    for t in AGENT_TOPICS:
+        out[t] = sum((a["rejected_messages"] or {}).get(t, 0) for a in agents.values())
+    return out
+
+
+def _max_or_none(values) -> Any:
+    ok = [v for v in values if v is not None]
+    return max(ok) if ok else None
 
 
 def _stats(ts: Any) -> dict[str, float] | None:

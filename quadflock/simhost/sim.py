@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,9 @@ from .shim import RobotShim
 
 log = logging.getLogger("quadflock.simhost")
 
+# "1": SimOptions' stop_when_decided defaults to on (how ``quadflock eval`` reaches sim-hosts it does not
+# construct: run_inprocess's, and the sim-host process of a multi-process run)
+STOP_WHEN_DECIDED_ENV = "QUADFLOCK_STOP_WHEN_DECIDED"
 CLOCK_EVERY = 10  # ticks: world/clock at 100 Hz
 OBSTACLES_EVERY = 1000  # ticks: perceived obstacles re-sent at 1 Hz for late joiners
 
@@ -51,6 +55,12 @@ class SimOptions:
     wait_for_agents: bool = True
     final_status_timeout_s: float = 2.0
     record: bool = True
+    # End the episode once its result is decided (EpisodeMetrics.decided: a fall or collision,
+    # or every goal reached and settle_s passed): summary's stop_reason says which; completed
+    # stays true (the result is complete), sim_time_s is when it stopped. Off (unless the
+    # environment sets STOP_WHEN_DECIDED_ENV=1): the full duration.
+    stop_when_decided: bool = field(default_factory=lambda: os.environ.get(STOP_WHEN_DECIDED_ENV) == "1")
+    settle_s: float = 1.0
 
 
 class SimHost:
@@ -67,6 +77,7 @@ class SimHost:
         self.tick = 0
         self._stop = threading.Event()
         self.stop_reason: str | None = None
+        self.decided: str | None = None
         self.shims = {i: RobotShim(i, self.world.robots[i].tau_max, robot.safety.damping_kd) for i in self.ids}
         self._states = {i: W.new_state() for i in self.ids}
         rob = [self.world.robots[i] for i in self.ids]
@@ -303,18 +314,23 @@ class SimHost:
             t0 = time.perf_counter()
             self.step_once(start + (self.tick + 1) * self.dt if realtime else None)
             self.tick_timer.add((time.perf_counter() - t0) * 1e3)
+            if self.opt.stop_when_decided and self.tick % CLOCK_EVERY == 0:
+                self.decided = self._decided(self.tick * self.dt)
+                if self.decided is not None:
+                    break
             if realtime:
                 ahead = start + self.tick * self.dt - time.monotonic()
                 if ahead > 0:
                     time.sleep(ahead)
-        completed = self.tick >= self.n_ticks
+        completed = self.tick >= self.n_ticks or self.decided is not None
         self._measure(self.tick * self.dt)
         self._publish_clock("finished" if completed else "aborted")
         self._await_final_status()
         summary = build_summary(self.metrics, sim_time=self.tick * self.dt, wall_time=time.monotonic() - wall0,
                                 completed=completed, shims=self.shims, agent_status=self.agent_status)
         summary["mode"] = self.opt.mode
-        summary["stop_reason"] = None if completed else self.stop_reason
+        summary["stop_reason"] = f"decided: {self.decided}" if self.decided is not None else \
+            (None if completed else self.stop_reason)
         summary["rejected_messages"]["status"] = self.rejected_status
         summary["simhost_tick_ms"] = self.tick_timer.stats()
         summary["simhost_wait_ms"] = self.wait_timer.stats()
@@ -330,8 +346,14 @@ class SimHost:
             with self._status_lock:
                 if live <= self._final_status:
                     return
-            self._publish_clock("finished" if self.tick >= self.n_ticks else "aborted")
+            self._publish_clock("finished" if self.tick >= self.n_ticks or self.decided is not None else "aborted")
             time.sleep(0.02)
+
+    def _decided(self, t: float) -> str | None:
+        died = [i for i in self.ids if self.shims[i].died_at is not None]
+        if died:
+            return f"agent {died[0]} died"
+        return self.metrics.decided(t, self.opt.settle_s)
 
     def close(self) -> None:
         if self.recorder is not None:
