@@ -5,6 +5,7 @@ so a walk changed in its last bits with the size of the environment (agent/proxs
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -12,6 +13,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from quadflock.agent.proxsuite_portable import PORTABLE, proxqp
 
@@ -76,3 +78,37 @@ def test_walk_is_bit_identical_across_processes(tmp_path):
         first = next((x for x, y in zip(a, b) if x != y), None)
         assert first is None, f"LowCmd differs first at {first}"
         assert len(b) == len(a)
+
+
+def _lowcmd_hashes(log: Path) -> list:
+    from quadflock.common import msgs
+    from quadflock.ops.logs import iter_samples
+
+    # (robot, tick, hash): the team names differ; a lockstep resend of a tick is the same bytes
+    rows = {(t.split("/")[-2], int(msgs.decode(d, "LowCmd").tick), hashlib.sha1(d).hexdigest())
+            for t, _, d in iter_samples(log, "/lowcmd")}
+    return sorted(rows)
+
+
+@pytest.mark.zenoh
+def test_zenoh_team_equals_inprocess_team(tmp_path):
+    """uncertain_obstacles (two HOCBF-DNMPC agents on planned references, OSDCP between them,
+    the NMPC in each agent's child process) for 3 simulated seconds: every LowCmd of the
+    multi-process run over Zenoh is bit-identical to the in-process run's."""
+    import yaml
+
+    d = yaml.safe_load((ROOT / "configs/scenarios/uncertain_obstacles.yaml").read_text())
+    d.update(duration_s=3.0, name="det-uo")
+    scn = tmp_path / "uo.yaml"
+    scn.write_text(yaml.safe_dump(d))
+    logs = {}
+    for flag in ("--inprocess", None):
+        out = tmp_path / (flag or "zenoh").strip("-")
+        argv = [sys.executable, "-m", "quadflock.ops", "run", str(scn), "--out", str(out), "-q"]
+        res = subprocess.run(argv + ([flag] if flag else []), capture_output=True, text=True, timeout=600)
+        assert (out / "summary.json").exists(), res.stdout[-2000:] + res.stderr[-2000:]
+        logs[flag] = _lowcmd_hashes(out / "log.mcap")
+    a, b = logs["--inprocess"], logs[None]
+    assert len(a) == len(b) == 2 * 3000
+    first = next((x for x, y in zip(a, b) if x != y), None)
+    assert first is None, f"LowCmd differs first at {first}"
