@@ -178,6 +178,40 @@ def report(run_dir: Path = typer.Argument(..., help="a run folder (log.mcap, sum
     typer.echo(f"report written to {page}")
 
 
+@app.command("eval")
+def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", help="comma-separated, e.g. hocbf_dnmpc,euclid_lip,wbc_cbf"),
+             episodes: int = typer.Option(200, "--episodes", help="episodes per controller (seeds SEED .. SEED+N-1)"),
+             agents: int = typer.Option(2, "--agents"),
+             obstacles: int = typer.Option(20, "--obstacles"),
+             workers: int = typer.Option(2, "--workers", help="episodes in parallel (local processes / Ray CPUs)"),
+             seed: int = typer.Option(0, "--seed", help="base seed: episode k's world is seed + k"),
+             distance: float = typer.Option(10.0, "--distance", help="start-to-goal distance (m)"),
+             terrain: str = typer.Option("blocks", "--terrain", help="flat | blocks | heightfield"),
+             max_height: float = typer.Option(0.05, "--max-height", help="terrain height (m)"),
+             out: Path = typer.Option(..., "--out", help="results folder; a rerun continues what is missing"),
+             zenoh: bool = typer.Option(False, "--zenoh", help="each episode as the full multi-process stack"),
+             backend: str = typer.Option("local", "--backend", help="local | ray"),
+             address: Optional[str] = typer.Option(None, "--address", help="with --backend ray: a Ray cluster to join"),
+             record: bool = typer.Option(False, "--record", help="keep each episode's logs in OUT/episodes/"),
+             quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar")) -> None:
+    """Monte-Carlo comparison on random worlds (the paper's Fig. 7): results.jsonl, summary.json, success_vs_distance.png."""
+    from .evaluate import EvalError, EvalSpec, evaluate
+
+    spec = EvalSpec(controllers=tuple(c.strip() for c in controllers.split(",") if c.strip()), episodes=episodes,
+                    agents=agents, obstacles=obstacles, seed=seed, distance=distance, terrain=terrain,
+                    max_height=max_height, zenoh=zenoh, record=record)
+    try:
+        summary = evaluate(spec, out, workers=workers, backend=backend, address=address, progress=not quiet)
+    except EvalError as exc:
+        _fail(str(exc))
+    for c, s in summary["controllers"].items():
+        lo, hi = s["ci95"]
+        rate = "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.1f}%"
+        fails = ", ".join(f"{k} {v}" for k, v in s["failures"].items() if v) or "none"
+        typer.echo(f"{c}: {s['successes']}/{s['episodes']} {rate} (95% CI {100 * lo:.1f}-{100 * hi:.1f}%); failures: {fails}")
+    typer.echo(f"results in {out}")
+
+
 @bench_app.command("transport")
 def bench_transport(samples: int = typer.Option(5000, "--samples", "-n"),
                     rate_hz: float = typer.Option(1000.0, "--rate")) -> None:

@@ -1,0 +1,519 @@
+"""``quadflock eval``: the paper's Monte-Carlo comparison (Sec. V-C, Fig. 7) on random worlds.
+
+Episode ``k`` of controller ``c`` is the world ``random_scenario(seed + k, ...)`` run by ``c``
+(the world does not depend on the controller). Episodes run in worker processes (a spawn
+process pool, one single-threaded-BLAS episode per worker) or as Ray tasks, in-process
+transport by default or, with ``zenoh``, as the full multi-process stack of ``quadflock run``.
+The sim-host stops an episode once its result is decided (SimOptions.stop_when_decided).
+
+Outputs, in ``out_dir``:
+
+* ``results.jsonl``: one row per episode, appended and flushed as each ends. Rows already
+  there are skipped on a rerun, so an interrupted eval continues where it stopped.
+* ``summary.json``: per controller, success rate with a 95 % Wilson interval, failure reasons.
+* ``success_vs_distance.png``: the paper's Fig. 7.
+* ``eval.json``: the world parameters; a rerun with other ones is refused (one line).
+
+Success, as the paper's: every agent reaches its goal (``distance`` away) without a robot-robot
+or robot-obstacle collision and without losing gait stability. A fall is the sim-host's:
+trunk height below ``safety.fall_min_height_m``, tilt beyond ``safety.fall_max_tilt_rad``, or
+the trunk touching the ground. ``body-ground`` contacts (a calf or thigh brushing a block
+while trotting on rough terrain) are counted in the row but are not a failure: the gait has
+not been lost while the trunk stays up. A failure row names the first failure in time.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, get_args
+
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+FAILURES = ("robot-robot collision", "robot-obstacle collision", "fall", "timeout", "error")
+RESULTS, SUMMARY, FIGURE, PARAMS = "results.jsonl", "summary.json", "success_vs_distance.png", "eval.json"
+# fields of a row that measure the machine, not the episode (equal rows for equal seeds: all but these)
+TIMING_FIELDS = ("nmpc_solve_ms", "wbc_tick_ms", "wall_time_s", "worker")
+
+
+class EvalError(ValueError):
+    """A bad eval argument or a results folder of another eval; the message is one line."""
+
+
+def controller_names() -> tuple[str, ...]:
+    """The controllers a scenario may name (ScenarioConfig's ``controller`` Literal)."""
+    from ..common.config import ScenarioConfig
+
+    return tuple(get_args(ScenarioConfig.model_fields["controller"].annotation))
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """What one eval's worlds and episodes are; ``eval.json`` keeps the world part."""
+
+    controllers: tuple[str, ...] = ("hocbf_dnmpc",)
+    episodes: int = 200
+    agents: int = 2
+    obstacles: int = 20
+    seed: int = 0
+    distance: float = 10.0
+    terrain: str = "blocks"
+    max_height: float = 0.05
+    zenoh: bool = False
+    record: bool = False
+
+    def world(self) -> dict[str, Any]:
+        return {"agents": self.agents, "obstacles": self.obstacles, "distance": self.distance,
+                "terrain": self.terrain, "max_height": self.max_height, "zenoh": self.zenoh}
+
+    def validate(self) -> None:
+        known = controller_names()
+        for c in self.controllers:
+            if c not in known:
+                raise EvalError(f"--controllers: unknown controller {c!r} (known: {', '.join(known)})")
+        if not self.controllers:
+            raise EvalError("--controllers: none given")
+        if len(set(self.controllers)) != len(self.controllers):
+            raise EvalError(f"--controllers: a name is repeated in {','.join(self.controllers)}")
+        if self.episodes < 1:
+            raise EvalError(f"--episodes: must be >= 1, got {self.episodes}")
+        if not 1 <= self.agents <= 16:
+            raise EvalError(f"--agents: must be 1..16, got {self.agents}")
+        if self.obstacles < 0:
+            raise EvalError(f"--obstacles: must be >= 0, got {self.obstacles}")
+        if self.seed < 0:
+            raise EvalError(f"--seed: must be >= 0, got {self.seed}")
+        if not (self.distance > 0 and math.isfinite(self.distance)):
+            raise EvalError(f"--distance: must be a finite number > 0, got {self.distance}")
+        if self.terrain not in ("flat", "blocks", "heightfield"):
+            raise EvalError(f"--terrain: expected flat, blocks or heightfield, got {self.terrain!r}")
+        if not 0 <= self.max_height <= 0.2:
+            raise EvalError(f"--max-height: must be in [0, 0.2] m, got {self.max_height}")
+
+    def jobs(self) -> list[tuple[int, str]]:
+        """(seed, controller), controllers interleaved so running rates stay comparable."""
+        return [(self.seed + k, c) for k in range(self.episodes) for c in self.controllers]
+
+
+# --------------------------------------------------------------------------- one episode
+def episode_dir(out_dir: str | Path, controller: str, seed: int) -> Path:
+    return Path(out_dir) / "episodes" / f"{controller}-{seed}"
+
+
+def _first_failure(summary: dict[str, Any]) -> tuple[str | None, str | None, float | None]:
+    """(reason, detail, time) of the earliest fall or robot-robot / robot-obstacle collision."""
+    events = []
+    for i, a in summary["agents"].items():
+        if a.get("fell"):
+            events.append((a.get("fell_at_s") or 0.0, "fall", f"robot {i}: {a.get('fall_reason')}"))
+    for c in summary.get("collisions", []):
+        if c["kind"] in ("robot-robot", "robot-obstacle"):
+            other = f"robot {c['b']}" if c["kind"] == "robot-robot" else f"obstacle {c['b']}"
+            events.append((c["t"], f"{c['kind']} collision", f"robot {c['a']} hit {other}"))
+    if not events:
+        return None, None, None
+    t, reason, detail = min(events, key=lambda e: e[0])
+    return reason, detail, t
+
+
+def row_from_summary(seed: int, controller: str, spec: EvalSpec, summary: dict[str, Any], wall_s: float) -> dict[str, Any]:
+    reason, detail, failed_at = _first_failure(summary)
+    agents = summary["agents"]
+    if summary.get("success"):
+        reason = detail = None
+    elif reason is None:
+        died = [i for i, a in agents.items() if a.get("agent_died_at_s") is not None]
+        missed = [i for i, a in agents.items() if a.get("reached") is False]
+        if died or summary.get("failed_processes") or summary.get("interrupted") or not summary.get("completed"):
+            reason = "error"
+            detail = (f"agent {died[0]} died" if died else
+                      f"processes failed: {summary.get('failed_processes')}" if summary.get("failed_processes") else
+                      f"episode not completed: {summary.get('stop_reason') or summary.get('note')}")
+        else:
+            reason, detail = "timeout", f"robot(s) {', '.join(missed)} short of the goal after {summary['sim_time_s']} s"
+    dist = {i: a["distance_traveled_m"] for i, a in agents.items()}
+    prog = {i: a.get("progress_m") for i, a in agents.items()}
+    return {
+        "seed": seed, "controller": controller, "success": bool(summary.get("success")) and reason is None,
+        "failure": reason, "failure_detail": detail, "failed_at_s": failed_at,
+        "agents": spec.agents, "obstacles": spec.obstacles, "distance_m": spec.distance,
+        "transport": "zenoh" if spec.zenoh else "inprocess",
+        "distance_traveled_m": dist, "min_distance_traveled_m": min(dist.values()),
+        "progress_m": prog, "min_progress_m": min((p for p in prog.values() if p is not None), default=None),
+        "reached": {i: a.get("reached") for i, a in agents.items()},
+        "min_robot_robot_distance_m": summary.get("min_robot_robot_distance_m"),
+        "min_robot_obstacle_distance_m": summary.get("min_robot_obstacle_distance_m"),
+        "min_h": summary.get("min_h"),
+        "body_ground_contacts": sum(1 for c in summary.get("collisions", []) if c["kind"] == "body-ground"),
+        "deadline_misses": summary.get("deadline_misses"),
+        "stop_reason": summary.get("stop_reason"),
+        "sim_time_s": summary.get("sim_time_s"),
+        "nmpc_solve_ms": summary.get("nmpc_solve_ms"), "wbc_tick_ms": summary.get("wbc_tick_ms"),
+        "wall_time_s": round(wall_s, 3), "worker": os.getpid(),
+    }
+
+
+def error_row(seed: int, controller: str, spec: EvalSpec, detail: str, wall_s: float) -> dict[str, Any]:
+    return {"seed": seed, "controller": controller, "success": False, "failure": "error", "failure_detail": detail,
+            "failed_at_s": None, "agents": spec.agents, "obstacles": spec.obstacles, "distance_m": spec.distance,
+            "transport": "zenoh" if spec.zenoh else "inprocess", "distance_traveled_m": {},
+            "min_distance_traveled_m": None, "progress_m": {}, "min_progress_m": None, "reached": {},
+            "min_robot_robot_distance_m": None, "min_robot_obstacle_distance_m": None, "min_h": None,
+            "body_ground_contacts": None, "deadline_misses": None, "stop_reason": None, "sim_time_s": None,
+            "nmpc_solve_ms": None, "wbc_tick_ms": None, "wall_time_s": round(wall_s, 3), "worker": os.getpid()}
+
+
+def _run_zenoh(scn, out: Path, record: bool) -> dict[str, Any]:
+    """The episode as ``quadflock run`` runs it: planner, sim-host and agents as OS processes over Zenoh."""
+    import yaml
+
+    from ..common.config import ComposeConfig, parse
+    from ..simhost.sim import STOP_WHEN_DECIDED_ENV
+    from .cli import generated_compose
+    from .launcher import Launcher
+
+    data = generated_compose(scn, "lockstep").model_dump()
+    sim = data["services"]["simhost"]
+    sim["environment"] = {**sim["environment"], STOP_WHEN_DECIDED_ENV: "1", **THREAD_ENV}
+    if not record:
+        sim["args"] = [*sim["args"], "--no-record"]
+    for name, svc in data["services"].items():
+        if svc["role"] == "agent":
+            svc["environment"] = {**svc["environment"], **THREAD_ENV}
+    compose = parse(data, ComposeConfig, "<eval compose>")
+    launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump(), sort_keys=False),
+                        scenario_text=yaml.safe_dump(scn.model_dump(), sort_keys=False), out_dir=out, quiet=True)
+    launcher.up()
+    return json.loads((out / "summary.json").read_text())
+
+
+def run_episode(seed: int, controller: str, spec: EvalSpec, out_dir: str | None) -> dict[str, Any]:
+    """One episode's row; never raises for a failing episode (an exception is an ``error`` row).
+    Runs in a worker process: stdout and stderr go to the episode's log (or nowhere)."""
+    import tempfile
+
+    os.environ.update(THREAD_ENV)
+    t0 = time.monotonic()
+    keep = spec.record and out_dir is not None
+    ep = episode_dir(out_dir, controller, seed) if keep else Path(tempfile.mkdtemp(prefix=f"qf-eval-{controller}-{seed}-"))
+    ep.mkdir(parents=True, exist_ok=True)
+    sink = open(ep / "episode.log", "w") if keep else open(os.devnull, "w")
+    try:
+        with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+            try:
+                return _episode(seed, controller, spec, ep, keep, t0)
+            except Exception as exc:  # noqa: BLE001 - an episode's failure is a row, not the eval's end
+                traceback.print_exc()
+                return error_row(seed, controller, spec, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
+                                 time.monotonic() - t0)
+    finally:
+        sink.close()
+        if not keep:
+            import shutil
+
+            shutil.rmtree(ep, ignore_errors=True)
+
+
+def _episode(seed: int, controller: str, spec: EvalSpec, ep: Path, keep: bool, t0: float) -> dict[str, Any]:
+    import logging
+
+    from ..common.config import robot_for
+    from ..simhost.sim import STOP_WHEN_DECIDED_ENV
+    from .scenario_gen import random_scenario
+
+    logging.getLogger().setLevel(logging.WARNING)
+    scn = random_scenario(seed, agents=spec.agents, obstacles=spec.obstacles, terrain=spec.terrain,
+                          max_height=spec.max_height, distance=spec.distance, controller=controller)
+    if spec.zenoh:
+        summary = _run_zenoh(scn, ep, keep)
+    else:
+        from .inprocess import run_inprocess
+
+        os.environ[STOP_WHEN_DECIDED_ENV] = "1"  # this process runs episodes only
+        if keep:
+            import yaml
+
+            (ep / "scenario.yaml").write_text(yaml.safe_dump(scn.model_dump(), sort_keys=False))
+        summary = run_inprocess(scn, robot_for(scn), ep if keep else None, record=keep)
+    return row_from_summary(seed, controller, spec, summary, time.monotonic() - t0)
+
+
+def _job(args: tuple) -> dict[str, Any]:
+    return run_episode(*args)
+
+
+def _worker_init() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+
+
+# --------------------------------------------------------------------------- results folder
+def load_rows(path: Path) -> list[dict[str, Any]]:
+    """Rows of results.jsonl; a torn last line (an eval killed mid-write) is cut off the file."""
+    if not path.exists():
+        return []
+    raw = path.read_bytes()
+    if raw and not raw.endswith(b"\n"):
+        raw = raw[: raw.rfind(b"\n") + 1]
+        path.write_bytes(raw)
+    rows = []
+    for n, line in enumerate(raw.decode().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as exc:
+            raise EvalError(f"{path}: line {n}: not JSON ({exc.msg})") from None
+    return rows
+
+
+def _check_params(out: Path, spec: EvalSpec) -> None:
+    p = out / PARAMS
+    world = spec.world()
+    if p.exists():
+        old = json.loads(p.read_text())
+        for k, v in world.items():
+            if old.get(k) != v:
+                raise EvalError(f"{out}: holds an eval with {k}={old.get(k)!r}, not {v!r}: use another --out")
+    else:
+        p.write_text(json.dumps(world, indent=2) + "\n")
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate k / n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))
+
+
+def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: float | None = None,
+              session_episodes: int = 0) -> dict[str, Any]:
+    per: dict[str, Any] = {}
+    for c in dict.fromkeys([*spec.controllers, *(r["controller"] for r in rows)]):
+        rs = [r for r in rows if r["controller"] == c]
+        k = sum(1 for r in rs if r["success"])
+        lo, hi = wilson(k, len(rs))
+        walls = [r["wall_time_s"] for r in rs if r.get("wall_time_s")]
+        per[c] = {
+            "episodes": len(rs), "successes": k, "success_rate": round(k / len(rs), 4) if rs else None,
+            "ci95": [round(lo, 4), round(hi, 4)],
+            "failures": {f: sum(1 for r in rs if r["failure"] == f) for f in FAILURES},
+            "mean_episode_wall_s": round(sum(walls) / len(walls), 2) if walls else None,
+            "episodes_per_worker_hour": round(3600 * len(walls) / sum(walls), 1) if walls else None,
+        }
+    out = {"world": spec.world(), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
+           "episodes": len(rows)}
+    if session_wall_s:
+        out["session"] = {"episodes": session_episodes, "wall_s": round(session_wall_s, 1),
+                          "episodes_per_hour": round(3600 * session_episodes / session_wall_s, 1)}
+    return out
+
+
+def survival_curve(rows: list[dict[str, Any]], distance: float, n: int = 201) -> tuple[list[float], list[float]]:
+    """Fraction of episodes still successful at each distance along the corridor: a failed
+    episode drops out at the team's progress when it failed (the least-advanced agent's)."""
+    ds = [distance * k / (n - 1) for k in range(n)]
+    if not rows:
+        return ds, [math.nan] * n
+    ends = [math.inf if r["success"] else (r.get("min_progress_m") or 0.0) for r in rows]
+    return ds, [sum(1 for e in ends if e > d or (e == math.inf)) / len(rows) for d in ds]
+
+
+def plot(rows: list[dict[str, Any]], spec: EvalSpec, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    for c in spec.controllers:
+        rs = [r for r in rows if r["controller"] == c]
+        if not rs:
+            continue
+        ds, ss = survival_curve(rs, spec.distance)
+        k = sum(1 for r in rs if r["success"])
+        ax.plot(ds, [100 * s for s in ss], label=f"{c} ({100 * k / len(rs):.1f} %, n={len(rs)})")
+    ax.set_xlabel("distance travelled along the corridor (m)")
+    ax.set_ylabel("episodes still successful (%)")
+    ax.set_xlim(0, spec.distance)
+    ax.set_ylim(0, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower left")
+    ax.set_title(f"{spec.agents} agents, {spec.obstacles} obstacles, {spec.terrain} terrain")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_outputs(out: Path, rows: list[dict[str, Any]], spec: EvalSpec, **session) -> dict[str, Any]:
+    summary = summarise(rows, spec, **session)
+    tmp = out / (SUMMARY + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    tmp.replace(out / SUMMARY)
+    plot(rows, spec, out / FIGURE)
+    return summary
+
+
+# --------------------------------------------------------------------------- backends
+def _local(jobs: list[tuple], workers: int) -> Iterable[dict[str, Any]]:
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update(THREAD_ENV)  # spawned workers inherit it before they load numpy
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+    try:
+        pending = {pool.submit(_job, j): j for j in jobs}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                j = pending.pop(f)
+                try:
+                    yield f.result()
+                except Exception as exc:  # noqa: BLE001 - a worker that died: the episode is an error row
+                    yield error_row(j[0], j[1], j[2], f"worker: {type(exc).__name__}: {exc}", 0.0)
+    finally:
+        procs = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:  # an interrupted eval: stop the episodes in flight (their rows are not written)
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=10)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def ray_available() -> bool:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _ray(jobs: list[tuple], workers: int, address: str | None) -> Iterable[dict[str, Any]]:
+    import ray
+
+    started = False
+    if not ray.is_initialized():
+        kw: dict[str, Any] = {"runtime_env": {"env_vars": dict(THREAD_ENV)}, "log_to_driver": False,
+                              "include_dashboard": False}
+        if address:
+            ray.init(address=address, **kw)
+        else:
+            ray.init(num_cpus=workers, **kw)
+        started = True
+    task = ray.remote(num_cpus=1, max_retries=0)(run_episode)
+    refs = {task.remote(*j): j for j in jobs}
+    try:
+        while refs:
+            done, _ = ray.wait(list(refs), num_returns=1)
+            for r in done:
+                j = refs.pop(r)
+                try:
+                    yield ray.get(r)
+                except Exception as exc:  # noqa: BLE001 - a task that died: the episode is an error row
+                    yield error_row(j[0], j[1], j[2], f"ray: {type(exc).__name__}: {str(exc).splitlines()[0]}", 0.0)
+    finally:
+        for r in refs:
+            ray.cancel(r, force=True)
+        if started:
+            ray.shutdown()
+
+
+# --------------------------------------------------------------------------- the eval
+def evaluate(spec: EvalSpec, out_dir: str | Path, *, workers: int = 2, backend: str = "local",
+             address: str | None = None, progress: bool = True,
+             on_row: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run the eval's missing episodes into ``out_dir``; returns summary.json's content."""
+    spec.validate()
+    if workers < 1:
+        raise EvalError(f"--workers: must be >= 1, got {workers}")
+    if backend not in ("local", "ray"):
+        raise EvalError(f"--backend: expected local or ray, got {backend!r}")
+    if backend == "ray" and not ray_available():
+        raise EvalError("--backend ray: Ray is not installed (pip install 'quadflock[cluster]')")
+    if address and backend != "ray":
+        raise EvalError("--address: only with --backend ray")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_params(out, spec)
+    results = out / RESULTS
+    rows = load_rows(results)
+    done = {(r["seed"], r["controller"]) for r in rows}
+    todo = [(s, c, spec, str(out)) for s, c in spec.jobs() if (s, c) not in done]
+    t0 = time.monotonic()
+    n_new = 0
+    stream = _ray(todo, workers, address) if backend == "ray" else _local(todo, workers)
+    bar = _Progress(spec, rows, len(todo), enabled=progress)
+    try:
+        with bar, open(results, "a") as f:
+            for row in (stream if todo else ()):
+                f.write(json.dumps(row) + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+                rows.append(row)
+                n_new += 1
+                bar.advance(row)
+                if on_row is not None:
+                    on_row(row)
+    finally:
+        close = getattr(stream, "close", None)
+        if close is not None:
+            close()
+        wall = time.monotonic() - t0
+        summary = write_outputs(out, rows, spec, session_wall_s=wall if n_new else None, session_episodes=n_new)
+    return summary
+
+
+class _Progress:
+    """A rich progress bar: episodes done, running success rate per controller, ETA."""
+
+    def __init__(self, spec: EvalSpec, rows: list[dict[str, Any]], total: int, enabled: bool):
+        self.spec, self.enabled = spec, enabled and total > 0
+        self.k = {c: sum(1 for r in rows if r["controller"] == c and r["success"]) for c in spec.controllers}
+        self.n = {c: sum(1 for r in rows if r["controller"] == c) for c in spec.controllers}
+        self.total, self._p, self._task = total, None, None
+
+    def _text(self) -> str:
+        return "  ".join(f"{c} {self.k[c]}/{self.n[c]}" + (f" ({100 * self.k[c] / self.n[c]:.0f}%)" if self.n[c] else "")
+                         for c in self.spec.controllers)
+
+    def __enter__(self) -> "_Progress":
+        if self.enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+                TimeRemainingColumn
+
+            self._p = Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                               TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.description}"),
+                               transient=False)
+            self._p.__enter__()
+            self._task = self._p.add_task(self._text(), total=self.total)
+        return self
+
+    def advance(self, row: dict[str, Any]) -> None:
+        c = row["controller"]
+        self.n[c] = self.n.get(c, 0) + 1
+        self.k[c] = self.k.get(c, 0) + int(bool(row["success"]))
+        if self._p is not None:
+            self._p.update(self._task, advance=1, description=self._text())
+
+    def __exit__(self, *exc) -> None:
+        if self._p is not None:
+            self._p.__exit__(*exc)
+
+
+__all__ = ["EvalSpec", "EvalError", "evaluate", "run_episode", "controller_names", "wilson", "survival_curve",
+           "load_rows", "TIMING_FIELDS", "FAILURES", "ray_available"]
