@@ -1,5 +1,6 @@
 # quadflock up configs/compose/consensus_on.yaml: the consensus_on scenario with one OS process per
-# agent over Zenoh, after the one-shot planner (its plan file goes to every agent).
+# agent over Zenoh, after the one-shot planner (its plan file goes to every agent;
+# the agents start once it has completed and the sim-host is healthy).
 name: consensus_on
 team: consensus-on
 scenario: ../scenarios/consensus_on.yaml
@@ -13,8 +14,12 @@ services:
   agent1:
     role: agent
     id: 1
-    depends_on: [simhost, planner]
+    depends_on:
+      simhost: {condition: service_healthy}  # its liveliness token is up
+      planner: {condition: service_completed_successfully}  # the plan file is written
   agent2:
     role: agent
     id: 2
-    depends_on: [simhost, planner]
+    depends_on:
+      simhost: {condition: service_healthy}  # its liveliness token is up
+      planner: {condition: service_completed_successfully}  # the plan file is written

@@ -12,10 +12,12 @@ services:
   agent1:
     role: agent
     id: 1
-    depends_on: [simhost]
+    depends_on:
+      simhost: {condition: service_healthy}  # its liveliness token is up
     zenoh: {connect: ["tcp/127.0.0.1:7461"], multicast: false}
   agent2:
     role: agent
     id: 2
-    depends_on: [simhost]
+    depends_on:
+      simhost: {condition: service_healthy}  # its liveliness token is up
     zenoh: {connect: ["tcp/127.0.0.1:7461"], multicast: false}

@@ -1,5 +1,6 @@
 # quadflock up configs/compose/four_agents.yaml: the four_agents scenario with one OS process per
-# agent over Zenoh, after the one-shot planner (its plan file goes to every agent).
+# agent over Zenoh, after the one-shot planner (its plan file goes to every agent;
+# the agents start once it has completed and the sim-host is healthy).
 name: four_agents
 team: four-agents
 scenario: ../scenarios/four_agents.yaml
@@ -13,16 +14,24 @@ services:
   agent1:
     role: agent
     id: 1
-    depends_on: [simhost, planner]
+    depends_on:
+      simhost: {condition: service_healthy}  # its liveliness token is up
+      planner: {condition: service_completed_successfully}  # the plan file is written
   agent2:
     role: agent
     id: 2
-    depends_on: [simhost, planner]
+    depends_on:
+      simhost: {condition: service_healthy}  # its liveliness token is up
+      planner: {condition: service_completed_successfully}  # the plan file is written
   agent3:
     role: agent
     id: 3
-    depends_on: [simhost, planner]
+    depends_on:
+      simhost: {condition: service_healthy}  # its liveliness token is up
+      planner: {condition: service_completed_successfully}  # the plan file is written
   agent4:
     role: agent
     id: 4
-    depends_on: [simhost, planner]
+    depends_on:
+      simhost: {condition: service_healthy}  # its liveliness token is up
+      planner: {condition: service_completed_successfully}  # the plan file is written

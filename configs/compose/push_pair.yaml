@@ -11,8 +11,10 @@ services:
   agent1:
     role: agent
     id: 1
-    depends_on: [simhost]
+    depends_on:
+      simhost: {condition: service_healthy}  # its liveliness token is up
   agent2:
     role: agent
     id: 2
-    depends_on: [simhost]
+    depends_on:
+      simhost: {condition: service_healthy}  # its liveliness token is up

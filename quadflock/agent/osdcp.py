@@ -37,6 +37,7 @@ class NeighbourEstimate:
 class _Neighbour:
     plans: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)  # step -> (x (N+1, 12), ts)
     alive: bool = True
+    withheld: set[int] = field(default_factory=set)  # steps a fault injector dropped or is delaying
 
 
 class PlanBuffer:
@@ -68,6 +69,20 @@ class PlanBuffer:
             nb.alive = alive
             self.cond.notify_all()
 
+    def withhold(self, agent_id: int, step: int) -> None:
+        """A fault injector (common/faults.py) dropped or delayed ``agent_id``'s plan ``step``:
+        a lockstep ``wait_for`` does not wait for it (it would only wait out its timeout in
+        wall time, and a chaos run would depend on the machine's speed)."""
+        if agent_id == self.own_id:
+            return
+        with self.cond:
+            nb = self._nb.setdefault(agent_id, _Neighbour())
+            nb.withheld.add(step)
+            if len(nb.withheld) > 4 * KEEP:
+                for s in sorted(nb.withheld)[:-4 * KEEP]:
+                    nb.withheld.discard(s)
+            self.cond.notify_all()
+
     def known(self) -> list[int]:
         with self.cond:
             return sorted(i for i, nb in self._nb.items() if nb.plans)
@@ -80,7 +95,7 @@ class PlanBuffer:
         with self.cond:
             while True:
                 late = [i for i in ids if self._nb.get(i) is not None and self._nb[i].alive
-                        and step not in self._nb[i].plans]
+                        and step not in self._nb[i].plans and step not in self._nb[i].withheld]
                 left = deadline - time.monotonic()
                 if not late or left <= 0:
                     return late

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from ..common import msgs
-from ..common.config import RobotConfig
+from ..common.config import FaultsCfg, RobotConfig
+from ..common.faults import FaultyTransport
 from ..common.keys import Keys, parse_alive
 from ..common.timing import LoopTimer
 from ..common.transport import Transport
@@ -31,6 +32,8 @@ from .state import Measurement, measure
 log = logging.getLogger("quadflock.agent")
 
 STATUS_EVERY = 100  # ticks: agent/<i>/status at 10 Hz
+# What an agent receives, by topic: rejected_messages is counted per topic (AgentStatus.rejected_<topic>)
+RECEIVED_TOPICS = ("lowstate", "odom", "plan", "obstacles", "clock")
 
 
 class AgentCore:
@@ -45,6 +48,7 @@ class AgentCore:
         self.team = PlanBuffer(agent_id, robot.nmpc.horizon, robot.nmpc.ts_s)
         self.obstacles = np.zeros((0, 3)) if obstacles is None else np.asarray(obstacles, float).reshape(-1, 3)
         self.late_neighbour_plans = 0
+        self.worst_plan_age_steps = 0  # the stalest live neighbour plan any NMPC step used
         self.team_note = ""
         self.robot = robot
         self.controller = controller
@@ -60,6 +64,7 @@ class AgentCore:
         self.stale_plan_inputs = 0  # realtime: measurements replaced before the NMPC took them
 
     def reject(self, topic: str) -> None:
+        """One received sample dropped, never acted on; ``topic`` one of RECEIVED_TOPICS."""
         self.rejected[topic] = self.rejected.get(topic, 0) + 1
 
     def is_plan_tick(self, tick: int) -> bool:
@@ -70,6 +75,9 @@ class AgentCore:
 
     def context(self, step: int) -> PlanContext:
         est = self.team.estimate(step)
+        ages = [e.age_steps for e in est if e.alive]
+        if ages and max(ages) > self.worst_plan_age_steps:
+            self.worst_plan_age_steps = max(ages)
         stale = [f"{e.agent_id}: {'gone, held' if not e.alive else f'{e.age_steps} steps old'}"
                  for e in est if e.age_steps > 0 or not e.alive]
         self.team_note = ("stale neighbours " + ", ".join(stale)) if stale else ""
@@ -100,14 +108,32 @@ class AgentCore:
             sim_time=sim_time, agent_id=self.id, mode=mode, controller=self.controller.name,
             nmpc_solve_ms=self.nmpc_timer.to_msg(), wbc_tick_ms=self.wbc_timer.to_msg(),
             deadline_misses=self.deadline_misses, feasible=True,
-            rejected_messages=sum(self.rejected.values()), note=note)
+            rejected_messages=sum(self.rejected.values()), note=note,
+            **{f"rejected_{t}": self.rejected.get(t, 0) for t in RECEIVED_TOPICS},
+            worst_plan_age_steps=self.worst_plan_age_steps,
+            worst_plan_age_s=(self.worst_plan_age_steps + 1) * self.robot.nmpc.ts_s)
         return msgs.encode(st, "AgentStatus")
 
 
 class AgentRuntime:
+    """``faults``: network faults on what this agent receives (a scenario's ``faults:``); the
+    transport is then wrapped in a FaultyTransport (seeded by ``faults.seed``, else
+    ``fault_seed``) that this runtime closes. A FaultyTransport given as ``transport`` works too."""
+
     def __init__(self, core: AgentCore, transport: Transport, keys: Keys, *, threaded: bool = True,
-                 lockstep: bool = True, idle_timeout_s: float = 30.0, plan_wait_s: float = 0.2):
+                 lockstep: bool = True, idle_timeout_s: float = 30.0, plan_wait_s: float = 0.2,
+                 faults: FaultsCfg | None = None, fault_seed: int = 0):
         self.plan_wait_s = plan_wait_s
+        self._own_faults = False
+        if faults is not None and faults.any:
+            seed = faults.seed if faults.seed is not None else fault_seed
+            transport = FaultyTransport(transport, faults.specs(), keys, seed=seed * 1000 + core.id,
+                                        owner=f"agent/{core.id}", owner_id=core.id, clock=faults.clock,
+                                        owns_inner=False)
+            self._own_faults = True
+        self.faults = transport if isinstance(transport, FaultyTransport) else None
+        if self.faults is not None:
+            self.faults.on_withheld(self._on_withheld)
         self.core, self.tx, self.keys = core, transport, keys
         self.threaded, self.lockstep = threaded, lockstep
         self.idle_timeout_s = idle_timeout_s
@@ -160,6 +186,17 @@ class AgentRuntime:
             return
         self.core.team.offer(int(p.agent_id), int(p.step), p.x.reshape(int(p.horizon) + 1, 12), float(p.ts))
 
+    def _on_withheld(self, key: str, payload: bytes, _kind: str) -> None:
+        """A plan the fault injector dropped or delays: lockstep does not wait for it."""
+        if not key.endswith("/plan"):
+            return
+        try:
+            p = msgs.decode_checked(payload, "Plan")
+        except msgs.MessageError:
+            return  # it would be rejected on arrival anyway
+        if key == self.keys.plan(int(p.agent_id)):
+            self.core.team.withhold(int(p.agent_id), int(p.step))
+
     def _on_obstacles(self, _key: str, payload: bytes) -> None:
         try:
             o = msgs.decode_checked(payload, "Obstacles")
@@ -175,7 +212,7 @@ class AgentRuntime:
 
     def _on_clock(self, _key: str, payload: bytes) -> None:
         try:
-            c = msgs.decode(payload, "Clock")
+            c = msgs.decode_checked(payload, "Clock")
         except msgs.MessageError:
             self.core.reject("clock")
             return
@@ -207,7 +244,7 @@ class AgentRuntime:
             if int(m.robot_id) != self.core.id:
                 raise msgs.MessageError(f"{short}.robot_id: {m.robot_id} on agent {self.core.id}'s topic")
         except msgs.MessageError:
-            self.core.reject(kind)
+            self.core.reject("lowstate" if kind == "ls" else "odom")
             return
         tick = int(m.tick)
         if self._answered is not None and tick == self._answered[0]:
@@ -319,3 +356,5 @@ class AgentRuntime:
 
     def close(self) -> None:
         self._token.close()
+        if self._own_faults:
+            self.faults.close()

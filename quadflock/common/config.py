@@ -150,6 +150,35 @@ class WbcCfg(_Strict):
     qp_max_iter: Annotated[int, Field(ge=1)] = 100  # ProxSuite iterations per tick
 
 
+class EuclidLipCfg(_Strict):
+    """The ``euclid_lip`` baseline's DNMPC on the LIP template (paper V-C; the authors' earlier
+    DNMPC, Basit_ASME). The paper gives none of these values: ours."""
+
+    horizon: Annotated[int, Field(ge=2, le=100)] = 10  # stages of nmpc.ts_s (the SRB NMPC's N by default)
+    q_p: Vec2 = [1.0e3, 1.0e3]  # COM xy tracking
+    q_v: Vec2 = [1.0e2, 1.0e2]  # COM xy velocity tracking
+    p_scale: Pos = 10.0  # terminal weight P = p_scale Q
+    r_acc: NonNeg = 1.0  # ||a||^2, a = g/h (p - p_cop): the COM acceleration
+    r_lambda: NonNeg = 1.0e-2  # ||lambda||^2, the COP's convex weights over the stance feet (even split)
+    ipopt_max_iter: Annotated[int, Field(ge=1)] = 20
+    ipopt_tol: Pos = 1.0e-6
+
+
+class WbcCbfCfg(_Strict):
+    """The ``wbc_cbf`` baseline's first-order CBF on COM distances in the WBC QP (paper V-C). The
+    paper gives none of these values: ours."""
+
+    gamma: Pos = 2.5  # 1/s: dh/dt >= -gamma h
+    lookahead_s: Pos = 0.1  # T: the constraint is on the COM velocity v + a T (an ECBF with k1 = 1/T, k0 = gamma/T)
+    max_obstacles: Annotated[int, Field(ge=0, le=64)] = 8  # obstacle rows (the nearest in range fill them)
+    obstacle_range_m: Pos = 3.0  # obstacles whose surface is farther get no row
+
+
+class BaselinesCfg(_Strict):
+    euclid_lip: EuclidLipCfg = EuclidLipCfg()
+    wbc_cbf: WbcCbfCfg = WbcCbfCfg()
+
+
 class PaperCfg(_Strict):
     """The paper's Section V-A values, verbatim; what the robot uses lives in the sections
     above, and every difference must be named in ``deviations`` with its reason."""
@@ -195,6 +224,7 @@ class RobotConfig(_Strict):
     hocbf: HocbfCfg = HocbfCfg()
     consensus: ConsensusCfg = ConsensusCfg()
     wbc: WbcCfg = WbcCfg()
+    baselines: BaselinesCfg = BaselinesCfg()  # the comparison's baseline controllers (paper V-C)
 
     @model_validator(mode="after")
     def _deviations_documented(self) -> "RobotConfig":
@@ -265,6 +295,30 @@ class DisturbanceCfg(_Strict):
     duration_s: Pos
 
 
+class FaultsCfg(_Strict):
+    """Network faults for a chaos run (common/faults.py has the spec grammar): applied by each
+    agent's transport to what it receives; seeded (default: the scenario's seed)."""
+    seed: Annotated[int, Field(ge=0)] | None = None
+    clock: Literal["sim", "wall"] = "sim"  # sim: reproducible in lockstep; wall: realtime runs
+    delay: list[str] = []  # e.g. plan:50ms, plan:50ms~10ms
+    drop: list[str] = []  # e.g. plan:30%
+    partition: list[str] = []  # e.g. agent:1@5.0..7.0
+
+    @model_validator(mode="after")
+    def _specs_parse(self) -> "FaultsCfg":
+        self.specs()
+        return self
+
+    def specs(self) -> list:
+        from .faults import parse_faults  # faults imports the transport, which imports this module
+
+        return parse_faults(self.delay, self.drop, self.partition)
+
+    @property
+    def any(self) -> bool:
+        return bool(self.delay or self.drop or self.partition)
+
+
 class ScenarioConfig(_Strict):
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
     seed: Annotated[int, Field(ge=0)] = 0
@@ -280,9 +334,12 @@ class ScenarioConfig(_Strict):
     agents: Annotated[list[AgentCfg], Field(min_length=1)]
     spawn_pose: Literal["stand", "lying"] = "stand"  # robots appear standing, or lying on their bellies
     disturbances: list[DisturbanceCfg] = []
+    faults: FaultsCfg | None = None  # network faults (quadflock chaos); None: a clean network
     # stand: joint-PD stand (foundation); srb_nmpc: the SRB NMPC over the WBC, no collision
-    # terms; hocbf_dnmpc: the paper's — HOCBF on neighbours (OSDCP) and perceived obstacles.
-    controller: Literal["stand", "srb_nmpc", "hocbf_dnmpc"] = "stand"
+    # terms; hocbf_dnmpc: the paper's — HOCBF on neighbours (OSDCP) and perceived obstacles;
+    # the paper's V-C baselines: euclid_lip (a DNMPC on the LIP with Euclidean distance constraints)
+    # and wbc_cbf (the SRB NMPC without CBFs, consensus kept, a first-order CBF in the WBC QP).
+    controller: Literal["stand", "srb_nmpc", "hocbf_dnmpc", "euclid_lip", "wbc_cbf"] = "stand"
 
     @model_validator(mode="after")
     def _consistent(self) -> "ScenarioConfig":
@@ -303,15 +360,102 @@ class ZenohCfg(_Strict):
     multicast: bool = True
 
 
+# depends_on conditions, as in docker compose; the short spellings are ours
+DEPENDS_CONDITIONS = {"started": "service_started", "healthy": "service_healthy",
+                      "completed": "service_completed_successfully",
+                      "completed_successfully": "service_completed_successfully"}
+_DEPENDS_HELP = "Input should be a valid list of service names or a mapping service: {condition: ...}"
+_DURATION = re.compile(r"(\d+(?:\.\d*)?|\.\d+)(h|ms|us|m|s)")
+_DURATION_UNIT_S = {"h": 3600.0, "m": 60.0, "s": 1.0, "ms": 1e-3, "us": 1e-6}
+
+
+def parse_duration_s(value: Any) -> float:
+    """A docker compose duration (``10s``, ``500ms``, ``1m30s``, ``1.5s``) or a number of seconds."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(value, str):
+        text = value.strip()
+        parts = _DURATION.findall(text)
+        if parts and "".join(n + u for n, u in parts) == text:
+            return sum(float(n) * _DURATION_UNIT_S[u] for n, u in parts)
+    raise ValueError(f"expected a duration such as 10s, 500ms or 1m30s, got {value!r}")
+
+
+class DependsOnCfg(_Strict):
+    condition: Literal["service_started", "service_healthy", "service_completed_successfully"] = "service_started"
+
+    @field_validator("condition", mode="before")
+    @classmethod
+    def _short(cls, v: Any) -> Any:
+        return DEPENDS_CONDITIONS.get(v, v) if isinstance(v, str) else v
+
+
 class ServiceCfg(_Strict):
     role: Literal["simhost", "agent", "planner"]
     id: Annotated[int, Field(ge=1, le=255)] | None = None
     command: list[str] | None = None  # overrides the role's console script
     args: list[str] = []
-    environment: dict[str, str] = {}
+    environment: dict[str, str] = {}  # added to the launcher's environment; also the list form ["K=V"]
     zenoh: ZenohCfg = ZenohCfg()
-    depends_on: list[str] = []
-    stop_grace_period_s: Pos = 3.0
+    # a list means service_started for each; the mapping form names a condition per dependency
+    depends_on: dict[str, DependsOnCfg] = {}
+    restart: str = "no"  # no | always | on-failure[:N]
+    stop_grace_period_s: Pos = 3.0  # also ``stop_grace_period: 10s`` (docker's spelling)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _grace_spelling(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "stop_grace_period" in data:
+            data = dict(data)
+            if "stop_grace_period_s" in data:
+                raise ValueError("give stop_grace_period or stop_grace_period_s, not both")
+            try:
+                data["stop_grace_period_s"] = parse_duration_s(data.pop("stop_grace_period"))
+            except ValueError as exc:
+                raise ValueError(f"stop_grace_period: {exc}") from None
+        return data
+
+    @field_validator("depends_on", mode="before")
+    @classmethod
+    def _depends_forms(cls, v: Any) -> Any:
+        if isinstance(v, list):
+            if not all(isinstance(n, str) for n in v):
+                raise ValueError(_DEPENDS_HELP)
+            return {n: {"condition": "service_started"} for n in v}
+        if isinstance(v, dict):
+            return {k: ({} if body is None else body) for k, body in v.items()}
+        raise ValueError(_DEPENDS_HELP)
+
+    @field_validator("environment", mode="before")
+    @classmethod
+    def _environment_forms(cls, v: Any) -> Any:
+        if isinstance(v, list):
+            out = {}
+            for item in v:
+                if not isinstance(item, str) or "=" not in item:
+                    raise ValueError(f"expected KEY=VALUE items, got {item!r}")
+                k, _, val = item.partition("=")
+                out[k] = val
+            return out
+        if isinstance(v, dict):  # numbers as docker takes them; booleans must be quoted ("true")
+            return {k: (str(val) if isinstance(val, (int, float)) and not isinstance(val, bool) else val)
+                    for k, val in v.items()}
+        return v
+
+    @field_validator("restart", mode="before")
+    @classmethod
+    def _restart_policy(cls, v: Any) -> Any:
+        if v is False:  # YAML 1.1 reads a bare ``no`` as false
+            return "no"
+        if not isinstance(v, str) or not re.fullmatch(r"no|always|on-failure(:[0-9]+)?", v):
+            raise ValueError(f"expected no, always or on-failure[:N], got {v!r}")
+        return v
+
+    @property
+    def restart_policy(self) -> tuple[str, int | None]:
+        """(``no`` | ``always`` | ``on-failure``, the most restarts or None for no limit)."""
+        kind, _, n = self.restart.partition(":")
+        return kind, (int(n) if n else None)
 
     @model_validator(mode="after")
     def _agent_has_id(self) -> "ServiceCfg":
@@ -327,14 +471,21 @@ class ComposeConfig(_Strict):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     lockstep_timeout_ms: Pos = 200.0
     startup_timeout_s: Pos = 60.0
+    restart_backoff_s: Pos = 0.5  # the first restart's delay; doubled on each restart of a service
+    restart_backoff_max_s: Pos = 8.0
     services: Annotated[dict[str, ServiceCfg], Field(min_length=1)]
 
     @model_validator(mode="after")
     def _deps_exist(self) -> "ComposeConfig":
         for name, svc in self.services.items():
-            for dep in svc.depends_on:
+            for dep, cond in svc.depends_on.items():
                 if dep not in self.services:
                     raise ValueError(f"service {name!r} depends on unknown service {dep!r}")
+                if dep == name:
+                    raise ValueError(f"service {name!r} depends on itself")
+                if cond.condition == "service_healthy" and self.services[dep].role == "planner":
+                    raise ValueError(f"service {name!r}: depends_on.{dep}: service_healthy needs a liveliness "
+                                     f"token, and the planner (a one-shot) has none; use service_completed_successfully")
         roles = [s.role for s in self.services.values()]
         if roles.count("simhost") != 1:
             raise ValueError(f"exactly one simhost service is needed, found {roles.count('simhost')}")

@@ -13,6 +13,7 @@ _TOPIC_TYPES = (
     (re.compile(r"agent/\d+/status$"), "AgentStatus"),
     (re.compile(r"world/obstacles$"), "Obstacles"),
     (re.compile(r"world/clock$"), "Clock"),
+    (re.compile(r"faults$"), "Fault"),
 )
 
 
@@ -50,6 +51,11 @@ class Keys:
     @property
     def clock(self) -> str:
         return f"{self.root}/world/clock"
+
+    @property
+    def faults(self) -> str:
+        """Every injected fault (common/faults.py, ops/chaos.py), logged so a replay shows it."""
+        return f"{self.root}/faults"
 
     def alive(self, role: str, i: int | str = 0) -> str:
         return f"{self.root}/alive/{role}/{i}"

@@ -27,16 +27,74 @@ def _fail(msg: str, code: int = 2) -> None:
 @app.command()
 def up(compose: Path = typer.Argument(DEFAULT_COMPOSE, help="compose file"),
        runs: Path = typer.Option(Path("runs"), "--runs", help="folder for run folders"),
-       quiet: bool = typer.Option(False, "--quiet", "-q")) -> None:
+       quiet: bool = typer.Option(False, "--quiet", "-q"),
+       detach: bool = typer.Option(False, "--detach", "-d", help="start the group in the background and return; "
+                                                                 "see ps, logs, down")) -> None:
     """Start the compose file's services (sim-host, agents) as OS processes over Zenoh until the scenario ends."""
     from .launcher import LaunchError, Launcher
 
     try:
+        if detach:
+            from .compose_state import detach as start_detached
+
+            run_dir, pid = start_detached(compose, runs)
+            typer.echo(f"run folder {run_dir}")
+            if not quiet:
+                typer.echo(f"supervisor pid {pid}; quadflock ps / logs / down --runs {runs}")
+            raise typer.Exit(0)
         launcher = Launcher.from_file(compose, runs_root=runs, quiet=quiet)
         code = launcher.up()
     except (ConfigError, LaunchError) as exc:
         _fail(str(exc))
     raise typer.Exit(code)
+
+
+_RUNS_OPT = typer.Option(Path("runs"), "--runs", help="folder for run folders (where up -d left its pointer)")
+_PROJECT_OPT = typer.Option(None, "--project", "-p", help="the compose file's name (default: the newest up -d)")
+
+
+@app.command()
+def ps(run_dir: Optional[Path] = typer.Argument(None, help="a run folder (default: the newest up -d group)"),
+       project: Optional[str] = _PROJECT_OPT, runs: Path = _RUNS_OPT) -> None:
+    """The services of a group: state (running, exited(code), restarting), pid, restarts, uptime."""
+    from .compose_state import ps as show, resolve_run
+    from .launcher import LaunchError
+
+    try:
+        show(resolve_run(runs, run_dir, project))
+    except LaunchError as exc:
+        _fail(str(exc))
+
+
+@app.command()
+def logs(services: Optional[list[str]] = typer.Argument(None, help="services (default: all)"),
+         follow: bool = typer.Option(False, "--follow", "-f", help="keep printing until the group is down"),
+         tail: Optional[int] = typer.Option(None, "--tail", "-n", help="the last N lines of each service"),
+         run_dir: Optional[Path] = typer.Option(None, "--run", help="a run folder (default: the newest up -d group)"),
+         project: Optional[str] = _PROJECT_OPT, runs: Path = _RUNS_OPT) -> None:
+    """The services' log files, each line behind its service's coloured name."""
+    from .compose_state import logs as show, resolve_run
+    from .launcher import LaunchError
+
+    if tail is not None and tail < 0:
+        _fail(f"--tail: must be >= 0, got {tail}")
+    try:
+        show(resolve_run(runs, run_dir, project), services, follow=follow, tail=tail)
+    except LaunchError as exc:
+        _fail(str(exc))
+
+
+@app.command()
+def down(run_dir: Optional[Path] = typer.Argument(None, help="a run folder (default: the newest up -d group)"),
+         project: Optional[str] = _PROJECT_OPT, runs: Path = _RUNS_OPT) -> None:
+    """Stop a group (SIGINT, SIGTERM, SIGKILL to each process group) and leave no process of it behind."""
+    from .compose_state import down as stop, resolve_run
+    from .launcher import LaunchError
+
+    try:
+        stop(resolve_run(runs, run_dir, project), runs, say=typer.echo)
+    except LaunchError as exc:
+        _fail(str(exc))
 
 
 def _with_overrides(scn: ScenarioConfig, controller: Optional[str], seed: Optional[int], source: str) -> ScenarioConfig:

@@ -1,13 +1,24 @@
 """``quadflock up``: a compose-style launcher. Each service is its own OS process (and
 process group) with coloured ``[name]`` log prefixes and a log file per service; the
-run folder records what is needed to reproduce the run.
+run folder records what is needed to reproduce the run, and ``run.json`` the live state
+of every service (pid, state, restarts), which ``quadflock ps`` reads.
 
-Lifecycle: start services in ``depends_on`` order; wait until every service's
-liveliness token is up; the sim-host (which waits for the agents' tokens too) then
-runs the scenario. A service that dies is reported by name; the run goes on (the
+Lifecycle, as docker compose: a service starts once its ``depends_on`` conditions hold:
+``service_started`` (the list form), ``service_healthy`` (its Zenoh liveliness token is
+up) or ``service_completed_successfully`` (a one-shot such as the planner exited 0; any
+other exit, and the group goes down with that exit code, its dependants never started).
+A stock agent of a compose with a planner waits for the planner to have completed (it
+reads the plan file). The sim-host (which waits for the agents' tokens too) runs the
+scenario; when it exits, the run is over. A service that dies is restarted by its
+``restart`` policy (``on-failure[:N]``, ``always``; backoff ``restart_backoff_s``, doubling,
+capped at ``restart_backoff_max_s``); after N restarts the group goes down with its
+exit code. Without a policy a dead service is reported by name; the run goes on (the
 sim-host damps a robot whose agent is gone) and the launcher exits non-zero at the end.
-Ctrl-C stops the group: SIGINT, then SIGTERM, then SIGKILL, each after the service's
-``stop_grace_period_s``.
+Ctrl-C stops the group: SIGINT, then SIGTERM, then SIGKILL to each process group, each
+after the service's stop grace period (a second Ctrl-C skips to SIGKILL).
+
+Every service gets ``QUADFLOCK_RUN_DIR``, ``QUADFLOCK_SERVICE`` and ``QUADFLOCK_TEAM`` in its
+environment, then the compose file's ``environment``.
 """
 from __future__ import annotations
 
@@ -25,6 +36,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import IO
 
+import psutil
 from rich.console import Console
 from rich.text import Text
 
@@ -42,10 +54,6 @@ class LaunchError(RuntimeError):
     pass
 
 
-class _OneShotFailed(Exception):
-    pass
-
-
 @dataclass
 class Proc:
     name: str
@@ -57,10 +65,22 @@ class Proc:
     returncode: int | None = None
     reported: bool = False
     threads: list[threading.Thread] = field(default_factory=list)
+    state: str = "created"  # created | running | restarting | exited
+    restarts: int = 0
+    started_at: float | None = None  # wall clock (epoch s) of the newest start
+    create_time: float | None = None  # psutil's, for telling this pid from a reused one
+    healthy_at: float | None = None  # when its liveliness token came up (this start)
+    exited_at: float | None = None
+    restart_at: float = 0.0  # monotonic time of the pending restart
 
     @property
     def pid(self) -> int | None:
         return self.popen.pid if self.popen else None
+
+    @property
+    def final(self) -> bool:
+        """Exited, and not going to be started again."""
+        return self.state == "exited"
 
 
 def _zenoh_args(z: ZenohCfg) -> list[str]:
@@ -91,6 +111,21 @@ def service_argv(name: str, svc: ServiceCfg, compose: ComposeConfig, scenario_pa
     return base + (_zenoh_args(svc.zenoh) if not svc.command else []) + list(svc.args)
 
 
+CONDITION_RANK = {"service_started": 0, "service_healthy": 1, "service_completed_successfully": 2}
+
+
+def effective_depends(name: str, compose: ComposeConfig) -> dict[str, str]:
+    """``depends_on`` of a service as {dependency: condition}. An agent of the stock role reads the planner's
+    plan file, so it waits for every planner service to have completed (the stricter condition wins)."""
+    svc = compose.services[name]
+    deps = {d: c.condition for d, c in svc.depends_on.items()}
+    if svc.role == "agent" and not svc.command:
+        for n, s in compose.services.items():
+            if s.role == "planner" and CONDITION_RANK[deps.get(n, "service_started")] < 2:
+                deps[n] = "service_completed_successfully"
+    return deps
+
+
 def start_order(compose: ComposeConfig) -> list[str]:
     order: list[str] = []
     seen: set[str] = set()
@@ -100,7 +135,7 @@ def start_order(compose: ComposeConfig) -> list[str]:
             return
         if n in stack:
             raise LaunchError(f"services: depends_on cycle {' -> '.join(stack + (n,))}")
-        for d in compose.services[n].depends_on:
+        for d in effective_depends(n, compose):
             visit(d, stack + (n,))
         seen.add(n)
         order.append(n)
@@ -148,16 +183,69 @@ def new_run_dir(root: Path, name: str) -> Path:
     return d
 
 
+def shell_code(rc: int) -> int:
+    """A process's return code as a shell reports it: 128 + N for death by signal N."""
+    return 128 - rc if rc < 0 else rc
+
+
+def describe_exit(rc: int) -> str:
+    return f"killed by {signal.Signals(-rc).name}" if rc < 0 else f"exited {rc}"
+
+
+def prefixed(name: str, colour: str, width: int, line: str) -> Text:
+    """One line of a service's output behind its coloured ``[name]`` (the console and ``quadflock logs``)."""
+    text = Text(f"[{name}]".ljust(width + 2), style=colour)
+    text.append(" " + line)
+    return text
+
+
 def _pump(stream: IO[bytes], proc: Proc, prefix_width: int) -> None:
     """Copy a service's output to its log file and to the console behind a coloured ``[name]``."""
-    tag = f"[{proc.name}]".ljust(prefix_width + 2)
     with open(proc.log_path, "ab") as f:
         for raw in iter(stream.readline, b""):
             f.write(raw)
             f.flush()
-            text = Text(tag, style=proc.colour)
-            text.append(" " + raw.decode(errors="replace").rstrip("\n"))
-            console.print(text)
+            console.print(prefixed(proc.name, proc.colour, prefix_width, raw.decode(errors="replace").rstrip("\n")))
+
+
+def group_members(pgid: int) -> list[int]:
+    """The live (not zombie) processes of a process group, from /proc; killpg(pgid, 0) would count a zombie
+    that its new parent has not reaped yet."""
+    out = []
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry.name}/stat", "rb") as f:
+                stat = f.read()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(b")") + 2:].split()  # after "pid (comm) ": state ppid pgrp ...
+        if int(fields[2]) == pgid and fields[0] not in (b"Z", b"X"):
+            out.append(int(entry.name))
+    return out
+
+
+def _group_alive(p: Proc) -> bool:
+    """Whether any process of the service's process group is left (the leader reaped first)."""
+    if p.popen is None:
+        return False
+    p.popen.poll()
+    try:
+        os.killpg(p.popen.pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return bool(group_members(p.popen.pid))
+
+
+class _GroupDown(Exception):
+    """The group must go down with this exit code (a dependency that can never hold, restarts used up)."""
+
+    def __init__(self, code: int, reason: str):
+        super().__init__(reason)
+        self.code = code
 
 
 class Launcher:
@@ -175,6 +263,10 @@ class Launcher:
         self._alive: set[tuple[str, str]] = set()
         self._alive_lock = threading.Lock()
         self._stopping = threading.Event()
+        self._interrupts = 0
+        self._meta: dict | None = None
+        self._group_state = "starting"
+        self._exit_code: int | None = None
 
     @classmethod
     def from_file(cls, compose_path: str | Path, **kw) -> "Launcher":
@@ -182,6 +274,7 @@ class Launcher:
         compose = load_compose(compose_path)
         scenario_path = resolve_scenario_path(compose_path, compose)
         scenario = load_scenario(scenario_path)  # fail before anything starts
+        start_order(compose)  # a depends_on cycle too
         return cls(compose, scenario, compose_text=compose_path.read_text(), scenario_text=scenario_path.read_text(),
                    compose_source=str(compose_path.resolve()), **kw)
 
@@ -193,12 +286,26 @@ class Launcher:
 
     # -- records ---------------------------------------------------------------------------
     def _write_records(self) -> None:
+        """run.json: what reproduces the run, and the live state of every service (``quadflock ps`` reads it)."""
         assert self.run_dir is not None
-        (self.run_dir / "compose.yaml").write_text(self.compose_text)
-        meta = {"compose": self.compose_source, "git_revision": _git_rev(), "versions": _versions(),
-                "started": _dt.datetime.now().isoformat(), "host": os.uname().nodename,
-                "services": {n: {"argv": p.argv, "pid": p.pid} for n, p in self.procs.items()}}
-        (self.run_dir / "run.json").write_text(json.dumps(meta, indent=2) + "\n")
+        if self._meta is None:
+            (self.run_dir / "compose.yaml").write_text(self.compose_text)
+            self._meta = {"compose": self.compose_source, "project": self.compose.name, "team": self.compose.team,
+                          "git_revision": _git_rev(), "versions": _versions(),
+                          "started": _dt.datetime.now().isoformat(), "host": os.uname().nodename,
+                          "launcher_pid": os.getpid(), "launcher_create_time": psutil.Process().create_time()}
+        services = {}
+        for n, p in self.procs.items():
+            services[n] = {"argv": p.argv, "pid": p.pid, "state": p.state, "exit_code": p.returncode,
+                           "restarts": p.restarts, "restart": p.svc.restart, "started_at": p.started_at,
+                           "create_time": p.create_time, "healthy_at": p.healthy_at, "exited_at": p.exited_at,
+                           "log": str(p.log_path.relative_to(self.run_dir)), "colour": p.colour,
+                           "stop_grace_period_s": p.svc.stop_grace_period_s,
+                           "depends_on": effective_depends(n, self.compose)}
+        meta = {**self._meta, "state": self._group_state, "exit_code": self._exit_code, "services": services}
+        tmp = self.run_dir / "run.json.tmp"
+        tmp.write_text(json.dumps(meta, indent=2) + "\n")
+        tmp.replace(self.run_dir / "run.json")
 
     # -- zenoh observer --------------------------------------------------------------------
     def _observer_cfg(self) -> ZenohCfg:
@@ -224,45 +331,73 @@ class Launcher:
 
     # -- processes ---------------------------------------------------------------------------
     def _spawn(self, p: Proc) -> None:
+        assert self.run_dir is not None
         env = dict(os.environ)
+        env.update({"QUADFLOCK_RUN_DIR": str(self.run_dir), "QUADFLOCK_SERVICE": p.name,
+                    "QUADFLOCK_TEAM": self.compose.team})
         env.update(p.svc.environment)
         env.setdefault("PYTHONUNBUFFERED", "1")
         p.popen = subprocess.Popen(p.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                    env=env, start_new_session=True)
+        p.state, p.started_at, p.healthy_at, p.exited_at, p.returncode, p.reported = \
+            "running", time.time(), None, None, None, False
+        try:
+            p.create_time = psutil.Process(p.popen.pid).create_time()
+        except psutil.Error:
+            p.create_time = None
         width = max(len(n) for n in self.compose.services)
         t = threading.Thread(target=_pump, args=(p.popen.stdout, p, width), daemon=True)
         t.start()
         p.threads.append(t)
-        self.say(f"started {p.name} (pid {p.pid})")
+        again = f", restart {p.restarts}" if p.restarts else ""
+        self.say(f"started {p.name} (pid {p.pid}{again})")
+        self._write_records()
 
     def _signal(self, p: Proc, sig: int) -> None:
-        if p.popen is not None and p.popen.poll() is None:
+        if _group_alive(p):
             try:
                 os.killpg(p.popen.pid, sig)
             except ProcessLookupError:
                 pass
 
-    def stop_all(self) -> None:
-        """SIGINT, then SIGTERM, then SIGKILL to every live process group."""
+    def _on_interrupt(self, *_args) -> None:
+        self._interrupts += 1
         self._stopping.set()
+
+    def stop_all(self) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL to every process group that has a process left, each after the
+        service's stop grace period (a second Ctrl-C goes straight to SIGKILL)."""
+        self._stopping.set()
+        first_interrupts = self._interrupts
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            live = [p for p in self.procs.values() if p.popen is not None and p.popen.poll() is None]
+            live = [p for p in self.procs.values() if _group_alive(p)]
             if not live:
                 return
+            if sig != signal.SIGKILL and self._interrupts > max(first_interrupts, 1):
+                continue  # asked twice: no more waiting
             for p in live:
                 self._signal(p, sig)
             if sig == signal.SIGKILL:
                 for p in live:
                     p.popen.wait()
+                deadline = time.monotonic() + 5.0
+                while time.monotonic() < deadline and any(_group_alive(p) for p in live):
+                    time.sleep(0.02)
                 return
             deadline = time.monotonic() + max(p.svc.stop_grace_period_s for p in live)
-            while time.monotonic() < deadline and any(p.popen.poll() is None for p in live):
+            while time.monotonic() < deadline and any(_group_alive(p) for p in live):
+                if self._interrupts > max(first_interrupts, 1):
+                    break
                 time.sleep(0.05)
-            still = [p.name for p in live if p.popen.poll() is None]
+            still = [p.name for p in live if _group_alive(p)]
             if still:
                 self.say(f"{', '.join(still)} still up after {signal.Signals(sig).name}", "yellow")
 
+    def _backoff_s(self, p: Proc) -> float:
+        return min(self.compose.restart_backoff_s * 2 ** p.restarts, self.compose.restart_backoff_max_s)
+
     def _reap(self) -> list[Proc]:
+        """Notice exits: report them, schedule restarts by policy; return those that failed for good."""
         died = []
         for p in self.procs.values():
             if p.popen is None or p.reported:
@@ -270,14 +405,71 @@ class Launcher:
             rc = p.popen.poll()
             if rc is None:
                 continue
-            p.returncode, p.reported = rc, True
+            p.returncode, p.reported, p.exited_at = rc, True, time.time()
+            if _group_alive(p):  # what the service left behind in its group goes with it
+                self._signal(p, signal.SIGKILL)
+            kind, limit = p.svc.restart_policy
+            wants = kind == "always" or (kind == "on-failure" and rc != 0)
+            if wants and not self._stopping.is_set() and (limit is None or p.restarts < limit):
+                delay = self._backoff_s(p)
+                p.state, p.restart_at = "restarting", time.monotonic() + delay
+                left = "" if limit is None else f" of {limit}"
+                self.say(f"{p.name} {describe_exit(rc)}: restart {p.restarts + 1}{left} in {delay:g} s "
+                         f"(restart: {p.svc.restart})", "yellow")
+                self._write_records()
+                continue
+            p.state = "exited"
+            self._write_records()
             if rc == 0:
                 self.say(f"{p.name} exited 0")
-            else:
-                how = f"killed by {signal.Signals(-rc).name}" if rc < 0 else f"exited {rc}"
-                self.say(f"{p.name} {how}", "bold red")
-                died.append(p)
+                continue
+            self.say(f"{p.name} {describe_exit(rc)}", "bold red")
+            died.append(p)
+            if wants and not self._stopping.is_set():
+                raise _GroupDown(shell_code(rc), f"{p.name} {describe_exit(rc)} after {p.restarts} restart(s) "
+                                                 f"(restart: {p.svc.restart}): the group goes down")
         return died
+
+    def _restart_due(self) -> None:
+        now = time.monotonic()
+        for p in self.procs.values():
+            if p.state == "restarting" and now >= p.restart_at:
+                p.restarts += 1
+                self._spawn(p)
+
+    def _healthy(self, n: str, expected: dict[str, tuple[str, str]]) -> bool:
+        p = self.procs[n]
+        if n not in expected or p.state != "running":
+            return False
+        with self._alive_lock:
+            return expected[n] in self._alive
+
+    def _condition(self, dep: str, cond: str, expected: dict[str, tuple[str, str]]) -> bool | str:
+        """True: holds; False: not yet; a string: can never hold (why)."""
+        d = self.procs[dep]
+        if cond == "service_started":
+            return d.started_at is not None
+        if cond == "service_healthy":
+            if self._healthy(dep, expected):
+                return True
+            return f"{dep} {describe_exit(d.returncode)} before it was healthy" if d.final else False
+        if d.final:  # service_completed_successfully
+            return True if d.returncode == 0 else f"{dep} {describe_exit(d.returncode)}"
+        return False
+
+    def _start_ready(self, pending: list[str], expected: dict[str, tuple[str, str]]) -> None:
+        for n in list(pending):
+            verdicts = {d: self._condition(d, c, expected) for d, c in effective_depends(n, self.compose).items()}
+            never = {d: v for d, v in verdicts.items() if isinstance(v, str)}
+            if never:
+                dep, why = next(iter(never.items()))
+                cond = effective_depends(n, self.compose)[dep]
+                rc = self.procs[dep].returncode
+                raise _GroupDown(shell_code(rc) if rc else 1,
+                                 f"{n} cannot start: {why} (depends_on {dep}: {cond}); nothing more is started")
+            if all(v is True for v in verdicts.values()):
+                pending.remove(n)
+                self._spawn(self.procs[n])
 
     def up(self) -> int:
         order = start_order(self.compose)
@@ -300,21 +492,14 @@ class Launcher:
         token = observer.declare_token(self.keys.alive("launcher", 0))
         failed: list[Proc] = []
         interrupted = False
-        prev = signal.signal(signal.SIGINT, lambda *_: self._stopping.set())
-        prev_term = signal.signal(signal.SIGTERM, lambda *_: self._stopping.set())
+        down: _GroupDown | None = None
+        prev = signal.signal(signal.SIGINT, self._on_interrupt)
+        prev_term = signal.signal(signal.SIGTERM, self._on_interrupt)
+        self._group_state = "up"
         try:
-            # one-shot services (the planner) run to completion before the rest start
-            for n in [n for n in order if self.procs[n].svc.role == "planner"]:
-                p = self.procs[n]
-                self._spawn(p)
-                p.popen.wait()
-                failed += self._reap()
-                if p.returncode != 0:
-                    raise _OneShotFailed(n)
-            for n in [n for n in order if self.procs[n].svc.role != "planner"]:
-                self._spawn(self.procs[n])
-            self._write_records()  # now with the pids
             expected = self._expected_tokens()
+            pending = list(order)
+            sim = next(p for p in self.procs.values() if p.svc.role == "simhost")
             deadline = time.monotonic() + self.compose.startup_timeout_s
             announced = False
             while True:
@@ -323,32 +508,50 @@ class Launcher:
                     interrupted = True
                     self.say("interrupted: stopping the group", "yellow")
                     break
-                with self._alive_lock:
-                    up = {n for n, tok in expected.items() if tok in self._alive}
+                for n, p in self.procs.items():
+                    if p.healthy_at is None and self._healthy(n, expected):
+                        p.healthy_at = time.time()
+                        self.say(f"{n} is healthy (liveliness token up)")
+                        self._write_records()
+                self._start_ready(pending, expected)
+                self._restart_due()
+                up = {n for n in expected if self._healthy(n, expected)}
                 if not announced and up == set(expected):
                     announced = True
                     self.say(f"all {len(expected)} services are up: the run starts")
                 if not announced and time.monotonic() > deadline:
                     missing = sorted(set(expected) - up)
-                    self.say(f"startup timeout: no liveliness token from {', '.join(missing)}", "bold red")
+                    waiting = [n for n in missing if n in pending]
+                    more = f" ({', '.join(waiting)} not started: waiting on depends_on)" if waiting else ""
+                    self.say(f"startup timeout: no liveliness token from {', '.join(missing)}{more}", "bold red")
                     interrupted = True
                     break
-                sim = next(p for p in self.procs.values() if p.svc.role == "simhost")
-                if sim.popen.poll() is not None:
-                    failed += self._reap()
+                if sim.final:
                     break
                 time.sleep(0.05)
             if not interrupted:
                 # The sim-host is done; agents finish on the clock's "finished". Give them time.
+                self._group_state = "ending"
+                self._stopping.set()  # no restarts from here on
                 grace = time.monotonic() + max(p.svc.stop_grace_period_s for p in self.procs.values())
-                while time.monotonic() < grace and any(p.popen.poll() is None for p in self.procs.values()):
+                while time.monotonic() < grace and any(p.state == "running" and p.popen.poll() is None
+                                                       for p in self.procs.values()):
                     time.sleep(0.05)
                 failed += self._reap()
-        except _OneShotFailed as exc:
-            self.say(f"{exc.args[0]} failed: nothing else was started", "bold red")
+        except _GroupDown as exc:
+            down = exc
+            self.say(str(exc), "bold red")
         finally:
+            self._group_state = "stopping"
+            self._write_records()
             self.stop_all()
-            failed += self._reap()
+            try:
+                failed += self._reap()
+            except _GroupDown:
+                pass
+            for p in self.procs.values():
+                if p.state == "restarting":
+                    p.state = "exited"
             signal.signal(signal.SIGINT, prev)
             signal.signal(signal.SIGTERM, prev_term)
             token.close()
@@ -356,29 +559,36 @@ class Launcher:
             for p in self.procs.values():
                 for t in p.threads:
                     t.join(timeout=2.0)
-        return self._finish(failed, interrupted)
+        code = self._finish(failed, interrupted, down)
+        self._group_state, self._exit_code = "down", code
+        self._write_records()
+        return code
 
-    def _finish(self, failed: list[Proc], interrupted: bool) -> int:
+    def _finish(self, failed: list[Proc], interrupted: bool, down: _GroupDown | None = None) -> int:
         assert self.run_dir is not None
         path = self.run_dir / "summary.json"
         summary = json.loads(path.read_text()) if path.exists() else None
         procs = {}
         for n, p in self.procs.items():
             rc = p.returncode
-            procs[n] = {"pid": p.pid, "exit_code": rc,
+            procs[n] = {"pid": p.pid, "exit_code": rc, "restarts": p.restarts,
                         "signal": signal.Signals(-rc).name if rc is not None and rc < 0 else None}
         if summary is None:
             summary = {"success": False, "completed": False, "note": "the sim-host wrote no summary"}
         summary["processes"] = procs
         summary["failed_processes"] = [p.name for p in failed]
         summary["interrupted"] = interrupted
-        if failed or interrupted:
+        if down is not None:
+            summary["group_down"] = str(down)
+        if failed or interrupted or down is not None:
             summary["success"] = False
         path.write_text(json.dumps(summary, indent=2) + "\n")
+        if down is not None:
+            self.say(f"failed: {down}; exit {down.code}", "bold red")
+            return down.code
         if failed:
             first = failed[0]
-            rc = first.returncode or 1
-            code = 128 - rc if rc < 0 else rc
+            code = shell_code(first.returncode or 1)
             self.say(f"failed: {', '.join(p.name for p in failed)}; exit {code}", "bold red")
             return code
         if interrupted:

@@ -9,3 +9,10 @@ uint32 deadline_misses
 bool feasible
 uint32 rejected_messages
 string note
+uint32 rejected_lowstate       # rejected_messages by the topic they arrived on
+uint32 rejected_odom
+uint32 rejected_plan
+uint32 rejected_obstacles
+uint32 rejected_clock
+uint32 worst_plan_age_steps    # the stalest live neighbour plan the NMPC used, steps beyond OSDCP's one
+float64 worst_plan_age_s       # that plan's age when used, stamp to use (s): (steps + 1) * ts

@@ -18,7 +18,7 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 PACKAGE = "quadflock_msgs"
 MSG_DIR = Path(__file__).resolve().parent
-TYPES = ("TimingStats", "LowState", "Odom", "LowCmd", "Plan", "AgentStatus", "Obstacles", "Clock")
+TYPES = ("TimingStats", "LowState", "Odom", "LowCmd", "Plan", "AgentStatus", "Obstacles", "Clock", "Fault")
 SEPARATOR = "=" * 80
 
 
@@ -110,12 +110,19 @@ def _check_finite(msg: Any, short: str) -> None:
 
 def decode(payload: bytes | bytearray | memoryview, short: str) -> Any:
     """Deserialise and validate; raise MessageError on anything not to be acted on."""
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise MessageError(f"{short}: payload is {type(payload).__name__}, not bytes")
     try:
         msg = typestore().deserialize_cdr(bytes(payload), typename(short))
     except Exception as exc:  # rosbags raises several types for bad bytes
         raise MessageError(f"{short}: malformed payload ({len(payload)} bytes): {type(exc).__name__}") from None
     _check_finite(msg, short)
     return msg
+
+
+PLAN_MAX_TS_S = 1.0  # a plan's knots further apart than this are no MPC's
+PLAN_MAX_HORIZON = 1000
+PLAN_MAX_ABS = 1.0e6  # predicted states (m, m/s, rad, rad/s) beyond this would overflow the HOCBF's squares
 
 
 # Fixed-shape helpers: the contracts on array lengths that CDR alone does not check
@@ -127,8 +134,12 @@ def check_plan(msg: Any) -> Any:
             f"Plan.x/u: shape {msg.x.shape}/{msg.u.shape} does not match horizon {n} "
             f"(expected {(n + 1) * 12}/{n * 12})"
         )
-    if not msg.ts > 0:
-        raise MessageError(f"Plan.ts: must be > 0, got {msg.ts}")
+    if not 0 < msg.ts <= PLAN_MAX_TS_S:
+        raise MessageError(f"Plan.ts: must be in (0, {PLAN_MAX_TS_S}] s, got {msg.ts}")
+    if n > PLAN_MAX_HORIZON:
+        raise MessageError(f"Plan.horizon: {n} > {PLAN_MAX_HORIZON}")
+    if msg.x.size and np.abs(msg.x).max() > PLAN_MAX_ABS:
+        raise MessageError(f"Plan.x: |value| > {PLAN_MAX_ABS:g} (finite but not a robot's state)")
     return msg
 
 
@@ -140,7 +151,17 @@ def check_obstacles(msg: Any) -> Any:
     return msg
 
 
-_CHECKS = {"Plan": check_plan, "Obstacles": check_obstacles}
+CLOCK_MODES = ("lockstep", "realtime")
+CLOCK_STATES = ("waiting", "running", "finished", "aborted")
+
+
+def check_clock(msg: Any) -> Any:
+    if msg.mode not in CLOCK_MODES or msg.state not in CLOCK_STATES:
+        raise MessageError(f"Clock.mode/state: {msg.mode!r}/{msg.state!r} not in {CLOCK_MODES}/{CLOCK_STATES}")
+    return msg
+
+
+_CHECKS = {"Plan": check_plan, "Obstacles": check_obstacles, "Clock": check_clock}
 
 
 def decode_checked(payload: bytes | bytearray | memoryview, short: str) -> Any:
