@@ -1,0 +1,211 @@
+"""``quadflock chaos SCENARIO``: a scenario run with faults injected (issue 7, part 1).
+
+Network faults (``--delay/--drop/--partition``) join the scenario's ``faults:`` and act
+in each agent's transport (common/faults.py): seeded, in sim time, so a lockstep chaos
+run is reproducible. Every injected fault is published on ``qf/<team>/faults`` and so
+lands in log.mcap; summary.json gets a ``faults`` section (the specs, and per agent how
+many samples each kind hit) beside the worst neighbour-plan age the agents used.
+
+This module runs the in-process episode (one lockstep thread, as ops/inprocess.py, with
+the agents' runtimes given the faults). Process faults (``--kill agent:2@8.0``,
+``--stall``) need OS processes: ``ProcessFaults`` sends the signals at sim times read
+from the clock topic, to pids of the launcher's run.json.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..common import msgs
+from ..common.config import ConfigError, FaultsCfg, RobotConfig, ScenarioConfig, parse
+from ..common.faults import FaultSpecError, parse_faults
+from ..common.keys import Keys
+from ..common.transport import InprocBus, InprocTransport, Transport
+
+
+def with_faults(scn: ScenarioConfig, delay: list[str] = (), drop: list[str] = (), partition: list[str] = (),
+                seed: int | None = None, clock: str | None = None) -> ScenarioConfig:
+    """The scenario with these network faults added to its own ``faults:`` (ConfigError, one
+    line, for a bad spec)."""
+    try:
+        parse_faults(delay, drop, partition)
+    except FaultSpecError as exc:
+        raise ConfigError(str(exc)) from None
+    base = scn.faults.model_dump() if scn.faults is not None else FaultsCfg().model_dump()
+    base["delay"] = list(base["delay"]) + list(delay)
+    base["drop"] = list(base["drop"]) + list(drop)
+    base["partition"] = list(base["partition"]) + list(partition)
+    if seed is not None:
+        base["seed"] = seed
+    if clock is not None:
+        base["clock"] = clock
+    data = scn.model_dump()
+    data["faults"] = base
+    return parse(data, ScenarioConfig, f"scenario {scn.name!r} with faults")
+
+
+def run_chaos_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | Path | None, *,
+                        team: str = "chaos", record: bool = True) -> dict[str, Any]:
+    """One lockstep in-process episode with the scenario's faults in every agent's transport;
+    summary.json (when ``out_dir``) gains ``faults``."""
+    from ..agent.main import make_core
+    from ..agent.runtime import AgentRuntime
+    from ..common.planfile import save_plan
+    from ..simhost.metrics import write_summary
+    from ..simhost.sim import SimHost, SimOptions
+    from .inprocess import plan_for
+
+    bus = InprocBus()
+    keys = Keys(team)
+    sim_tx = InprocTransport(bus)
+    sim = SimHost(scenario, robot, sim_tx, keys,
+                  SimOptions(mode="lockstep", record=record and out_dir is not None, startup_timeout_s=5.0,
+                             final_status_timeout_s=0.5), out_dir=out_dir)
+    plan = None
+    if any(a.goal is not None and a.velocity_reference is None for a in scenario.agents):
+        plan = plan_for(scenario, robot)
+        if out_dir is not None:
+            save_plan(Path(out_dir) / "plan.json", plan)
+    agents = []
+    for a in scenario.agents:
+        tx = InprocTransport(bus)
+        rt = AgentRuntime(make_core(a.id, scenario, robot, plan=plan), tx, keys, threaded=False, lockstep=True,
+                          faults=scenario.faults, fault_seed=scenario.seed)
+        rt.start()
+        agents.append((rt, tx))
+    try:
+        summary = sim.run()
+    finally:
+        injected = {str(rt.core.id): dict(rt.faults.injected) if rt.faults is not None else {} for rt, _ in agents}
+        late = {str(rt.core.id): rt.core.late_neighbour_plans for rt, _ in agents}
+        for rt, tx in agents:
+            rt.close()
+            tx.close()
+        sim.close()
+        sim_tx.close()
+    summary["faults"] = fault_summary(scenario, injected)
+    summary["late_neighbour_plans"] = late
+    if out_dir is not None:
+        write_summary(Path(out_dir) / "summary.json", summary)
+    return summary
+
+
+def fault_summary(scenario: ScenarioConfig, injected: dict[str, dict[str, int]] | None = None,
+                  process: list[dict] | None = None) -> dict[str, Any]:
+    f = scenario.faults
+    out: dict[str, Any] = {"network": [str(s) for s in f.specs()] if f is not None else [],
+                           "seed": (f.seed if f is not None and f.seed is not None else scenario.seed),
+                           "clock": f.clock if f is not None else None}
+    if injected is not None:
+        out["injected"] = injected  # per agent: samples hit, by kind
+    if process is not None:
+        out["process"] = process
+    return out
+
+
+# --------------------------------------------------------------------------- process faults
+@dataclass(frozen=True)
+class ProcessFault:
+    kind: str  # kill | stall
+    target: str  # agent:2, recorder, nmpc:1
+    t0: float
+    t1: float | None = None  # stall: resumed at t1
+    text: str = ""
+
+    @property
+    def service(self) -> str:
+        """The compose service name the launcher gave it (agent:2 -> agent2)."""
+        return self.target.replace(":", "")
+
+
+def parse_process_fault(kind: str, text: str) -> ProcessFault:
+    """``--kill agent:2@8.0``, ``--stall agent:1@6.0..6.5``: a service and sim time(s)."""
+    m = re.fullmatch(r"([A-Za-z_]+(?::\d+)?)@(\d+(?:\.\d*)?)(?:\.\.(\d+(?:\.\d*)?))?", text.strip())
+    if not m:
+        raise ConfigError(f"--{kind} {text!r}: expected SERVICE@T (kill) or SERVICE@T0..T1 (stall), e.g. agent:2@8.0")
+    t0, t1 = float(m.group(2)), (float(m.group(3)) if m.group(3) else None)
+    if kind == "kill" and t1 is not None:
+        raise ConfigError(f"--kill {text!r}: a kill has one time, e.g. agent:2@8.0")
+    if kind == "stall" and (t1 is None or t1 <= t0):
+        raise ConfigError(f"--stall {text!r}: a stall needs T0..T1 with T1 > T0, e.g. agent:1@6.0..6.5")
+    return ProcessFault(kind, m.group(1), t0, t1, text)
+
+
+class ProcessFaults:
+    """Signals to processes at sim times: SIGKILL (kill); SIGSTOP then SIGCONT (stall). The sim
+    time is the clock topic's; pids come from ``pids()`` (e.g. the launcher's run.json) at the
+    moment of the fault, so a restarted service is hit under its new pid. Each one is
+    published on the faults topic."""
+
+    def __init__(self, faults: list[ProcessFault], transport: Transport, keys: Keys, pids):
+        self.faults, self.tx, self.keys, self.pids = list(faults), transport, keys, pids
+        self.done: list[dict] = []
+        self._pending = sorted(((f.t0, "start", f) for f in faults), key=lambda x: x[0])
+        self._lock = threading.Lock()
+        self._pub = transport.publisher(keys.faults)
+        self._Fault = msgs.cls("Fault")
+        self.sim_time = 0.0
+        self._sub = transport.subscribe(keys.clock, self._on_clock)
+
+    def _on_clock(self, _key: str, payload: bytes) -> None:
+        try:
+            c = msgs.decode_checked(payload, "Clock")
+        except msgs.MessageError:
+            return
+        t = float(c.sim_time)
+        self.sim_time = t
+        with self._lock:
+            due = [p for p in self._pending if p[0] <= t]
+            self._pending = [p for p in self._pending if p[0] > t]
+        for _, phase, f in due:
+            self._fire(f, phase, t)
+
+    def _fire(self, f: ProcessFault, phase: str, t: float) -> None:
+        pid = self.pids().get(f.service)
+        kind = f.kind if phase == "start" else "resume"
+        sig = {"kill": signal.SIGKILL, "stall": signal.SIGSTOP, "resume": signal.SIGCONT}[kind]
+        ok = False
+        if pid:
+            try:
+                os.killpg(os.getpgid(pid), sig)  # the launcher starts each service in its own group
+                ok = True
+            except (ProcessLookupError, PermissionError):
+                ok = False
+        self.done.append({"kind": kind, "target": f.target, "sim_time": round(t, 4), "pid": pid, "sent": ok})
+        try:
+            self._pub(msgs.encode(self._Fault(sim_time=t, wall_time=time.time(), injector="chaos", kind=kind,
+                                              key=f"{self.keys.root}/{f.target.replace(':', '/')}",
+                                              spec=f"{f.kind} {f.text}", seq=0, delay_s=0.0), "Fault"))
+        except Exception:
+            pass
+        if f.kind == "stall" and phase == "start":
+            with self._lock:
+                self._pending.append((f.t1, "end", f))
+                self._pending.sort(key=lambda x: x[0])
+
+    def close(self) -> None:
+        self._sub.close()
+
+
+def pids_from_run_json(run_dir: Path):
+    """A ``pids()`` for ProcessFaults: the service -> pid map of the launcher's run.json, read anew each time."""
+    def pids() -> dict[str, int]:
+        try:
+            data = json.loads((Path(run_dir) / "run.json").read_text())
+        except (OSError, ValueError):
+            return {}
+        out = {}
+        for name, svc in (data.get("services") or {}).items():
+            pid = svc.get("pid") if isinstance(svc, dict) else None
+            if isinstance(pid, int):
+                out[name] = pid
+        return out
+
+    return pids
