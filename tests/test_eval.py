@@ -1,0 +1,172 @@
+"""``quadflock eval`` (issue 6): a short Monte-Carlo run, its outputs, resuming, determinism
+across processes and backends, and the CLI's one-line refusals."""
+from __future__ import annotations
+
+import json
+import subprocess
+
+import pytest
+from typer.testing import CliRunner
+
+from conftest import QUADFLOCK
+from quadflock.ops import evaluate as E
+from quadflock.ops.cli import app
+
+SHORT = dict(controllers=("hocbf_dnmpc",), episodes=4, agents=2, obstacles=4, seed=0, distance=3.0)
+SHORT_ARGS = ["--controllers", "hocbf_dnmpc", "--episodes", "4", "--agents", "2", "--obstacles", "4", "--seed", "0",
+              "--distance", "3", "--workers", "2", "-q"]
+
+
+def same_episode(a: dict, b: dict) -> None:
+    """Two rows of one (seed, controller): equal but for the machine's timings, distances to 1e-6."""
+    assert (a["seed"], a["controller"], a["success"], a["failure"]) == (b["seed"], b["controller"], b["success"], b["failure"])
+    for k in set(a) | set(b):
+        if k in E.TIMING_FIELDS:
+            continue
+        va, vb = a[k], b[k]
+        if isinstance(va, dict):
+            assert va.keys() == vb.keys(), k
+            for kk in va:
+                assert va[kk] == pytest.approx(vb[kk], abs=1e-6), (k, kk)
+        elif isinstance(va, float):
+            assert va == pytest.approx(vb, abs=1e-6), k
+        else:
+            assert va == vb, k
+
+
+def _rows(out):
+    return {(r["seed"], r["controller"]): r for r in E.load_rows(out / E.RESULTS)}
+
+
+@pytest.fixture(scope="module")
+def short_eval(tmp_path_factory):
+    """`quadflock eval --episodes 4 --distance 3 --workers 2`, as a user runs it."""
+    out = tmp_path_factory.mktemp("eval")
+    proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS, "--out", str(out)], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out, proc
+
+
+def test_short_eval_writes_results_summary_and_figure(short_eval):
+    out, proc = short_eval
+    rows = E.load_rows(out / E.RESULTS)
+    assert sorted(r["seed"] for r in rows) == [0, 1, 2, 3]
+    for r in rows:
+        assert r["controller"] == "hocbf_dnmpc" and isinstance(r["success"], bool)
+        assert (r["failure"] is None) == r["success"] and (r["failure"] in E.FAILURES or r["failure"] is None)
+        assert set(r["distance_traveled_m"]) == {"1", "2"} and r["min_distance_traveled_m"] > 0
+        for k in ("min_robot_robot_distance_m", "min_robot_obstacle_distance_m", "min_h", "wall_time_s"):
+            assert isinstance(r[k], float)
+        assert r["nmpc_solve_ms"]["median"] > 0
+        assert r["stop_reason"].startswith("decided:") or r["failure"] == "timeout"
+    summary = json.loads((out / E.SUMMARY).read_text())
+    s = summary["controllers"]["hocbf_dnmpc"]
+    k = sum(r["success"] for r in rows)
+    assert s["episodes"] == 4 and s["successes"] == k and s["success_rate"] == k / 4
+    lo, hi = s["ci95"]
+    assert 0 <= lo <= k / 4 <= hi <= 1
+    assert sum(s["failures"].values()) == 4 - k
+    assert summary["session"]["episodes"] == 4 and summary["session"]["episodes_per_hour"] > 0
+    assert (out / E.FIGURE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "hocbf_dnmpc: " in proc.stdout
+
+
+def test_resume_runs_only_the_missing_episode(short_eval, tmp_path):
+    """Delete one row and tear the last line (an eval killed mid-write): the rerun runs that one
+    episode only, in another process, and gets the same result (runs are deterministic)."""
+    out, _ = short_eval
+    work = tmp_path / "eval"
+    work.mkdir()
+    for name in (E.RESULTS, E.PARAMS):
+        (work / name).write_bytes((out / name).read_bytes())
+    lines = (work / E.RESULTS).read_text().splitlines()
+    gone = json.loads(lines[1])
+    kept = [ln for k, ln in enumerate(lines) if k != 1]
+    (work / E.RESULTS).write_text("\n".join(kept) + "\n" + kept[-1][: len(kept[-1]) // 2])
+    proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS, "--out", str(work)], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = E.load_rows(work / E.RESULTS)
+    assert len(rows) == 4
+    assert json.loads((work / E.SUMMARY).read_text())["session"]["episodes"] == 1
+    again = _rows(work)[(gone["seed"], gone["controller"])]
+    assert again["worker"] != gone["worker"]
+    same_episode(gone, again)
+    # a finished eval reruns nothing
+    proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS, "--out", str(work)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0 and len(E.load_rows(work / E.RESULTS)) == 4
+
+
+def test_other_world_parameters_are_refused(short_eval):
+    out, _ = short_eval
+    proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS[:-3], "--distance", "5", "-q", "--out", str(out)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "distance=3.0" in proc.stderr
+
+
+@pytest.mark.parametrize("args, what", [
+    (["--controllers", "hocbf_dnmpc,nope"], "unknown controller 'nope'"),
+    (["--episodes", "0"], "--episodes"),
+    (["--workers", "0"], "--workers"),
+    (["--backend", "spark"], "--backend"),
+    (["--address", "ray://x:10001"], "--address"),
+])
+def test_bad_arguments_one_line(tmp_path, args, what):
+    res = CliRunner().invoke(app, ["eval", *args, "--out", str(tmp_path / "x")])
+    assert res.exit_code == 2
+    assert what in res.output and res.output.strip().count("\n") == 0
+
+
+def test_ray_backend_without_ray_says_so(tmp_path, monkeypatch):
+    monkeypatch.setattr(E, "ray_available", lambda: False)
+    res = CliRunner().invoke(app, ["eval", "--backend", "ray", "--out", str(tmp_path / "x")])
+    assert res.exit_code == 2
+    assert "Ray is not installed" in res.output and res.output.strip().count("\n") == 0
+
+
+def test_wilson_interval():
+    assert E.wilson(0, 0) == (0.0, 1.0)
+    lo, hi = E.wilson(188, 200)  # the paper's 93.8 % (187.6 of 200)
+    assert lo == pytest.approx(0.8978, abs=1e-3) and hi == pytest.approx(0.9653, abs=1e-3)
+    assert E.wilson(10, 10)[1] == 1.0 and E.wilson(0, 10)[0] == 0.0
+
+
+def test_survival_curve():
+    rows = [{"success": True, "min_progress_m": 10.0}, {"success": False, "min_progress_m": 4.0},
+            {"success": False, "min_progress_m": 0.0}, {"success": False, "min_progress_m": 9.5}]
+    ds, ss = E.survival_curve(rows, 10.0, n=11)
+    assert ss[0] == 0.75 and ss[4] == 0.5 and ss[9] == 0.5 and ss[10] == 0.25
+
+
+def test_ray_backend_gives_the_local_rows(short_eval, tmp_path):
+    """The same seeds as Ray tasks on a local Ray instance (num_cpus=2): the same rows."""
+    ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'quadflock[cluster]')")
+    out, _ = short_eval
+    local = _rows(out)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": dict(E.THREAD_ENV)})
+    try:
+        spec = E.EvalSpec(**{**SHORT, "episodes": 2})
+        E.evaluate(spec, tmp_path / "ray", backend="ray", workers=2, progress=False)
+    finally:
+        ray.shutdown()
+    rows = _rows(tmp_path / "ray")
+    assert set(rows) == {(0, "hocbf_dnmpc"), (1, "hocbf_dnmpc")}
+    for key, r in rows.items():
+        same_episode(local[key], r)
+
+
+@pytest.mark.zenoh
+def test_zenoh_episode_gives_the_inprocess_row(short_eval, tmp_path, monkeypatch):
+    """One episode as the full multi-process stack over Zenoh (planner, sim-host, agents): the
+    in-process row."""
+    for k, v in E.THREAD_ENV.items():  # run_episode sets them; restored after the test
+        monkeypatch.setenv(k, v)
+    out, _ = short_eval
+    local = _rows(out)[(0, "hocbf_dnmpc")]
+    row = E.run_episode(0, "hocbf_dnmpc", E.EvalSpec(**{**SHORT, "zenoh": True}), str(tmp_path))
+    assert row["transport"] == "zenoh" and row["failure"] != "error", row["failure_detail"]
+    same_episode({**local, "transport": "zenoh"}, row)
