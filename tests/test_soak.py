@@ -1,0 +1,32 @@
+"""The soak harness (``quadflock bench soak``) on a short run: it samples every process of the
+team (sim-host, agents, their NMPC children), and the run ends with every process exiting 0."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from quadflock.ops.soak import soak, soak_scenario
+
+
+def test_soak_scenario_partitions_each_agent_in_turn():
+    scn = soak_scenario(3, 250.0, fault_every_s=60.0)
+    assert [a.id for a in scn.agents] == [1, 2, 3]
+    assert scn.faults.partition == ["agent:1@60.0..61.0", "agent:2@120.0..121.0", "agent:3@180.0..181.0",
+                                    "agent:1@240.0..241.0"]
+    ys = [a.start[1] for a in scn.agents]
+    assert ys == sorted(ys) and abs(sum(ys)) < 1e-9
+
+
+@pytest.mark.zenoh
+def test_short_soak_samples_every_process_and_exits_cleanly(tmp_path):
+    res = soak(2, 4.0, tmp_path, sample_s=0.5, warmup_s=0.0, fault_every_s=2.0, record=False)
+    assert res["exit_code"] == 0 and set(res["service_exit_codes"].values()) == {0}
+    assert json.loads((tmp_path / "soak.json").read_text())["agents"] == 2
+    names = {p["process"].split("/")[0] for p in res["processes"]}
+    assert {"simhost", "agent1", "agent2"} <= names
+    # each agent's NMPC child process is watched too
+    assert sum("/" in p["process"] for p in res["processes"]) >= 2
+    for p in res["processes"]:
+        assert p["samples"] >= 2 and p["fds"][0] > 0 and p["threads"][0] >= 1
+    assert res["deadline_misses"] is not None  # reported (a loaded machine may miss a lockstep deadline)
