@@ -342,6 +342,29 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
     loop_bench(duration, record, rerun, scenario)
 
 
+@bench_app.command("soak")
+def bench_soak(agents: int = typer.Option(8, "--agents", min=1, max=64),
+               duration: float = typer.Option(600.0, "--duration", help="simulated seconds"),
+               controller: str = typer.Option("hocbf_dnmpc", "--controller"),
+               out: Path = typer.Option(Path("runs/soak"), "--out", help="folder: soak.json and the run"),
+               sample_s: float = typer.Option(5.0, "--sample-s", help="wall seconds between resource samples"),
+               warmup_s: float = typer.Option(60.0, "--warmup-s", help="wall seconds before the first counted sample"),
+               fault_every_s: float = typer.Option(60.0, "--fault-every-s", help="one agent partitioned for 1 s this often"),
+               drop_plan: float = typer.Option(0.05, "--drop-plan", help="share of plans dropped throughout"),
+               delay_ms: float = typer.Option(20.0, "--delay-ms", help="delay added to every plan"),
+               record: bool = typer.Option(True, "--record/--no-record")) -> None:
+    """Many standing agents in lockstep over Zenoh with periodic network faults: RSS, threads and fds of every
+    process at the start and the end, missed ticks, exit codes (soak.json)."""
+    from .soak import soak
+
+    try:
+        res = soak(agents, duration, out, controller=controller, sample_s=sample_s, warmup_s=warmup_s,
+                   fault_every_s=fault_every_s, drop_plan=drop_plan, delay_ms=delay_ms, record=record)
+    except (ConfigError, ValueError) as exc:
+        _fail(str(exc))
+    raise typer.Exit(0 if res["exit_code"] == 0 else 1)
+
+
 def main() -> None:
     try:
         app()
