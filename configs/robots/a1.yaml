@@ -110,3 +110,21 @@ wbc:
   w_contact_relaxed: 1.0e3 # paper: not given; stance feet as a task when the full QP is infeasible
   qp_eps_abs: 1.0e-4       # ProxSuite absolute tolerance (N, m/s^2): one iteration per tick when warm
   qp_max_iter: 100
+# The paper's V-C comparison baselines (quadflock run --controller euclid_lip | wbc_cbf). The
+# paper gives none of their parameters (nor does it say how Basit_ASME's LIP DNMPC was weighted):
+# every value below is ours, chosen for good tracking on the flat 10 m walk, not to make them fail.
+baselines:
+  euclid_lip:              # DNMPC on the LIP (COM xy, constant height), ||p_i - p_j|| >= d_th and ||p_i - o_l|| >= d_th + r_l over the horizon
+    horizon: 10            # paper: not given for the LIP; the SRB NMPC's N = 10 at Ts = 10 ms
+    q_p: [1.0e3, 1.0e3]    # paper: not given; COM xy
+    q_v: [1.0e2, 1.0e2]    # paper: not given; COM xy velocity
+    p_scale: 10.0          # paper: not given; terminal P = p_scale Q
+    r_acc: 1.0             # paper: not given; COM acceleration g/h (p - p_cop)
+    r_lambda: 1.0e-2       # paper: not given; COP weights over the stance feet (an even split where free)
+    ipopt_max_iter: 20     # paper: not given (Basit_ASME ran at 5.5 Hz); warm-started IPOPT
+    ipopt_tol: 1.0e-6
+  wbc_cbf:                 # SRB NMPC without CBFs (consensus on), first-order CBF on COM distances in the WBC QP
+    gamma: 2.5             # paper: not given; 1/s, dh/dt >= -gamma h
+    lookahead_s: 0.1       # paper: not given; the row bounds the COM velocity v + a T (ECBF k1 = 1/T = 10, k0 = gamma/T = 25: a double pole at -5)
+    max_obstacles: 8       # paper: not given; obstacle rows in the QP (the nearest in range)
+    obstacle_range_m: 3.0  # paper: not given; as hocbf.obstacle_range_m

@@ -264,6 +264,46 @@ def friction_pyramid(nc: int, mu: float, fz_max: float, col0: int = F_COL0) -> I
     return InequalityTask(C, l, u, "friction_pyramid", col0)
 
 
+def com_distance_cbf_rows(R: np.ndarray, v_local: np.ndarray, omega_b: np.ndarray, c_body: np.ndarray,
+                          p_com: np.ndarray, v_com: np.ndarray, points: np.ndarray, points_vel: np.ndarray,
+                          thresholds: np.ndarray, active: np.ndarray, gamma: float, lookahead_s: float,
+                          out: InequalityTask, big: float = 1.0e6) -> InequalityTask:
+    """First-order CBF on the COM's xy distance to K points (neighbours' COMs, obstacle centres),
+    a hard row each over dv[0:6] (the ``wbc_cbf`` baseline, paper V-C; ``out`` has C (K, 6)):
+
+        h_i = ||p - q_i|| - d_i,   n_i = (p - q_i) / ||p - q_i||   (xy; d_i = d_th + radius or margin)
+        n_i . (v + a T - v_i) >= -gamma h_i                  (dh/dt of the COM velocity T ahead)
+
+    with p, v the COM's (world xy), q_i, v_i the point's position and velocity, T
+    ``lookahead_s`` and a the COM's world acceleration, linear in the QP's dv (the COM c is
+    fixed in the trunk frame; dv[0:3] the base's spatial acceleration in the trunk frame):
+
+        a = R (dv[0:3] + omega x v_local) + R (dv[3:6] x c) + R (omega x (omega x c))
+
+    so the row is  T (r . dv[0:3] + (c x r) . dv[3:6]) >= -gamma h - n.(v - v_i) - T r.drift,
+    r = R^T n. (An exponential CBF of relative degree 2: k1 = 1/T, k0 = gamma/T.) Inactive
+    slots (``active`` 0) get a zero row in [-1, 1]. Writes ``out`` in place."""
+    d = p_com[:2] - points  # (K, 2)
+    dist = np.sqrt((d * d).sum(axis=1))
+    n = d / np.maximum(dist, 1e-9)[:, None]
+    h = dist - thresholds
+    r = n @ R[:2, :]  # (K, 3): R^T n3 for n3 = (n_x, n_y, 0)
+    wv = np.cross(omega_b, v_local)
+    wc = np.cross(omega_b, c_body)
+    drift = wv + np.cross(omega_b, wc)  # trunk frame
+    T = lookahead_s
+    C = out.C
+    C[:, 0:3] = T * r
+    C[:, 3:6] = T * np.cross(c_body, r)
+    out.l[:] = -gamma * h - (n * (v_com[:2] - points_vel)).sum(axis=1) - T * (r @ drift)
+    out.u[:] = big
+    off = active < 0.5
+    if off.any():
+        C[off] = 0.0
+        out.l[off], out.u[off] = -1.0, 1.0
+    return out
+
+
 def in_pyramid(f: np.ndarray, mu: float, fz_max: float, tol: float = 1e-6) -> bool:
     """Whether every row of ``f`` (k, 3) lies in the friction pyramid (within ``tol``)."""
     f = np.atleast_2d(f)

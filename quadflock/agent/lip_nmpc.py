@@ -1,0 +1,381 @@
+"""The ``euclid_lip`` baseline (paper Sec. V-C): a DNMPC on the linear inverted pendulum (LIP)
+template with Euclidean distance constraints imposed directly over the horizon — the
+authors' earlier DNMPC (Basit_ASME), against which the paper's HOCBF-DNMPC is compared.
+
+Template (Kajita's LIP, COM at the constant height ``h`` above the ground, xy only)::
+
+    p_ddot = g / h (p - p_cop),     p_cop = sum_l lambda_l foot_l,   lambda_l >= 0, sum_l lambda_l = 1
+
+The input is the COP, written as convex weights ``lambda`` (4 per stage, FL FR RL RR) over the
+stage's stance feet (a swing leg's weight is 0): the COP stays inside the stance support
+polygon exactly (a trot's diagonal segment, a stand's quadrilateral), linearly in the
+decision variables. The weights are also the vertical-load split: the GRF of leg l is
+``lambda_l m (a_x, a_y, g)`` (``lip_grfs``), whose total is m (a, g) and whose moment about
+the COM vanishes exactly when the feet are ``h`` below the COM (the LIP's own assumption; on
+uneven ground a damped least-squares correction balances it, ``balance_moments``). Friction:
+|a_x|, |a_y| <= mu g (each leg's force is then in the pyramid). The dynamics are exact
+(zero-order hold of the COP over Ts: ``lip_discrete``), and states are eliminated
+(single shooting): the NLP's variables are the N x 4 weights.
+
+Problem (N = ``baselines.euclid_lip.horizon`` stages of ``nmpc.ts_s``)::
+
+    min  sum_{k=1}^{N-1} ||p_k - p_ref_k||_Qp^2 + ||v_k - v_ref_k||_Qv^2 + (P-weighted at N)
+         + sum_{k=0}^{N-1} r_acc ||a_k||^2 + r_lambda ||lambda_k||^2
+    s.t. LIP dynamics, COP in the stance support, friction,
+         ||p_k - p_hat_j,k|| >= d_th + margin_j     k = 1..N, every neighbour slot (OSDCP predictions)
+         ||p_k - o_l|| >= d_th + r_l                k = 1..N, every obstacle slot
+
+(squared, so smooth). The range cut and fixed nearest-first slots of ``nmpc.py`` (same
+``hocbf`` ranges and slot counts): the problem is built once, every changing quantity is a
+parameter, unused slots are masked. IPOPT, warm-started from the shifted previous solution
+(primal and dual).
+
+Its output is an SRB-shaped plan for the same WBC (``NmpcResult``): states (N+1, 12) with the
+LIP's COM xy and velocity, the reference's height, level trunk, the reference's yaw and yaw
+rate; GRFs (N, 12) as above. A solver failure with a finite iterate gives that iterate's
+weights (projected onto the simplex of the stance legs) rolled out through the exact LIP,
+status ``FALLBACK`` (its collision constraints may then be violated: ``distance_violation``
+says by how much); a non-finite answer gives the previous plan shifted.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from ..common.a1 import SrbParams
+from ..common.config import RobotConfig
+from .nmpc import FALLBACK, MAX_ITER, OK, NmpcResult
+from .srb import G0, NX, N_LEGS
+
+_YAW = 8
+_TWO_PI = 2.0 * np.pi
+SOLVER = "ipopt_lip"
+
+
+# --------------------------------------------------------------------------- LIP maths
+def lip_omega(height: float, g: float = G0) -> float:
+    """The LIP's natural frequency sqrt(g / h) (1/s)."""
+    return math.sqrt(g / height)
+
+
+def lip_acceleration(p, cop, height: float, g: float = G0):
+    """p_ddot = g / h (p - p_cop): numpy arrays or CasADi symbols alike."""
+    return (g / height) * (p - cop)
+
+
+def lip_discrete(height: float, dt: float, g: float = G0) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of one axis, state (p, v), input p_cop held over dt:
+    (p, v)_{k+1} = A (p, v)_k + B p_cop_k."""
+    w = lip_omega(height, g)
+    ch, sh = math.cosh(w * dt), math.sinh(w * dt)
+    A = np.array([[ch, sh / w], [w * sh, ch]])
+    B = np.array([1.0 - ch, -w * sh])
+    return A, B
+
+
+def lip_step(p, v, cop, height: float, dt: float, g: float = G0):
+    """One exact LIP step of both axes: (p, v) at k+1 from (p, v, p_cop) at k (arrays (..., 2)
+    or CasADi 2-vectors)."""
+    A, B = lip_discrete(height, dt, g)
+    return A[0, 0] * p + A[0, 1] * v + B[0] * cop, A[1, 0] * p + A[1, 1] * v + B[1] * cop
+
+
+def lip_rollout(p0, v0, cops, height: float, dt: float, g: float = G0) -> tuple[np.ndarray, np.ndarray]:
+    """COM xy positions and velocities (N+1, 2) from (p0, v0) under the COPs (N, 2)."""
+    cops = np.asarray(cops, float)
+    p = np.empty((len(cops) + 1, 2))
+    v = np.empty_like(p)
+    p[0], v[0] = p0, v0
+    for k, c in enumerate(cops):
+        p[k + 1], v[k + 1] = lip_step(p[k], v[k], c, height, dt, g)
+    return p, v
+
+
+def cop_from_weights(lam, feet_xy):
+    """The COP sum_l lambda_l foot_l: lam (..., 4), feet_xy (..., 4, 2) -> (..., 2)."""
+    return np.einsum("...l,...lj->...j", np.asarray(lam, float), np.asarray(feet_xy, float))
+
+
+def project_weights(lam, contacts) -> np.ndarray:
+    """Weights (N, 4) onto the simplex of each stage's stance legs (clipped at 0, swing legs 0,
+    renormalised; a stage with all weights 0 gets an even split)."""
+    lam = np.clip(np.asarray(lam, float), 0.0, None) * np.asarray(contacts, float)
+    s = lam.sum(axis=1, keepdims=True)
+    even = np.asarray(contacts, float) / np.maximum(np.asarray(contacts, float).sum(axis=1, keepdims=True), 1.0)
+    return np.where(s > 1e-9, lam / np.where(s > 1e-9, s, 1.0), even)
+
+
+def lip_grfs(lam, acc_xy, mass: float, g: float = G0) -> np.ndarray:
+    """GRFs (12,) consistent with the LIP: leg l carries lambda_l of the total m (a_x, a_y, g)."""
+    lam = np.asarray(lam, float)
+    total = mass * np.array([acc_xy[0], acc_xy[1], g])
+    return (lam[:, None] * total[None, :]).reshape(12)
+
+
+def com_moment(f, feet, com) -> np.ndarray:
+    """Moment about the COM of the GRFs f (4, 3) at the contact points feet (4, 3)."""
+    f, feet = np.asarray(f, float).reshape(4, 3), np.asarray(feet, float).reshape(4, 3)
+    return np.cross(feet - np.asarray(com, float), f).sum(axis=0)
+
+
+def balance_moments(f, feet, com, stance, damping: float = 1e-6) -> np.ndarray:
+    """The smallest change of the stance legs' forces (12,) that keeps their sum and zeroes their
+    moment about the COM, as well as a damped least squares allows (a trot's two feet cannot
+    make a moment about the line through them: that part stays)."""
+    f = np.asarray(f, float).reshape(4, 3).copy()
+    legs = np.flatnonzero(np.asarray(stance, bool))
+    if len(legs) == 0:
+        return f.reshape(12)
+    r = np.asarray(feet, float).reshape(4, 3)[legs] - np.asarray(com, float)
+    A = np.zeros((6, 3 * len(legs)))
+    for i, ri in enumerate(r):
+        A[0:3, 3 * i:3 * i + 3] = np.eye(3)
+        A[3:6, 3 * i:3 * i + 3] = np.array([[0.0, -ri[2], ri[1]], [ri[2], 0.0, -ri[0]], [-ri[1], ri[0], 0.0]])
+    resid = np.concatenate([np.zeros(3), -com_moment(f, np.asarray(feet, float).reshape(4, 3), com)])
+    # min ||delta||^2 + (1/damping) ||A delta - resid||^2  =>  delta = A^T (A A^T + damping I)^-1 resid
+    delta = A.T @ np.linalg.solve(A @ A.T + damping * np.eye(6), resid)
+    f[legs] += delta.reshape(-1, 3)
+    return f.reshape(12)
+
+
+def select_slots(p0, neighbours, obstacles, margins, n_neighbours: int, n_obstacles: int, n_stages: int,
+                 neighbour_range_m: float, obstacle_range_m: float):
+    """The range cut and nearest-first fixed slots (as ``nmpc.py``'s): neighbours (K+1, M, 2)
+    (resampled to ``n_stages`` + 1 knots: cut, or continued at the last predicted velocity),
+    obstacles (M, 2|3). Returns (nb (n+1, J, 2), margins (J,), obs (L, 3), active (J+L,), counts
+    (nb used, nb dropped, obs used, obs dropped)); unused slots sit at p0 and are masked."""
+    J, L, n = n_neighbours, n_obstacles, n_stages
+    p0 = np.asarray(p0, float)[:2]
+    nb = np.tile(p0, (n + 1, J, 1))
+    mrg = np.zeros(J)
+    obs = np.zeros((L, 3))
+    obs[:, :2] = p0
+    act = np.zeros(J + L)
+    nu = nd = ou = od = 0
+    if neighbours is not None and np.size(neighbours) and J:
+        a = np.asarray(neighbours, float)
+        if a.shape[0] < n + 1:  # continue at the last predicted velocity
+            v = a[-1] - a[-2] if a.shape[0] > 1 else np.zeros_like(a[-1])
+            extra = a[-1][None] + np.arange(1, n + 2 - a.shape[0])[:, None, None] * v[None]
+            a = np.concatenate([a, extra])
+        a = a[:n + 1]
+        e = a - p0
+        d = (e * e).sum(axis=2).min(axis=0)
+        near = np.flatnonzero(d <= neighbour_range_m ** 2)
+        near = near[np.argsort(d[near], kind="stable")]
+        nu, nd = min(len(near), J), max(len(near) - J, 0)
+        nb[:, :nu] = a[:, near[:nu]]
+        act[:nu] = 1.0
+        if margins is not None:
+            mrg[:nu] = np.asarray(margins, float).reshape(-1)[near[:nu]]
+    if obstacles is not None and np.size(obstacles) and L:
+        o = np.asarray(obstacles, float)
+        r = o[:, 2] if o.shape[1] == 3 else np.zeros(len(o))
+        s = np.hypot(*(o[:, :2] - p0).T) - r
+        near = np.flatnonzero(s <= obstacle_range_m)
+        near = near[np.argsort(s[near], kind="stable")]
+        ou, od = min(len(near), L), max(len(near) - L, 0)
+        obs[:ou, :2], obs[:ou, 2] = o[near[:ou], :2], r[near[:ou]]
+        act[J:J + ou] = 1.0
+    return nb, mrg, obs, act, (nu, nd, ou, od)
+
+
+# --------------------------------------------------------------------------- the NMPC
+class LipNmpc:
+    """The ``euclid_lip`` DNMPC, built once; ``solve`` has ``Nmpc.solve``'s interface and answer."""
+
+    def __init__(self, robot_cfg: RobotConfig, srb: SrbParams, *, n_neighbours: int = 0, n_obstacles: int = 0):
+        cfg = robot_cfg.baselines.euclid_lip
+        self.cfg = cfg
+        self.solver = SOLVER
+        self.N, self.dt = cfg.horizon, robot_cfg.nmpc.ts_s
+        self.mass = srb.mass
+        self.height = robot_cfg.stand.nominal_height_m + float(srb.com_offset_body[2])  # COM above the ground
+        self.w2 = G0 / self.height
+        self.mu = robot_cfg.nmpc.mu
+        self.d_th = robot_cfg.hocbf.d_th
+        self.neighbour_range_m, self.obstacle_range_m = robot_cfg.hocbf.neighbour_range_m, \
+            robot_cfg.hocbf.obstacle_range_m
+        self.n_neighbours, self.n_obstacles = int(n_neighbours), int(n_obstacles)
+        self.hocbf = self.n_neighbours + self.n_obstacles > 0  # (the planner's name for "has slots")
+        self._prev: NmpcResult | None = None
+        self._lam_prev: np.ndarray | None = None
+        self._duals: tuple[np.ndarray, np.ndarray] | None = None
+        self._sel = (0, 0, 0, 0)
+        self._build()
+
+    def _build(self):
+        N, J, L, cfg = self.N, self.n_neighbours, self.n_obstacles, self.cfg
+        A, B = lip_discrete(self.height, self.dt)
+        LAM = ca.SX.sym("lam", 4 * N)
+        S0 = ca.SX.sym("s0", 4)  # p0 xy, v0 xy
+        REF = ca.SX.sym("ref", 4 * (N + 1))  # per knot p_ref xy, v_ref xy
+        FEET = ca.SX.sym("feet", 8 * N)  # per stage, leg-major x y
+        NB = ca.SX.sym("nb", 2 * J * (N + 1))  # stage-major, x y per slot
+        NBR = ca.SX.sym("nbr", J)  # d_th + margin per neighbour slot
+        OBS = ca.SX.sym("obs", 3 * L)  # x y (d_th + r) per slot
+        ACT = ca.SX.sym("act", J + L)
+        qp, qv = np.asarray(cfg.q_p, float), np.asarray(cfg.q_v, float)
+        p, v = S0[0:2], S0[2:4]
+        J_cost, g, lbg, ubg = 0, [], [], []
+        mug = self.mu * G0
+        for k in range(N):
+            lam = LAM[4 * k:4 * k + 4]
+            f = FEET[8 * k:8 * k + 8]
+            cop = ca.vertcat(ca.dot(lam, f[0::2]), ca.dot(lam, f[1::2]))
+            a = lip_acceleration(p, cop, self.height)
+            J_cost += cfg.r_acc * ca.sumsqr(a) + cfg.r_lambda * ca.sumsqr(lam)
+            g += [ca.sum1(lam), a]  # simplex; friction |a| <= mu g
+            lbg += [1.0, -mug, -mug]
+            ubg += [1.0, mug, mug]
+            p, v = A[0, 0] * p + A[0, 1] * v + B[0] * cop, A[1, 0] * p + A[1, 1] * v + B[1] * cop
+            w = cfg.p_scale if k == N - 1 else 1.0
+            r = REF[4 * (k + 1):4 * (k + 2)]
+            J_cost += w * (ca.dot(qp, (p - r[0:2]) ** 2) + ca.dot(qv, (v - r[2:4]) ** 2))
+            # Euclidean distance constraints at stage k+1 (squared; a masked slot's row is the constant 1)
+            for j in range(J):
+                q = NB[2 * J * (k + 1) + 2 * j:2 * J * (k + 1) + 2 * j + 2]
+                g.append(ACT[j] * (ca.sumsqr(p - q) - NBR[j] ** 2) + (1 - ACT[j]))
+            for m in range(L):
+                g.append(ACT[J + m] * (ca.sumsqr(p - OBS[3 * m:3 * m + 2]) - OBS[3 * m + 2] ** 2) + (1 - ACT[J + m]))
+            lbg += [0.0] * (J + L)
+            ubg += [ca.inf] * (J + L)
+        self._ng_stage = 3 + J + L
+        nlp = {"x": LAM, "p": ca.vertcat(S0, REF, FEET, NB, NBR, OBS, ACT), "f": J_cost, "g": ca.vertcat(*g)}
+        opts = {"print_time": False, "ipopt": {
+            "max_iter": cfg.ipopt_max_iter, "tol": cfg.ipopt_tol, "print_level": 0, "sb": "yes",
+            "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
+            "mu_init": 1e-2}}
+        self._nlp = ca.nlpsol("lip_nmpc", "ipopt", nlp, opts)
+        self._lbg, self._ubg = np.array(lbg, float), np.array(ubg, float)
+
+    # ------------------------------------------------------------------ solve
+    def reset(self) -> None:
+        self._prev, self._lam_prev, self._duals, self._sel = None, None, None, (0, 0, 0, 0)
+
+    def _slots(self, x0, neighbours, obstacles, margins):
+        nb, mrg, obs, act, sel = select_slots(x0[:2], neighbours, obstacles, margins, self.n_neighbours,
+                                              self.n_obstacles, self.N, self.neighbour_range_m,
+                                              self.obstacle_range_m)
+        obs = obs.copy()
+        obs[:, 2] += self.d_th
+        return nb, mrg + self.d_th, obs, act, sel
+
+    def distance_violation(self, x: np.ndarray, neighbours=None, obstacles=None, neighbour_margins=None) -> float:
+        """max(0, -(||p_k - q|| - threshold)) over a plan's stages 1..N and its slots (m)."""
+        x = np.asarray(x, float)
+        nb, nbr, obs, act, _ = self._slots(x[0], neighbours, obstacles, neighbour_margins)
+        J = self.n_neighbours
+        worst = 0.0
+        p = x[1:, :2]
+        for j in range(J):
+            if act[j]:
+                worst = max(worst, float(np.max(nbr[j] - np.hypot(*(p - nb[1:, j]).T))))
+        for m in range(self.n_obstacles):
+            if act[J + m]:
+                worst = max(worst, float(np.max(obs[m, 2] - np.hypot(*(p - obs[m, :2]).T))))
+        return max(worst, 0.0)
+
+    def solve(self, x0, x_ref, contacts, feet, neighbours=None, obstacles=None, *,
+              neighbour_margins=None) -> NmpcResult:
+        """One step: x0 (12) the measured SRB state, x_ref (N+1, 12), contacts (N, 4), feet (N, 4, 3)
+        (stance legs' contact points), neighbours (N'+1, M, 2), obstacles (M, 2|3), margins (M,)."""
+        t0 = time.perf_counter()
+        N = self.N
+        x0 = np.asarray(x0, float).reshape(NX)
+        x_ref = np.array(x_ref, float).reshape(N + 1, NX)
+        contacts = np.asarray(contacts).reshape(N, N_LEGS).astype(bool)
+        feet = np.array(feet, float).reshape(N, N_LEGS, 3)
+        contacts = np.where(contacts.any(axis=1, keepdims=True), contacts, True)  # no stance: all feet
+        feet[~contacts] = 0.0
+        x_ref[:, _YAW] += _TWO_PI * np.round((x0[_YAW] - x_ref[0, _YAW]) / _TWO_PI)
+        team = [a for a in (neighbours, obstacles, neighbour_margins) if a is not None and np.size(a)]
+        if not (np.isfinite(x0).all() and np.isfinite(x_ref).all() and np.isfinite(feet).all()
+                and all(np.isfinite(np.asarray(a, float)).all() for a in team)):
+            return self._fallback(t0, "non-finite input", x0, x_ref, contacts)
+        nb, nbr, obs, act, self._sel = self._slots(x0, neighbours, obstacles, neighbour_margins)
+        s0 = np.r_[x0[0:2], x0[3:5]]
+        ref = x_ref[:, [0, 1, 3, 4]]
+        par = np.concatenate([s0, ref.ravel(), feet[:, :, :2].ravel(), nb.ravel(), nbr, obs.ravel(), act])
+        if self._lam_prev is None:
+            lam0 = project_weights(np.ones((N, 4)), contacts)
+        else:
+            lam0 = project_weights(np.vstack([self._lam_prev[1:], self._lam_prev[-1:]]), contacts)
+        ub = contacts.astype(float).ravel()
+        args = dict(x0=lam0.ravel(), p=par, lbx=np.zeros(4 * N), ubx=ub, lbg=self._lbg, ubg=self._ubg)
+        if self._duals is not None:
+            lx, lg = self._duals
+            lx = np.vstack([lx.reshape(N, 4)[1:], lx.reshape(N, 4)[-1:]]).ravel()
+            lg = np.vstack([lg.reshape(N, -1)[1:], lg.reshape(N, -1)[-1:]]).ravel()
+            args.update(lam_x0=lx * ub, lam_g0=lg)
+        try:
+            sol = self._nlp(**args)
+        except RuntimeError as exc:
+            return self._fallback(t0, f"ipopt raised: {str(exc).splitlines()[0]}", x0, x_ref, contacts)
+        st = self._nlp.stats()
+        rs, iters = st.get("return_status", ""), int(st.get("iter_count", -1))
+        lam = np.asarray(sol["x"]).reshape(N, 4)
+        if not np.isfinite(lam).all():
+            return self._fallback(t0, f"ipopt: {rs}, non-finite iterate", x0, x_ref, contacts)
+        if rs in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            status, msg = OK, ""
+        elif rs == "Maximum_Iterations_Exceeded":
+            status, msg = MAX_ITER, "ipopt: iteration limit"
+        else:
+            status, msg = FALLBACK, f"ipopt: {rs}; its iterate rolled out"
+        lam = project_weights(lam, contacts)
+        self._lam_prev = lam
+        self._duals = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()) if status != FALLBACK \
+            else None
+        x, u = self._plan(x0, x_ref, lam, feet, contacts)
+        nu, nd, ou, od = self._sel
+        if nd or od:
+            cut = f"range cut: {nd} neighbour(s), {od} obstacle(s) in range without a slot"
+            msg = f"{msg}; {cut}" if msg else cut
+        viol = self.distance_violation(x, neighbours, obstacles, neighbour_margins) if self.hocbf else 0.0
+        if viol > 1e-4 and status != FALLBACK:
+            msg = f"{msg}; distance constraints missed by {viol:.2g} m" if msg else \
+                f"distance constraints missed by {viol:.2g} m"
+        res = NmpcResult(x=x, u=u, status=status, solve_ms=(time.perf_counter() - t0) * 1e3, iterations=iters,
+                         solver=self.solver, cost=float(sol["f"]), defect=0.0, message=msg,
+                         neighbours_used=nu, neighbours_dropped=nd, obstacles_used=ou, obstacles_dropped=od)
+        self._prev = res
+        return res
+
+    def _plan(self, x0, x_ref, lam, feet, contacts) -> tuple[np.ndarray, np.ndarray]:
+        """The SRB-shaped plan of the weights: LIP xy, reference height/yaw, level trunk; LIP GRFs."""
+        N = self.N
+        cops = cop_from_weights(lam, feet[:, :, :2])
+        p, v = lip_rollout(x0[0:2], x0[3:5], cops, self.height, self.dt)
+        x = np.zeros((N + 1, NX))
+        x[:, 0:2], x[:, 3:5] = p, v
+        x[:, 2], x[:, 5] = x_ref[:, 2], x_ref[:, 5]
+        x[:, _YAW], x[:, 9:12] = x_ref[:, _YAW], x_ref[:, 9:12]
+        x[:, 9:11] = 0.0
+        u = np.empty((N, 12))
+        for k in range(N):
+            a = lip_acceleration(p[k], cops[k], self.height)
+            f = lip_grfs(lam[k], a, self.mass)
+            u[k] = balance_moments(f, feet[k], x[k, 0:3], contacts[k])
+        return x, u
+
+    def _fallback(self, t0, why, x0, x_ref, contacts) -> NmpcResult:
+        if self._prev is not None:
+            px, pu = self._prev.x, self._prev.u
+            x, u = np.vstack([px[1:], px[-1:]]), np.vstack([pu[1:], pu[-1:]])
+            src = "shifted previous solution"
+        else:
+            base = x0 if np.isfinite(x0).all() else np.zeros(NX)
+            x = np.tile(base, (self.N + 1, 1))
+            c = np.asarray(contacts, float)
+            u = np.zeros((self.N, 4, 3))
+            u[..., 2] = c * self.mass * G0 / np.maximum(c.sum(axis=1, keepdims=True), 1.0)
+            u = u.reshape(self.N, 12)
+            src = "hover plan (no previous solution)"
+        res = NmpcResult(x=x, u=u, status=FALLBACK, solve_ms=(time.perf_counter() - t0) * 1e3, iterations=0,
+                         solver=self.solver, message=f"{why}; returned the {src}")
+        self._prev, self._duals = res, None
+        return res
