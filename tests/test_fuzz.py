@@ -52,12 +52,15 @@ def good(short: str, rng: np.random.Generator, tick: int = 5):
         n = int(rng.integers(1, 12))
         return C(step=int(rng.integers(0, 1000)), sim_time=0.5, agent_id=2, horizon=n, ts=0.01,
                  x=rng.normal(size=(n + 1) * 12), u=rng.normal(size=n * 12), status=0, solver="rti", solve_ms=1.0)
-    if short == "AgentStatus":
+    if short == "AgentStatus":  # every field zero / empty, then these (new fields get zeros)
         ts = msgs.cls("TimingStats")
-        return C(sim_time=1.0, agent_id=1, mode="stand", controller="stand", nmpc_solve_ms=ts(count=0, median=0.0,
-                 p95=0.0, p99=0.0, max=0.0), wbc_tick_ms=ts(count=3, median=0.1, p95=0.2, p99=0.3, max=0.4),
-                 deadline_misses=0, feasible=True, rejected_messages=0, note="", rejected_lowstate=0, rejected_odom=0,
-                 rejected_plan=0, rejected_obstacles=0, rejected_clock=0, worst_plan_age_steps=0, worst_plan_age_s=0.01)
+        base = {name: ("" if arg == ("string", 0) else 0.0 if arg[0] in ("float64", "float32") else
+                       False if arg[0] == "bool" else 0) for name, (node, arg) in
+                msgs.typestore().fielddefs[msgs.typename(short)][1] if node == 1}
+        return C(**{**base, "sim_time": 1.0, "agent_id": 1, "mode": "stand", "controller": "stand",
+                    "nmpc_solve_ms": ts(count=0, median=0.0, p95=0.0, p99=0.0, max=0.0),
+                    "wbc_tick_ms": ts(count=3, median=0.1, p95=0.2, p99=0.3, max=0.4), "feasible": True,
+                    "worst_plan_age_s": 0.01})
     if short == "Obstacles":
         n = int(rng.integers(0, 6))
         return C(sim_time=0.0, x=rng.normal(size=n), y=rng.normal(size=n), radius=rng.random(n) + 0.05,

@@ -354,10 +354,15 @@ class ScenarioConfig(_Strict):
 
 # --------------------------------------------------------------------------- compose
 class ZenohCfg(_Strict):
-    mode: Literal["peer", "client"] = "peer"
+    mode: Literal["peer", "client", "router"] = "peer"  # router: the sim-host under access control
     listen: list[str] = []
     connect: list[str] = []
     multicast: bool = True
+    # security and anything else Zenoh takes (ops/zenoh_acl.py writes these): a Zenoh json5
+    # config file read first, then ``json5`` keys ({"transport/auth/usrpwd/user": "agent1"}),
+    # then the fields above
+    config_file: str | None = None
+    json5: dict[str, Any] = {}
 
 
 # depends_on conditions, as in docker compose; the short spellings are ours

@@ -60,8 +60,14 @@ class Transport(ABC):
 
 # --------------------------------------------------------------------------- zenoh
 def zenoh_config(cfg: ZenohCfg | None) -> zenoh.Config:
+    """``cfg.config_file`` (a Zenoh json5 file) first, then ``cfg.json5`` keys, then the fields."""
     cfg = cfg or ZenohCfg()
-    conf = zenoh.Config()
+    conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
+    for path, value in cfg.json5.items():
+        try:
+            conf.insert_json5(path, json.dumps(value))
+        except zenoh.ZError as exc:
+            raise ValueError(f"zenoh config {path!r}: {str(exc).splitlines()[0]}") from None
     conf.insert_json5("mode", json.dumps(cfg.mode))
     if cfg.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
