@@ -21,10 +21,11 @@ from quadflock.simhost.dashboard import (NMPC_BUDGET_MS, WBC_BUDGET_MS, Dashboar
 DURATION_S = 2.0
 IDS = (1, 2)
 WORLD_STATIC = ["world/terrain/floor", "world/obstacles/true"] + [
-    f"world/robot{i}/{p}" for i in IDS for p in ("trunk/body", "footprint/d_th")]
+    f"world/robot{i}/{p}" for i in IDS for p in ("trunk/body", "footprint/d_th", "reference")]
 WORLD_FRAMES = [f"world/robot{i}/{p}" for i in IDS for p in ("trunk", "feet", "legs", "nmpc_path", "grf", "footprint")]
 SERIES = [f"plots/robot{i}/{p}" for i in IDS for p in (
-    "vx/measured", "vx/reference", "vy/measured", "vy/reference", "grf_z", "nmpc_ms", "wbc_ms", "deadline_misses")] + [
+    "vx/measured", "vx/reference", "vy/measured", "vy/reference", "grf_z", "nmpc_ms", "wbc_ms", "deadline_misses",
+    "consensus_cost")] + [
     "plots/team/distance", "plots/team/min_h"]
 
 
@@ -64,6 +65,9 @@ def check_dashboard(rrd: Path, duration_s: float, rate_hz: float = 25.0) -> dict
         assert len(v) >= 0.9 * 10 * duration_s and np.all(v[:, 2] == WBC_BUDGET_MS)
     assert e["plots/team/distance"]["names"] == ["robot1-robot2", "d_th"]
     assert e["plots/team/min_h"]["names"] == ["robot1", "robot2", "h = 0 (d_th)"]
+    for i in IDS:
+        assert "LineStrips3D:strips" in e[f"world/robot{i}/reference"]["components"]
+        assert len(e[f"plots/robot{i}/consensus_cost"]["t"]) >= 0.9 * 10 * duration_s  # AgentStatus, 10 Hz
     return e
 
 
@@ -203,3 +207,94 @@ def test_live_tap_never_blocks_and_drops_when_full(tmp_path):
     e = read_rrd(tmp_path / "slow.rrd")
     assert e["plots/robot1/vx/measured"]["rows"] == 1000 - live.dropped  # every kept sample's series row
     assert e["world/robot1/trunk"]["rows"] < 1000 - live.dropped  # frames of the backlog skipped
+
+
+# --------------------------------------------------------------------------- reference paths, consensus cost
+def _static_strips(rrd: Path, entity: str) -> list[np.ndarray]:
+    from rerun.chunk import RrdReader
+
+    for ch in RrdReader(str(rrd)).stream():
+        if ch.entity_path.lstrip("/") == entity and ch.is_static:
+            rb = ch.to_record_batch()
+            if "LineStrips3D:strips" in rb.schema.names:
+                return [np.asarray(strip, float) for strip in rb.column("LineStrips3D:strips").to_pylist()[0]]
+    return []
+
+
+def _plan_msg(i: int, t: float, x0: float = 0.0) -> bytes:
+    x = np.zeros((11, 12))
+    x[:, 0], x[:, 2] = x0, 0.3
+    return msgs.encode(msgs.cls("Plan")(step=int(round(t * 100)), sim_time=t, agent_id=i, horizon=10, ts=0.01,
+                                        x=x.ravel(), u=np.zeros(120), status=0, solver="test", solve_ms=1.0),
+                       "Plan")
+
+
+def test_reference_paths_and_consensus_cost(tmp_path):
+    """Robot 1 goes to a goal (the planner's x_ref(t), read from the plan file once it is there), robot 2
+    follows a velocity reference (its straight line); the consensus cost w U comes from AgentStatus."""
+    from types import SimpleNamespace
+
+    from quadflock.agent.runtime import AgentCore
+    from quadflock.common.planfile import save_plan
+    from quadflock.ops.inprocess import plan_for
+
+    scn = parse({**scenario_dict(duration_s=4.0), "agents": [
+        {"id": 1, "start": [0.0, 1.0, 0.0], "goal": [2.0, 1.0]},
+        {"id": 2, "start": [0.0, -1.0, 0.0], "velocity_reference": [0.25, 0.0]}]}, ScenarioConfig, "t")
+    robot = load_robot("a1")
+    plan = plan_for(scn, robot)
+    plan_path = tmp_path / "plan.json"  # not there yet: the planner service is still running
+    rrd = tmp_path / "ref.rrd"
+    dash = Dashboard(Scene.from_scenario(scn, robot), open_recording(f"save:{rrd}"), plan_path=plan_path)
+    dash.log_static()
+    dash.feed("qf/x/agent/1/plan", _plan_msg(1, 0.0))
+    assert 1 not in dash.scene.references and 2 in dash.scene.references
+    save_plan(plan_path, plan)
+    dash.feed("qf/x/agent/1/plan", _plan_msg(1, 0.5))  # looked for 0.5 s ago: not yet again
+    assert 1 not in dash.scene.references
+    dash.feed("qf/x/agent/1/plan", _plan_msg(1, 1.0))
+    assert 1 in dash.scene.references
+    core = AgentCore(2, robot, SimpleNamespace(mode="trot", name="hocbf_dnmpc"), np.zeros(3), 10)
+    costs = [0.0, -1.5e6, -2.5e6]
+    for k, c in enumerate(costs):
+        core.consensus_cost = c
+        dash.feed("qf/x/agent/2/status", core.status(0.1 * k))
+    dash.close()
+
+    e = read_rrd(rrd)
+    for i in (1, 2):
+        assert e[f"world/robot{i}/reference"]["static"]
+    (ref1,) = _static_strips(rrd, "world/robot1/reference")
+    _t, x_ref = plan.table(1)
+    np.testing.assert_allclose(ref1, x_ref[:, :3])
+    assert np.linalg.norm(ref1[-1, :2] - [2.0, 1.0]) < 0.1  # it ends at the goal
+    (ref2,) = _static_strips(rrd, "world/robot2/reference")
+    np.testing.assert_allclose(ref2[:, :2], [[0.0, -1.0], [1.0, -1.0]])  # 0.25 m/s over the 4 s run
+    t, v = rrd_scalars(rrd, "plots/robot2/consensus_cost")
+    np.testing.assert_allclose(t, [0.0, 0.1, 0.2])
+    np.testing.assert_allclose(v[:, 0], costs)
+
+
+def test_status_consensus_cost_is_the_nmpcs():
+    """AgentStatus.consensus_cost (runtime.plan_consensus_cost on the OSDCP estimates) is the NMPC's own
+    consensus term (Nmpc.consensus_cost) on the same plan and neighbours; 0 for neighbours out of range."""
+    from quadflock.agent.nmpc import Nmpc
+    from quadflock.agent.osdcp import NeighbourEstimate
+    from quadflock.agent.runtime import plan_consensus_cost
+    from quadflock.common import a1
+
+    robot = load_robot("a1")
+    nm = Nmpc(robot, a1.srb_params(robot), n_neighbours=3, n_obstacles=0)
+    n = nm.N
+    rng = np.random.default_rng(3)
+    x = np.zeros((n + 1, 12))
+    x[:, 0] = np.linspace(0.0, 0.1, n + 1)
+    nbs = [np.c_[np.full(n + 1, 0.3), np.full(n + 1, 0.9 + 0.6 * j)] + rng.normal(0, 0.01, (n + 1, 2))
+           for j in range(3)]
+    est = [NeighbourEstimate(j + 2, nbs[j], 0, True, 0.0) for j in range(3)]
+    ours = plan_consensus_cost(x, est, robot)
+    assert ours != 0.0
+    assert ours == pytest.approx(nm.consensus_cost(x, np.stack(nbs, axis=1)), rel=1e-9)
+    far = [NeighbourEstimate(2, nbs[0] + 100.0, 0, True, 0.0)]
+    assert plan_consensus_cost(x, far, robot) == 0.0
+    assert plan_consensus_cost(x, [NeighbourEstimate(2, nbs[0], 0, False, 0.0)], robot) == 0.0  # gone: held

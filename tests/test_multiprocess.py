@@ -116,7 +116,8 @@ def test_up_exits_zero_with_four_processes(demo_up):
     pids = {name: pr["pid"] for name, pr in summary["processes"].items()}
     assert set(pids) == {"simhost", "agent1", "agent2"}
     assert len(set(pids.values())) == 3 and p.popen.pid not in pids.values()
-    children = {pid: " ".join(argv) for pid, argv in p.direct_children().items()}
+    # (the launcher's own helpers aside: git rev-parse / status for run.json's git_revision)
+    children = {pid: " ".join(argv) for pid, argv in p.direct_children().items() if argv[:1] != ["git"]}
     assert set(children) == set(pids.values()), children  # the launcher started these three and nothing else
     assert "-m quadflock.simhost" in children[pids["simhost"]]
     assert "-m quadflock.agent --id 1" in children[pids["agent1"]]

@@ -25,6 +25,7 @@ from ..common.faults import FaultyTransport
 from ..common.keys import Keys, parse_alive
 from ..common.timing import LoopTimer
 from ..common.transport import Transport
+from .consensus import consensus_potential
 from .controller import Controller, PlanContext
 from .osdcp import PlanBuffer
 from .state import Measurement, measure
@@ -32,8 +33,29 @@ from .state import Measurement, measure
 log = logging.getLogger("quadflock.agent")
 
 STATUS_EVERY = 100  # ticks: agent/<i>/status at 10 Hz
+
 # What an agent receives, by topic: rejected_messages is counted per topic (AgentStatus.rejected_<topic>)
 RECEIVED_TOPICS = ("lowstate", "odom", "plan", "obstacles", "clock")
+
+
+def plan_consensus_cost(x: np.ndarray, neighbours, robot: RobotConfig) -> float:
+    """Eq. 15's consensus term, w sum_{k<N} U(x_k, p_hat_k), of a plan x (N+1, 12) against the neighbours'
+    OSDCP estimates, taken as the NMPC's term takes them: the live ones whose prediction comes within
+    ``hocbf.neighbour_range_m``, the nearest ``hocbf.max_neighbours`` (paper Fig. 6c; 0 with w = 0)."""
+    c, hc = robot.consensus, robot.hocbf
+    live = [e.xy for e in neighbours if e.alive]
+    if not c.w or not live or not hc.max_neighbours:
+        return 0.0
+    x = np.asarray(x, float)
+    pts = np.stack(live, axis=1)  # (N+1, M, 2)
+    n = min(x.shape[0], pts.shape[0]) - 1
+    e = pts[:n + 1] - x[0, :2]
+    d = (e * e).sum(axis=2).min(axis=0)
+    near = np.flatnonzero(d <= hc.neighbour_range_m ** 2)
+    near = near[np.argsort(d[near], kind="stable")][:hc.max_neighbours]
+    if not len(near) or n < 1:
+        return 0.0
+    return float(c.w * consensus_potential(x[:n, :2], pts[:n, near], c.eps, c.sigma, rho_lin=c.rho_lin_m).sum())
 
 
 class AgentCore:
@@ -62,6 +84,7 @@ class AgentCore:
         self.last_plan: Any = None
         self.placeholder_plan = False
         self.stale_plan_inputs = 0  # realtime: measurements replaced before the NMPC took them
+        self.consensus_cost = 0.0  # of the newest NMPC plan (AgentStatus.consensus_cost)
 
     def reject(self, topic: str) -> None:
         """One received sample dropped, never acted on; ``topic`` one of RECEIVED_TOPICS."""
@@ -85,8 +108,10 @@ class AgentCore:
 
     def plan(self, m: Measurement) -> bytes:
         t0 = time.perf_counter()
-        r = self.controller.plan(m, self.context(m.tick // self.ticks_per_step))
+        ctx = self.context(m.tick // self.ticks_per_step)
+        r = self.controller.plan(m, ctx)
         ms = (time.perf_counter() - t0) * 1e3
+        self.consensus_cost = plan_consensus_cost(r.x, ctx.neighbours, self.robot) if r.timed else 0.0
         if r.timed:
             self.nmpc_timer.add(ms)
         self.placeholder_plan = not r.timed
@@ -111,7 +136,8 @@ class AgentCore:
             rejected_messages=sum(self.rejected.values()), note=note,
             **{f"rejected_{t}": self.rejected.get(t, 0) for t in RECEIVED_TOPICS},
             worst_plan_age_steps=self.worst_plan_age_steps,
-            worst_plan_age_s=(self.worst_plan_age_steps + 1) * self.robot.nmpc.ts_s)
+            worst_plan_age_s=(self.worst_plan_age_steps + 1) * self.robot.nmpc.ts_s,
+            consensus_cost=self.consensus_cost)
         return msgs.encode(st, "AgentStatus")
 
 

@@ -13,12 +13,15 @@ What it shows (entity paths; sim time, ``sim_time``, is the timeline):
   ``world/obstacles`` topic), per robot ``world/robot<i>/trunk`` (odom pose, a box child),
   ``world/robot<i>/feet`` and ``.../legs`` (LowState joints through Pinocchio),
   ``world/robot<i>/nmpc_path`` (Plan.x COM), ``world/robot<i>/grf`` (Plan.u[0] at the feet),
-  ``world/robot<i>/footprint/d_th`` (a circle of radius ``hocbf.d_th``).
+  ``world/robot<i>/footprint/d_th`` (a circle of radius ``hocbf.d_th``),
+  ``world/robot<i>/reference`` (static: the reference path the agent tracks: the planner's
+  x_ref(t) from the plan file, or the straight line of its velocity reference).
 * time series, batched (``send_columns``; an entity's series named by ``SeriesLines``):
   per robot ``plots/robot<i>/vx|vy/measured`` (odom, ``series_hz``) and ``.../reference``
   (the NMPC's x*_1), ``plots/robot<i>/grf_z`` (Plan.u[0] z: FL FR RL RR),
   ``plots/robot<i>/nmpc_ms`` (solve, budget 10 ms), ``plots/robot<i>/wbc_ms`` (AgentStatus
-  median, p99, budget 1 ms), ``plots/robot<i>/deadline_misses``; for the team
+  median, p99, budget 1 ms), ``plots/robot<i>/deadline_misses``, ``plots/robot<i>/consensus_cost``
+  (AgentStatus: w U of eq. 15 on the newest plan, the paper's Fig. 6c); for the team
   ``plots/team/distance`` (robot<i>-robot<j>, ..., d_th) and ``plots/team/min_h``
   (robot<i>, ..., h = 0). h is the summary's: ``min(min_j |p_i - p_j|, min_l |p_i - o_l|) - d_th``
   (xy, base to base / to the obstacle's centre).
@@ -28,11 +31,17 @@ sample's tick (no decode), drops what the view decimates away and appends the re
 bounded queue without blocking (full: the sample is dropped); one worker thread decodes
 and logs in batches (3D rows and time series alike go out with ``send_columns``), skips
 3D frames while it is behind, and yields the GIL after every sample.
+
+The plan file (``quadflock plan``; in a compose run ``$QUADFLOCK_RUN_DIR/plan.json``, written by
+the planner service, which may finish after the sim-host started) is read when the first Plan
+of an agent without a reference arrives, and again at most every ``PLAN_RETRY_S`` of sim time
+until it is there.
 """
 from __future__ import annotations
 
 import logging
 import math
+import os
 import re
 import struct
 import threading
@@ -40,6 +49,7 @@ import time
 import xml.etree.ElementTree as ET
 from collections import defaultdict, deque
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -59,6 +69,8 @@ WBC_BUDGET_MS = 1.0  # one WBC tick (1 kHz)
 GRF_SCALE_M_PER_N = 0.004  # arrow length per newton (a standing A1 carries ~34 N a foot)
 AREA_MARGIN_M = 2.0  # floor drawn this far around the starts, goals and obstacles
 FLUSH_PERIOD_S = 1.0  # live: buffered rows are sent this often (wall clock; each send has a fixed cost)
+PLAN_RETRY_S = 1.0  # sim time between two looks for a plan file that is not there yet
+PLAN_FILE = "plan.json"  # the planner service's output in a run folder (ops.launcher.PLAN_FILE)
 LEGS = a1.LEGS
 _OBSTACLE_TRUE = (200, 60, 40)
 _OBSTACLE_SEEN = (250, 200, 40, 160)
@@ -115,9 +127,14 @@ class Scene:
     trunk_size: tuple[float, float, float] = (0.267, 0.194, 0.114)
     name: str = "quadflock"
     robot: RobotConfig | None = None
+    # per robot, the reference path the agent tracks (M, 3): x_ref(t) of the plan, or the velocity line
+    references: dict[int, np.ndarray] = field(default_factory=dict)
+    goal_ids: list[int] = field(default_factory=list)  # agents whose reference comes from the plan file
 
     @classmethod
-    def from_scenario(cls, scn: ScenarioConfig, robot: RobotConfig) -> "Scene":
+    def from_scenario(cls, scn: ScenarioConfig, robot: RobotConfig, plan=None) -> "Scene":
+        """``plan``: a ``common.planfile.Plan`` (the goal agents' x_ref(t)); without it those agents'
+        references wait for ``Dashboard.add_plan``."""
         obs = obstacle_list(scn)
         sx, sy = scn.terrain.size_m
         pts = [a.start[:2] for a in scn.agents] + [a.goal for a in scn.agents if a.goal is not None]
@@ -127,10 +144,31 @@ class Scene:
         lo, hi = np.min(pts, axis=0) - AREA_MARGIN_M, np.max(pts, axis=0) + AREA_MARGIN_M
         sq = (-sx / 2, -sy / 2, sx / 2, sy / 2)
         area = (max(lo[0], sq[0]), max(lo[1], sq[1]), min(hi[0], sq[2]), min(hi[1], sq[3]))
-        return cls(ids=[a.id for a in scn.agents], d_th=float(robot.hocbf.d_th), heightmap=height_map(scn),
-                   terrain_square=sq, area=area if area[0] < area[2] and area[1] < area[3] else None,
-                   obstacles_true=np.array([[o.x, o.y, o.radius, o.height] for o in obs], float).reshape(-1, 4),
-                   trunk_size=_trunk_size(robot), name=scn.name, robot=robot)
+        refs = {}
+        z = float(robot.stand.nominal_height_m)
+        for a in scn.agents:
+            if a.velocity_reference is not None:  # the line the command drives along, over the run
+                v = np.asarray(a.velocity_reference, float)
+                refs[a.id] = np.array([[a.start[0], a.start[1], z],
+                                       [a.start[0] + v[0] * scn.duration_s, a.start[1] + v[1] * scn.duration_s, z]])
+        scene = cls(ids=[a.id for a in scn.agents], d_th=float(robot.hocbf.d_th), heightmap=height_map(scn),
+                    terrain_square=sq, area=area if area[0] < area[2] and area[1] < area[3] else None,
+                    obstacles_true=np.array([[o.x, o.y, o.radius, o.height] for o in obs], float).reshape(-1, 4),
+                    trunk_size=_trunk_size(robot), name=scn.name, robot=robot, references=refs,
+                    goal_ids=[a.id for a in scn.agents if a.velocity_reference is None and a.goal is not None])
+        if plan is not None:
+            scene.references.update(plan_references(plan, scene.goal_ids))
+        return scene
+
+
+def plan_references(plan, ids) -> dict[int, np.ndarray]:
+    """The planner's x_ref(t) positions (T, 3) of each of ``ids`` that the plan has."""
+    out = {}
+    for i in ids:
+        if i in plan.agents:
+            _t, x = plan.table(i)
+            out[i] = np.ascontiguousarray(x[:, 0:3])
+    return out
 
 
 def barrier_h(p_xy: np.ndarray, others_xy: np.ndarray, obstacles_xy: np.ndarray, d_th: float) -> float:
@@ -213,7 +251,8 @@ class Dashboard:
     feeds it (``LiveDashboard``'s worker, or the replay loop)."""
 
     def __init__(self, scene: Scene, rec, rate_3d_hz: float = DEFAULT_RATE_3D_HZ,
-                 series_hz: float = DEFAULT_SERIES_HZ):
+                 series_hz: float = DEFAULT_SERIES_HZ, plan_path: str | Path | None = None):
+        """``plan_path``: the plan file to draw the goal agents' references from (read when needed)."""
         import rerun as rr
 
         self.rr, self.rec, self.scene = rr, rec, scene
@@ -241,6 +280,8 @@ class Dashboard:
         self.t_first: float | None = None
         self.t_last: float | None = None
         self._static_done = False
+        self.plan_path = Path(plan_path) if plan_path else None
+        self._plan_tried_at: float | None = None
 
     # -- intake -------------------------------------------------------------------------
     def route(self, key: str) -> tuple[str, int] | None:
@@ -437,6 +478,39 @@ class Dashboard:
         rec.log(f"world/robot{i}/footprint/d_th", rr.LineStrips3D([np.c_[r * np.cos(th), r * np.sin(th),
                                                                           np.full(65, 0.01)]], colors=[col]),
                 static=True)
+        self._log_reference(i)
+
+    def _log_reference(self, i: int) -> None:
+        ref = self.scene.references.get(i)
+        if ref is not None and len(ref):
+            self.rec.log(f"world/robot{i}/reference", self.rr.LineStrips3D(
+                [ref], colors=[_REFERENCE], radii=[0.005], labels=[f"robot {i} reference"], show_labels=False),
+                static=True)
+
+    def add_plan(self, plan) -> list[int]:
+        """The goal agents' references from a plan (``common.planfile.Plan``); returns the ids drawn."""
+        refs = plan_references(plan, [i for i in self.scene.goal_ids if i not in self.scene.references])
+        self.scene.references.update(refs)
+        if self._static_done:
+            for i in refs:
+                self._log_reference(i)
+        return sorted(refs)
+
+    def _look_for_plan(self, i: int, t: float) -> None:
+        """A goal agent without its reference: read the plan file, if there is one and it is time."""
+        if self.plan_path is None or i not in self.scene.goal_ids or i in self.scene.references:
+            return
+        if self._plan_tried_at is not None and t - self._plan_tried_at < PLAN_RETRY_S:
+            return
+        self._plan_tried_at = t
+        if not self.plan_path.is_file():
+            return
+        from ..common.planfile import PlanFileError, load_plan
+
+        try:
+            self.add_plan(load_plan(self.plan_path))
+        except (PlanFileError, OSError, ValueError) as exc:
+            log.warning("dashboard: plan file %s: %s", self.plan_path, exc)
 
     def send_blueprint(self, ids: list[int]) -> None:
         """The layout: the 3D world beside per-robot tabs of time series and the team's plots."""
@@ -456,6 +530,7 @@ class Dashboard:
                 rrb.TimeSeriesView(origin=f"{p}/nmpc_ms", name=f"robot {i}: NMPC solve (ms)"),
                 rrb.TimeSeriesView(origin=f"{p}/wbc_ms", name=f"robot {i}: WBC tick (ms)"),
                 rrb.TimeSeriesView(origin=f"{p}/deadline_misses", name=f"robot {i}: deadline misses"),
+                rrb.TimeSeriesView(origin=f"{p}/consensus_cost", name=f"robot {i}: consensus cost w U"),
                 grid_columns=2, name=f"robot {i}"))
         team = [rrb.TimeSeriesView(origin="/plots/team/min_h", name="min h (m)")]
         if len(ids) > 1:
@@ -549,6 +624,7 @@ class Dashboard:
     def _on_plan(self, i: int, m, frames: bool) -> None:
         self._ensure_robot(i)
         t = float(m.sim_time)
+        self._look_for_plan(i, t)
         n = int(m.horizon)
         x = m.x.reshape(n + 1, 12)
         u0 = m.u[:12].reshape(4, 3)
@@ -574,6 +650,7 @@ class Dashboard:
             self._add(f"plots/robot{i}/wbc_ms", t, [float(w.median), float(w.p99), WBC_BUDGET_MS],
                       names=("median", "p99", "budget"), colors=[robot_colour(i), _P99, _BUDGET])
         self._add(f"plots/robot{i}/deadline_misses", t, float(m.deadline_misses))
+        self._add(f"plots/robot{i}/consensus_cost", t, float(m.consensus_cost), colors=[robot_colour(i)])
 
     def _on_obstacles(self, m) -> None:
         o = np.c_[m.x, m.y, m.radius]
@@ -692,14 +769,18 @@ class LiveDashboard:
 
 
 def start_live(spec: str, scenario: ScenarioConfig, robot: RobotConfig, tx, keys: Keys,
-               rate_3d_hz: float = DEFAULT_RATE_3D_HZ, sim=None) -> LiveDashboard:
+               rate_3d_hz: float = DEFAULT_RATE_3D_HZ, sim=None, plan_path: str | Path | None = None) -> LiveDashboard:
     """The sim-host's live dashboard on sink ``spec`` (``spawn`` | ``connect[:URL]`` | ``save:PATH``).
+    ``plan_path``: the run's plan file (default: ``plan.json`` in ``$QUADFLOCK_RUN_DIR``, which the
+    launcher sets).
 
     With ``sim`` (a recording SimHost) it taps the samples as the recorder records them
     (``SimHost.sample_observer``: a plain call on the loop's thread); otherwise it subscribes on
     ``tx`` (a local Zenoh subscriber costs each of the loop's puts a GIL hand-off)."""
     rec = open_recording(spec, scenario.name)
-    dash = Dashboard(Scene.from_scenario(scenario, robot), rec, rate_3d_hz=rate_3d_hz)
+    if plan_path is None and os.environ.get("QUADFLOCK_RUN_DIR"):
+        plan_path = Path(os.environ["QUADFLOCK_RUN_DIR"]) / PLAN_FILE
+    dash = Dashboard(Scene.from_scenario(scenario, robot), rec, rate_3d_hz=rate_3d_hz, plan_path=plan_path)
     dash.log_static()
     live = LiveDashboard(dash)
     if sim is not None and getattr(sim, "recorder", None) is not None:
