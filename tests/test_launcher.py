@@ -278,6 +278,39 @@ def test_restart_on_failure_recovers(tmp_path):
     assert meta["services"]["agent1"]["restarts"] == 1 and meta["services"]["agent1"]["exit_code"] == 0
 
 
+def test_restart_always_restarts_a_clean_exit_until_the_run_ends(tmp_path):
+    comp = write_compose(tmp_path, {
+        "simhost": {"role": "simhost", "command": fake(tmp_path, token="simhost/0", life=4.0, summary=True)},
+        "agent1": {"role": "agent", "id": 1, "restart": "always", "command": fake(tmp_path, life=0.2)},
+    }, restart_backoff_s=0.2, restart_backoff_max_s=0.4, startup_timeout_s=1.0e3)
+    p = up(comp)
+    try:
+        rc = p.wait(60)
+    finally:
+        p.kill()
+    assert rc == 0, p.output[-3000:]
+    meta = json.loads((only_run_dir(tmp_path / "runs") / "run.json").read_text())
+    n = sum(m["name"] == "agent1" for m in marks(tmp_path))
+    assert n >= 3 and meta["services"]["agent1"]["restarts"] == n - 1, (n, meta["services"]["agent1"])
+
+
+def test_startup_timeout_names_the_service_that_never_became_healthy(tmp_path):
+    comp = write_compose(tmp_path, {
+        "simhost": {"role": "simhost", "command": fake(tmp_path, life=60.0)},  # never raises its token
+        "agent1": {"role": "agent", "id": 1, "command": fake(tmp_path, token="agent/1"),
+                   "depends_on": {"simhost": {"condition": "healthy"}}},
+    }, startup_timeout_s=3.0)
+    p = up(comp)
+    try:
+        rc = p.wait(60)
+    finally:
+        p.kill()
+    assert rc != 0
+    assert "startup timeout: no liveliness token from agent1, simhost (agent1 not started: waiting on depends_on)" \
+        in p.output, p.output[-3000:]
+    assert {m["name"] for m in marks(tmp_path)} == {"simhost"}
+
+
 # --------------------------------------------------------------------------- Ctrl-C
 def test_ctrl_c_stops_everything_within_the_grace_period(tmp_path):
     """SIGINT to ``quadflock up``: a service that exits on SIGINT, one that ignores it (SIGTERM ends it), one that
@@ -317,6 +350,32 @@ def test_ctrl_c_stops_everything_within_the_grace_period(tmp_path):
     meta = json.loads((only_run_dir(tmp_path / "runs") / "run.json").read_text())
     assert meta["services"]["agent3"]["exit_code"] == 0  # it handled SIGINT itself
     assert meta["services"]["agent2"]["exit_code"] == -signal.SIGKILL
+
+
+def test_second_ctrl_c_goes_straight_to_sigkill(tmp_path):
+    comp = write_compose(tmp_path, {
+        "simhost": {"role": "simhost", "command": fake(tmp_path, ignore="INT,TERM"), "stop_grace_period": "20s"},
+        "agent1": {"role": "agent", "id": 1, "command": fake(tmp_path, ignore="INT,TERM"), "stop_grace_period": "20s"},
+    })
+    p = up(comp)
+    try:
+        deadline = time.monotonic() + 60
+        while len(marks(tmp_path)) < 2:
+            assert time.monotonic() < deadline and p.popen.poll() is None, p.output[-3000:]
+            time.sleep(0.1)
+        time.sleep(0.3)
+        p.poll_children()
+        pids = set(p.seen)
+        t0 = time.monotonic()
+        p.popen.send_signal(signal.SIGINT)
+        time.sleep(1.0)
+        p.popen.send_signal(signal.SIGINT)
+        rc = p.wait(30)
+        took = time.monotonic() - t0
+    finally:
+        p.kill()
+    assert rc > 128 and took < 10.0, (rc, took)  # not the 2 x 20 s of grace
+    assert gone(pids) == []
 
 
 # --------------------------------------------------------------------------- up -d, ps, logs, down
