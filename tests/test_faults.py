@@ -239,3 +239,42 @@ def test_intersect_with_dropped_and_delayed_plans_is_safe(tmp_path):
     assert s["faults"]["network"] == ["delay plan:50ms", "drop plan:30%"]
     last = {i: st[-1] for i, st in statuses(tmp_path / "log.mcap").items()}
     assert all(int(st.worst_plan_age_steps) >= 4 for st in last.values())
+
+
+# --------------------------------------------------------------------------- process faults
+def test_process_fault_specs():
+    from quadflock.ops.chaos import parse_process_fault
+
+    f = parse_process_fault("kill", "agent:2@8.0")
+    assert (f.service, f.t0, f.t1) == ("agent2", 8.0, None)
+    f = parse_process_fault("stall", "agent:1@6.0..6.5")
+    assert (f.service, f.t0, f.t1) == ("agent1", 6.0, 6.5)
+    for kind, text in (("kill", "agent:2"), ("kill", "agent:2@1..2"), ("stall", "agent:1@6"), ("stall", "x@5..4")):
+        with pytest.raises(ConfigError) as ei:
+            parse_process_fault(kind, text)
+        assert "\n" not in str(ei.value) and text in str(ei.value)
+
+
+@pytest.mark.zenoh
+def test_chaos_kill_agent_over_the_stack(tmp_path):
+    """quadflock chaos --kill agent:2@1.0: the stack runs on, robot 2 is damped within 50 ms of
+    sim time, the kill is in the log and in summary.json."""
+    import json
+    import subprocess
+
+    from conftest import QUADFLOCK, scenario_dict, write_yaml
+    from quadflock.ops.logs import iter_samples
+
+    scn = write_yaml(tmp_path / "stand.yaml", scenario_dict(3.0))
+    out = tmp_path / "run"
+    r = subprocess.run([QUADFLOCK, "chaos", str(scn), "--kill", "agent:2@1.0", "--out", str(out), "-q"],
+                       capture_output=True, text=True, timeout=240)
+    s = json.loads((out / "summary.json").read_text())
+    a2 = s["agents"]["2"]
+    assert a2["agent_died_at_s"] is not None and 1.0 <= a2["agent_died_at_s"] <= 1.05 + 0.05, (a2, r.stderr[-2000:])
+    assert a2["damped_at_s"] - 1.0 <= 0.05 + 0.05
+    assert s["agents"]["1"]["agent_died_at_s"] is None
+    kills = [f for f in s["faults"]["process"] if f["kind"] == "kill"]
+    assert kills and kills[0]["sent"] and kills[0]["target"] == "agent:2"
+    logged = [msgs.decode(d, "Fault") for _, _, d in iter_samples(out / "log.mcap", "/faults")]
+    assert [f.kind for f in logged] == ["kill"] and logged[0].injector == "chaos"

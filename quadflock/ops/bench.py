@@ -95,9 +95,22 @@ def _row(table: Table, name: str, lat_s: np.ndarray) -> dict:
     return st
 
 
-def transport_bench(samples: int, rate_hz: float) -> dict:
+def transport_bench(samples: int, rate_hz: float, delay: tuple[str, ...] = (), drop: tuple[str, ...] = (),
+                    seed: int = 0) -> dict:
+    """``delay``/``drop``: fault specs (common/faults.py, wall clock) on what the measuring side
+    receives, e.g. lowcmd:2ms, lowcmd:10%; each transport is then measured clean and faulted."""
+    from ..common.faults import FaultyTransport, parse_faults
+
+    specs = parse_faults(delay, drop)
     keys = Keys(f"bench{uuid.uuid4().hex[:8]}")
-    table = Table(title=f"LowState -> LowCmd round trip, {samples} samples paced at {rate_hz:.0f} Hz")
+
+    def faulted(tx: Transport) -> Transport:
+        return FaultyTransport(tx, specs, keys, seed=seed, owner="bench", clock="wall", log=False, owns_inner=False)
+
+    title = f"LowState -> LowCmd round trip, {samples} samples paced at {rate_hz:.0f} Hz"
+    if specs:
+        title += "; faults: " + ", ".join(str(f) for f in specs)
+    table = Table(title=title)
     for c in ("transport", "samples", "lost", "median ms", "p95 ms", "p99 ms", "max ms"):
         table.add_column(c, justify="right")
     out = {}
@@ -107,6 +120,11 @@ def transport_bench(samples: int, rate_hz: float) -> dict:
     echo_agent(b, keys)
     out["inproc"] = _row(table, "in-process", _round_trips(a, keys, samples, rate_hz, sync=True))
     a.close()
+    if specs:
+        fa = faulted(InprocTransport(bus))
+        out["inproc_faults"] = _row(table, "in-process, faults", _round_trips(fa, keys, samples, rate_hz, sync=False))
+        out["inproc_faults"]["injected"] = dict(fa.injected)
+        fa.close()
     b.close()
     # Zenoh: a second OS process on loopback.
     child = subprocess.Popen([sys.executable, "-m", "quadflock.ops.bench", "echo", keys.team],
@@ -118,6 +136,11 @@ def transport_bench(samples: int, rate_hz: float) -> dict:
         time.sleep(0.5)  # let the subscription routes settle
         _round_trips(tx, keys, min(200, samples), rate_hz, sync=False)  # warm-up
         out["zenoh"] = _row(table, "zenoh (2 processes)", _round_trips(tx, keys, samples, rate_hz, sync=False))
+        if specs:
+            fz = faulted(tx)
+            out["zenoh_faults"] = _row(table, "zenoh, faults", _round_trips(fz, keys, samples, rate_hz, sync=False))
+            out["zenoh_faults"]["injected"] = dict(fz.injected)
+            fz.close()
     finally:
         tx.close()
         child.stdin.close()

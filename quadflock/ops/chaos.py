@@ -209,3 +209,57 @@ def pids_from_run_json(run_dir: Path):
         return out
 
     return pids
+
+
+# --------------------------------------------------------------------------- the command
+def check_process_faults(scn: ScenarioConfig, kill: list[str] = (), stall: list[str] = ()) -> None:
+    """ConfigError (one line) for a bad --kill/--stall, before anything is started or written."""
+    known = {"simhost"} | {f"agent{a.id}" for a in scn.agents}
+    for kind, texts in (("kill", kill), ("stall", stall)):
+        for t in texts:
+            f = parse_process_fault(kind, t)
+            if f.service not in known:
+                raise ConfigError(f"--{kind} {t!r}: no service {f.service!r} (services: {', '.join(sorted(known))})")
+
+
+def run_chaos(scn: ScenarioConfig, robot: RobotConfig, out_dir: Path, *, kill: list[str] = (),
+              stall: list[str] = (), mode: str = "lockstep", quiet: bool = False) -> tuple[dict[str, Any] | None, int]:
+    """``quadflock chaos``: in-process when there are only network faults; with process faults
+    the multi-process stack (the launcher's), with ``ProcessFaults`` signalling its services.
+    Returns (summary or None, exit code)."""
+    import yaml
+
+    check_process_faults(scn, kill, stall)
+    procs = [parse_process_fault("kill", t) for t in kill] + [parse_process_fault("stall", t) for t in stall]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "scenario.yaml").write_text(yaml.safe_dump(scn.model_dump(), sort_keys=False))
+    if not procs:
+        if mode != "lockstep":
+            raise ConfigError("--mode: the in-process chaos run is lockstep only (process faults run the stack)")
+        s = run_chaos_inprocess(scn, robot, out_dir)
+        return s, 0 if not [c for c in s["collisions"] if c["kind"] in ("robot-robot", "robot-obstacle")] else 1
+    from ..common.transport import ZenohTransport
+    from .cli import generated_compose
+    from .launcher import Launcher
+
+    compose = generated_compose(scn, mode)
+    launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump(), sort_keys=False),
+                        scenario_text=yaml.safe_dump(scn.model_dump(), sort_keys=False), out_dir=out_dir, quiet=quiet)
+    keys = Keys(compose.team)
+    tx = ZenohTransport()
+    pf = ProcessFaults(procs, tx, keys, pids_from_run_json(out_dir))
+    try:
+        code = launcher.up()
+    finally:
+        pf.close()
+        tx.close()
+    summary = None
+    path = out_dir / "summary.json"
+    if path.exists():
+        from ..simhost.metrics import write_summary
+
+        summary = json.loads(path.read_text())
+        summary["faults"] = fault_summary(scn, process=pf.done)
+        write_summary(path, summary)
+    return summary, code

@@ -272,11 +272,48 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
 
 @bench_app.command("transport")
 def bench_transport(samples: int = typer.Option(5000, "--samples", "-n"),
-                    rate_hz: float = typer.Option(1000.0, "--rate")) -> None:
-    """LowState -> LowCmd round trip between two processes over Zenoh (and in-process), paced at 1 kHz."""
+                    rate_hz: float = typer.Option(1000.0, "--rate"),
+                    delay: list[str] = typer.Option([], "--delay", help="fault on the answers, e.g. lowcmd:2ms~1ms"),
+                    drop: list[str] = typer.Option([], "--drop", help="fault on the answers, e.g. lowcmd:10%")) -> None:
+    """LowState -> LowCmd round trip between two processes over Zenoh (and in-process), paced at 1 kHz;
+    with --delay/--drop each is measured clean and faulted."""
+    from ..common.faults import FaultSpecError
     from .bench import transport_bench
 
-    transport_bench(samples, rate_hz)
+    try:
+        transport_bench(samples, rate_hz, tuple(delay), tuple(drop))
+    except FaultSpecError as exc:
+        _fail(str(exc))
+
+
+@app.command()
+def chaos(scenario: Path = typer.Argument(..., help="scenario YAML"),
+          delay: list[str] = typer.Option([], "--delay", help="e.g. plan:50ms, plan:50ms~10ms (repeatable)"),
+          drop: list[str] = typer.Option([], "--drop", help="e.g. plan:30%"),
+          partition: list[str] = typer.Option([], "--partition", help="e.g. agent:1@5.0..7.0"),
+          kill: list[str] = typer.Option([], "--kill", help="SIGKILL a service at a sim time, e.g. agent:2@8.0"),
+          stall: list[str] = typer.Option([], "--stall", help="SIGSTOP..SIGCONT a service, e.g. agent:1@6.0..6.5"),
+          seed: Optional[int] = typer.Option(None, "--seed", help="the faults' seed (default: the scenario's)"),
+          out: Optional[Path] = typer.Option(None, "--out", help="run folder (default runs/<scenario>-chaos-<time>/)"),
+          quiet: bool = typer.Option(False, "--quiet", "-q")) -> None:
+    """Run a scenario with faults: network faults in the agents' transports (seeded, lockstep, in-process);
+    process faults by signals to the multi-process stack. Faults are logged on qf/<team>/faults."""
+    from .chaos import check_process_faults, run_chaos, with_faults
+    from .launcher import LaunchError, new_run_dir
+
+    try:
+        scn = with_faults(load_scenario(scenario), delay, drop, partition, seed=seed)
+        check_process_faults(scn, kill, stall)
+        run_dir = out or new_run_dir(Path("runs"), f"{scn.name}-chaos")
+        summary, code = run_chaos(scn, robot_for(scn), run_dir, kill=kill, stall=stall, quiet=quiet)
+    except (ConfigError, LaunchError) as exc:
+        _fail(str(exc))
+    if summary is not None and not quiet:
+        keep = ("success", "collisions", "min_robot_robot_distance_m", "worst_neighbour_plan_age_steps",
+                "worst_neighbour_plan_age_s", "rejected_messages", "faults")
+        typer.echo(json.dumps({k: summary.get(k) for k in keep}, indent=2))
+        typer.echo(f"run folder {run_dir}")
+    raise typer.Exit(code)
 
 
 @bench_app.command("nmpc")
