@@ -365,33 +365,39 @@ class Launcher:
         self._stopping.set()
 
     def stop_all(self) -> None:
-        """SIGINT, then SIGTERM, then SIGKILL to every process group that has a process left, each after the
-        service's stop grace period (a second Ctrl-C goes straight to SIGKILL)."""
+        """SIGINT to every process group that has a process left; then, for each service on its own clock,
+        SIGTERM after its stop grace period and SIGKILL after another (a second Ctrl-C: SIGKILL at once)."""
         self._stopping.set()
-        first_interrupts = self._interrupts
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            live = [p for p in self.procs.values() if _group_alive(p)]
+        first_interrupts = max(self._interrupts, 1)
+        ladder = (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
+        stage: dict[str, int] = {}
+        due: dict[str, float] = {}
+        for p in self.procs.values():
+            if _group_alive(p):
+                self._signal(p, ladder[0])
+                stage[p.name], due[p.name] = 0, time.monotonic() + p.svc.stop_grace_period_s
+        kill_deadline = None
+        while True:
+            live = [self.procs[n] for n in stage if _group_alive(self.procs[n])]
             if not live:
                 return
-            if sig != signal.SIGKILL and self._interrupts > max(first_interrupts, 1):
-                continue  # asked twice: no more waiting
+            now = time.monotonic()
+            hurry = self._interrupts > first_interrupts
             for p in live:
-                self._signal(p, sig)
-            if sig == signal.SIGKILL:
-                for p in live:
-                    p.popen.wait()
-                deadline = time.monotonic() + 5.0
-                while time.monotonic() < deadline and any(_group_alive(p) for p in live):
-                    time.sleep(0.02)
-                return
-            deadline = time.monotonic() + max(p.svc.stop_grace_period_s for p in live)
-            while time.monotonic() < deadline and any(_group_alive(p) for p in live):
-                if self._interrupts > max(first_interrupts, 1):
-                    break
-                time.sleep(0.05)
-            still = [p.name for p in live if _group_alive(p)]
-            if still:
-                self.say(f"{', '.join(still)} still up after {signal.Signals(sig).name}", "yellow")
+                k = stage[p.name]
+                if k < 2 and (now >= due[p.name] or hurry):
+                    if not hurry:
+                        self.say(f"{p.name} still up after {ladder[k].name} ({p.svc.stop_grace_period_s:g} s): "
+                                 f"{ladder[k + 1].name}", "yellow")
+                    stage[p.name] = k = 2 if hurry else k + 1
+                    self._signal(p, ladder[k])
+                    due[p.name] = now + p.svc.stop_grace_period_s
+            if all(stage[p.name] == 2 for p in live):
+                kill_deadline = kill_deadline or now + 5.0
+                if now > kill_deadline:  # unkillable (D state): say so, do not hang
+                    self.say(f"{', '.join(p.name for p in live)} still there 5 s after SIGKILL", "bold red")
+                    return
+            time.sleep(0.02)
 
     def _backoff_s(self, p: Proc) -> float:
         return min(self.compose.restart_backoff_s * 2 ** p.restarts, self.compose.restart_backoff_max_s)
