@@ -170,3 +170,14 @@ def test_zenoh_episode_gives_the_inprocess_row(short_eval, tmp_path, monkeypatch
     row = E.run_episode(0, "hocbf_dnmpc", E.EvalSpec(**{**SHORT, "zenoh": True}), str(tmp_path))
     assert row["transport"] == "zenoh" and row["failure"] != "error", row["failure_detail"]
     same_episode({**local, "transport": "zenoh"}, row)
+
+
+@pytest.mark.slow
+def test_four_agents(tmp_path):
+    """`--agents 4`: one episode of a four-robot team (about 75 s on the 2-core machine)."""
+    proc = subprocess.run([QUADFLOCK, "eval", "--controllers", "hocbf_dnmpc", "--episodes", "1", "--agents", "4",
+                           "--obstacles", "8", "--distance", "4", "--workers", "1", "-q", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (row,) = E.load_rows(tmp_path / E.RESULTS)
+    assert set(row["distance_traveled_m"]) == {"1", "2", "3", "4"} and row["failure"] != "error", row["failure_detail"]

@@ -20,6 +20,11 @@ trunk height below ``safety.fall_min_height_m``, tilt beyond ``safety.fall_max_t
 the trunk touching the ground. ``body-ground`` contacts (a calf or thigh brushing a block
 while trotting on rough terrain) are counted in the row but are not a failure: the gait has
 not been lost while the trunk stays up. A failure row names the first failure in time.
+
+The paper's comparison (200 worlds x 3 controllers; hours on a 2-core machine, resumable)::
+
+    quadflock eval --controllers hocbf_dnmpc,euclid_lip,wbc_cbf --episodes 200 --agents 2 \
+        --obstacles 20 --workers 2 --seed 0 --out runs/eval-paper
 """
 from __future__ import annotations
 
@@ -312,8 +317,10 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
     out = {"world": spec.world(), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
            "episodes": len(rows)}
     if session_wall_s:
+        # the machine's load says how far episodes/hour is this eval's alone (others' work slows it)
         out["session"] = {"episodes": session_episodes, "wall_s": round(session_wall_s, 1),
-                          "episodes_per_hour": round(3600 * session_episodes / session_wall_s, 1)}
+                          "episodes_per_hour": round(3600 * session_episodes / session_wall_s, 1),
+                          "cpus": os.cpu_count(), "load_average_1_5_15": [round(v, 2) for v in os.getloadavg()]}
     return out
 
 
@@ -340,7 +347,7 @@ def plot(rows: list[dict[str, Any]], spec: EvalSpec, path: Path) -> None:
             continue
         ds, ss = survival_curve(rs, spec.distance)
         k = sum(1 for r in rs if r["success"])
-        ax.plot(ds, [100 * s for s in ss], label=f"{c} ({100 * k / len(rs):.1f} %, n={len(rs)})")
+        ax.plot(ds, [100 * s for s in ss], drawstyle="steps-post", label=f"{c} ({100 * k / len(rs):.1f} %, n={len(rs)})")
     ax.set_xlabel("distance travelled along the corridor (m)")
     ax.set_ylabel("episodes still successful (%)")
     ax.set_xlim(0, spec.distance)
