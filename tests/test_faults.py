@@ -278,3 +278,45 @@ def test_chaos_kill_agent_over_the_stack(tmp_path):
     assert kills and kills[0]["sent"] and kills[0]["target"] == "agent:2"
     logged = [msgs.decode(d, "Fault") for _, _, d in iter_samples(out / "log.mcap", "/faults")]
     assert [f.kind for f in logged] == ["kill"] and logged[0].injector == "chaos"
+
+
+@pytest.mark.zenoh
+def test_chaos_stall_agent_over_the_stack(tmp_path):
+    """--stall agent:1@1.0..1.02: SIGSTOP then SIGCONT; the sim-host counts the missed ticks (each
+    waits out the lockstep timeout), agent 1 answers again after, both logged."""
+    import json
+    import subprocess
+
+    from conftest import QUADFLOCK, scenario_dict, write_yaml
+    from quadflock.ops.logs import iter_samples
+
+    scn = write_yaml(tmp_path / "stand.yaml", scenario_dict(2.0))
+    out = tmp_path / "run"
+    r = subprocess.run([QUADFLOCK, "chaos", str(scn), "--stall", "agent:1@1.0..1.02", "--out", str(out), "-q"],
+                       capture_output=True, text=True, timeout=240)
+    s = json.loads((out / "summary.json").read_text())
+    assert r.returncode == 0, r.stderr[-2000:]
+    a1, a2 = s["agents"]["1"], s["agents"]["2"]
+    assert a1["deadline_misses"] >= 15 and a1["agent_died_at_s"] is None, a1
+    assert a2["deadline_misses"] <= 2, a2
+    assert [f["kind"] for f in s["faults"]["process"]] == ["stall", "resume"]
+    logged = [msgs.decode(d, "Fault").kind for _, _, d in iter_samples(out / "log.mcap", "/faults")]
+    assert logged == ["stall", "resume"]
+
+
+def test_nmpc_stall_finds_the_spawned_child():
+    """--stall nmpc:I hits only agent I's NMPC child (a multiprocessing spawn process)."""
+    import multiprocessing as mp
+    import os
+
+    from quadflock.ops.chaos import nmpc_children, parse_process_fault
+
+    f = parse_process_fault("stall", "nmpc:1@6.0..6.5")
+    assert f.service == "agent1" and f.nmpc_child
+    p = mp.get_context("spawn").Process(target=time.sleep, args=(30,))
+    p.start()
+    try:
+        assert p.pid in nmpc_children(os.getpid())
+    finally:
+        p.kill()
+        p.join()

@@ -121,12 +121,18 @@ class ProcessFault:
 
     @property
     def service(self) -> str:
-        """The compose service name the launcher gave it (agent:2 -> agent2)."""
-        return self.target.replace(":", "")
+        """The compose service name the launcher gave it (agent:2 -> agent2; nmpc:1 -> agent1, whose
+        NMPC child process it hits)."""
+        return self.target.replace("nmpc:", "agent:").replace(":", "")
+
+    @property
+    def nmpc_child(self) -> bool:
+        return self.target.startswith("nmpc:")
 
 
 def parse_process_fault(kind: str, text: str) -> ProcessFault:
-    """``--kill agent:2@8.0``, ``--stall agent:1@6.0..6.5``: a service and sim time(s)."""
+    """``--kill agent:2@8.0``, ``--stall agent:1@6.0..6.5``, ``--stall nmpc:1@6.0..6.5`` (agent 1's NMPC
+    child only): a service and sim time(s)."""
     m = re.fullmatch(r"([A-Za-z_]+(?::\d+)?)@(\d+(?:\.\d*)?)(?:\.\.(\d+(?:\.\d*)?))?", text.strip())
     if not m:
         raise ConfigError(f"--{kind} {text!r}: expected SERVICE@T (kill) or SERVICE@T0..T1 (stall), e.g. agent:2@8.0")
@@ -174,8 +180,14 @@ class ProcessFaults:
         ok = False
         if pid:
             try:
-                os.killpg(os.getpgid(pid), sig)  # the launcher starts each service in its own group
-                ok = True
+                if f.nmpc_child:  # only the agent's NMPC child (agent/nmpc_process.py, multiprocessing spawn)
+                    kids = nmpc_children(pid)
+                    for k in kids:
+                        os.kill(k, sig)
+                    ok = bool(kids)
+                else:
+                    os.killpg(os.getpgid(pid), sig)  # the launcher starts each service in its own group
+                    ok = True
             except (ProcessLookupError, PermissionError):
                 ok = False
         self.done.append({"kind": kind, "target": f.target, "sim_time": round(t, 4), "pid": pid, "sent": ok})
@@ -192,6 +204,24 @@ class ProcessFaults:
 
     def close(self) -> None:
         self._sub.close()
+
+
+def nmpc_children(pid: int) -> list[int]:
+    """The NMPC child processes of an agent process (spawned by multiprocessing: spawn_main)."""
+    import psutil
+
+    try:
+        kids = psutil.Process(pid).children(recursive=True)
+    except psutil.Error:
+        return []
+    out = []
+    for k in kids:
+        try:
+            if "spawn_main" in " ".join(k.cmdline()):
+                out.append(k.pid)
+        except psutil.Error:
+            pass
+    return out
 
 
 def pids_from_run_json(run_dir: Path):
@@ -214,7 +244,7 @@ def pids_from_run_json(run_dir: Path):
 # --------------------------------------------------------------------------- the command
 def check_process_faults(scn: ScenarioConfig, kill: list[str] = (), stall: list[str] = ()) -> None:
     """ConfigError (one line) for a bad --kill/--stall, before anything is started or written."""
-    known = {"simhost"} | {f"agent{a.id}" for a in scn.agents}
+    known = {"simhost"} | {f"agent{a.id}" for a in scn.agents}  # nmpc:I names agent I's NMPC child
     for kind, texts in (("kill", kill), ("stall", stall)):
         for t in texts:
             f = parse_process_fault(kind, t)
