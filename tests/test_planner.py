@@ -361,3 +361,12 @@ def test_reference_shapes_and_continuity(two_agent_plan):
         moving = np.hypot(table[:, 3], table[:, 4]) > 0.1
         heading = np.arctan2(table[moving, 4], table[moving, 3])
         assert np.max(np.abs(np.remainder(table[moving, 8] - heading + np.pi, 2 * np.pi) - np.pi)) < 0.05
+
+
+def test_plan_file_of_an_empty_map_round_trips(tmp_path):
+    """No obstacle: the clearance is infinite, written as null (JSON has no inf) and read back as inf."""
+    p = plan_scenario(make_scenario([], [agent(1, (0, 0, 0), (3, 0))], name="empty"), ROBOT, speed=0.5, params=FAST)
+    assert math.isinf(p.agents[1].min_clearance_m)
+    back = load_plan(save_plan(tmp_path / "plan.json", p))
+    assert math.isinf(back.agents[1].min_clearance_m)
+    assert np.array_equal(back.reference(1, 1.0, 10), p.reference(1, 1.0, 10))

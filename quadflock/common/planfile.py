@@ -177,7 +177,9 @@ def plan_to_dict(plan: Plan) -> dict:
         agents.append({
             "id": a.agent_id, "start": list(a.start), "goal": list(a.goal), "method": a.method,
             "note": a.note, "astar_length_m": a.astar_length_m,
-            "path_length_m": a.path_length_m, "min_clearance_m": a.min_clearance_m,
+            "path_length_m": a.path_length_m,
+            # no obstacle on the map: infinite clearance, written as null (JSON has no inf)
+            "min_clearance_m": a.min_clearance_m if math.isfinite(a.min_clearance_m) else None,
             "duration_s": s.duration, "waypoints": _arr(a.waypoints), "path": _arr(a.path),
             "samples": {"p_xy": _arr(s.p_xy), "v_xy": _arr(s.v_xy), "yaw": _arr(s.yaw),
                         "yaw_rate": _arr(s.yaw_rate)},
@@ -273,7 +275,8 @@ def plan_from_dict(data: dict, source: str = "<plan>") -> Plan:
             path=r.array(ad, "path", where, (None, 2)), waypoints=r.array(ad, "waypoints", where, (None, 2)),
             method=str(r.get(ad, "method", where)),
             astar_length_m=r.num(ad, "astar_length_m", where), path_length_m=r.num(ad, "path_length_m", where),
-            min_clearance_m=r.num(ad, "min_clearance_m", where), note=str(ad.get("note", "")))
+            min_clearance_m=math.inf if ad.get("min_clearance_m", 0.0) is None else r.num(ad, "min_clearance_m", where),
+            note=str(ad.get("note", "")))
     obstacles = r.array(data, "obstacles", "", (None, 3))
     return Plan(scenario=str(r.get(data, "scenario", "")), dt=dt, speed_mps=r.num(data, "speed_mps", positive=True),
                 height_m=r.num(data, "height_m", positive=True), start_time_s=r.num(data, "start_time_s"),

@@ -69,7 +69,9 @@ def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_
         from ..simhost.dashboard import Dashboard, Scene, open_recording
 
         scene = Scene.from_scenario(scn, robot) if scn is not None else Scene(robot=robot)
-        dash = Dashboard(scene, open_recording(sink, scene.name), rate_3d_hz=rate_3d_hz)
+        plan_file = log.parent / "plan.json"  # the run's planner output: the goal agents' references
+        dash = Dashboard(scene, open_recording(sink, scene.name), rate_3d_hz=rate_3d_hz,
+                         plan_path=plan_file if plan_file.is_file() else None)
         dash.log_static()
     tx, pubs = None, {}
     if zenoh:
