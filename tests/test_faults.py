@@ -225,7 +225,6 @@ def test_intersect_with_dropped_and_delayed_plans_is_safe(tmp_path):
 
     scn, s = _intersect_chaos(tmp_path)
     robot = robot_for(scn)
-    s = run_chaos_inprocess(scn, robot, tmp_path)
     physical = [c for c in s["collisions"] if c["kind"] in ("robot-robot", "robot-obstacle", "trunk-ground")]
     assert not physical, physical
     assert s["min_robot_robot_distance_m"] >= robot.hocbf.d_th - 0.05
