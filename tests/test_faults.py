@@ -319,3 +319,23 @@ def test_nmpc_stall_finds_the_spawned_child():
     finally:
         p.kill()
         p.join()
+
+
+# --------------------------------------------------------------------------- a silent agent
+def test_shim_damps_a_live_agent_whose_commands_stopped():
+    """A live agent whose newest command is > 50 ticks old (stalled, cut off, dropped): damping."""
+    from quadflock.simhost.shim import RobotShim
+
+    s = RobotShim(1, np.full(12, 33.5), 1.0)
+    s.begin_tick(100)
+    cmd = msgs.cls("LowCmd")(tick=100, robot_id=1, tau=np.full(12, 5.0), q_des=np.zeros(12), dq_des=np.zeros(12),
+                             kp=np.zeros(12), kd=np.zeros(12))
+    s.offer(msgs.encode(cmd, "LowCmd"))
+    s.damping, s.applied = False, s.latest
+    dq = np.linspace(-1, 1, 12)
+    for tick in (100, 120, 150):  # up to 50 ticks old: still applied
+        s.begin_tick(tick)
+        np.testing.assert_array_equal(s.torques(np.zeros(12), dq), np.full(12, 5.0))
+    s.begin_tick(151)
+    np.testing.assert_array_equal(s.torques(np.zeros(12), dq), -1.0 * dq)
+    assert s.stale_ticks == 1

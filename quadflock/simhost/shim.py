@@ -3,7 +3,10 @@
 Takes LowCmd (validated: right robot, finite, right shape; anything else is dropped and
 counted), turns it into motor torques at every physics step as Unitree's LowCmd
 defines them, ``tau + kp (q_des - q) + kd (dq_des - dq)``, and falls back to the
-damping mode ``-kd_damp * dq`` whenever no live agent commands the robot. A real robot
+damping mode ``-kd_damp * dq`` whenever no live agent commands the robot, and whenever
+its newest command is more than ``command_timeout_ticks`` older than the tick being
+stepped (a live but silent agent: stalled, cut off, or its commands dropped), as a real
+A1's board does when commands stop. A real robot
 replaces this module (and the MuJoCo world) with a bridge that speaks the same topics.
 """
 from __future__ import annotations
@@ -46,6 +49,8 @@ class RobotShim:
     died_at: float | None = None
     damped_at: float | None = None
     current_tick: int | None = None  # set by the sim loop; a command for a later tick is refused
+    command_timeout_ticks: int = 50  # 50 ms at 1 kHz: an older command is not applied, the robot is damped
+    stale_ticks: int = 0  # physics steps damped because the newest command was too old
 
     def begin_tick(self, tick: int) -> None:
         with self.cond:
@@ -81,7 +86,11 @@ class RobotShim:
     def torques(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Motor torques for this physics step (wire order), finite and within limits."""
         cmd = self.applied
-        if self.damping or cmd is None:
+        stale = (cmd is not None and self.current_tick is not None
+                 and self.current_tick - cmd.tick > self.command_timeout_ticks)
+        if stale and not self.damping:
+            self.stale_ticks += 1
+        if self.damping or cmd is None or stale:
             tau = -self.damping_kd * dq
         else:
             tau = cmd.tau + cmd.kp * (cmd.q_des - q) + cmd.kd * (cmd.dq_des - dq)
