@@ -150,6 +150,56 @@ def transport_bench(samples: int, rate_hz: float, delay: tuple[str, ...] = (), d
     return out
 
 
+def security_bench(samples: int, rate_hz: float = 1000.0) -> dict:
+    """The round trip between a router session (the sim-host's role) and a client echo (agent 1) in
+    this process over loopback: plain TCP, user/password + the team's ACL, mutual TLS + the ACL
+    (ops/zenoh_acl.py; throw-away certificates). The overhead of access control and TLS."""
+    import socket
+
+    from ..common.config import ComposeConfig, ZenohCfg, parse
+    from .zenoh_acl import make_certs, service_zenoh_cfg, write_security
+
+    def port() -> int:
+        with socket.socket() as so:
+            so.bind(("127.0.0.1", 0))
+            return so.getsockname()[1]
+
+    table = Table(title=f"router <-> client round trip, {samples} samples at {rate_hz:.0f} Hz, loopback")
+    for c in ("security", "samples", "lost", "median ms", "p95 ms", "p99 ms", "max ms"):
+        table.add_column(c, justify="right")
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label in ("plain", "usrpwd+acl", "mtls+acl"):
+            keys = Keys(f"bench{uuid.uuid4().hex[:8]}")
+            comp = parse({"name": "bench", "team": keys.team, "scenario": "x.yaml", "services": {
+                "simhost": {"role": "simhost"}, "agent1": {"role": "agent", "id": 1}}}, ComposeConfig, "bench")
+            scheme, host = ("tls", "localhost") if label.startswith("mtls") else ("tcp", "127.0.0.1")
+            ep = f"{scheme}/{host}:{port()}"
+            listen, connect = ZenohCfg(listen=[ep], multicast=False), ZenohCfg(connect=[ep], multicast=False)
+            if label == "plain":
+                sim_cfg, ag_cfg = listen.model_copy(update={"mode": "router"}), connect.model_copy(update={"mode": "client"})
+            else:
+                certs = make_certs(Path(tmp) / "certs", ["simhost", "agent1", "tool"]) if scheme == "tls" else None
+                files = write_security(comp, Path(tmp) / label, identity="tls" if certs else "usrpwd", certs=certs)
+                sim_cfg, ag_cfg = service_zenoh_cfg(listen, files, "simhost"), service_zenoh_cfg(connect, files, "agent1")
+            sim = ZenohTransport(sim_cfg)
+            ag = ZenohTransport(ag_cfg)
+            try:
+                echo_agent(ag, keys)
+                time.sleep(0.5)
+                _round_trips(sim, keys, min(200, samples), rate_hz, sync=False)  # warm-up
+                out[label] = _row(table, label, _round_trips(sim, keys, samples, rate_hz, sync=False))
+            finally:
+                ag.close()
+                sim.close()
+    base = out["plain"]["median_ms"]
+    for label in ("usrpwd+acl", "mtls+acl"):
+        out[label]["median_ratio_to_plain"] = out[label]["median_ms"] / base
+    console.print(table)
+    console.print(json.dumps(out))
+    return out
+
+
 def _flat(d: dict, prefix: str = "") -> list[tuple[str, str]]:
     rows = []
     for k, v in d.items():

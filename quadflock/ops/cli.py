@@ -274,13 +274,18 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
 def bench_transport(samples: int = typer.Option(5000, "--samples", "-n"),
                     rate_hz: float = typer.Option(1000.0, "--rate"),
                     delay: list[str] = typer.Option([], "--delay", help="fault on the answers, e.g. lowcmd:2ms~1ms"),
-                    drop: list[str] = typer.Option([], "--drop", help="fault on the answers, e.g. lowcmd:10%")) -> None:
+                    drop: list[str] = typer.Option([], "--drop", help="fault on the answers, e.g. lowcmd:10%"),
+                    security: bool = typer.Option(False, "--security", help="plain vs user/password+ACL vs mTLS+ACL "
+                                                                            "(a router and a client, loopback)")) -> None:
     """LowState -> LowCmd round trip between two processes over Zenoh (and in-process), paced at 1 kHz;
-    with --delay/--drop each is measured clean and faulted."""
+    with --delay/--drop each is measured clean and faulted; --security: the cost of access control and TLS."""
     from ..common.faults import FaultSpecError
-    from .bench import transport_bench
+    from .bench import security_bench, transport_bench
 
     try:
+        if security:
+            security_bench(samples, rate_hz)
+            return
         transport_bench(samples, rate_hz, tuple(delay), tuple(drop))
     except FaultSpecError as exc:
         _fail(str(exc))
