@@ -331,7 +331,8 @@ class FaultyTransport(Transport):
             dcb(dkey, dpayload)
 
     def _withhold(self, kind: str, key: str, payload: bytes, spec: FaultSpec, n: int, t: float, d: float) -> None:
-        self.injected[kind] += 1
+        with self._lock:
+            self.injected[kind] += 1
         if self._pub_log is not None:
             f = self._Fault(sim_time=float(t), wall_time=time.time(), injector=self.owner, kind=kind, key=key,
                             spec=str(spec), seq=n, delay_s=float(d))

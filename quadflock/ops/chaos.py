@@ -290,6 +290,29 @@ def run_chaos(scn: ScenarioConfig, robot: RobotConfig, out_dir: Path, *, kill: l
         from ..simhost.metrics import write_summary
 
         summary = json.loads(path.read_text())
-        summary["faults"] = fault_summary(scn, process=pf.done)
+        injected = logged_network_faults(out_dir / "log.mcap")
+        summary["faults"] = fault_summary(scn, injected=injected, process=pf.done)
+        if scn.faults is not None and scn.faults.any and not injected:
+            # the agent processes apply the scenario's faults only where agent/main.py passes
+            # them to AgentRuntime(faults=...); say so rather than report a clean run as faulted
+            summary["faults"]["warning"] = "network faults requested, none logged by the agents"
         write_summary(path, summary)
     return summary, code
+
+
+def logged_network_faults(log: Path) -> dict[str, dict[str, int]]:
+    """Per agent (injector agent/<i>), the network faults in a run's log by kind."""
+    from .logs import iter_samples
+
+    out: dict[str, dict[str, int]] = {}
+    if not Path(log).exists():
+        return out
+    for _, _, data in iter_samples(log, "/faults"):
+        try:
+            f = msgs.decode(data, "Fault")
+        except msgs.MessageError:
+            continue
+        if f.injector.startswith("agent/"):
+            d = out.setdefault(f.injector.split("/", 1)[1], {})
+            d[f.kind] = d.get(f.kind, 0) + 1
+    return out
