@@ -41,6 +41,7 @@ from typing import Any, Callable, Iterable, get_args
 
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 FAILURES = ("robot-robot collision", "robot-obstacle collision", "fall", "timeout", "error")
+LOCKSTEP_TIMEOUT_MS = 10_000.0  # --zenoh episodes (DESIGN.md "Time": results must not depend on the machine's speed)
 RESULTS, SUMMARY, FIGURE, PARAMS = "results.jsonl", "summary.json", "success_vs_distance.png", "eval.json"
 # fields of a row that measure the machine, not the episode (equal rows for equal seeds: all but these)
 TIMING_FIELDS = ("nmpc_solve_ms", "wbc_tick_ms", "wall_time_s", "worker")
@@ -183,6 +184,10 @@ def _run_zenoh(scn, out: Path, record: bool) -> dict[str, Any]:
     from .launcher import Launcher
 
     data = generated_compose(scn, "lockstep").model_dump()
+    # lockstep waits for every answer: a loaded machine (two stacks per two cores) may answer a tick
+    # later than the default 200 ms, and a miss reuses the last command, so the run would no longer
+    # be the in-process one. A dead agent is seen by its liveliness token, not by this timeout.
+    data["lockstep_timeout_ms"] = LOCKSTEP_TIMEOUT_MS
     sim = data["services"]["simhost"]
     sim["environment"] = {**sim["environment"], STOP_WHEN_DECIDED_ENV: "1", **THREAD_ENV}
     if not record:
