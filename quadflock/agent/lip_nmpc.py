@@ -14,8 +14,9 @@ decision variables. The weights are also the vertical-load split: the GRF of leg
 the COM vanishes exactly when the feet are ``h`` below the COM (the LIP's own assumption; on
 uneven ground a damped least-squares correction balances it, ``balance_moments``). Friction:
 |a_x|, |a_y| <= mu g (each leg's force is then in the pyramid). The dynamics are exact
-(zero-order hold of the COP over Ts: ``lip_discrete``), and states are eliminated
-(single shooting): the NLP's variables are the N x 4 weights.
+(zero-order hold of the COP over Ts: ``lip_discrete``); the NLP is posed by multiple
+shooting over (s_k, lambda_k), s = (p, v) (sparse: its evaluations cost a quarter of the
+single-shooting form's, measured).
 
 Problem (N = ``baselines.euclid_lip.horizon`` stages of ``nmpc.ts_s``)::
 
@@ -115,30 +116,45 @@ def lip_grfs(lam, acc_xy, mass: float, g: float = G0) -> np.ndarray:
     return (lam[:, None] * total[None, :]).reshape(12)
 
 
+def _skew(r: np.ndarray) -> np.ndarray:
+    """[r]x of (..., 3) vectors: (..., 3, 3)."""
+    S = np.zeros(r.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -r[..., 2], r[..., 1], -r[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = r[..., 2], -r[..., 1], r[..., 0]
+    return S
+
+
 def com_moment(f, feet, com) -> np.ndarray:
-    """Moment about the COM of the GRFs f (4, 3) at the contact points feet (4, 3)."""
-    f, feet = np.asarray(f, float).reshape(4, 3), np.asarray(feet, float).reshape(4, 3)
-    return np.cross(feet - np.asarray(com, float), f).sum(axis=0)
+    """Moment about the COM of the GRFs f (..., 4, 3) at the contact points feet (..., 4, 3)."""
+    f, feet = np.asarray(f, float), np.asarray(feet, float)
+    f = f.reshape(f.shape[:-1] + (4, 3)) if f.shape[-1] == 12 else f
+    r = feet - np.asarray(com, float)[..., None, :]
+    return (_skew(r) @ f[..., None])[..., 0].sum(axis=-2)
 
 
 def balance_moments(f, feet, com, stance, damping: float = 1e-6) -> np.ndarray:
-    """The smallest change of the stance legs' forces (12,) that keeps their sum and zeroes their
-    moment about the COM, as well as a damped least squares allows (a trot's two feet cannot
-    make a moment about the line through them: that part stays)."""
-    f = np.asarray(f, float).reshape(4, 3).copy()
-    legs = np.flatnonzero(np.asarray(stance, bool))
-    if len(legs) == 0:
-        return f.reshape(12)
-    r = np.asarray(feet, float).reshape(4, 3)[legs] - np.asarray(com, float)
-    A = np.zeros((6, 3 * len(legs)))
-    for i, ri in enumerate(r):
-        A[0:3, 3 * i:3 * i + 3] = np.eye(3)
-        A[3:6, 3 * i:3 * i + 3] = np.array([[0.0, -ri[2], ri[1]], [ri[2], 0.0, -ri[0]], [-ri[1], ri[0], 0.0]])
-    resid = np.concatenate([np.zeros(3), -com_moment(f, np.asarray(feet, float).reshape(4, 3), com)])
+    """The smallest change of the stance legs' forces that keeps their sum and zeroes their moment
+    about the COM, as well as a damped least squares allows (a trot's two feet cannot make a
+    moment about the line through them: that part stays). One stage: f (12,), feet (4, 3),
+    com (3,), stance (4,); or stages stacked along a leading axis. Returns f's shape."""
+    f = np.asarray(f, float)
+    shape = f.shape
+    F = f.reshape(-1, 4, 3)
+    feet = np.asarray(feet, float).reshape(-1, 4, 3)
+    com = np.asarray(com, float).reshape(-1, 3)
+    c = np.asarray(stance, float).reshape(-1, 4)
+    n = F.shape[0]
+    A = np.zeros((n, 6, 4, 3))
+    A[:, 0:3] = np.eye(3)[None, :, None, :]  # sum of forces
+    A[:, 3:6] = np.moveaxis(_skew(feet - com[:, None, :]), 1, 2)  # moment: [r_l]x f_l
+    A *= c[:, None, :, None]  # swing legs: no force to change
+    A = A.reshape(n, 6, 12)
+    resid = np.zeros((n, 6))
+    resid[:, 3:] = -com_moment(F, feet, com)
     # min ||delta||^2 + (1/damping) ||A delta - resid||^2  =>  delta = A^T (A A^T + damping I)^-1 resid
-    delta = A.T @ np.linalg.solve(A @ A.T + damping * np.eye(6), resid)
-    f[legs] += delta.reshape(-1, 3)
-    return f.reshape(12)
+    y = np.linalg.solve(A @ np.swapaxes(A, 1, 2) + damping * np.eye(6), resid[..., None])
+    out = F.reshape(n, 12) + (np.swapaxes(A, 1, 2) @ y)[..., 0]
+    return out.reshape(shape)
 
 
 def select_slots(p0, neighbours, obstacles, margins, n_neighbours: int, n_obstacles: int, n_stages: int,
@@ -208,9 +224,15 @@ class LipNmpc:
         self._build()
 
     def _build(self):
+        """The NLP, multiple shooting (sparse: IPOPT's evaluations cost a quarter of single shooting's):
+        w = (s_0, lam_0, s_1, lam_1, ..., s_N), s = (p_xy, v_xy), s_0 fixed to x(t) by its bounds;
+        per stage k the rows: sum lam_k = 1, friction |a_k| <= mu g, the distance rows on s_k
+        (k >= 1), then the gap s_k+1 = A s_k + B p_cop_k; the distance rows on s_N last."""
         N, J, L, cfg = self.N, self.n_neighbours, self.n_obstacles, self.cfg
         A, B = lip_discrete(self.height, self.dt)
-        LAM = ca.SX.sym("lam", 4 * N)
+        W = ca.SX.sym("w", 8 * N + 4)
+        ss = [W[8 * k:8 * k + 4] for k in range(N + 1)]
+        lams = [W[8 * k + 4:8 * k + 8] for k in range(N)]
         S0 = ca.SX.sym("s0", 4)  # p0 xy, v0 xy
         REF = ca.SX.sym("ref", 4 * (N + 1))  # per knot p_ref xy, v_ref xy
         FEET = ca.SX.sym("feet", 8 * N)  # per stage, leg-major x y
@@ -219,38 +241,52 @@ class LipNmpc:
         OBS = ca.SX.sym("obs", 3 * L)  # x y (d_th + r) per slot
         ACT = ca.SX.sym("act", J + L)
         qp, qv = np.asarray(cfg.q_p, float), np.asarray(cfg.q_v, float)
-        p, v = S0[0:2], S0[2:4]
-        J_cost, g, lbg, ubg = 0, [], [], []
         mug = self.mu * G0
-        for k in range(N):
-            lam = LAM[4 * k:4 * k + 4]
-            f = FEET[8 * k:8 * k + 8]
-            cop = ca.vertcat(ca.dot(lam, f[0::2]), ca.dot(lam, f[1::2]))
-            a = lip_acceleration(p, cop, self.height)
-            J_cost += cfg.r_acc * ca.sumsqr(a) + cfg.r_lambda * ca.sumsqr(lam)
-            g += [ca.sum1(lam), a]  # simplex; friction |a| <= mu g
-            lbg += [1.0, -mug, -mug]
-            ubg += [1.0, mug, mug]
-            p, v = A[0, 0] * p + A[0, 1] * v + B[0] * cop, A[1, 0] * p + A[1, 1] * v + B[1] * cop
-            w = cfg.p_scale if k == N - 1 else 1.0
-            r = REF[4 * (k + 1):4 * (k + 2)]
-            J_cost += w * (ca.dot(qp, (p - r[0:2]) ** 2) + ca.dot(qv, (v - r[2:4]) ** 2))
-            # Euclidean distance constraints at stage k+1 (squared; a masked slot's row is the constant 1)
+        J_cost, g, lbg, ubg = 0, [], [], []
+
+        def distance_rows(k):  # squared; a masked slot's row is the constant 1
+            p = ss[k][0:2]
             for j in range(J):
-                q = NB[2 * J * (k + 1) + 2 * j:2 * J * (k + 1) + 2 * j + 2]
+                q = NB[2 * J * k + 2 * j:2 * J * k + 2 * j + 2]
                 g.append(ACT[j] * (ca.sumsqr(p - q) - NBR[j] ** 2) + (1 - ACT[j]))
             for m in range(L):
                 g.append(ACT[J + m] * (ca.sumsqr(p - OBS[3 * m:3 * m + 2]) - OBS[3 * m + 2] ** 2) + (1 - ACT[J + m]))
-            lbg += [0.0] * (J + L)
-            ubg += [ca.inf] * (J + L)
-        self._ng_stage = 3 + J + L
-        nlp = {"x": LAM, "p": ca.vertcat(S0, REF, FEET, NB, NBR, OBS, ACT), "f": J_cost, "g": ca.vertcat(*g)}
+            lbg.extend([0.0] * (J + L))
+            ubg.extend([ca.inf] * (J + L))
+
+        for k in range(N):
+            s, lam, f = ss[k], lams[k], FEET[8 * k:8 * k + 8]
+            cop = ca.vertcat(ca.dot(lam, f[0::2]), ca.dot(lam, f[1::2]))
+            a = lip_acceleration(s[0:2], cop, self.height)
+            g += [ca.sum1(lam), a]  # the simplex; friction
+            lbg.extend([1.0, -mug, -mug])
+            ubg.extend([1.0, mug, mug])
+            if k >= 1:
+                distance_rows(k)
+                r = REF[4 * k:4 * k + 4]
+                J_cost += ca.dot(qp, (s[0:2] - r[0:2]) ** 2) + ca.dot(qv, (s[2:4] - r[2:4]) ** 2)
+            J_cost += cfg.r_acc * ca.sumsqr(a) + cfg.r_lambda * ca.sumsqr(lam)
+            nxt = ca.vertcat(A[0, 0] * s[0:2] + A[0, 1] * s[2:4] + B[0] * cop,
+                             A[1, 0] * s[0:2] + A[1, 1] * s[2:4] + B[1] * cop)
+            g.append(nxt - ss[k + 1])
+            lbg.extend([0.0] * 4)
+            ubg.extend([0.0] * 4)
+        distance_rows(N)
+        r = REF[4 * N:]
+        J_cost += cfg.p_scale * (ca.dot(qp, (ss[N][0:2] - r[0:2]) ** 2) + ca.dot(qv, (ss[N][2:4] - r[2:4]) ** 2))
+        nlp = {"x": W, "p": ca.vertcat(S0, REF, FEET, NB, NBR, OBS, ACT), "f": J_cost, "g": ca.vertcat(*g)}
         opts = {"print_time": False, "ipopt": {
             "max_iter": cfg.ipopt_max_iter, "tol": cfg.ipopt_tol, "print_level": 0, "sb": "yes",
             "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
             "mu_init": 1e-2}}
         self._nlp = ca.nlpsol("lip_nmpc", "ipopt", nlp, opts)
         self._lbg, self._ubg = np.array(lbg, float), np.array(ubg, float)
+        # bounds: s_0 = x(t) and 0 <= lam_l <= contact_l (set per solve), states free
+        self._lbx = np.full(8 * N + 4, -np.inf)
+        self._ubx = np.full(8 * N + 4, np.inf)
+        self._lam_idx = (8 * np.arange(N)[:, None] + 4 + np.arange(4)[None]).ravel()
+        self._lbx[self._lam_idx] = 0.0
+        self._ng = len(lbg)
 
     # ------------------------------------------------------------------ solve
     def reset(self) -> None:
@@ -304,20 +340,33 @@ class LipNmpc:
             lam0 = project_weights(np.ones((N, 4)), contacts)
         else:
             lam0 = project_weights(np.vstack([self._lam_prev[1:], self._lam_prev[-1:]]), contacts)
-        ub = contacts.astype(float).ravel()
-        args = dict(x0=lam0.ravel(), p=par, lbx=np.zeros(4 * N), ubx=ub, lbg=self._lbg, ubg=self._ubg)
-        if self._duals is not None:
+        # the guess: the shifted weights rolled out from x(t) (dynamically consistent)
+        p, v = lip_rollout(s0[:2], s0[2:], cop_from_weights(lam0, feet[:, :, :2]), self.height, self.dt)
+        w0 = np.empty(8 * N + 4)
+        blk = w0[:8 * N].reshape(N, 8)
+        blk[:, 0:2], blk[:, 2:4], blk[:, 4:8] = p[:N], v[:N], lam0
+        w0[8 * N:8 * N + 2], w0[8 * N + 2:] = p[N], v[N]
+        lbx, ubx = self._lbx.copy(), self._ubx.copy()
+        lbx[:4] = ubx[:4] = s0
+        ubx[self._lam_idx] = contacts.astype(float).ravel()
+        args = dict(x0=w0, p=par, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+        if self._duals is not None:  # shifted by one stage (the stage-0 block and the last stage kept)
             lx, lg = self._duals
-            lx = np.vstack([lx.reshape(N, 4)[1:], lx.reshape(N, 4)[-1:]]).ravel()
-            lg = np.vstack([lg.reshape(N, -1)[1:], lg.reshape(N, -1)[-1:]]).ravel()
-            args.update(lam_x0=lx * ub, lam_g0=lg)
+            lxs = np.concatenate([lx[8:8 * N], lx[8 * N - 8:8 * N], lx[8 * N:]])
+            lxs[self._lam_idx] *= ubx[self._lam_idx]
+            n0 = 3 + 4  # stage 0: simplex, friction, gap
+            ns = 3 + self.n_neighbours + self.n_obstacles + 4  # stage k >= 1
+            st1 = lg[n0:n0 + (N - 1) * ns].reshape(N - 1, ns)
+            lgs = np.concatenate([st1[0, :3], st1[0, -4:], st1[1:].ravel(), st1[-1], lg[n0 + (N - 1) * ns:]])
+            if lgs.shape == lg.shape:
+                args.update(lam_x0=lxs, lam_g0=lgs)
         try:
             sol = self._nlp(**args)
         except RuntimeError as exc:
             return self._fallback(t0, f"ipopt raised: {str(exc).splitlines()[0]}", x0, x_ref, contacts)
         st = self._nlp.stats()
         rs, iters = st.get("return_status", ""), int(st.get("iter_count", -1))
-        lam = np.asarray(sol["x"]).reshape(N, 4)
+        lam = np.asarray(sol["x"]).ravel()[self._lam_idx].reshape(N, 4)
         if not np.isfinite(lam).all():
             return self._fallback(t0, f"ipopt: {rs}, non-finite iterate", x0, x_ref, contacts)
         if rs in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
@@ -355,12 +404,10 @@ class LipNmpc:
         x[:, 2], x[:, 5] = x_ref[:, 2], x_ref[:, 5]
         x[:, _YAW], x[:, 9:12] = x_ref[:, _YAW], x_ref[:, 9:12]
         x[:, 9:11] = 0.0
-        u = np.empty((N, 12))
-        for k in range(N):
-            a = lip_acceleration(p[k], cops[k], self.height)
-            f = lip_grfs(lam[k], a, self.mass)
-            u[k] = balance_moments(f, feet[k], x[k, 0:3], contacts[k])
-        return x, u
+        acc = lip_acceleration(p[:N], cops, self.height)  # (N, 2)
+        total = self.mass * np.c_[acc, np.full(N, G0)]
+        u = (lam[:, :, None] * total[:, None, :]).reshape(N, 12)  # lip_grfs, every stage at once
+        return x, balance_moments(u, feet, x[:N, 0:3], contacts)
 
     def _fallback(self, t0, why, x0, x_ref, contacts) -> NmpcResult:
         if self._prev is not None:

@@ -9,9 +9,18 @@ the agent's NMPC thread or in a child process (``nmpc_process``). ``LocomotionCo
 holds the command half (every 1 ms, paper Sec. IV): the newest packet interpolated at this
 tick, swing-foot trajectories to the footholds, then the WBC QP. In lockstep the plan of a
 step boundary is accepted before that tick's command, so a run is reproducible.
+
+The scenario's ``controller`` picks the plan half's NMPC (the same gait, footholds, swing and
+WBC for all, as in the paper's V-C comparison): ``srb_nmpc`` / ``hocbf_dnmpc`` the SRB NMPC
+(``nmpc.Nmpc``, with the HOCBF when it has slots); ``euclid_lip`` the LIP DNMPC with Euclidean
+distance constraints (``lip_nmpc.LipNmpc``); ``wbc_cbf`` the SRB NMPC without CBFs, consensus
+kept (``ConsensusNmpc``), and a first-order CBF on COM distances as hard rows of the WBC QP
+(``wbc_tasks.com_distance_cbf_rows``), on the neighbours' and obstacles' positions the plan
+step hands over in the packet (``PlanPacket.cbf``).
 """
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass
 
@@ -24,8 +33,9 @@ from . import footsteps as fs
 from .command import CommandReference, PlannedReference
 from .controller import JointCommand, PlanContext, PlanResult
 from .gait import GaitScheduler
+from . import wbc_tasks as T
 from .nmpc import FALLBACK, MAX_ITER, Nmpc
-from .state import Measurement
+from .state import Measurement, quat_to_rot
 from .swing import SwingLegs
 from .wbc import Wbc, WbcReference, reference_from_plan, wire_to_pin
 
@@ -46,18 +56,52 @@ class PlanPacket:
     solver: str
     mode: str  # "stand" | "trot"
     message: str = ""
+    # wbc_cbf: the CBF's points at t0 (K, 2), their velocities (K, 2), thresholds (K,) and active mask (K,)
+    cbf: tuple | None = None
+
+
+class ConsensusNmpc(Nmpc):
+    """The SRB NMPC of eq. 14 without its HOCBF constraints, the consensus term kept (the
+    ``wbc_cbf`` baseline's NMPC): built with neighbour slots (the LJ term reads them) but no
+    barrier rows. (``Nmpc`` builds the HOCBF whenever it has slots; this builds its problem as
+    for no slots plus the consensus, then lets ``solve`` pack the neighbours as usual.)"""
+
+    def _build(self):
+        self.hocbf = False  # the build: no psi_2 rows, no h-history states
+        try:
+            super()._build()
+        finally:
+            self.hocbf = self.n_neighbours + self.n_obstacles > 0  # solve: the slots are packed and passed
+        self._min_resolve = False
+
+    def _psi2_violation(self, x, nb, obs, act) -> float:
+        return 0.0
 
 
 class LocomotionPlanner:
     """The plan half: gait scheduling, footholds, reference and the NMPC."""
 
     def __init__(self, robot: RobotConfig, srb: a1.SrbParams, agent: AgentCfg, terrain=fs.flat,
-                 n_neighbours: int = 0, n_obstacles: int = 0, plan=None):
-        self.N, self.ts = robot.nmpc.horizon, robot.nmpc.ts_s
-        # n_neighbours / n_obstacles > 0: the HOCBF constraints of eq. 14 are in the problem
+                 n_neighbours: int = 0, n_obstacles: int = 0, plan=None, controller: str = "srb_nmpc"):
+        self.ts = robot.nmpc.ts_s
+        # n_neighbours / n_obstacles > 0: the team's inputs reach the NMPC (hocbf_dnmpc: the HOCBF
+        # constraints of eq. 14; euclid_lip: its distance constraints; wbc_cbf: the consensus term,
+        # the obstacle slots being the WBC's CBF rows)
         self.safety = n_neighbours > 0 or n_obstacles > 0
-        self.n_neighbours = n_neighbours
-        self.nmpc = Nmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
+        self.n_neighbours, self.n_obstacles = n_neighbours, n_obstacles
+        self.controller = controller
+        self.wbc_cbf = controller == "wbc_cbf"
+        self.d_th = robot.hocbf.d_th
+        self.cbf_range_m = robot.baselines.wbc_cbf.obstacle_range_m
+        if controller == "euclid_lip":
+            from .lip_nmpc import LipNmpc
+
+            self.nmpc = LipNmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
+        elif self.wbc_cbf:
+            self.nmpc = ConsensusNmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=0)
+        else:
+            self.nmpc = Nmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
+        self.N = self.nmpc.N
         self.gait = GaitScheduler(robot.gait.step_time_s)
         self.t_stance = self.gait.trot.stance_s
         # the NMPC's x is the COM: its reference height is the trunk's nominal one plus the COM offset.
@@ -119,7 +163,35 @@ class LocomotionPlanner:
         if not np.isfinite(holds).all():  # a non-finite state: keep the feet where they are
             holds = np.where(np.isfinite(feet_now), feet_now, 0.0)
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
-                          res.solver, self.mode, res.message)
+                          res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.wbc_cbf else None)
+
+    def _cbf_points(self, x0: np.ndarray, ctx: PlanContext | None) -> tuple:
+        """wbc_cbf: the WBC's CBF points for this step, fixed slots (the nearest n_neighbours
+        neighbours, then the nearest n_obstacles obstacles in range): positions at t0 (a
+        neighbour's from OSDCP, its estimate at t0), velocities (a neighbour's from its first
+        predicted step, a held one's 0), thresholds d_th + margin (neighbour) or + radius, mask."""
+        J, L = self.n_neighbours, self.n_obstacles
+        pts, vel = np.zeros((J + L, 2)), np.zeros((J + L, 2))
+        thr, act = np.full(J + L, self.d_th), np.zeros(J + L)
+        if ctx is None:
+            return pts, vel, thr, act
+        p0 = np.asarray(x0, float)[:2]
+        nbs = sorted(ctx.neighbours, key=lambda e: float(np.hypot(*(e.xy[0] - p0))))[:J]
+        for i, e in enumerate(nbs):
+            pts[i] = e.xy[0]
+            if e.alive and len(e.xy) > 1:
+                vel[i] = (e.xy[1] - e.xy[0]) / self.ts
+            thr[i] += e.margin_m
+            act[i] = 1.0
+        obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
+        if L and len(obs):
+            s = np.hypot(*(obs[:, :2] - p0).T) - obs[:, 2]
+            near = np.flatnonzero(s <= self.cbf_range_m)
+            near = near[np.argsort(s[near], kind="stable")][:L]
+            pts[J:J + len(near)] = obs[near, :2]
+            thr[J:J + len(near)] += obs[near, 2]
+            act[J:J + len(near)] = 1.0
+        return pts, vel, thr, act
 
     def _team_args(self, ctx: PlanContext | None) -> dict:
         """The HOCBF's inputs (paper eq. 14): neighbours' predicted COMs by OSDCP and the
@@ -127,6 +199,9 @@ class LocomotionPlanner:
         for good is a static obstacle, its margin as radius."""
         if not self.safety or ctx is None:
             return {}
+        if self.wbc_cbf:  # the NMPC's consensus term: the live neighbours' predictions only
+            live = [e for e in ctx.neighbours if e.alive]
+            return {"neighbours": np.stack([e.xy for e in live], axis=1)} if live and self.n_neighbours else {}
         live = [e for e in ctx.neighbours if e.alive]
         gone = [[e.xy[0, 0], e.xy[0, 1], e.margin_m] for e in ctx.neighbours if not e.alive]
         obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
@@ -164,8 +239,17 @@ class LocomotionController:
         self.name = name
         self.ts = robot.nmpc.ts_s
         self.planner = planner if planner is not None else LocomotionPlanner(
-            robot, srb, agent, terrain, n_neighbours=n_neighbours, n_obstacles=n_obstacles, plan=plan)
-        self.wbc = Wbc(robot)
+            robot, srb, agent, terrain, n_neighbours=n_neighbours, n_obstacles=n_obstacles, plan=plan,
+            controller=name)
+        # wbc_cbf: one CBF row per neighbour and obstacle slot, refilled in place every tick
+        k = n_neighbours + n_obstacles if name == "wbc_cbf" else 0
+        self.wbc = Wbc(robot, n_extra_ineq=k)
+        self._cbf = T.InequalityTask(np.zeros((k, 6)), np.zeros(k), np.zeros(k), "com_distance_cbf") if k else None
+        self._cbf_extra = (self._cbf,) if k else ()
+        self._cbf_pts = np.zeros((k, 2))
+        self._com_offset = np.asarray(srb.com_offset_body, float)
+        self.cbf_gamma = robot.baselines.wbc_cbf.gamma
+        self.cbf_lookahead_s = robot.baselines.wbc_cbf.lookahead_s
         self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
         self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)
         self._lock = threading.Lock()
@@ -201,7 +285,18 @@ class LocomotionController:
         feet_now = self.wbc.foot_positions(q)
         pos, vel, acc = self.swing.update(stance, progress, feet_now, pk.footholds)
         ref.foot_pos, ref.foot_vel, ref.foot_acc = pos, vel, acc
-        out = self.wbc.step(q, v, ref)
+        extra = ()
+        if self._cbf is not None and pk.cbf is not None:
+            pts, pvel, thr, act = pk.cbf
+            np.multiply(pvel, m.t - pk.t0, out=self._cbf_pts)  # the points moved on since the plan step
+            self._cbf_pts += pts
+            x = m.x
+            T.com_distance_cbf_rows(quat_to_rot(m.base_quat), v[0:3], v[3:6], self._com_offset, x[0:3], x[3:6],
+                                    self._cbf_pts, pvel, thr, act, self.cbf_gamma, self.cbf_lookahead_s,
+                                    out=self._cbf)
+            if math.isfinite(float(self._cbf.l.sum() + self._cbf.C.sum())):  # else: the WBC's own input checks
+                extra = self._cbf_extra
+        out = self.wbc.step(q, v, ref, extra=extra)
         if not out.ok:
             self.wbc_failures += 1
         tau = out.tau if np.isfinite(out.tau).all() else self.wbc.fallback_torques(v)

@@ -36,11 +36,15 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_
     else:
         from .locomotion import LocomotionController
 
-        safety = scenario.controller == "hocbf_dnmpc"
+        # hocbf_dnmpc, euclid_lip: neighbours and obstacles in the NMPC (HOCBF / distance constraints);
+        # wbc_cbf: neighbours in the NMPC (consensus), neighbours and obstacles as the WBC's CBF rows
+        safety = scenario.controller in ("hocbf_dnmpc", "euclid_lip", "wbc_cbf")
         # the NMPC's fixed slots (the nearest in range fill them): never more than the scenario has
         n_nb = min(len(ids) - 1, robot.hocbf.max_neighbours) if safety else 0
-        # obstacle slots: the map's, plus one per neighbour (a vanished one is held as an obstacle)
-        n_ob = min(len(obstacles) + n_nb, robot.hocbf.max_obstacles) if safety else 0
+        if scenario.controller == "wbc_cbf":  # the WBC's obstacle rows (a vanished neighbour keeps its own row)
+            n_ob = min(len(obstacles), robot.baselines.wbc_cbf.max_obstacles)
+        else:  # obstacle slots: the map's, plus one per neighbour (a vanished one is held as an obstacle)
+            n_ob = min(len(obstacles) + n_nb, robot.hocbf.max_obstacles) if safety else 0
         planner = None
         if nmpc_process:
             from .nmpc_process import RemotePlanner

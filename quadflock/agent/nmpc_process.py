@@ -28,7 +28,7 @@ def _serve(conn, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig, 
 
     plan = load_plan(plan_path) if plan_path else None
     planner = LocomotionPlanner(robot, a1.srb_params(robot), agent, height_map(scenario), n_neighbours=n_neighbours,
-                                n_obstacles=n_obstacles, plan=plan)
+                                n_obstacles=n_obstacles, plan=plan, controller=scenario.controller)
     conn.send("ready")
     while True:
         try:
