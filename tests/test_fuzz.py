@@ -92,7 +92,12 @@ def _set_float(m, short: str, rng, value: float) -> None:
 def _bad_field(short: str, m, rng):
     """A well-formed payload with a value its handler must refuse (the gate's or the handler's check)."""
     if short in ("LowState", "Odom"):
-        m.robot_id = int(rng.choice([0, 2, 3, 255]))  # another robot's state on robot 1's topic
+        if rng.random() < 0.5:
+            m.robot_id = int(rng.choice([0, 2, 3, 255]))  # another robot's state on robot 1's topic
+        elif short == "LowState":
+            m.imu_quaternion = m.imu_quaternion * float(rng.choice([0.0, 0.5, 2.0]))  # not a rotation
+        else:
+            m.orientation = m.orientation * float(rng.choice([0.0, 0.5, 2.0]))
     elif short == "LowCmd":
         if rng.random() < 0.5:
             m.robot_id = int(rng.choice([0, 2, 255]))
@@ -173,6 +178,14 @@ def _acceptable(p: bytes, short: str) -> bool:
     except msgs.MessageError:
         return False
     return getattr(m, "robot_id", 1) == 1 and getattr(m, "agent_id", 2) == 2
+
+
+def _decodes(p: bytes, short: str) -> bool:
+    try:
+        msgs.decode_checked(p, short)
+        return True
+    except msgs.MessageError:
+        return False
 
 
 payload_kinds = st.sampled_from(KINDS)
@@ -371,3 +384,24 @@ def test_fuzz_volume_slow(agent, topic):
         assert host.rejected_status == n and host.agent_status == {}
     else:
         _assert_agent_refuses(agent, topic, bad_payloads(HANDLERS[topic][0], rng, N_SLOW))
+
+
+def test_dashboard_survives_bad_messages(tmp_path, robot):
+    """The sim-host's live view decodes what it shows (odom, LowState, plans, statuses, obstacles):
+    bad bytes never raise out of it, and none is drawn. (It receives bytes from the transport:
+    the non-bytes kinds are not thrown at it.)"""
+    from quadflock.simhost.dashboard import Dashboard, Scene, open_recording
+
+    scn = parse({**scenario_dict(duration_s=1.0), "agents": [{"id": 1, "start": [0.0, 0.0, 0.0]},
+                                                              {"id": 2, "start": [0.0, 1.0, 0.0]}]},
+                ScenarioConfig, "<fuzz>")
+    dash = Dashboard(Scene.from_scenario(scn, robot), open_recording(f"save:{tmp_path / 'f.rrd'}"))
+    rng = np.random.default_rng(4)
+    topics = {"Odom": K.odom(1), "LowState": K.lowstate(1), "Plan": K.plan(2), "AgentStatus": K.status(1),
+              "Obstacles": K.obstacles}
+    for short, key in topics.items():
+        for kind, p in bad_payloads(short, rng, N_BAD // 5):
+            if kind == "wrong_type" or _decodes(p, short):  # not bytes / valid for a viewer (another robot's)
+                continue
+            dash.feed(key, p)
+    assert sum(dash.counts.values()) == 0, dash.counts

@@ -266,7 +266,7 @@ class AgentRuntime:
         (``act=False``: only store it; the WBC loop answers the newest tick of a backlog)."""
         short = "LowState" if kind == "ls" else "Odom"
         try:
-            m = msgs.decode(payload, short)
+            m = msgs.decode_checked(payload, short)
             if int(m.robot_id) != self.core.id:
                 raise msgs.MessageError(f"{short}.robot_id: {m.robot_id} on agent {self.core.id}'s topic")
         except msgs.MessageError:

@@ -151,6 +151,25 @@ def check_obstacles(msg: Any) -> Any:
     return msg
 
 
+QUAT_NORM2_TOL = 0.2  # an orientation quaternion's squared norm is 1; random bytes' almost never within this
+
+
+def _check_quat(q: Any, where: str) -> None:
+    n2 = float(q.dot(q))
+    if not abs(n2 - 1.0) <= QUAT_NORM2_TOL:
+        raise MessageError(f"{where}: not a unit quaternion (|q|^2 = {n2:.3g})")
+
+
+def check_lowstate(msg: Any) -> Any:
+    _check_quat(msg.imu_quaternion, "LowState.imu_quaternion")
+    return msg
+
+
+def check_odom(msg: Any) -> Any:
+    _check_quat(msg.orientation, "Odom.orientation")
+    return msg
+
+
 CLOCK_MODES = ("lockstep", "realtime")
 CLOCK_STATES = ("waiting", "running", "finished", "aborted")
 
@@ -161,7 +180,8 @@ def check_clock(msg: Any) -> Any:
     return msg
 
 
-_CHECKS = {"Plan": check_plan, "Obstacles": check_obstacles, "Clock": check_clock}
+_CHECKS = {"Plan": check_plan, "Obstacles": check_obstacles, "Clock": check_clock, "LowState": check_lowstate,
+           "Odom": check_odom}
 
 
 def decode_checked(payload: bytes | bytearray | memoryview, short: str) -> Any:
