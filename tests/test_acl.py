@@ -188,3 +188,44 @@ def test_tls_refuses_a_certificate_from_another_ca(tmp_path):
     rogue = write_security(comp, tmp_path / "rogue", identity="tls",
                            certs=make_certs(tmp_path / "ca2", ["simhost", "agent1", "agent2", "tool"]))
     _refused(good, rogue, team, scheme="tls")
+
+
+@pytest.mark.parametrize("identity", ["usrpwd", "both"])
+def test_secure_services_is_all_a_launcher_calls(tmp_path, identity):
+    """secure_services(compose, folder) -> each service's ZenohCfg; the stack's sessions then talk,
+    under the ACL, and a bad compose (no router endpoint) is one line."""
+    if identity == "both" and shutil.which("openssl") is None:
+        pytest.skip("openssl makes the test certificates")
+    from quadflock.ops.zenoh_acl import TOOL_USER, secure_services
+
+    team = new_team()
+    k = Keys(team)
+    scheme = "tls" if identity == "both" else "tcp"
+    comp = parse({"name": "acl", "team": team, "scenario": "x.yaml", "services": {
+        "simhost": {"role": "simhost", "zenoh": {"listen": [f"{scheme}/127.0.0.1:{free_port()}"]}},
+        "agent1": {"role": "agent", "id": 1}, "agent2": {"role": "agent", "id": 2}}}, ComposeConfig, "<acl>")
+    cfgs = secure_services(comp, tmp_path / "sec", identity=identity)
+    assert set(cfgs) == {"simhost", "agent1", "agent2", TOOL_USER}
+    assert cfgs["simhost"].mode == "router" and cfgs["agent1"].mode == "client"
+    sim = ZenohTransport(cfgs["simhost"])
+    a1 = ZenohTransport(cfgs["agent1"])
+    tool = ZenohTransport(cfgs[TOOL_USER])
+    try:
+        inbox = Inbox()
+        sim.subscribe(k.all, inbox)
+        assert _put_until(a1.publisher(k.lowcmd(1)), inbox, k.lowcmd(1), timeout=8.0)
+        assert _put_until(tool.publisher(k.faults), inbox, k.faults)
+        for _ in range(10):
+            a1.publisher(k.lowcmd(2))(b"x")
+            tool.publisher(k.lowstate(2))(b"x")
+        assert _put_until(a1.publisher(k.plan(1)), inbox, k.plan(1))
+        assert k.lowcmd(2) not in inbox.keys and k.lowstate(2) not in inbox.keys
+    finally:
+        tool.close()
+        a1.close()
+        sim.close()
+    bad = parse({**comp.model_dump(), "services": {**comp.model_dump()["services"],
+                 "simhost": {"role": "simhost"}}}, ComposeConfig, "<acl>")
+    with pytest.raises(ValueError) as ei:
+        secure_services(bad, tmp_path / "bad")
+    assert "\n" not in str(ei.value) and "listen" in str(ei.value)

@@ -598,11 +598,17 @@ def perceived_obstacles(scn: ScenarioConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def process_config(scenario: str | Path, robot: str, mode: str, zenoh_mode: str, listen: list[str],
-                   connect: list[str], multicast: bool) -> tuple[ScenarioConfig, RobotConfig, ZenohCfg]:
-    """What every process of a run reads from its command line: scenario, robot, Zenoh;
+                   connect: list[str], multicast: bool, zenoh_config: str | None = None
+                   ) -> tuple[ScenarioConfig, RobotConfig, ZenohCfg]:
+    """What every process of a run reads from its command line: scenario, robot, Zenoh
+    (``zenoh_config``: a Zenoh json5 file, e.g. the security config ops/zenoh_acl.py writes);
     a bad value raises ConfigError (or ValueError) in one line."""
     if mode not in ("lockstep", "realtime"):
         raise ConfigError(f"--mode: expected lockstep or realtime, got {mode!r}")
+    if zenoh_mode not in ("peer", "client", "router"):
+        raise ConfigError(f"--zenoh-mode: expected peer, client or router, got {zenoh_mode!r}")
+    if zenoh_config and not Path(zenoh_config).is_file():
+        raise ConfigError(f"--zenoh-config: {zenoh_config}: no such file")
     scn = load_scenario(scenario)
     return scn, robot_for(scn, robot or None), ZenohCfg(mode=zenoh_mode, listen=listen, connect=connect,
-                                                        multicast=multicast)
+                                                        multicast=multicast, config_file=zenoh_config or None)

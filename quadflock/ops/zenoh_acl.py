@@ -196,3 +196,37 @@ def make_certs(folder: str | Path, names: list[str], days: int = 2) -> dict[str,
         key.chmod(0o600)
         out[n] = {"ca": ca, "cert": cert, "key": key}
     return out
+
+
+# --------------------------------------------------------------------------- for the launcher
+def secure_services(compose: ComposeConfig, folder: str | Path, *, identity: Identity = "usrpwd"
+                    ) -> dict[str, ZenohCfg]:
+    """Everything a launcher needs for a team under access control, in one call: writes the
+    credentials (and, for identity tls/both, a throw-away CA and certificates) under ``folder``
+    and returns each service's ZenohCfg, plus ``TOOL_USER`` for the launcher's own observer
+    session: the sim-host a router on its compose ``zenoh.listen`` endpoints (required:
+    ``tcp/...`` or, with TLS, ``tls/...``), every other service a client connecting to them.
+    Each process then opens ``ZenohTransport(cfg)``; from a command line:
+    ``--zenoh-mode router|client --listen/--connect ... --zenoh-config cfg.config_file``."""
+    folder = Path(folder)
+    sim = next((n for n, s in compose.services.items() if s.role == "simhost"), None)
+    listen = list(compose.services[sim].zenoh.listen) if sim else []
+    if not listen:
+        raise ValueError(f"compose {compose.name!r}: access control needs the sim-host's zenoh.listen endpoints "
+                         f"(it is the team's router), e.g. tcp/127.0.0.1:7461")
+    tls = identity in ("tls", "both")
+    wrong = [e for e in listen if e.startswith("tls/") != tls]
+    if wrong:
+        raise ValueError(f"compose {compose.name!r}: simhost zenoh.listen {wrong[0]!r}: identity {identity!r} "
+                         f"needs {'tls/' if tls else 'tcp/'} endpoints")
+    users = {n: service_user(n, compose) for n in compose.services if compose.services[n].role != "planner"}
+    certs = make_certs(folder / "certs", sorted(set(users.values()) | {TOOL_USER})) if tls else None
+    files = write_security(compose, folder, identity=identity, certs=certs)
+    connect = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1") for e in listen]
+    if tls:
+        connect = [e.replace("127.0.0.1", "localhost") for e in connect]  # the certificates name localhost
+    out = {}
+    for n, u in list(users.items()) + [(TOOL_USER, TOOL_USER)]:
+        base = ZenohCfg(listen=listen) if u == ROUTER_USER else ZenohCfg(connect=connect)
+        out[n] = service_zenoh_cfg(base, files, u)
+    return out
