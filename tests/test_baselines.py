@@ -353,3 +353,31 @@ def test_baseline_uncertain_obstacles(controller, tmp_path):
     s = run_inprocess(scn, robot_for(scn), tmp_path / controller)
     for i, a in s["agents"].items():
         assert a["reached"] and not a["fell"], (i, a)
+
+
+@pytest.mark.zenoh
+@pytest.mark.parametrize("controller", ["euclid_lip", "wbc_cbf"])
+def test_baseline_over_zenoh_multiprocess(controller, tmp_path):
+    """``quadflock run --controller``: sim-host and two agents as OS processes over Zenoh, each
+    agent's NMPC in its child process; both walk, nobody falls."""
+    import json
+    import subprocess
+    import sys
+    import uuid
+
+    import yaml
+
+    scn = {"name": f"zb{uuid.uuid4().hex[:6]}", "duration_s": 4.0, "terrain": {"type": "flat"},
+           "obstacles": [{"x": 1.5, "y": 1.3, "radius": 0.15}], "controller": "srb_nmpc",
+           "agents": [{"id": 1, "start": [0.0, 0.5, 0.0], "velocity_reference": [0.4, 0.0]},
+                      {"id": 2, "start": [0.0, -0.5, 0.0], "velocity_reference": [0.4, 0.0]}]}
+    path = tmp_path / "scn.yaml"
+    path.write_text(yaml.safe_dump(scn))
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "quadflock.ops", "run", str(path), "--controller", controller,
+                        "--out", str(out), "-q"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    for a in s["agents"].values():
+        assert a["controller"] == controller and not a["fell"] and a["distance_traveled_m"] > 1.0, a
+    assert s["success"] and s["min_robot_robot_distance_m"] >= ROBOT.hocbf.d_th

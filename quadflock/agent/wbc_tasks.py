@@ -284,23 +284,33 @@ def com_distance_cbf_rows(R: np.ndarray, v_local: np.ndarray, omega_b: np.ndarra
     r = R^T n. (An exponential CBF of relative degree 2: k1 = 1/T, k0 = gamma/T.) Inactive
     slots (``active`` 0) get a zero row in [-1, 1]. Writes ``out`` in place."""
     d = p_com[:2] - points  # (K, 2)
-    dist = np.sqrt((d * d).sum(axis=1))
+    dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
     n = d / np.maximum(dist, 1e-9)[:, None]
-    h = dist - thresholds
     r = n @ R[:2, :]  # (K, 3): R^T n3 for n3 = (n_x, n_y, 0)
-    wv = np.cross(omega_b, v_local)
-    wc = np.cross(omega_b, c_body)
-    drift = wv + np.cross(omega_b, wc)  # trunk frame
+    w0, w1, w2 = omega_b.tolist()
+    u0, u1, u2 = v_local.tolist()
+    c0, c1, c2 = c_body.tolist()
+    k0, k1, k2 = w1 * c2 - w2 * c1, w2 * c0 - w0 * c2, w0 * c1 - w1 * c0  # omega x c
+    # drift (trunk frame): omega x v_local + omega x (omega x c)
+    dr = np.array((w1 * u2 - w2 * u1 + w1 * k2 - w2 * k1, w2 * u0 - w0 * u2 + w2 * k0 - w0 * k2,
+                   w0 * u1 - w1 * u0 + w0 * k1 - w1 * k0))
     T = lookahead_s
-    C = out.C
-    C[:, 0:3] = T * r
-    C[:, 3:6] = T * np.cross(c_body, r)
-    out.l[:] = -gamma * h - (n * (v_com[:2] - points_vel)).sum(axis=1) - T * (r @ drift)
-    out.u[:] = big
-    off = active < 0.5
-    if off.any():
+    C, l = out.C, out.l
+    np.multiply(r, T, out=C[:, 0:3])
+    C[:, 3] = T * (c1 * r[:, 2] - c2 * r[:, 1])  # T (c x r)
+    C[:, 4] = T * (c2 * r[:, 0] - c0 * r[:, 2])
+    C[:, 5] = T * (c0 * r[:, 1] - c1 * r[:, 0])
+    rel = v_com[:2] - points_vel
+    np.subtract(thresholds, dist, out=l)  # -h
+    l *= gamma
+    l -= n[:, 0] * rel[:, 0] + n[:, 1] * rel[:, 1]
+    l -= T * (r @ dr)
+    out.u.fill(big)
+    if not active.all():
+        off = active < 0.5
         C[off] = 0.0
-        out.l[off], out.u[off] = -1.0, 1.0
+        l[off] = -1.0
+        out.u[off] = 1.0
     return out
 
 
