@@ -140,8 +140,9 @@ class PlannedReference:
     """The high-level planner's x_ref(t) (``common.planfile.Plan``) as the NMPC's reference.
 
     The plan's clock is held back while the robot lags more than ``max_lead_m`` behind it
-    (an NMPC that yields to a neighbour or an obstacle is not dragged along a reference that
-    has run away); past the plan's end the goal is held and the gait comes to a stand.
+    along the path (an NMPC that yields to a neighbour or an obstacle is not dragged along a
+    reference that has run away); past the plan's end the goal is held and the gait comes to
+    a stand.
     """
 
     plan: object  # common.planfile.Plan
@@ -165,13 +166,26 @@ class PlannedReference:
     def yaw_rate(self, t: float) -> float:
         return float(self.plan.reference(self.agent_id, self._clock(t), 1)[0, 11])
 
+    def lead(self, tau: float, x0: np.ndarray) -> float:
+        """How far the plan at ``tau`` leads the robot ALONG the path (its tangent there); where
+        the plan stands still, the plain distance. A robot beside the path (yielding sideways
+        to an obstacle or a neighbour, or cutting a bend) but keeping pace does not stop the
+        clock: with the plain distance, 0.25 m sideways froze it for good, the reference
+        point stayed behind while its velocity kept pointing along the old tangent, and the
+        robot walked off the map along that line (measured on a Monte-Carlo world, seed 0)."""
+        r = self.plan.reference(self.agent_id, tau, 1)[0]
+        d = r[:2] - np.asarray(x0, float)[:2]
+        speed = float(np.hypot(r[3], r[4]))
+        if speed < 1e-6:
+            return float(np.hypot(*d))
+        return float(d @ r[3:5]) / speed
+
     def horizon(self, t: float, x0: np.ndarray, n: int, dt: float, ground: float = 0.0) -> np.ndarray:
         if self._tau is None:
             self._tau, self._last_t = t, t
         step = max(t - self._last_t, 0.0)
         self._last_t = t
-        ahead = self.plan.reference(self.agent_id, self._tau + step, 1)[0, :2]
-        if float(np.hypot(*(ahead - np.asarray(x0)[:2]))) <= self.max_lead_m or step == 0.0:
+        if step == 0.0 or self.lead(self._tau + step, x0) <= self.max_lead_m:
             self._tau += step  # the plan's clock runs while the robot keeps up
         ref = self.plan.reference(self.agent_id, self._tau, n + 1, dt)
         ref[:, 2] = ground + self.height

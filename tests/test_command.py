@@ -1,0 +1,58 @@
+"""The agent's references: the planner's x_ref(t) with its held clock (agent/command.py)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from quadflock.agent.command import PlannedReference
+from quadflock.common.config import RobotConfig, ScenarioConfig
+from quadflock.planner import PlannerParams, plan_scenario
+
+ROBOT = RobotConfig()
+
+
+@pytest.fixture(scope="module")
+def straight_plan():
+    scn = ScenarioConfig.model_validate({"name": "straight", "duration_s": 30.0, "obstacles": [],
+                                         "agents": [{"id": 1, "start": [0.0, 0.0, 0.0], "goal": [6.0, 0.0]}]})
+    return plan_scenario(scn, ROBOT, speed=0.5, params=PlannerParams(resolution_m=0.1))
+
+
+def _follow(plan, offset_xy, pace: float, t_end: float = 8.0, dt: float = 0.01) -> tuple[float, float]:
+    """A robot that walks the plan at ``pace`` × its speed, displaced by ``offset_xy``; returns
+    (t, the plan's clock) at ``t_end``."""
+    ref = PlannedReference(plan, 1, 0.3, 0.0)
+    x0 = np.zeros(12)
+    for k in range(int(t_end / dt) + 1):
+        t = k * dt
+        p = plan.reference(1, pace * t, 1)[0, :2]
+        x0[:2] = p + np.asarray(offset_xy)
+        ref.horizon(t, x0, 10, 0.01)
+    return t, ref._tau
+
+
+def test_clock_runs_for_a_robot_beside_the_path(straight_plan):
+    """0.3 m sideways (yielding to an obstacle) but keeping pace: the reference keeps running
+    (the plain distance would have frozen the clock for good at 0.25 m)."""
+    t, tau = _follow(straight_plan, (0.0, 0.3), pace=1.0)
+    assert tau == pytest.approx(t, abs=0.02)
+
+
+def test_clock_holds_for_a_robot_that_falls_behind(straight_plan):
+    """At half pace the plan's clock waits: the reference never leads by more than max_lead_m along the path."""
+    ref = PlannedReference(straight_plan, 1, 0.3, 0.0)
+    t, tau = _follow(straight_plan, (0.0, 0.0), pace=0.5)
+    assert tau < 0.6 * t
+    x0 = np.zeros(12)
+    x0[:2] = straight_plan.reference(1, 0.5 * t, 1)[0, :2]
+    lead = ref.lead(tau, x0)
+    assert lead <= ref.max_lead_m + 0.5 * 0.01 + 1e-9
+
+
+def test_lead_is_along_the_tangent(straight_plan):
+    ref = PlannedReference(straight_plan, 1, 0.3, 0.0)
+    tau = 4.0
+    p = straight_plan.reference(1, tau, 1)[0, :2]
+    x0 = np.zeros(12)
+    x0[:2] = p + (-0.1, 0.7)  # 0.1 m behind, 0.7 m beside
+    assert ref.lead(tau, x0) == pytest.approx(0.1, abs=1e-6)
