@@ -213,6 +213,32 @@ def test_lip_nmpc_keeps_d_th_on_its_own_predictions(ang, gap, speed, r, trot, st
         x = res.x[1].copy()
 
 
+@settings(max_examples=20, deadline=None)
+@given(gap=st.floats(0.1, 1.0), lateral=st.floats(-0.3, 0.3), speed=st.floats(0.0, 0.5),
+       margin=st.floats(0.0, 0.1), steps=st.integers(1, 25))
+def test_lip_nmpc_keeps_d_th_from_a_head_on_neighbour(gap, lateral, speed, margin, steps):
+    """A neighbour walking head-on (its OSDCP prediction over the horizon, with a stale-plan margin):
+    each plan keeps ||p_k - p_j,k|| >= d_th + margin at every stage k = 1..N."""
+    m = _lip(1, 1)
+    m.reset()
+    N, dt = m.N, m.dt
+    d_min = ROBOT.hocbf.d_th + margin
+    q0 = np.array([d_min + gap, lateral])
+    x = np.zeros(12)
+    x[2], x[3] = 0.3, 0.4
+    for i in range(steps):
+        t = i * dt
+        nb = (q0 + np.outer(t + np.arange(N + 1) * dt, [-speed, 0.0]))[:, None, :]
+        if np.hypot(*(x[:2] - nb[0, 0])) < d_min + 0.02:  # the neighbour walked into us: no longer this case
+            break
+        res = m.solve(x, _reference(x[:2], [0.5, 0.0], N, dt), np.ones((N, 4), bool),
+                      np.tile(FEET + [x[0], x[1], 0.0], (N, 1, 1)), neighbours=nb,
+                      neighbour_margins=np.array([margin]))
+        assert res.status in ("OK", "MAX_ITER"), res.message
+        assert np.linalg.norm(res.x[1:, :2] - nb[1:, 0], axis=1).min() >= d_min - 1e-5
+        x = res.x[1].copy()
+
+
 def test_lip_nmpc_tracks_and_its_plan_is_srb_shaped():
     m = _lip(0, 0)
     m.reset()

@@ -248,6 +248,8 @@ class LocomotionController:
         self._cbf_extra = (self._cbf,) if k else ()
         self._cbf_pts = np.zeros((k, 2))
         self._com_offset = np.asarray(srb.com_offset_body, float)
+        self._com_offset_list = self._com_offset.tolist()
+        self._wc = np.zeros(3)
         self.cbf_gamma = robot.baselines.wbc_cbf.gamma
         self.cbf_lookahead_s = robot.baselines.wbc_cbf.lookahead_s
         self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
@@ -290,10 +292,14 @@ class LocomotionController:
             pts, pvel, thr, act = pk.cbf
             np.multiply(pvel, m.t - pk.t0, out=self._cbf_pts)  # the points moved on since the plan step
             self._cbf_pts += pts
-            x = m.x
-            T.com_distance_cbf_rows(quat_to_rot(m.base_quat), v[0:3], v[3:6], self._com_offset, x[0:3], x[3:6],
-                                    self._cbf_pts, pvel, thr, act, self.cbf_gamma, self.cbf_lookahead_s,
-                                    out=self._cbf)
+            R = quat_to_rot(m.base_quat)
+            c0, c1, c2 = self._com_offset_list  # the SRB COM: p + R c, v + R (omega x c) (as Measurement.x)
+            w0, w1, w2 = m.base_omega.tolist()
+            self._wc[:] = (w1 * c2 - w2 * c1, w2 * c0 - w0 * c2, w0 * c1 - w1 * c0)
+            p_com = m.base_pos + R @ self._com_offset
+            v_com = m.base_vel + R @ self._wc
+            T.com_distance_cbf_rows(R, v[0:3], v[3:6], self._com_offset, p_com, v_com, self._cbf_pts, pvel, thr, act,
+                                    self.cbf_gamma, self.cbf_lookahead_s, out=self._cbf)
             if math.isfinite(float(self._cbf.l.sum() + self._cbf.C.sum())):  # else: the WBC's own input checks
                 extra = self._cbf_extra
         out = self.wbc.step(q, v, ref, extra=extra)
