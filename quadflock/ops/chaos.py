@@ -27,7 +27,7 @@ from ..common import msgs
 from ..common.config import ConfigError, FaultsCfg, RobotConfig, ScenarioConfig, parse
 from ..common.faults import FaultSpecError, parse_faults
 from ..common.keys import Keys
-from ..common.transport import InprocBus, InprocTransport, Transport
+from ..common.transport import Transport
 
 
 def with_faults(scn: ScenarioConfig, delay: list[str] = (), drop: list[str] = (), partition: list[str] = (),
@@ -55,41 +55,12 @@ def run_chaos_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: s
                         team: str = "chaos", record: bool = True) -> dict[str, Any]:
     """One lockstep in-process episode with the scenario's faults in every agent's transport;
     summary.json (when ``out_dir``) gains ``faults``."""
-    from ..agent.main import make_core
-    from ..agent.runtime import AgentRuntime
-    from ..common.planfile import save_plan
     from ..simhost.metrics import write_summary
-    from ..simhost.sim import SimHost, SimOptions
-    from .inprocess import plan_for
+    from .inprocess import run_inprocess
 
-    bus = InprocBus()
-    keys = Keys(team)
-    sim_tx = InprocTransport(bus)
-    sim = SimHost(scenario, robot, sim_tx, keys,
-                  SimOptions(mode="lockstep", record=record and out_dir is not None, startup_timeout_s=5.0,
-                             final_status_timeout_s=0.5), out_dir=out_dir)
-    plan = None
-    if any(a.goal is not None and a.velocity_reference is None for a in scenario.agents):
-        plan = plan_for(scenario, robot)
-        if out_dir is not None:
-            save_plan(Path(out_dir) / "plan.json", plan)
-    agents = []
-    for a in scenario.agents:
-        tx = InprocTransport(bus)
-        rt = AgentRuntime(make_core(a.id, scenario, robot, plan=plan), tx, keys, threaded=False, lockstep=True,
-                          faults=scenario.faults, fault_seed=scenario.seed)
-        rt.start()
-        agents.append((rt, tx))
-    try:
-        summary = sim.run()
-    finally:
-        injected = {str(rt.core.id): dict(rt.faults.injected) if rt.faults is not None else {} for rt, _ in agents}
-        late = {str(rt.core.id): rt.core.late_neighbour_plans for rt, _ in agents}
-        for rt, tx in agents:
-            rt.close()
-            tx.close()
-        sim.close()
-        sim_tx.close()
+    summary = run_inprocess(scenario, robot, out_dir, team=team, record=record)
+    injected = summary.pop("fault_injections", {})
+    late = summary.pop("late_neighbour_plans", {})
     summary["faults"] = fault_summary(scenario, injected)
     summary["late_neighbour_plans"] = late
     if out_dir is not None:

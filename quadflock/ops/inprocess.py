@@ -39,7 +39,9 @@ def plan_for(scenario: ScenarioConfig, robot: RobotConfig, *, perceived: bool = 
 def run_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | Path | None, *,
                   team: str = "inproc", record: bool = True, bus: InprocBus | None = None) -> dict[str, Any]:
     """Run one lockstep episode; writes log.mcap and summary.json to ``out_dir`` when given.
-    ``bus``: a bus of the caller's (e.g. to inject samples in a test)."""
+    ``bus``: a bus of the caller's (e.g. to inject samples in a test). The scenario's network
+    ``faults`` (if any) sit in every agent's transport; the summary then gains
+    ``fault_injections`` (per agent, samples hit by kind) and ``late_neighbour_plans``."""
     bus = bus if bus is not None else InprocBus()
     keys = Keys(team)
     sim_tx = InprocTransport(bus)
@@ -54,16 +56,22 @@ def run_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | P
     agents = []
     for a in scenario.agents:
         tx = InprocTransport(bus)
-        rt = AgentRuntime(make_core(a.id, scenario, robot, plan=plan), tx, keys, threaded=False, lockstep=True)
+        rt = AgentRuntime(make_core(a.id, scenario, robot, plan=plan), tx, keys, threaded=False, lockstep=True,
+                          faults=scenario.faults, fault_seed=scenario.seed)
         rt.start()
         agents.append((rt, tx))
     try:
         summary = sim.run()
     finally:
+        injected = {str(rt.core.id): dict(rt.faults.injected) for rt, _ in agents if rt.faults is not None}
+        late = {str(rt.core.id): rt.core.late_neighbour_plans for rt, _ in agents}
         for rt, tx in agents:
             rt.close()
             tx.close()
         sim.close()
         sim_tx.close()
+    if scenario.faults is not None and scenario.faults.any:
+        summary["fault_injections"] = injected
+        summary["late_neighbour_plans"] = late
     return summary
 
