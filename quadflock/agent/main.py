@@ -92,13 +92,16 @@ def cli(
     listen: list[str] = typer.Option([], "--listen", help="Zenoh listen endpoint (repeatable)"),
     connect: list[str] = typer.Option([], "--connect", help="Zenoh connect endpoint (repeatable)"),
     multicast: bool = typer.Option(True, "--multicast/--no-multicast"),
+    zenoh_config: str = typer.Option("", "--zenoh-config", help="Zenoh json5 config file read first "
+                                                                  "(the launcher's security config)"),
     plan: str = typer.Option("", "--plan", help="plan file of quadflock plan (agents with a goal, no velocity reference)"),
     nmpc_process: bool = typer.Option(True, "--nmpc-process/--nmpc-thread",
                                       help="the NMPC in a child process (default) or a thread of this one"),
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        scn, rob, zc = process_config(scenario, robot, mode, zenoh_mode, listen, connect, multicast)
+        scn, rob, zc = process_config(scenario, robot, mode, zenoh_mode, listen, connect, multicast,
+                                      zenoh_config=zenoh_config)
     except (ConfigError, ValueError) as exc:
         print(f"quadflock-agent: {str(exc).splitlines()[0]}", file=sys.stderr)
         raise typer.Exit(2)

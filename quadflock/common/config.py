@@ -469,6 +469,15 @@ class ServiceCfg(_Strict):
         return self
 
 
+class SecurityCfg(_Strict):
+    """Zenoh access control for a compose group (ops/zenoh_acl.py): ``none`` (default: peers, no
+    checks) or the identity each service proves to the sim-host, which becomes the team's router
+    holding a deny-by-default ACL: ``usrpwd`` (user/password), ``tls`` (mutual TLS, certificates
+    made with openssl at launch) or ``both``. Needs the simhost's ``zenoh.listen`` (``tcp/`` for
+    usrpwd, ``tls/`` otherwise; port 0: the launcher picks a free one); clients connect there."""
+    identity: Literal["none", "usrpwd", "tls", "both"] = "none"
+
+
 class ComposeConfig(_Strict):
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
     team: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_-]+$")] = "demo"
@@ -479,6 +488,23 @@ class ComposeConfig(_Strict):
     restart_backoff_s: Pos = 0.5  # the first restart's delay; doubled on each restart of a service
     restart_backoff_max_s: Pos = 8.0
     services: Annotated[dict[str, ServiceCfg], Field(min_length=1)]
+    security: SecurityCfg = SecurityCfg()
+
+    @model_validator(mode="after")
+    def _security_endpoints(self) -> "ComposeConfig":
+        ident = self.security.identity
+        sim = [s for s in self.services.values() if s.role == "simhost"]
+        if ident == "none" or len(sim) != 1:
+            return self
+        scheme = "tcp/" if ident == "usrpwd" else "tls/"
+        listen = sim[0].zenoh.listen
+        if not listen:
+            raise ValueError(f"security.identity {ident}: the simhost needs zenoh.listen (it is the team's router), "
+                             f"e.g. [\"{scheme}127.0.0.1:0\"]")
+        wrong = [e for e in listen if not e.startswith(scheme)]
+        if wrong:
+            raise ValueError(f"security.identity {ident}: simhost zenoh.listen {wrong[0]!r} must be a {scheme} endpoint")
+        return self
 
     @model_validator(mode="after")
     def _deps_exist(self) -> "ComposeConfig":

@@ -19,6 +19,12 @@ after the service's stop grace period (a second Ctrl-C skips to SIGKILL).
 
 Every service gets ``QUADFLOCK_RUN_DIR``, ``QUADFLOCK_SERVICE`` and ``QUADFLOCK_TEAM`` in its
 environment, then the compose file's ``environment``.
+
+``security: {identity: usrpwd | tls | both}`` (ops/zenoh_acl.py): the launcher writes the
+credentials, a throw-away CA and certificates (tls) and one Zenoh config per service into
+``<run>/zenoh/`` (private files mode 0600); the sim-host becomes the team's router holding the
+ACL on its ``zenoh.listen`` endpoints (port 0: a free port picked at launch), each stock
+service a client with its own identity (``--zenoh-config``), the launcher's observer the tool's.
 """
 from __future__ import annotations
 
@@ -37,6 +43,7 @@ from pathlib import Path
 from typing import IO
 
 import psutil
+import zenoh
 from rich.console import Console
 from rich.text import Text
 
@@ -90,10 +97,14 @@ def _zenoh_args(z: ZenohCfg) -> list[str]:
     for e in z.connect:
         args += ["--connect", e]
     args.append("--multicast" if z.multicast else "--no-multicast")
+    if z.config_file:
+        args += ["--zenoh-config", z.config_file]
     return args
 
 
-def service_argv(name: str, svc: ServiceCfg, compose: ComposeConfig, scenario_path: Path, run_dir: Path) -> list[str]:
+def service_argv(name: str, svc: ServiceCfg, compose: ComposeConfig, scenario_path: Path, run_dir: Path,
+                 zenoh: ZenohCfg | None = None) -> list[str]:
+    """``zenoh``: the service's session in place of its compose ``zenoh`` (the security wiring's)."""
     common = ["--scenario", str(scenario_path), "--team", compose.team, "--mode", compose.mode]
     if svc.command:
         base = list(svc.command)
@@ -108,7 +119,7 @@ def service_argv(name: str, svc: ServiceCfg, compose: ComposeConfig, scenario_pa
     else:  # planner: one-shot, before everything else; no Zenoh
         return [sys.executable, "-m", "quadflock.ops", "plan", str(scenario_path), "-o", str(run_dir / PLAN_FILE),
                 *svc.args]
-    return base + (_zenoh_args(svc.zenoh) if not svc.command else []) + list(svc.args)
+    return base + (_zenoh_args(zenoh or svc.zenoh) if not svc.command else []) + list(svc.args)
 
 
 CONDITION_RANK = {"service_started": 0, "service_healthy": 1, "service_completed_successfully": 2}
@@ -267,6 +278,7 @@ class Launcher:
         self._meta: dict | None = None
         self._group_state = "starting"
         self._exit_code: int | None = None
+        self._zenoh: dict[str, ZenohCfg] = {}  # per service (and the tool) under security
 
     @classmethod
     def from_file(cls, compose_path: str | Path, **kw) -> "Launcher":
@@ -309,9 +321,25 @@ class Launcher:
 
     # -- zenoh observer --------------------------------------------------------------------
     def _observer_cfg(self) -> ZenohCfg:
+        from .zenoh_acl import TOOL_USER
+
+        if TOOL_USER in self._zenoh:
+            return self._zenoh[TOOL_USER]
         svcs = list(self.compose.services.values())
         connect = [e.replace("0.0.0.0", "127.0.0.1") for s in svcs for e in s.zenoh.listen]
         return ZenohCfg(mode="peer", connect=connect, multicast=all(s.zenoh.multicast for s in svcs))
+
+    def _open_observer(self) -> tuple[ZenohTransport, object] | None:
+        """The observer session watching the team's liveliness tokens, and the launcher's own token. Under
+        security it is a client of the sim-host's router, which must be up first: None until then."""
+        try:
+            observer = ZenohTransport(self._observer_cfg())
+        except zenoh.ZError:
+            if not self._zenoh:
+                raise
+            return None
+        observer.watch_alive(self.keys.alive_all, self._on_alive)
+        return observer, observer.declare_token(self.keys.alive("launcher", 0))
 
     def _on_alive(self, key: str, alive: bool) -> None:
         parsed = parse_alive(key)
@@ -477,6 +505,21 @@ class Launcher:
                 pending.remove(n)
                 self._spawn(self.procs[n])
 
+    def _secure(self) -> None:
+        """Under ``security``: credentials, certificates and each service's Zenoh config in ``<run>/zenoh/``."""
+        from .zenoh_acl import pick_free_ports, secure_services
+
+        ident = self.compose.security.identity
+        if ident == "none":
+            return
+        try:
+            self._zenoh = secure_services(pick_free_ports(self.compose), self.run_dir / "zenoh", identity=ident)
+        except (ValueError, RuntimeError, OSError) as exc:
+            raise LaunchError(f"security.identity {ident}: {str(exc).splitlines()[0]}") from None
+        sim = next(n for n, s in self.compose.services.items() if s.role == "simhost")
+        self.say(f"security {ident}: the sim-host routes and checks on {', '.join(self._zenoh[sim].listen)}; "
+                 f"identities in {self.run_dir / 'zenoh'}")
+
     def up(self) -> int:
         order = start_order(self.compose)
         if self.out_dir is not None:
@@ -487,15 +530,16 @@ class Launcher:
         # Every process reads the run folder's copy: the run is reproducible from it alone.
         scenario_path = self.run_dir / "scenario.yaml"
         scenario_path.write_text(self.scenario_text)
+        self._secure()
         for idx, n in enumerate(order):
             svc = self.compose.services[n]
-            self.procs[n] = Proc(n, svc, service_argv(n, svc, self.compose, scenario_path, self.run_dir),
+            self.procs[n] = Proc(n, svc, service_argv(n, svc, self.compose, scenario_path, self.run_dir,
+                                                      self._zenoh.get(n)),
                                  COLOURS[idx % len(COLOURS)], self.run_dir / "logs" / f"{n}.log")
         self._write_records()
         self.say(f"run folder {self.run_dir}")
-        observer = ZenohTransport(self._observer_cfg())
-        observer.watch_alive(self.keys.alive_all, self._on_alive)
-        token = observer.declare_token(self.keys.alive("launcher", 0))
+        # under security the observer connects once the sim-host (the router) listens
+        observing = None if self._zenoh else self._open_observer()
         failed: list[Proc] = []
         interrupted = False
         down: _GroupDown | None = None
@@ -510,6 +554,8 @@ class Launcher:
             announced = False
             while True:
                 failed += self._reap()
+                if observing is None and sim.popen is not None:
+                    observing = self._open_observer()
                 if self._stopping.is_set():
                     interrupted = True
                     self.say("interrupted: stopping the group", "yellow")
@@ -560,8 +606,9 @@ class Launcher:
                     p.state = "exited"
             signal.signal(signal.SIGINT, prev)
             signal.signal(signal.SIGTERM, prev_term)
-            token.close()
-            observer.close()
+            if observing is not None:
+                observing[1].close()
+                observing[0].close()
             for p in self.procs.values():
                 for t in p.threads:
                     t.join(timeout=2.0)

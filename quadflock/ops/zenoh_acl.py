@@ -11,7 +11,8 @@ measured with 1.10: nothing flowed.) The router enforces on what clients send it
 * agent i may publish only ``robot/<i>/lowcmd``, ``agent/<i>/**`` and the fault log, and
   declare only its own liveliness token ``alive/agent/<i>``;
 * the sim-host alone publishes ``robot/*/lowstate``, ``robot/*/odom``, ``world/**``;
-* tools (the launcher's observer, ``quadflock chaos``) publish only the fault log;
+* tools (the launcher's observer, ``quadflock chaos``) publish only the fault log and declare
+  only the launcher's liveliness token ``alive/launcher/*``;
 * everyone may subscribe (and watch liveliness) under ``qf/<team>/**``; nothing else passes
   (``default_permission: deny``). A peer with a wrong password cannot open a session at all.
 
@@ -62,6 +63,8 @@ def acl_block(compose: ComposeConfig, identity: Identity = "usrpwd") -> dict[str
          "key_exprs": [f"{root}/robot/*/lowstate", f"{root}/robot/*/odom", f"{root}/world/**"]},
         {"id": "simhost-alive", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
          "key_exprs": [f"{root}/alive/simhost/*"]},
+        {"id": "tool-alive", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
+         "key_exprs": [f"{root}/alive/launcher/*"]},
     ]
     subjects: list[dict] = []
     policies: list[dict] = []
@@ -90,7 +93,7 @@ def acl_block(compose: ComposeConfig, identity: Identity = "usrpwd") -> dict[str
         rules.append({"id": f"{user}-alive", "permission": "allow", "flows": ["ingress"],
                       "messages": ["liveliness_token"], "key_exprs": [f"{root}/alive/agent/{i}"]})
         policies.append({"id": user, "subjects": [user], "rules": everyone + [f"{user}-publishes", f"{user}-alive"]})
-    policies.append({"id": TOOL_USER, "subjects": [TOOL_USER], "rules": everyone})
+    policies.append({"id": TOOL_USER, "subjects": [TOOL_USER], "rules": everyone + ["tool-alive"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
@@ -118,7 +121,7 @@ def write_security(compose: ComposeConfig, folder: str | Path, *, identity: Iden
     peers' against the CA (mutual TLS). Endpoints themselves (``tls/host:port``) stay in the
     compose file's ``zenoh: listen/connect``."""
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
     users = [service_user(n, compose) for n in compose.services] + [TOOL_USER]
     pw = dict(passwords or {})
     for u in users:
@@ -171,9 +174,10 @@ def _write_private(path: Path, text: str) -> None:
 # --------------------------------------------------------------------------- certificates
 def make_certs(folder: str | Path, names: list[str], days: int = 2) -> dict[str, dict[str, Path]]:
     """A throw-away CA and, per name, a certificate with CN=name (and SAN localhost, 127.0.0.1)
-    signed by it, via openssl: {name: {"ca", "cert", "key"}}. For tests and demos."""
+    signed by it, via openssl: {name: {"ca", "cert", "key"}}. For tests and demos. The CA's key
+    is deleted once they are signed: nobody can sign another certificate this team trusts."""
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
     ca_key, ca = folder / "ca.key", folder / "ca.pem"
 
     def run(*args: str) -> None:
@@ -184,6 +188,7 @@ def make_certs(folder: str | Path, names: list[str], days: int = 2) -> dict[str,
     run("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-keyout", str(ca_key),
         "-out", str(ca), "-days", str(days), "-subj", "/CN=quadflock-test-ca",
         "-addext", "basicConstraints=critical,CA:TRUE", "-addext", "keyUsage=critical,keyCertSign,cRLSign")
+    ca_key.chmod(0o600)
     out = {}
     for n in names:
         key, csr, cert, ext = (folder / f"{n}.key", folder / f"{n}.csr", folder / f"{n}.pem", folder / f"{n}.ext")
@@ -195,10 +200,33 @@ def make_certs(folder: str | Path, names: list[str], days: int = 2) -> dict[str,
             "-out", str(cert), "-days", str(days), "-extfile", str(ext))
         key.chmod(0o600)
         out[n] = {"ca": ca, "cert": cert, "key": key}
+    ca_key.unlink()
     return out
 
 
 # --------------------------------------------------------------------------- for the launcher
+def pick_free_ports(compose: ComposeConfig) -> ComposeConfig:
+    """The compose with each ``host:0`` endpoint of the sim-host's ``zenoh.listen`` given a free
+    loopback port, picked now (the clients must be told the router's port, so Zenoh's own pick
+    will not do); parallel runs of one compose file then never clash."""
+    import socket
+
+    def free(e: str) -> str:
+        head, sep, port = e.rpartition(":")
+        if not sep or port != "0":
+            return e
+        with socket.socket() as so:
+            so.bind(("127.0.0.1", 0))
+            return f"{head}:{so.getsockname()[1]}"
+
+    services = dict(compose.services)
+    for n, s in services.items():
+        if s.role == "simhost" and any(e.endswith(":0") for e in s.zenoh.listen):
+            z = s.zenoh.model_copy(update={"listen": [free(e) for e in s.zenoh.listen]})
+            services[n] = s.model_copy(update={"zenoh": z})
+    return compose.model_copy(update={"services": services})
+
+
 def secure_services(compose: ComposeConfig, folder: str | Path, *, identity: Identity = "usrpwd"
                     ) -> dict[str, ZenohCfg]:
     """Everything a launcher needs for a team under access control, in one call: writes the
@@ -220,6 +248,7 @@ def secure_services(compose: ComposeConfig, folder: str | Path, *, identity: Ide
         raise ValueError(f"compose {compose.name!r}: simhost zenoh.listen {wrong[0]!r}: identity {identity!r} "
                          f"needs {'tls/' if tls else 'tcp/'} endpoints")
     users = {n: service_user(n, compose) for n in compose.services if compose.services[n].role != "planner"}
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
     certs = make_certs(folder / "certs", sorted(set(users.values()) | {TOOL_USER})) if tls else None
     files = write_security(compose, folder, identity=identity, certs=certs)
     connect = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1") for e in listen]

@@ -30,12 +30,15 @@ def cli(
     listen: list[str] = typer.Option([], "--listen"),
     connect: list[str] = typer.Option([], "--connect"),
     multicast: bool = typer.Option(True, "--multicast/--no-multicast"),
+    zenoh_config: str = typer.Option("", "--zenoh-config", help="Zenoh json5 config file read first "
+                                                                  "(the launcher's security config)"),
     rerun: str = typer.Option("", "--rerun", help="live Rerun dashboard: spawn | connect[:URL] | save:PATH"),
     rerun_rate_hz: float = typer.Option(25.0, "--rerun-rate-hz", help="3D view rate of the dashboard (Hz)"),
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        scn, rob, zc = process_config(scenario, robot, mode, zenoh_mode, listen, connect, multicast)
+        scn, rob, zc = process_config(scenario, robot, mode, zenoh_mode, listen, connect, multicast,
+                                      zenoh_config=zenoh_config)
         if rerun:
             from .dashboard import parse_sink
 
