@@ -39,6 +39,27 @@ def iter_samples(path: str | Path, suffix: str):
                 yield channel.topic, message.log_time, message.data
 
 
+def run_logs(run_dir: str | Path) -> list[Path]:
+    """A run folder's MCAP logs in recording order: ``log.mcap``, then ``log.1.mcap``, ``log.2.mcap``, ...
+    (a recorder service writes a new file on each restart; simhost/recorder.py next_log_path)."""
+    run_dir = Path(run_dir)
+    found = []
+    for p in run_dir.glob("log*.mcap"):
+        if p.name == "log.mcap":
+            found.append((0, p))
+        else:
+            mid = p.name[len("log."):-len(".mcap")]
+            if mid.isdigit():
+                found.append((int(mid), p))
+    return [p for _n, p in sorted(found)]
+
+
+def iter_run_samples(run_dir: str | Path, suffix: str):
+    """``iter_samples`` over every log of a run folder in order (each file read as far as it is readable)."""
+    for path in run_logs(run_dir):
+        yield from iter_samples(path, suffix)
+
+
 def _robot_of(topic: str) -> int:
     return int(topic.split("/")[-2])
 

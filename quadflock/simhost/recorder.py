@@ -5,6 +5,12 @@ Channels carry ``cdr`` message encoding and ``ros2msg`` schemas, so Foxglove, th
 Samples arrive on transport threads and are queued; one writer thread owns the file.
 ``log_time`` is the sim time of the tick during which the sample arrived (the timeline
 of replay); ``publish_time`` is the wall clock at arrival.
+
+Durability (the recorder as its own process, simhost/recorder_main.py): with ``chunk_s`` set,
+a chunk is closed once it spans ``chunk_s`` of log (sim) time, and every written chunk is
+handed to the OS after each batch, so a SIGKILL loses at most the open chunk (and the
+samples still queued, a batch's worth). The file is never overwritten: ``next_log_path``
+gives a restarted recorder ``log.1.mcap``, ``log.2.mcap``, ...
 """
 from __future__ import annotations
 
@@ -22,12 +28,31 @@ _STOP = object()
 BATCH_S = 0.005
 
 
+def next_log_path(run_dir: str | Path, stem: str = "log") -> Path:
+    """The first of ``log.mcap``, ``log.1.mcap``, ``log.2.mcap``, ... not in ``run_dir`` (a restarted
+    recorder's new file; ops/logs.run_logs reads them back in this order)."""
+    run_dir = Path(run_dir)
+    p, n = run_dir / f"{stem}.mcap", 0
+    while p.exists():
+        n += 1
+        p = run_dir / f"{stem}.{n}.mcap"
+    return p
+
+
 class Recorder:
-    def __init__(self, path: str | Path, keys: Keys, chunk_size: int = 1 << 20):
+    def __init__(self, path: str | Path, keys: Keys, chunk_size: int = 1 << 20, chunk_s: float | None = None,
+                 overwrite: bool = True):
+        """``chunk_size``: uncompressed bytes after which a chunk is closed; ``chunk_s``: also close it
+        once it spans this much log time (s), and flush to the OS after each batch (None: neither,
+        the in-process default). ``overwrite=False``: fail (FileExistsError) rather than replace a file."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.keys = keys
-        self._file = open(self.path, "wb")
+        self.chunk_size = chunk_size
+        self._chunk_ns = None if chunk_s is None else int(round(chunk_s * 1e9))
+        self._chunk_t0: int | None = None  # log time of the open chunk's first message
+        self.chunks_closed = 0  # by the time bound
+        self._file = open(self.path, "wb" if overwrite else "xb")
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="quadflock")
         self._schemas: dict[str, int] = {}
@@ -78,6 +103,8 @@ class Recorder:
                 if item is _STOP:
                     return
                 self._write(*item)
+            if self._chunk_ns is not None:
+                self._file.flush()  # chunks the writer closed (by size) reach the OS, not just our buffer
             time.sleep(BATCH_S)
 
     def _write(self, key: str, payload: bytes, sim_ns: int, wall_ns: int) -> None:
@@ -85,6 +112,13 @@ class Recorder:
         if ch is None:
             self.unknown_topics += 1
             return
+        if self._chunk_ns is not None:
+            if self._chunk_t0 is not None and sim_ns - self._chunk_t0 >= self._chunk_ns:
+                self._writer.flush()  # close the chunk by time; a new one starts with this sample
+                self.chunks_closed += 1
+                self._chunk_t0 = None
+            if self._chunk_t0 is None:
+                self._chunk_t0 = sim_ns
         seq = self._seq.get(key, 0)
         self._seq[key] = seq + 1
         self._writer.add_message(ch, log_time=sim_ns, data=payload, publish_time=wall_ns, sequence=seq)
