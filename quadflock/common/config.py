@@ -396,7 +396,7 @@ class DependsOnCfg(_Strict):
 
 
 class ServiceCfg(_Strict):
-    role: Literal["simhost", "agent", "planner"]
+    role: Literal["simhost", "agent", "planner", "recorder"]  # recorder: simhost/recorder_main.py
     id: Annotated[int, Field(ge=1, le=255)] | None = None
     command: list[str] | None = None  # overrides the role's console script
     args: list[str] = []

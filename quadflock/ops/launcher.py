@@ -112,6 +112,10 @@ def service_argv(name: str, svc: ServiceCfg, compose: ComposeConfig, scenario_pa
         base = [sys.executable, "-m", "quadflock.simhost", *common, "--out", str(run_dir),
                 "--lockstep-timeout-ms", str(compose.lockstep_timeout_ms),
                 "--startup-timeout-s", str(compose.startup_timeout_s)]
+        if any(s.role == "recorder" for s in compose.services.values()):
+            base.append("--no-record")  # the recorder service writes the log (simhost/recorder_main.py)
+    elif svc.role == "recorder":  # log.mcap, then log.N.mcap after each restart
+        base = [sys.executable, "-m", "quadflock.simhost.recorder_main", *common, "--out", str(run_dir)]
     elif svc.role == "agent":
         base = [sys.executable, "-m", "quadflock.agent", "--id", str(svc.id), *common]
         if any(s.role == "planner" for s in compose.services.values()):
@@ -355,6 +359,8 @@ class Launcher:
                 out[n] = ("simhost", "0")
             elif s.role == "agent":
                 out[n] = ("agent", str(s.id))
+            elif s.role == "recorder":
+                out[n] = ("recorder", "0")
         return out
 
     # -- processes ---------------------------------------------------------------------------

@@ -13,6 +13,10 @@ Time model (DESIGN.md, "Time"):
   command is older than tick k-1 misses its deadline.
 
 A robot without a live agent (no liveliness token) is in damping mode.
+
+A recorder of its own (simhost/recorder_main.py, the compose role ``recorder``) is watched by
+its token: each time it vanishes and comes back, summary.json's ``recorder_gaps`` gets
+``{"from_s", "to_s"}`` in sim time (``to_s`` null when it never came back before the end).
 """
 from __future__ import annotations
 
@@ -89,6 +93,8 @@ class SimHost:
         self._final_status: set[int] = set()
         self.rejected_status = 0
         self._status_lock = threading.Lock()
+        self.recorder_gaps: list[dict[str, float | None]] = []  # the recorder service's, in sim time
+        self._recorder_seen = False
         self.obstacles_true, self.obstacles_perceived = perceived_obstacles(scenario)
         self.metrics = EpisodeMetrics(scenario, robot, self.obstacles_true)
         self.recorder = Recorder(self.out_dir / "log.mcap", keys) if (self.out_dir and options.record) else None
@@ -132,6 +138,7 @@ class SimHost:
             # commands to their shim and statuses to the summary (one callback per sample).
             self.tx.subscribe(k.all, self._on_remote, remote_only=True)
         self.tx.watch_alive(k.alive("agent", "*"), self._on_alive)
+        self.tx.watch_alive(k.alive("recorder", "*"), self._on_recorder_alive)
         self._token = self.tx.declare_token(k.alive("simhost", 0))
         self._LowState, self._Odom, self._Clock = msgs.cls("LowState"), msgs.cls("Odom"), msgs.cls("Clock")
 
@@ -150,6 +157,20 @@ class SimHost:
             sh.alive = alive
             sh.cond.notify_all()
         log.info("agent %d %s", i, "is up" if alive else "is gone")
+
+    def _on_recorder_alive(self, key: str, alive: bool) -> None:
+        t = round(self.tick * self.dt, 6)
+        with self._status_lock:
+            open_gap = bool(self.recorder_gaps) and self.recorder_gaps[-1]["to_s"] is None
+            if alive:
+                self._recorder_seen = True
+                if open_gap:
+                    self.recorder_gaps[-1]["to_s"] = t
+                    log.warning("the recorder is back at t=%.3f s (gap from %.3f s)", t,
+                                self.recorder_gaps[-1]["from_s"])
+            elif self._recorder_seen and not open_gap:
+                self.recorder_gaps.append({"from_s": t, "to_s": None})
+                log.warning("the recorder is gone at t=%.3f s", t)
 
     def _on_remote(self, key: str, payload: bytes) -> None:
         self.recorder.record(key, payload)
@@ -332,6 +353,9 @@ class SimHost:
         summary["stop_reason"] = f"decided: {self.decided}" if self.decided is not None else \
             (None if completed else self.stop_reason)
         summary["rejected_messages"]["status"] = self.rejected_status
+        if self._recorder_seen:
+            with self._status_lock:
+                summary["recorder_gaps"] = [dict(g) for g in self.recorder_gaps]
         summary["simhost_tick_ms"] = self.tick_timer.stats()
         summary["simhost_wait_ms"] = self.wait_timer.stats()
         summary["sim_seconds_per_wall_second"] = round(self.tick * self.dt / max(time.monotonic() - start, 1e-9), 4)
