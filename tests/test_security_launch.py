@@ -181,3 +181,12 @@ def test_a_security_less_compose_is_unchanged():
     assert comp.security.identity == "none"
     argv = service_argv("agent1", comp.services["agent1"], comp, Path("s.yaml"), Path("run"))
     assert "--zenoh-config" not in argv and _arg(argv, "--zenoh-mode") == "peer"
+
+
+def test_bench_loop_with_usrpwd_agents_started_before_the_router():
+    """bench loop's stack (agents depend on the sim-host only being started): under usrpwd the agents' clients
+    keep trying until the router listens, and the run completes."""
+    from quadflock.ops.bench import loop_bench
+
+    res = loop_bench(1.0, record=False, security="usrpwd")
+    assert res["exit_code"] == 0 and res["security"] == "usrpwd" and res["sim_s"] >= 1.0 - 1e-9, res

@@ -226,10 +226,16 @@ def print_report(title: str, report: dict, out: Path | None = None) -> None:
         console.print(f"report written to {out}")
 
 
-def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path | None = None) -> dict:
+LOOP_SECURITY = ("none", "usrpwd", "tls")
+
+
+def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path | None = None,
+               security: str = "none") -> dict:
     """The whole multi-process stack in lockstep over Zenoh for ``duration_s`` simulated seconds,
     on ``scenario`` (default: the stand scenario, two PD agents; e.g. walk_flat: one walking agent).
-    ``rerun``: the sim-host's live dashboard sink (``save:PATH`` etc.; empty: off)."""
+    ``rerun``: the sim-host's live dashboard sink (``save:PATH`` etc.; empty: off). ``security``:
+    ``none`` (peers), or the compose ``security.identity`` (``usrpwd``: user/password, ``tls``:
+    mutual TLS), both with the team's ACL on the sim-host as router (loopback, a free port)."""
     import yaml
 
     from ..common.config import load_scenario, parse
@@ -241,9 +247,15 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
     scn = parse({**base.model_dump(), "duration_s": duration_s, "name": "bench-loop"}, ScenarioConfig, "bench")
     compose = generated_compose(scn, "lockstep")
     sim_args = ([] if record else ["--no-record"]) + (["--rerun", rerun] if rerun else [])
-    if sim_args:
+    if security not in LOOP_SECURITY:
+        raise ValueError(f"--security: expected one of {', '.join(LOOP_SECURITY)}, got {security!r}")
+    if sim_args or security != "none":
         svcs = compose.model_dump()
         svcs["services"]["simhost"]["args"] = sim_args
+        if security != "none":
+            scheme = "tls" if security == "tls" else "tcp"
+            svcs["services"]["simhost"]["zenoh"] = {"listen": [f"{scheme}/127.0.0.1:0"], "multicast": False}
+            svcs["security"] = {"identity": security}
         from ..common.config import ComposeConfig
 
         compose = parse(svcs, ComposeConfig, "bench")
@@ -255,18 +267,43 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
     ticks = summary["sim_time_s"] * 1000.0
     miss = summary["deadline_misses"] / max(ticks * len(scn.agents), 1)
     res = {"exit_code": code, "sim_s": summary["sim_time_s"], "record": record, "rerun": rerun or None,
+           "security": security,
            "sim_seconds_per_wall_second": summary["sim_seconds_per_wall_second"],
            "missed_tick_share": miss, "deadline_misses": summary["deadline_misses"],
            "wbc_tick_ms": summary["wbc_tick_ms"]}
     table = Table(title=f"sim-host + 2 PD agents, lockstep over Zenoh, {duration_s:.0f} simulated s")
-    for c in ("record", "sim s / wall s", "missed ticks", "agent tick ms (median / p99)"):
+    for c in ("security", "record", "sim s / wall s", "missed ticks", "agent tick ms (median / p99)"):
         table.add_column(c, justify="right")
     w = summary["wbc_tick_ms"] or {}
-    table.add_row(str(record), f"{res['sim_seconds_per_wall_second']:.3f}", f"{miss:.2%}",
+    table.add_row(security, str(record), f"{res['sim_seconds_per_wall_second']:.3f}", f"{miss:.2%}",
                   f"{w.get('median', float('nan')):.3f} / {w.get('p99', float('nan')):.3f}")
     console.print(table)
     console.print(json.dumps(res))
     return res
+
+
+def loop_security_bench(duration_s: float, record: bool, securities: list[str], scenario: Path | None = None) -> dict:
+    """``loop_bench`` once per entry of ``securities``, in that order, in one run (alternate them,
+    ``none tls none tls``, to see the machine's noise): each setting's sim s per wall s, and its
+    ratio to the mean of the ``none`` runs (the overhead of access control and TLS: 1 - ratio)."""
+    runs = [loop_bench(duration_s, record, scenario=scenario, security=s) for s in securities]
+    by: dict[str, list[float]] = {}
+    for r in runs:
+        by.setdefault(r["security"], []).append(r["sim_seconds_per_wall_second"])
+    base = float(np.mean(by["none"])) if "none" in by else None
+    table = Table(title=f"bench loop, {duration_s:g} simulated s per run, security in turn: {' '.join(securities)}")
+    for c in ("security", "runs", "sim s / wall s (each)", "mean", "ratio to none"):
+        table.add_column(c, justify="right")
+    out: dict = {"order": list(securities), "runs": runs, "settings": {}}
+    for sec, vals in by.items():
+        mean = float(np.mean(vals))
+        ratio = mean / base if base else None
+        out["settings"][sec] = {"sim_seconds_per_wall_second": vals, "mean": mean, "ratio_to_none": ratio}
+        table.add_row(sec, str(len(vals)), " ".join(f"{v:.3f}" for v in vals), f"{mean:.3f}",
+                      "-" if ratio is None else f"{ratio:.3f}")
+    console.print(table)
+    console.print(json.dumps(out["settings"]))
+    return out
 
 
 if __name__ == "__main__" and len(sys.argv) >= 3 and sys.argv[1] == "echo":

@@ -369,10 +369,22 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
                record: bool = typer.Option(True, "--record/--no-record"),
                rerun: str = typer.Option("", "--rerun", help="with the live dashboard: save:PATH | spawn | connect[:URL]"),
                scenario: Optional[Path] = typer.Option(None, "--scenario",
-                                                       help="default: two PD agents standing; e.g. walk_flat.yaml")) -> None:
+                                                       help="default: two PD agents standing; e.g. walk_flat.yaml"),
+               security: list[str] = typer.Option(["none"], "--security",
+                                                  help="none | usrpwd | tls: Zenoh access control (and TLS) on the "
+                                                       "stack; repeat to run each in turn, e.g. none tls none tls")) -> None:
     """The whole stack in lockstep over Zenoh (default: sim-host and two PD agents): sim seconds per wall second,
-    share of missed ticks."""
-    from .bench import loop_bench
+    share of missed ticks; with several --security, each in turn and its ratio to the none runs."""
+    from .bench import LOOP_SECURITY, loop_bench, loop_security_bench
+
+    bad = [s for s in security if s not in LOOP_SECURITY]
+    if bad:
+        _fail(f"--security: expected one of {', '.join(LOOP_SECURITY)}, got {bad[0]!r}")
+    if len(security) > 1:
+        if rerun:
+            _fail("--rerun: one --security at a time")
+        loop_security_bench(duration, record, security, scenario)
+        return
 
     if rerun:
         from ..simhost.dashboard import parse_sink
@@ -381,7 +393,7 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
             parse_sink(rerun)
         except ValueError as exc:
             _fail(str(exc))
-    loop_bench(duration, record, rerun, scenario)
+    loop_bench(duration, record, rerun, scenario, security=security[0])
 
 
 @bench_app.command("soak")

@@ -13,6 +13,7 @@ measured with 1.10: nothing flowed.) The router enforces on what clients send it
 * the sim-host alone publishes ``robot/*/lowstate``, ``robot/*/odom``, ``world/**``;
 * tools (the launcher's observer, ``quadflock chaos``) publish only the fault log and declare
   only the launcher's liveliness token ``alive/launcher/*``;
+* any other service (e.g. a recorder) publishes only the fault log and its ``alive/<role>/*``;
 * everyone may subscribe (and watch liveliness) under ``qf/<team>/**``; nothing else passes
   (``default_permission: deny``). A peer with a wrong password cannot open a session at all.
 
@@ -93,6 +94,13 @@ def acl_block(compose: ComposeConfig, identity: Identity = "usrpwd") -> dict[str
         rules.append({"id": f"{user}-alive", "permission": "allow", "flows": ["ingress"],
                       "messages": ["liveliness_token"], "key_exprs": [f"{root}/alive/agent/{i}"]})
         policies.append({"id": user, "subjects": [user], "rules": everyone + [f"{user}-publishes", f"{user}-alive"]})
+    for n, svc in compose.services.items():  # any other long-lived role (e.g. a recorder): listens, its token
+        if svc.role in ("simhost", "agent", "planner"):
+            continue
+        user = service_user(n, compose)
+        rules.append({"id": f"{user}-alive", "permission": "allow", "flows": ["ingress"],
+                      "messages": ["liveliness_token"], "key_exprs": [f"{root}/alive/{svc.role}/*"]})
+        policies.append({"id": user, "subjects": [user], "rules": everyone + [f"{user}-alive"]})
     policies.append({"id": TOOL_USER, "subjects": [TOOL_USER], "rules": everyone + ["tool-alive"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
@@ -254,6 +262,15 @@ def secure_services(compose: ComposeConfig, folder: str | Path, *, identity: Ide
     connect = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1") for e in listen]
     if tls:
         connect = [e.replace("127.0.0.1", "localhost") for e in connect]  # the certificates name localhost
+    # A service's client that starts before the router listens keeps trying (up to the startup timeout) rather
+    # than failing at once; in its config file, as the command line carries the file only. The tool's does not
+    # (the launcher opens its observer once the router is up, and must not block on it).
+    wait = {"timeout_ms": {"client": int(compose.startup_timeout_s * 1000)},
+            "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}}
+    for u in set(users.values()) - {ROUTER_USER}:
+        conf = json.loads(files.config_for(u).read_text())
+        conf["connect"] = {**conf.get("connect", {}), **wait}
+        _write_private(files.config_for(u), json.dumps(conf, indent=2) + "\n")
     out = {}
     for n, u in list(users.items()) + [(TOOL_USER, TOOL_USER)]:
         base = ZenohCfg(listen=listen) if u == ROUTER_USER else ZenohCfg(connect=connect)
