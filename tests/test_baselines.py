@@ -261,6 +261,32 @@ def test_lip_nmpc_tracks_and_its_plan_is_srb_shaped():
     assert np.all(np.abs(f[..., :2]) <= ROBOT.nmpc.mu * f[..., 2:3] + 1e-6)  # in the pyramid
 
 
+# --------------------------------------------------------------------------- wbc_cbf's NMPC
+@pytest.mark.parametrize("solver", ["sqp_hpipm", "ipopt"])
+def test_consensus_nmpc_has_no_cbf_rows_and_keeps_the_lj_term(solver):
+    """wbc_cbf's SRB NMPC: the problem of an Nmpc without slots plus the consensus term. A
+    neighbour 0.5 m to the left (inside sigma: LJ repulsion) moves its plan right, where the
+    plain SRB NMPC keeps the line; no psi_2 rows, so its plan may approach where the HOCBF's may not."""
+    from quadflock.agent.locomotion import ConsensusNmpc
+    from quadflock.agent.nmpc import Nmpc
+
+    srb = a1.srb_params(ROBOT)
+    c = ConsensusNmpc(ROBOT, srb, solver=solver, n_neighbours=1)
+    plain = Nmpc(ROBOT, srb, solver=solver)
+    assert c.consensus and (solver != "sqp_hpipm" or c._hist == "") and getattr(c, "_n_cbf_rows", 0) == 0
+    N, h = ROBOT.nmpc.horizon, ROBOT.stand.nominal_height_m + float(srb.com_offset_body[2])
+    x0 = np.zeros(12)
+    x0[2] = h
+    ref = _reference(x0[:2], [0.0, 0.0], N, ROBOT.nmpc.ts_s, z=h)
+    feet = np.tile(FEET, (N, 1, 1))
+    nb = np.tile([[[0.0, 0.5]]], (N + 1, 1, 1))
+    for _ in range(5):
+        rc = c.solve(x0, ref, np.ones((N, 4), bool), feet, neighbours=nb)
+        rp = plain.solve(x0, ref, np.ones((N, 4), bool), feet)
+    assert rc.status in ("OK", "MAX_ITER") and rc.psi2_violation == 0.0
+    assert rc.x[-1, 1] < -1e-4 and abs(rp.x[-1, 1]) < 1e-5, (rc.x[-1, 1], rp.x[-1, 1])
+
+
 # --------------------------------------------------------------------------- the controller halves
 def _measurement(x=0.0, y=0.0, nan: bool = False) -> Measurement:
     q = a1.stand_q(ROBOT)
