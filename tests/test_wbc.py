@@ -143,7 +143,12 @@ def test_friction_pyramid_holds_when_the_reference_asks_for_more(rc, wbc):
         check_dynamics(wbc, q, np.zeros(18), out)
 
 
-def test_standing_forces_carry_the_weight(rc, wbc):
+def test_standing_forces_carry_the_weight(rc):
+    # A fresh WBC: the module's one is warm-started from the previous test's extreme references,
+    # and from that far a start ProxSuite stops at eps_abs = 1e-4 with the weight carried to
+    # 0.8 % (measured: 133.7 N of 134.8 N with the portable build; the AVX build happened to
+    # land nearer). At 1 kHz each tick starts from the last, a few newtons away.
+    wbc = Wbc(rc, n_extra_ineq=2)
     q = a1.stand_q(rc)
     out = wbc.step(q, np.zeros(18), stand_reference(wbc, q))
     assert out.ok and out.status == "solved"
