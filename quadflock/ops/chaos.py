@@ -9,7 +9,10 @@ many samples each kind hit) beside the worst neighbour-plan age the agents used.
 This module runs the in-process episode (one lockstep thread, as ops/inprocess.py, with
 the agents' runtimes given the faults). Process faults (``--kill agent:2@8.0``,
 ``--stall``) need OS processes: ``ProcessFaults`` sends the signals at sim times read
-from the clock topic, to pids of the launcher's run.json.
+from the clock topic, to pids of the launcher's run.json. ``--kill recorder@T`` runs the
+stack with the recorder as its own service (simhost/recorder_main.py, ``restart:
+on-failure``): the launcher restarts it into a new log file, and summary.json's
+``recorder_gaps`` says when it was down.
 """
 from __future__ import annotations
 
@@ -207,15 +210,38 @@ def pids_from_run_json(run_dir: Path):
             pid = svc.get("pid") if isinstance(svc, dict) else None
             if isinstance(pid, int):
                 out[name] = pid
+                if RECORDER_MODULE in (svc.get("argv") or []):  # ``recorder``: the recorder service, any name
+                    out.setdefault(RECORDER, pid)
         return out
 
     return pids
 
 
+RECORDER = "recorder"  # the --kill/--stall target, and the service name with_recorder_service gives it
+RECORDER_MODULE = "quadflock.simhost.recorder_main"
+
+
+def with_recorder_service(compose):
+    """The compose with the MCAP recorder as its own service (restart: on-failure) that the sim-host
+    waits for (service_healthy); the launcher then runs the sim-host with --no-record."""
+    from ..common.config import ComposeConfig
+
+    if any(s.role == "recorder" for s in compose.services.values()):
+        return compose
+    data = compose.model_dump()
+    services = {RECORDER: {"role": "recorder", "restart": "on-failure"}}
+    for n, s in data["services"].items():
+        if s["role"] == "simhost":
+            s["depends_on"] = {**s["depends_on"], RECORDER: {"condition": "service_healthy"}}
+        services[n] = s
+    data["services"] = services
+    return parse(data, ComposeConfig, "<generated compose with a recorder>")
+
+
 # --------------------------------------------------------------------------- the command
 def check_process_faults(scn: ScenarioConfig, kill: list[str] = (), stall: list[str] = ()) -> None:
     """ConfigError (one line) for a bad --kill/--stall, before anything is started or written."""
-    known = {"simhost"} | {f"agent{a.id}" for a in scn.agents}  # nmpc:I names agent I's NMPC child
+    known = {"simhost", RECORDER} | {f"agent{a.id}" for a in scn.agents}  # nmpc:I names agent I's NMPC child
     for kind, texts in (("kill", kill), ("stall", stall)):
         for t in texts:
             f = parse_process_fault(kind, t)
@@ -245,6 +271,8 @@ def run_chaos(scn: ScenarioConfig, robot: RobotConfig, out_dir: Path, *, kill: l
     from .launcher import Launcher
 
     compose = generated_compose(scn, mode)
+    if any(f.service == RECORDER for f in procs):
+        compose = with_recorder_service(compose)
     launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump(), sort_keys=False),
                         scenario_text=yaml.safe_dump(scn.model_dump(), sort_keys=False), out_dir=out_dir, quiet=quiet)
     keys = Keys(compose.team)
@@ -261,7 +289,7 @@ def run_chaos(scn: ScenarioConfig, robot: RobotConfig, out_dir: Path, *, kill: l
         from ..simhost.metrics import write_summary
 
         summary = json.loads(path.read_text())
-        injected = logged_network_faults(out_dir / "log.mcap")
+        injected = logged_network_faults(out_dir)
         summary["faults"] = fault_summary(scn, injected=injected, process=pf.done)
         if scn.faults is not None and scn.faults.any and not injected:
             # the agent processes apply the scenario's faults only where agent/main.py passes
@@ -272,13 +300,15 @@ def run_chaos(scn: ScenarioConfig, robot: RobotConfig, out_dir: Path, *, kill: l
 
 
 def logged_network_faults(log: Path) -> dict[str, dict[str, int]]:
-    """Per agent (injector agent/<i>), the network faults in a run's log by kind."""
-    from .logs import iter_samples
+    """Per agent (injector agent/<i>), the network faults in a run's log by kind (``log``: an MCAP
+    file, or a run folder: all its log*.mcap)."""
+    from .logs import iter_run_samples, iter_samples
 
     out: dict[str, dict[str, int]] = {}
     if not Path(log).exists():
         return out
-    for _, _, data in iter_samples(log, "/faults"):
+    samples = iter_run_samples(log, "/faults") if Path(log).is_dir() else iter_samples(log, "/faults")
+    for _, _, data in samples:
         try:
             f = msgs.decode(data, "Fault")
         except msgs.MessageError:

@@ -7,7 +7,7 @@ writer (recorder.py: same channels, schemas and bytes) into the run folder's fir
 one wrote. Chunks are small and closed by sim time (``--chunk-s``): a SIGKILL loses at most
 the open chunk. ``log_time`` is the sim time of the newest LowState, Odom or Clock received
 (their second CDR field), as the in-process recorder stamps the tick during which a sample
-arrived. Its liveliness token ``alive/recorder/0`` goes up once the subscriber is declared
+arrived; a restarted recorder holds what comes before the first of those and gives it that time. Its liveliness token ``alive/recorder/0`` goes up once the subscriber is declared
 (the launcher's ``service_healthy``; the sim-host writes the token's gaps into summary.json).
 It exits 0 when the sim-host's token goes away after having been seen, or on SIGINT/SIGTERM,
 finishing the file either way.
@@ -34,9 +34,8 @@ CHUNK_SIZE = 256 << 10  # uncompressed bytes: the size bound of a chunk in this 
 CHUNK_S = 0.05  # sim seconds: the time bound (2 robots: at most 100 LowStates lost to a SIGKILL)
 # The timeline: the sim-host's per-tick messages, uint64 tick then float64 sim_time (CDR: byte 12).
 _STAMPED = ("/lowstate", "/odom", "/clock")
-# Until the first of those arrives (a restart), a sample carrying its own sim time is stamped with it:
-_OWN_TIME = (("/plan", 12), ("/status", 4), ("/obstacles", 4), ("/faults", 4))
 _SIM_TIME = struct.Struct("<d")
+EARLY_MAX = 10_000  # samples held until the first timeline sample stamps them (a restart mid-run)
 
 
 def _sim_time(payload: bytes, offset: int) -> float | None:
@@ -56,7 +55,9 @@ class RecorderService:
         self.done = threading.Event()
         self.reason = ""
         self._simhost_seen = False
-        self._stamped = False  # a timeline sample seen
+        self._stamped = False  # a timeline sample seen; until then samples wait in _early
+        self._early: list[tuple[str, bytes]] = []
+        self._early_lock = threading.Lock()
         self._sub = tx.subscribe(keys.all, self._on_sample)
         self._watch = tx.watch_alive(keys.alive("simhost", "*"), self._on_alive)
         # declared after the subscriber: whoever sees the token up knows its samples are recorded
@@ -64,18 +65,26 @@ class RecorderService:
 
     def _on_sample(self, key: str, payload: bytes) -> None:
         rec = self.recorder
-        if key.endswith(_STAMPED):
-            t = _sim_time(payload, 12)
-            if t is not None:
-                rec.sim_ns, self._stamped = int(round(t * 1e9)), True
-        elif not self._stamped:
-            for suffix, offset in _OWN_TIME:
-                if key.endswith(suffix):
-                    t = _sim_time(payload, offset)
-                    if t is not None:
-                        rec.sim_ns = int(round(t * 1e9))
-                    break
+        t = _sim_time(payload, 12) if key.endswith(_STAMPED) else None
+        if t is not None:
+            rec.sim_ns = int(round(t * 1e9))
+        if not self._stamped:
+            # A restarted recorder's first samples (often a LowCmd) would be stamped 0: they wait
+            # for the first timeline sample and take its time, the tick during which they arrived.
+            with self._early_lock:
+                if not self._stamped:
+                    if t is None:
+                        if len(self._early) < EARLY_MAX:
+                            self._early.append((key, bytes(payload)))
+                        return
+                    self._flush_early()
         rec.record(key, bytes(payload))
+
+    def _flush_early(self) -> None:
+        self._stamped = True
+        for k, b in self._early:
+            self.recorder.record(k, b)
+        self._early.clear()
 
     def _on_alive(self, key: str, alive: bool) -> None:
         if parse_alive(key) is None:
@@ -94,6 +103,9 @@ class RecorderService:
         self._token.close()
         self._sub.close()
         self._watch.close()
+        with self._early_lock:
+            if not self._stamped:
+                self._flush_early()  # never stamped (no sim-host): kept at log time 0
         self.recorder.close()
 
 
