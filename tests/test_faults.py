@@ -339,3 +339,25 @@ def test_shim_damps_a_live_agent_whose_commands_stopped():
     s.begin_tick(151)
     np.testing.assert_array_equal(s.torques(np.zeros(12), dq), -1.0 * dq)
     assert s.stale_ticks == 1
+
+
+@pytest.mark.zenoh
+def test_network_faults_apply_in_the_agent_processes_over_the_stack(tmp_path):
+    """--drop plan:50% with a process fault (so the multi-process stack runs): each agent
+    process wraps its transport in the scenario's faults, and their drops are in the log."""
+    import json
+    import subprocess
+
+    from conftest import QUADFLOCK, scenario_dict, write_yaml
+    from quadflock.ops.logs import iter_samples
+
+    scn = write_yaml(tmp_path / "pair.yaml", scenario_dict(2.0, controller="hocbf_dnmpc", obstacles=[]))
+    out = tmp_path / "run"
+    r = subprocess.run([QUADFLOCK, "chaos", str(scn), "--drop", "plan:50%", "--stall", "agent:1@1.5..1.52",
+                        "--out", str(out), "-q"], capture_output=True, text=True, timeout=300)
+    s = json.loads((out / "summary.json").read_text())
+    assert "warning" not in s["faults"], (s["faults"], r.stderr[-2000:])
+    logged = [msgs.decode(d, "Fault") for _, _, d in iter_samples(out / "log.mcap", "/faults")]
+    by = {f.injector for f in logged if f.kind == "drop"}
+    assert by == {"agent/1", "agent/2"}, by
+    assert s["faults"]["injected"]["1"].get("drop", 0) > 20 and s["faults"]["injected"]["2"].get("drop", 0) > 20

@@ -64,7 +64,8 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_
 def run_agent(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, transport: Transport, team: str,
               lockstep: bool, nmpc_process: bool = True, plan_path: str | None = None) -> int:
     core = make_core(agent_id, scenario, robot, nmpc_process=nmpc_process, plan_path=plan_path)
-    rt = AgentRuntime(core, transport, Keys(team), threaded=True, lockstep=lockstep)
+    rt = AgentRuntime(core, transport, Keys(team), threaded=True, lockstep=lockstep,
+                      faults=scenario.faults, fault_seed=scenario.seed)  # a chaos scenario's network faults
 
     def _sig(signum, _frame):
         rt._finish(0 if signum == signal.SIGINT else 143, f"signal {signal.Signals(signum).name}", rt._last_t)
