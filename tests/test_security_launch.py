@@ -190,3 +190,15 @@ def test_bench_loop_with_usrpwd_agents_started_before_the_router():
 
     res = loop_bench(1.0, record=False, security="usrpwd")
     assert res["exit_code"] == 0 and res["security"] == "usrpwd" and res["sim_s"] >= 1.0 - 1e-9, res
+
+
+def test_loop_security_bench_pairs_each_run_with_its_neighbouring_none_runs(monkeypatch):
+    import quadflock.ops.bench as bench
+
+    rates = iter([0.6, 0.54, 0.5, 0.5, 0.55])
+    monkeypatch.setattr(bench, "loop_bench", lambda d, r, scenario=None, security="none": {
+        "security": security, "sim_seconds_per_wall_second": next(rates)})
+    out = bench.loop_security_bench(1.0, False, ["none", "tls", "none", "usrpwd", "none"])["settings"]
+    assert out["none"]["mean"] == pytest.approx(0.55) and out["tls"]["ratio_to_none"] == pytest.approx(0.54 / 0.55)
+    assert out["tls"]["paired_ratios"] == [pytest.approx(0.54 / 0.55)]
+    assert out["usrpwd"]["paired_median"] == pytest.approx(0.5 / 0.525)

@@ -291,16 +291,26 @@ def loop_security_bench(duration_s: float, record: bool, securities: list[str], 
     for r in runs:
         by.setdefault(r["security"], []).append(r["sim_seconds_per_wall_second"])
     base = float(np.mean(by["none"])) if "none" in by else None
+    # paired: each run against the none runs just before and after it (the machine's load drifts)
+    rate = [r["sim_seconds_per_wall_second"] for r in runs]
+    paired: dict[str, list[float]] = {}
+    for i, r in enumerate(runs):
+        near = [rate[j] for j in (i - 1, i + 1) if 0 <= j < len(runs) and runs[j]["security"] == "none"]
+        if r["security"] != "none" and near and min(near) > 0:
+            paired.setdefault(r["security"], []).append(rate[i] / float(np.mean(near)))
     table = Table(title=f"bench loop, {duration_s:g} simulated s per run, security in turn: {' '.join(securities)}")
-    for c in ("security", "runs", "sim s / wall s (each)", "mean", "ratio to none"):
+    for c in ("security", "runs", "sim s / wall s (each)", "mean", "ratio to none", "paired ratios (median)"):
         table.add_column(c, justify="right")
     out: dict = {"order": list(securities), "runs": runs, "settings": {}}
     for sec, vals in by.items():
         mean = float(np.mean(vals))
         ratio = mean / base if base else None
-        out["settings"][sec] = {"sim_seconds_per_wall_second": vals, "mean": mean, "ratio_to_none": ratio}
+        pr = paired.get(sec, [])
+        out["settings"][sec] = {"sim_seconds_per_wall_second": vals, "mean": mean, "ratio_to_none": ratio,
+                                "paired_ratios": pr, "paired_median": float(np.median(pr)) if pr else None}
         table.add_row(sec, str(len(vals)), " ".join(f"{v:.3f}" for v in vals), f"{mean:.3f}",
-                      "-" if ratio is None else f"{ratio:.3f}")
+                      "-" if ratio is None else f"{ratio:.3f}",
+                      " ".join(f"{v:.2f}" for v in pr) + (f" ({np.median(pr):.3f})" if pr else "-"))
     console.print(table)
     console.print(json.dumps(out["settings"]))
     return out
