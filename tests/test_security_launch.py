@@ -190,6 +190,7 @@ def test_bench_loop_with_usrpwd_agents_started_before_the_router():
 
     res = loop_bench(1.0, record=False, security="usrpwd")
     assert res["exit_code"] == 0 and res["security"] == "usrpwd" and res["sim_s"] >= 1.0 - 1e-9, res
+    assert res["cpu_s_per_sim_s"] > 0
 
 
 def test_loop_security_bench_pairs_each_run_with_its_neighbouring_none_runs(monkeypatch):

@@ -262,24 +262,39 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
     with tempfile.TemporaryDirectory() as tmp:
         launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump()),
                             scenario_text=yaml.safe_dump(scn.model_dump()), out_dir=Path(tmp) / "run", quiet=True)
+        cpu0 = _cpu_s()
         code = launcher.up()
+        cpu_s = _cpu_s() - cpu0
         summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
     ticks = summary["sim_time_s"] * 1000.0
     miss = summary["deadline_misses"] / max(ticks * len(scn.agents), 1)
     res = {"exit_code": code, "sim_s": summary["sim_time_s"], "record": record, "rerun": rerun or None,
            "security": security,
            "sim_seconds_per_wall_second": summary["sim_seconds_per_wall_second"],
+           # CPU (user + sys) of every process of the stack and the launcher per simulated second: the cost,
+           # less sensitive than the wall clock to what else the machine runs
+           "cpu_s_per_sim_s": cpu_s / summary["sim_time_s"] if summary["sim_time_s"] else None,
            "missed_tick_share": miss, "deadline_misses": summary["deadline_misses"],
            "wbc_tick_ms": summary["wbc_tick_ms"]}
     table = Table(title=f"sim-host + 2 PD agents, lockstep over Zenoh, {duration_s:.0f} simulated s")
-    for c in ("security", "record", "sim s / wall s", "missed ticks", "agent tick ms (median / p99)"):
+    for c in ("security", "record", "sim s / wall s", "CPU s / sim s", "missed ticks", "agent tick ms (median / p99)"):
         table.add_column(c, justify="right")
     w = summary["wbc_tick_ms"] or {}
-    table.add_row(security, str(record), f"{res['sim_seconds_per_wall_second']:.3f}", f"{miss:.2%}",
+    cpu = res["cpu_s_per_sim_s"]
+    table.add_row(security, str(record), f"{res['sim_seconds_per_wall_second']:.3f}",
+                  "-" if cpu is None else f"{cpu:.3f}", f"{miss:.2%}",
                   f"{w.get('median', float('nan')):.3f} / {w.get('p99', float('nan')):.3f}")
     console.print(table)
     console.print(json.dumps(res))
     return res
+
+
+def _cpu_s() -> float:
+    """CPU seconds (user + sys) of this process and of its reaped descendants (the stack's processes)."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def loop_security_bench(duration_s: float, record: bool, securities: list[str], scenario: Path | None = None) -> dict:
@@ -299,18 +314,22 @@ def loop_security_bench(duration_s: float, record: bool, securities: list[str], 
         if r["security"] != "none" and near and min(near) > 0:
             paired.setdefault(r["security"], []).append(rate[i] / float(np.mean(near)))
     table = Table(title=f"bench loop, {duration_s:g} simulated s per run, security in turn: {' '.join(securities)}")
-    for c in ("security", "runs", "sim s / wall s (each)", "mean", "ratio to none", "paired ratios (median)"):
+    for c in ("security", "runs", "sim s / wall s (each)", "mean", "ratio to none", "paired ratios (median)",
+              "CPU s / sim s (median)"):
         table.add_column(c, justify="right")
     out: dict = {"order": list(securities), "runs": runs, "settings": {}}
     for sec, vals in by.items():
         mean = float(np.mean(vals))
         ratio = mean / base if base else None
         pr = paired.get(sec, [])
+        cpu = [r["cpu_s_per_sim_s"] for r in runs if r["security"] == sec and r.get("cpu_s_per_sim_s") is not None]
         out["settings"][sec] = {"sim_seconds_per_wall_second": vals, "mean": mean, "ratio_to_none": ratio,
-                                "paired_ratios": pr, "paired_median": float(np.median(pr)) if pr else None}
+                                "paired_ratios": pr, "paired_median": float(np.median(pr)) if pr else None,
+                                "cpu_s_per_sim_s": cpu, "cpu_median": float(np.median(cpu)) if cpu else None}
         table.add_row(sec, str(len(vals)), " ".join(f"{v:.3f}" for v in vals), f"{mean:.3f}",
                       "-" if ratio is None else f"{ratio:.3f}",
-                      " ".join(f"{v:.2f}" for v in pr) + (f" ({np.median(pr):.3f})" if pr else "-"))
+                      " ".join(f"{v:.2f}" for v in pr) + (f" ({np.median(pr):.3f})" if pr else "-"),
+                      f"{np.median(cpu):.3f}" if cpu else "-")
     console.print(table)
     console.print(json.dumps(out["settings"]))
     return out
