@@ -203,3 +203,19 @@ def test_loop_security_bench_pairs_each_run_with_its_neighbouring_none_runs(monk
     assert out["none"]["mean"] == pytest.approx(0.55) and out["tls"]["ratio_to_none"] == pytest.approx(0.54 / 0.55)
     assert out["tls"]["paired_ratios"] == [pytest.approx(0.54 / 0.55)]
     assert out["usrpwd"]["paired_median"] == pytest.approx(0.5 / 0.525)
+
+
+def test_the_router_cannot_wait_for_its_clients(tmp_path):
+    """Under security the sim-host is the router: a depends_on of it on a Zenoh service (the recorder of
+    demo-recorder.yaml) could never hold, and is refused in one line; on the planner (no Zenoh) it is fine."""
+    d = yaml.safe_load((CONFIG_DIR / "compose" / "demo-recorder.yaml").read_text())
+    d["security"] = {"identity": "tls"}
+    d["services"]["simhost"]["zenoh"] = {"listen": ["tls/127.0.0.1:0"]}
+    comp = write_yaml(tmp_path / "compose.yaml", d)
+    with pytest.raises(ConfigError) as ei:
+        load_compose(comp)
+    assert "\n" not in str(ei.value) and "services.simhost.depends_on 'recorder'" in str(ei.value), ei.value
+    del d["services"]["recorder"], d["services"]["simhost"]["depends_on"]
+    d["services"] = {"planner": {"role": "planner"}, **d["services"]}
+    d["services"]["simhost"]["depends_on"] = {"planner": {"condition": "completed"}}
+    assert load_compose(write_yaml(tmp_path / "ok.yaml", d)).security.identity == "tls"

@@ -504,6 +504,11 @@ class ComposeConfig(_Strict):
         wrong = [e for e in listen if not e.startswith(scheme)]
         if wrong:
             raise ValueError(f"security.identity {ident}: simhost zenoh.listen {wrong[0]!r} must be a {scheme} endpoint")
+        name = next(n for n, s in self.services.items() if s.role == "simhost")
+        waits = [d for d in sim[0].depends_on if self.services.get(d) is not None and self.services[d].role != "planner"]
+        if waits:
+            raise ValueError(f"security.identity {ident}: services.{name}.depends_on {waits[0]!r}: the sim-host is the "
+                             f"router every other service connects to, so it starts first and cannot wait for them")
         return self
 
     @model_validator(mode="after")
