@@ -59,7 +59,7 @@ def test_short_eval_writes_results_summary_and_figure(short_eval):
         for k in ("min_robot_robot_distance_m", "min_robot_obstacle_distance_m", "min_h", "wall_time_s"):
             assert isinstance(r[k], float)
         assert r["nmpc_solve_ms"]["median"] > 0
-        assert r["stop_reason"].startswith("decided:") or r["failure"] == "timeout"
+        assert (r["stop_reason"] or "").startswith("decided:") or r["failure"] == "timeout"
     summary = json.loads((out / E.SUMMARY).read_text())
     s = summary["controllers"]["hocbf_dnmpc"]
     k = sum(r["success"] for r in rows)

@@ -350,7 +350,11 @@ class SimHost:
         summary = build_summary(self.metrics, sim_time=self.tick * self.dt, wall_time=time.monotonic() - wall0,
                                 completed=completed, shims=self.shims, agent_status=self.agent_status)
         summary["mode"] = self.opt.mode
-        summary["stop_reason"] = f"decided: {self.decided}" if self.decided is not None else \
+        decided = self.decided
+        if decided is None and completed and self.opt.stop_when_decided:
+            # the duration ran out within settle_s of the last goal: decided at the end
+            decided = self.metrics.decided(self.tick * self.dt, settle_s=0.0)
+        summary["stop_reason"] = f"decided: {decided}" if decided is not None else \
             (None if completed else self.stop_reason)
         summary["rejected_messages"]["status"] = self.rejected_status
         if self._recorder_seen:
