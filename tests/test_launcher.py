@@ -19,7 +19,7 @@ import psutil
 import pytest
 import yaml
 
-from conftest import QUADFLOCK, REPO, ProcGroup, compose_dict, new_team, scenario_dict, write_yaml
+from conftest import QUADFLOCK, ProcGroup, compose_dict, new_team, scenario_dict, write_yaml
 from quadflock.common.config import CONFIG_DIR, ConfigError, load_compose
 
 pytestmark = pytest.mark.zenoh
@@ -100,6 +100,16 @@ def only_run_dir(runs: Path) -> Path:
 
 def up(comp: Path, *extra: str) -> ProcGroup:
     return ProcGroup([QUADFLOCK, "up", str(comp), "--runs", str(comp.parent / "runs"), *extra], cwd=comp.parent)
+
+
+def up_to_exit(comp: Path, timeout: float) -> tuple[ProcGroup, int]:
+    """``quadflock up comp`` until it exits (killed after ``timeout`` s): the group and its code."""
+    p = up(comp)
+    try:
+        rc = p.wait(timeout)
+    finally:
+        p.kill()
+    return p, rc
 
 
 def gone(pids) -> list[int]:
@@ -184,11 +194,7 @@ def test_depends_on_conditions_are_honoured_in_time(tmp_path):
                    "command": fake(tmp_path, token="agent/1", life=1.0)},
         "agent2": {"role": "agent", "id": 2, "depends_on": cond, "command": fake(tmp_path, token="agent/2", life=1.0)},
     })
-    p = up(comp)
-    try:
-        rc = p.wait(90)
-    finally:
-        p.kill()
+    p, rc = up_to_exit(comp, 90)
     assert rc == 0, p.output[-3000:]
     run = only_run_dir(tmp_path / "runs")
     meta = json.loads((run / "run.json").read_text())
@@ -217,11 +223,7 @@ def test_failed_one_shot_stops_the_group_and_its_dependants_never_start(tmp_path
                    "depends_on": {"planner": {"condition": "completed"}}},
     })
     t0 = time.monotonic()
-    p = up(comp)
-    try:
-        rc = p.wait(60)
-    finally:
-        p.kill()
+    p, rc = up_to_exit(comp, 60)
     assert rc == 3, p.output[-3000:]
     assert time.monotonic() - t0 < 30
     assert "agent1 cannot start: planner exited 3" in p.output
@@ -237,11 +239,7 @@ def test_restart_on_failure_2_then_the_group_goes_down_with_its_code(tmp_path):
         "agent1": {"role": "agent", "id": 1, "restart": "on-failure:2", "command": fake(tmp_path, life=0.3, exit=7)},
     }, restart_backoff_s=0.5, restart_backoff_max_s=8.0)
     t0 = time.monotonic()
-    p = up(comp)
-    try:
-        rc = p.wait(90)
-    finally:
-        p.kill()
+    p, rc = up_to_exit(comp, 90)
     assert rc == 7, p.output[-3000:]
     assert time.monotonic() - t0 < 60  # not the sim-host's 120 s: the group went down
     starts = [m["t"] for m in marks(tmp_path) if m["name"] == "agent1"]
@@ -268,11 +266,7 @@ def test_restart_on_failure_recovers(tmp_path):
         "simhost": {"role": "simhost", "command": fake(tmp_path, token="simhost/0", life=3.0, summary=True)},
         "agent1": {"role": "agent", "id": 1, "restart": "on-failure", "command": [sys.executable, str(script)]},
     }, startup_timeout_s=1.0e3)
-    p = up(comp)
-    try:
-        rc = p.wait(60)
-    finally:
-        p.kill()
+    p, rc = up_to_exit(comp, 60)
     assert rc == 0, p.output[-3000:]
     meta = json.loads((only_run_dir(tmp_path / "runs") / "run.json").read_text())
     assert meta["services"]["agent1"]["restarts"] == 1 and meta["services"]["agent1"]["exit_code"] == 0
@@ -283,11 +277,7 @@ def test_restart_always_restarts_a_clean_exit_until_the_run_ends(tmp_path):
         "simhost": {"role": "simhost", "command": fake(tmp_path, token="simhost/0", life=4.0, summary=True)},
         "agent1": {"role": "agent", "id": 1, "restart": "always", "command": fake(tmp_path, life=0.2)},
     }, restart_backoff_s=0.2, restart_backoff_max_s=0.4, startup_timeout_s=1.0e3)
-    p = up(comp)
-    try:
-        rc = p.wait(60)
-    finally:
-        p.kill()
+    p, rc = up_to_exit(comp, 60)
     assert rc == 0, p.output[-3000:]
     meta = json.loads((only_run_dir(tmp_path / "runs") / "run.json").read_text())
     n = sum(m["name"] == "agent1" for m in marks(tmp_path))
@@ -300,11 +290,7 @@ def test_startup_timeout_names_the_service_that_never_became_healthy(tmp_path):
         "agent1": {"role": "agent", "id": 1, "command": fake(tmp_path, token="agent/1"),
                    "depends_on": {"simhost": {"condition": "healthy"}}},
     }, startup_timeout_s=3.0)
-    p = up(comp)
-    try:
-        rc = p.wait(60)
-    finally:
-        p.kill()
+    p, rc = up_to_exit(comp, 60)
     assert rc != 0
     assert "startup timeout: no liveliness token from agent1, simhost (agent1 not started: waiting on depends_on)" \
         in p.output, p.output[-3000:]
