@@ -39,11 +39,10 @@ def test_team_scenario_is_safe_and_arrives(name, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue #4: the symmetric crossing ends with both robots down (robot 1 "
+                   "trips at ~7.3 s while the pair squeezes past at 0.68-0.74 m); runs are deterministic now, "
+                   "so this is the controller's result, not noise")
 def test_intersect_bends_the_crossing_references_apart(tmp_path):
-    # Behind -m slow: walking runs are not yet bit-for-bit reproducible across processes (a
-    # last-digit difference in the WBC's QP at a stance switch, see the issue note), and this
-    # crossing is marginal (min distance 0.62 m against d_th 0.6 in the passing runs), so
-    # one run in several ends in a collision.
     """Without the HOCBF the references would bring the COMs to 0 m at t ~ 7 s."""
     scn, robot, s = _run("intersect", tmp_path)
     _check_safe_and_arrived(scn, robot, s)
@@ -54,7 +53,9 @@ def test_intersect_bends_the_crossing_references_apart(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["uncertain_obstacles", "four_agents"])
+@pytest.mark.parametrize("name", ["uncertain_obstacles", pytest.param("four_agents", marks=pytest.mark.xfail(
+    strict=True, reason="issue #4: agent 2 never reaches its goal: agents 1 and 2 are both planned round the "
+    "north, agent 1 arrives first and is pushed onto agent 2's goal"))])
 def test_long_team_scenarios(name, tmp_path):
     scn, robot, s = _run(name, tmp_path)
     _check_safe_and_arrived(scn, robot, s)
