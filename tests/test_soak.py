@@ -30,3 +30,32 @@ def test_short_soak_samples_every_process_and_exits_cleanly(tmp_path):
     for p in res["processes"]:
         assert p["samples"] >= 2 and p["fds"][0] > 0 and p["threads"][0] >= 1
     assert res["deadline_misses"] is not None  # reported (a loaded machine may miss a lockstep deadline)
+
+
+def test_loop_timer_stats_while_another_thread_adds():
+    """The agent's status thread reads a loop's timer while the loop appends to it: no BufferError."""
+    import threading
+    import time
+
+    from quadflock.common.timing import LoopTimer
+
+    lt, errors, n = LoopTimer(), [], 200_000
+
+    def loop():
+        try:
+            for i in range(n):
+                lt.add(0.1)
+                if i % 50 == 0:
+                    time.sleep(0)  # hand the interpreter over, as the 1 kHz loop does between ticks
+        except Exception as exc:  # noqa: BLE001 - the failure under test
+            errors.append(exc)
+
+    th = threading.Thread(target=loop)
+    th.start()
+    reads = 0
+    while th.is_alive():
+        lt.stats()
+        reads += 1
+    th.join()
+    assert not errors, errors
+    assert reads > 10 and lt.stats()["count"] == len(lt) == n

@@ -21,7 +21,10 @@ class LoopTimer:
     def stats(self) -> dict[str, float] | None:
         if not self._ms:
             return None
-        a = np.frombuffer(self._ms, dtype=np.float64)
+        # a copy (one C call under the GIL): a numpy view of the live array would export its
+        # buffer, and the loop's next append in another thread would raise BufferError (seen
+        # at an agent's shutdown in the soak: the final status read the WBC's timer mid-append)
+        a = np.frombuffer(self._ms[:], dtype=np.float64)
         p50, p95, p99 = np.percentile(a, [50, 95, 99])
         return {"count": len(a), "median": float(p50), "p95": float(p95), "p99": float(p99), "max": float(a.max())}
 
