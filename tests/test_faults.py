@@ -315,6 +315,11 @@ def test_nmpc_stall_finds_the_spawned_child():
     p = mp.get_context("spawn").Process(target=time.sleep, args=(30,))
     p.start()
     try:
+        # a just-started child shows the parent's command line until its exec: wait for it (a
+        # chaos stall comes seconds into a run, long after the NMPC child started)
+        deadline = time.monotonic() + 10.0
+        while p.pid not in nmpc_children(os.getpid()) and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert p.pid in nmpc_children(os.getpid())
     finally:
         p.kill()
