@@ -267,13 +267,12 @@ def test_consensus_nmpc_has_no_cbf_rows_and_keeps_the_lj_term(solver):
     """wbc_cbf's SRB NMPC: the problem of an Nmpc without slots plus the consensus term. A
     neighbour 0.5 m to the left (inside sigma: LJ repulsion) moves its plan right, where the
     plain SRB NMPC keeps the line; no psi_2 rows, so its plan may approach where the HOCBF's may not."""
-    from quadflock.agent.locomotion import ConsensusNmpc
     from quadflock.agent.nmpc import Nmpc
 
     srb = a1.srb_params(ROBOT)
-    c = ConsensusNmpc(ROBOT, srb, solver=solver, n_neighbours=1)
+    c = Nmpc(ROBOT, srb, solver=solver, n_neighbours=1, cbf=False)
     plain = Nmpc(ROBOT, srb, solver=solver)
-    assert c.consensus and (solver != "sqp_hpipm" or c._hist == "") and getattr(c, "_n_cbf_rows", 0) == 0
+    assert c.consensus and c.slots and not c.hocbf and (solver != "sqp_hpipm" or c._hist == "") and getattr(c, "_n_cbf_rows", 0) == 0
     N, h = ROBOT.nmpc.horizon, ROBOT.stand.nominal_height_m + float(srb.com_offset_body[2])
     x0 = np.zeros(12)
     x0[2] = h

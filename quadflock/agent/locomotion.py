@@ -14,7 +14,7 @@ The scenario's ``controller`` picks the plan half's NMPC (the same gait, foothol
 WBC for all, as in the paper's V-C comparison): ``srb_nmpc`` / ``hocbf_dnmpc`` the SRB NMPC
 (``nmpc.Nmpc``, with the HOCBF when it has slots); ``euclid_lip`` the LIP DNMPC with Euclidean
 distance constraints (``lip_nmpc.LipNmpc``); ``wbc_cbf`` the SRB NMPC without CBFs, consensus
-kept (``ConsensusNmpc``), and a first-order CBF on COM distances as hard rows of the WBC QP
+kept (``Nmpc(cbf=False)``), and a first-order CBF on COM distances as hard rows of the WBC QP
 (``wbc_tasks.com_distance_cbf_rows``), on the neighbours' and obstacles' positions the plan
 step hands over in the packet (``PlanPacket.cbf``).
 """
@@ -30,8 +30,9 @@ import pinocchio as pin
 from ..common import a1, msgs
 from ..common.config import AgentCfg, RobotConfig
 from . import footsteps as fs
-from .command import CommandReference, PlannedReference
+from .command import ARRIVE_M, CommandReference, PlannedReference
 from .controller import JointCommand, PlanContext, PlanResult
+from .deadlock import ReferenceOffset, right_hand_bias
 from .gait import GaitScheduler
 from . import wbc_tasks as T
 from .nmpc import FALLBACK, MAX_ITER, Nmpc
@@ -60,24 +61,6 @@ class PlanPacket:
     cbf: tuple | None = None
 
 
-class ConsensusNmpc(Nmpc):
-    """The SRB NMPC of eq. 14 without its HOCBF constraints, the consensus term kept (the
-    ``wbc_cbf`` baseline's NMPC): built with neighbour slots (the LJ term reads them) but no
-    barrier rows. (``Nmpc`` builds the HOCBF whenever it has slots; this builds its problem as
-    for no slots plus the consensus, then lets ``solve`` pack the neighbours as usual.)"""
-
-    def _build(self):
-        self.hocbf = False  # the build: no psi_2 rows, no h-history states
-        try:
-            super()._build()
-        finally:
-            self.hocbf = self.n_neighbours + self.n_obstacles > 0  # solve: the slots are packed and passed
-        self._min_resolve = False
-
-    def _psi2_violation(self, x, nb, obs, act) -> float:
-        return 0.0
-
-
 class LocomotionPlanner:
     """The plan half: gait scheduling, footholds, reference and the NMPC."""
 
@@ -98,7 +81,7 @@ class LocomotionPlanner:
 
             self.nmpc = LipNmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
         elif self.wbc_cbf:
-            self.nmpc = ConsensusNmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=0)
+            self.nmpc = Nmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=0, cbf=False)  # consensus, no HOCBF
         else:
             self.nmpc = Nmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
         self.N = self.nmpc.N
@@ -114,6 +97,10 @@ class LocomotionPlanner:
             self.command_ref = PlannedReference(plan, agent.id, com_height, float(srb.com_offset_body[2]))
         else:
             self.command_ref = CommandReference.from_agent(agent, com_height)
+        self.deadlock = robot.deadlock
+        self.offset = ReferenceOffset(robot.deadlock.speed_mps, robot.deadlock.return_mps, robot.deadlock.max_offset_m)
+        self._bias = np.zeros(2)
+        self._off_away = False
         self.terrain = terrain
         self.foot_radius = robot.model.foot_radius_m
         self.fh_params = fs.FootholdParams(k=robot.gait.raibert_k, reach=robot.gait.foot_reach_m,
@@ -142,19 +129,20 @@ class LocomotionPlanner:
             # the ground under the robot: where its stance feet stand (low-passed)
             g = float(feet_now[stance_now, 2].mean()) - self.foot_radius
             self._ground = g if self._ground is None else self._ground + GROUND_FILTER * (g - self._ground)
-        x_ref = cmd.horizon(t, x0, self.N, self.ts, ground=self._ground or 0.0)
+        x_ref = self._reference(t, x0, ctx)
         trotting = self.gait.active is self.gait.trot
-        if cmd.active(t) and not trotting:
+        walk = cmd.active(t) or self._off_away
+        if walk and not trotting:
             self.gait.request("trot", t)
             self.mode = "trot"
-        elif trotting and not cmd.active(t):
+        elif trotting and not walk:
             self.gait.request("stand", t)  # at the goal: stop at the next step boundary
             self.mode = "stand"
         self.gait.update(t)
         contacts = self.gait.schedule(t, self.N, self.ts)
         stance_now, _, t_left = self.gait.leg_phase(t)
         t_left = np.minimum(t_left, self.gait.trot.period_s)  # standing: inf
-        holds = fs.footholds(m.base_pos[:2], float(x0[8]), x0[3:5], cmd.velocity_world(t), cmd.yaw_rate(t),
+        holds = fs.footholds(m.base_pos[:2], float(x0[8]), x0[3:5], cmd.velocity_world(t) + self._bias, cmd.yaw_rate(t),
                              self.hip_xy, np.where(stance_now, t_left + self.gait.trot.swing_s, t_left),
                              self.t_stance, max(float(x0[2]) - self.terrain(float(x0[0]), float(x0[1])), 0.05),
                              self.fh_params, self.terrain)
@@ -164,6 +152,37 @@ class LocomotionPlanner:
             holds = np.where(np.isfinite(feet_now), feet_now, 0.0)
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
                           res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.wbc_cbf else None)
+
+    def _reference(self, t: float, x0: np.ndarray, ctx: PlanContext | None) -> np.ndarray:
+        """x_ref over the horizon: the command's (or plan's), bent by the right-hand rule
+        (agent/deadlock.py). The command sees the robot in the offset's frame (its lead and
+        arrival rules then hold for the bent reference), and the offset is added back."""
+        cmd, dl = self.command_ref, self.deadlock
+        bias = self._bias
+        bias[:] = 0.0
+        if dl.rule == "right_hand" and ctx is not None and (ctx.neighbours or len(ctx.obstacles)):
+            nb = [e for e in ctx.neighbours if len(e.xy)]
+            nb_xy = np.array([e.xy[0] for e in nb]).reshape(-1, 2)
+            nb_v = np.array([(e.xy[1] - e.xy[0]) / self.ts if e.alive and len(e.xy) > 1 else np.zeros(2)
+                             for e in nb]).reshape(-1, 2)
+            bias[:] = right_hand_bias(x0[:2], cmd.velocity_world(t), nb_xy, nb_v, ctx.obstacles, self.d_th,
+                                      dl.speed_mps, dl.range_m, dl.closing_mps,
+                                      dl.obstacle_range_m if dl.obstacles else None)
+        off = self.offset.step(bias, self.ts)
+        if not off.any():
+            x_ref = cmd.horizon(t, x0, self.N, self.ts, ground=self._ground or 0.0)
+            self._off_away = False
+            return x_ref
+        x_shift = np.array(x0, float)
+        x_shift[:2] -= off
+        x_ref = cmd.horizon(t, x_shift, self.N, self.ts, ground=self._ground or 0.0)
+        x_ref[:, 0:2] += off + np.outer(np.arange(self.N + 1) * self.ts, bias)
+        x_ref[:, 3:5] += bias
+        # a bent reference that leaves a standing robot behind (the offset returning after it
+        # arrived) has it walk back, with the command's arrival hysteresis
+        away = float(np.hypot(*(x_ref[0, 0:2] - x0[:2])))
+        self._off_away = away > (0.5 * ARRIVE_M if not self._off_away else 0.25 * ARRIVE_M)
+        return x_ref
 
     def _cbf_points(self, x0: np.ndarray, ctx: PlanContext | None) -> tuple:
         """wbc_cbf: the WBC's CBF points for this step, fixed slots (the nearest n_neighbours

@@ -189,12 +189,13 @@ class Nmpc:
     Constructor options: ``n_neighbours`` / ``n_obstacles`` the slots (``hocbf.max_neighbours`` /
     ``hocbf.max_obstacles`` are the configured ones); ``formulation`` ``"min"`` | ``"per_pair"``
     (default ``hocbf.formulation``); ``consensus`` False leaves the LJ term out (default: on
-    when ``consensus.w > 0`` and ``n_neighbours > 0``).
+    when ``consensus.w > 0`` and ``n_neighbours > 0``); ``cbf`` False builds no HOCBF rows (the
+    slots still feed the consensus: the ``wbc_cbf`` baseline's NMPC).
     """
 
     def __init__(self, robot_cfg: RobotConfig, srb: SrbParams, *, solver: str | None = None,
                  n_neighbours: int = 0, n_obstacles: int = 0, formulation: str | None = None,
-                 consensus: bool | None = None):
+                 consensus: bool | None = None, cbf: bool = True):
         cfg = robot_cfg.nmpc
         self.cfg = cfg
         self.solver = solver or cfg.solver
@@ -203,7 +204,10 @@ class Nmpc:
         if n_neighbours < 0 or n_obstacles < 0:
             raise ValueError("nmpc: n_neighbours and n_obstacles must be >= 0")
         self.n_neighbours, self.n_obstacles = int(n_neighbours), int(n_obstacles)
-        self.hocbf = self.n_neighbours + self.n_obstacles > 0
+        # slots: the team's inputs are packed and passed (the HOCBF's and the LJ term's); hocbf: the
+        # psi_2 rows are built (cbf=False: the wbc_cbf baseline's NMPC, consensus without barriers)
+        self.slots = self.n_neighbours + self.n_obstacles > 0
+        self.hocbf = self.slots and bool(cbf)
         hc, cc = robot_cfg.hocbf, robot_cfg.consensus
         self.d_th, self.alpha1, self.alpha2 = hc.d_th, hc.alpha1, hc.alpha2
         self.formulation = formulation or hc.formulation
@@ -558,7 +562,7 @@ class Nmpc:
             return None, "non-finite stance foot position"
         # yaw: the reference nearest to the measured yaw (rot_to_zyx wraps to (-pi, pi])
         x_ref[:, _YAW] += _TWO_PI * np.round((x0[_YAW] - x_ref[0, _YAW]) / _TWO_PI)
-        if not self.hocbf:
+        if not self.slots:
             if (neighbours is not None and np.size(neighbours)) or (obstacles is not None and np.size(obstacles)):
                 raise ValueError("nmpc.solve: neighbours/obstacles given to an Nmpc built without slots "
                                  "(n_neighbours = n_obstacles = 0)")
@@ -748,7 +752,7 @@ class Nmpc:
             blk[:, NX:nxa] = hist[:N]
             w0[-4:] = hist[N]
         x0p[:], xrp[:], fp[:], cp[:] = x0, x_ref.ravel(), feet.ravel(), contacts.ravel()
-        if self.hocbf:
+        if self.slots:
             nbp[:], obp[:], acp[:] = nb, obs, act
         out = np.array(self._rti(self._rti_in).nonzeros())
         st = self._rti.stats()  # the MX function reports its conic's stats

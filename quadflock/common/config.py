@@ -124,6 +124,24 @@ class HocbfCfg(_Strict):
     max_neighbours: Annotated[int, Field(ge=0, le=16)] = 3
 
 
+class DeadlockCfg(_Strict):
+    """The right-hand rule that breaks the symmetric deadlocks the CBFs alone leave (ours: the
+    paper gives none; agent/deadlock.py). A neighbour (or obstacle) that the reference drives
+    into, nearer than ``range_m``, bends the agent's reference round it: tangentially to the
+    line of sight, to the agent's right for a neighbour (so two agents always turn the same
+    way round each other, as a roundabout), to the side the reference already passes on for an
+    obstacle. The bend is an offset of the reference that returns once clear."""
+
+    rule: Literal["right_hand", "none"] = "right_hand"
+    speed_mps: NonNeg = 0.25  # tangential reference velocity at full weight
+    range_m: Pos = 1.3  # COM distance to a neighbour where the bend starts
+    obstacle_range_m: Pos = 0.9  # distance to an obstacle's surface where it starts (the planner's paths keep d_th + margin)
+    closing_mps: Pos = 0.2  # the reference's approach speed at which the weight is full
+    return_mps: Pos = 0.15  # once clear, the offset returns at most this fast
+    max_offset_m: Pos = 1.5
+    obstacles: bool = True  # also bend round obstacles the reference drives into
+
+
 class ConsensusCfg(_Strict):
     w: NonNeg = 1e9  # paper V-A
     eps: Pos = 50.0  # paper V-A
@@ -223,6 +241,7 @@ class RobotConfig(_Strict):
     gait: GaitCfg = GaitCfg()
     hocbf: HocbfCfg = HocbfCfg()
     consensus: ConsensusCfg = ConsensusCfg()
+    deadlock: DeadlockCfg = DeadlockCfg()
     wbc: WbcCfg = WbcCfg()
     baselines: BaselinesCfg = BaselinesCfg()  # the comparison's baseline controllers (paper V-C)
 

@@ -1,0 +1,90 @@
+"""The right-hand rule: how an agent's reference gets round a neighbour or an obstacle that the
+CBFs alone would leave it pressed against (ours; the paper gives no deadlock rule).
+
+A CBF only stops an agent from coming nearer; it never says which way round. Two agents whose
+references cross symmetrically (the paper's ``intersect``) or meet head-on come to a stand
+0.6 m apart with their references still pulling them into each other, and the NMPCs push
+sideways against each other until a robot loses its footing (measured: both robots fell in
+``intersect`` at 7.4 s). The standard cure (Wang, Ames and Egerstedt 2017; Grover et al. 2020)
+is a tie-breaking perturbation tangential to the line of sight. Here it bends the reference:
+
+* a neighbour j nearer than ``range_m`` that the reference drives into (closing speed of the
+  reference's velocity against j's predicted one) adds a velocity to the agent's RIGHT of the
+  line of sight: every agent turns the same way round the others, so two agents circle each
+  other like a roundabout and one passes in front of the other;
+* an obstacle does the same, but to the side the reference already passes it on (the shorter
+  way round; its right when dead ahead);
+* the weight is ``clip((range - d) / (range - d_th)) * clip(closing / closing_mps)``, so an
+  agent walking beside another (no closing) is not bent, and the bend is full at d_th;
+* the velocities integrate into an offset of the reference (``ReferenceOffset``), which
+  returns once clear: the agent comes back to its own line (or plan) after passing.
+
+Pure functions and one small state; the plan step applies them (``locomotion.py``).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def _clip01(x: float) -> float:
+    return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
+
+
+def right_hand_bias(p: np.ndarray, v_ref: np.ndarray, nb_xy: np.ndarray, nb_v: np.ndarray,
+                    obstacles: np.ndarray, d_th: float, speed: float, range_m: float,
+                    closing_mps: float, obstacle_range_m: float | None = None) -> np.ndarray:
+    """(2,) tangential reference velocity for an agent at ``p`` whose reference moves at
+    ``v_ref``; neighbours at ``nb_xy`` (K, 2) moving at ``nb_v`` (K, 2); obstacles (L, 3)
+    x, y, radius, bent round from ``obstacle_range_m`` of their surface (None: not at all).
+    Its norm is at most ``speed``."""
+    p = np.asarray(p, float)
+    v_ref = np.asarray(v_ref, float)
+    span = max(range_m - d_th, 1e-6)
+    bias = np.zeros(2)
+    for q, vq in zip(np.asarray(nb_xy, float).reshape(-1, 2), np.asarray(nb_v, float).reshape(-1, 2)):
+        d = math.hypot(q[0] - p[0], q[1] - p[1])
+        if d >= range_m or d < 1e-9:
+            continue
+        e = (q - p) / d
+        w = _clip01((range_m - d) / span) * _clip01(float((v_ref - vq) @ e) / closing_mps)
+        bias += speed * w * np.array([e[1], -e[0]])  # the line of sight turned to the right
+    if obstacle_range_m is not None:
+        o_span = max(obstacle_range_m - d_th, 1e-6)
+        for ox, oy, r in np.asarray(obstacles, float).reshape(-1, 3):
+            c = math.hypot(ox - p[0], oy - p[1])
+            d = c - r  # to the surface: compared with d_th as the HOCBF's ||p - o|| >= d_th + r
+            if d >= obstacle_range_m or c < 1e-9:
+                continue
+            e = np.array([ox - p[0], oy - p[1]]) / c
+            right = np.array([e[1], -e[0]])
+            t = right if float(v_ref @ right) >= 0.0 else -right  # the side it already passes on
+            w = _clip01((obstacle_range_m - d) / o_span) * _clip01(float(v_ref @ e) / closing_mps)
+            bias += speed * w * t
+    n = math.hypot(bias[0], bias[1])
+    return bias * (speed / n) if n > speed else bias
+
+
+class ReferenceOffset:
+    """The reference's offset: the bias integrated, returning toward zero at up to
+    ``return_mps`` (scaled down while a bias still acts), at most ``max_offset_m`` long."""
+
+    def __init__(self, speed: float, return_mps: float, max_offset_m: float):
+        self.speed, self.return_mps, self.max_offset_m = speed, return_mps, max_offset_m
+        self.offset = np.zeros(2)
+
+    def step(self, bias: np.ndarray, dt: float) -> np.ndarray:
+        b = np.asarray(bias, float)
+        if not np.isfinite(b).all():
+            b = np.zeros(2)
+        o = self.offset + b * dt
+        n = math.hypot(o[0], o[1])
+        if n > 0.0:
+            back = self.return_mps * dt * (1.0 - min(math.hypot(b[0], b[1]) / max(self.speed, 1e-9), 1.0))
+            o *= max(n - back, 0.0) / n
+            n = math.hypot(o[0], o[1])
+            if n > self.max_offset_m:
+                o *= self.max_offset_m / n
+        self.offset = o
+        return o

@@ -1,0 +1,111 @@
+"""The right-hand rule (agent/deadlock.py): which way a reference is bent round a neighbour or
+an obstacle, when it is not, and how the offset returns."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from quadflock.agent.deadlock import ReferenceOffset, right_hand_bias
+
+D_TH, SPEED, RANGE, CLOSING, O_RANGE = 0.6, 0.25, 1.3, 0.2, 0.9
+NO_OBS = np.zeros((0, 3))
+PROP = settings(max_examples=200, deadline=None, derandomize=True)
+
+
+def bias(p, v, nb=(), nbv=(), obs=NO_OBS, o_range=O_RANGE):
+    return right_hand_bias(np.asarray(p, float), np.asarray(v, float), np.asarray(nb, float).reshape(-1, 2),
+                           np.asarray(nbv, float).reshape(-1, 2), obs, D_TH, SPEED, RANGE, CLOSING, o_range)
+
+
+coord = st.floats(-3, 3, allow_nan=False)
+vel = st.floats(-0.6, 0.6, allow_nan=False)
+
+
+@PROP
+@given(p=st.tuples(coord, coord), q=st.tuples(coord, coord), v1=st.tuples(vel, vel), v2=st.tuples(vel, vel))
+def test_two_agents_always_turn_the_same_way_round_each_other(p, q, v1, v2):
+    """Each bias is tangential to the line of sight (it never closes the distance) and the
+    pair's relative bias turns them counter-clockwise round each other (each keeps to its
+    right, as on a right-hand-traffic roundabout): no symmetric standoff."""
+    p, q = np.array(p), np.array(q)
+    d = np.hypot(*(q - p))
+    if d < 1e-3:
+        return
+    b1, b2 = bias(p, v1, [q], [v2]), bias(q, v2, [p], [v1])
+    e = (q - p) / d
+    assert abs(b1 @ e) < 1e-12 and abs(b2 @ e) < 1e-12
+    assert np.hypot(*b1) <= SPEED + 1e-12 and np.hypot(*b2) <= SPEED + 1e-12
+    rel = b2 - b1  # q's motion relative to p from the biases
+    r = q - p
+    assert r[0] * rel[1] - r[1] * rel[0] >= -1e-12  # counter-clockwise (or none)
+
+
+def test_symmetric_crossing_sends_one_ahead_and_one_behind():
+    """The paper's intersect: equal x speeds, crossing y. Agent 1 (below) is sent forward, agent 2
+    (above) back, by equal amounts: the tie is broken the same way in every run."""
+    p1, p2 = np.array([2.0, 1.1]), np.array([2.0, 1.9])
+    v1, v2 = np.array([0.4, 0.24]), np.array([0.4, -0.24])
+    b1, b2 = bias(p1, v1, [p2], [v2]), bias(p2, v2, [p1], [v1])
+    assert b1[0] > 0.1 and b2[0] < -0.1
+    np.testing.assert_allclose(b1, -b2, atol=1e-12)
+
+
+def test_head_on_agents_each_step_to_their_right():
+    b1 = bias([0.0, 0.0], [0.5, 0.0], [[1.0, 0.0]], [[-0.5, 0.0]])
+    b2 = bias([1.0, 0.0], [-0.5, 0.0], [[0.0, 0.0]], [[0.5, 0.0]])
+    assert b1[1] < 0 and b2[1] > 0  # right of +x is -y; right of -x is +y
+    assert b1[1] == pytest.approx(-SPEED * (RANGE - 1.0) / (RANGE - D_TH))
+
+
+@pytest.mark.parametrize("d", [RANGE, 2.0, 5.0])
+def test_out_of_range_is_not_bent(d):
+    np.testing.assert_array_equal(bias([0, 0], [0.5, 0], [[d, 0]], [[-0.5, 0]]), 0.0)
+
+
+def test_walking_beside_a_neighbour_or_away_from_it_is_not_bent():
+    """Side by side with the same velocity (push_pair, consensus pairs): no closing, no bend;
+    nor walking away from it, nor standing while it passes by."""
+    np.testing.assert_array_equal(bias([0, 0], [0.5, 0], [[0, 0.9]], [[0.5, 0]]), 0.0)
+    np.testing.assert_array_equal(bias([0, 0], [-0.5, 0], [[0.8, 0]], [[0.0, 0]]), 0.0)
+    np.testing.assert_array_equal(bias([0, 0], [0.0, 0], [[0.8, 0.0]], [[0.0, 0.5]]), 0.0)
+
+
+def test_full_weight_at_d_th_and_full_closing():
+    b = bias([0, 0], [0.5, 0], [[D_TH, 0]], [[0, 0]])
+    np.testing.assert_allclose(b, [0.0, -SPEED])
+
+
+def test_obstacle_dead_ahead_is_passed_on_the_right_and_an_offset_one_on_its_near_side():
+    ahead = np.array([[0.8, 0.0, 0.1]])  # surface 0.7 m away
+    assert bias([0, 0], [0.5, 0], obs=ahead)[1] < 0
+    left_of_path = np.array([[0.8, 0.1, 0.1]])  # the reference already passes it on its right
+    assert bias([0, 0], [0.5, 0], obs=left_of_path)[1] < 0
+    right_of_path = np.array([[0.8, -0.1, 0.1]])
+    assert bias([0, 0], [0.5, 0], obs=right_of_path)[1] > 0
+    np.testing.assert_array_equal(bias([0, 0], [0.5, 0], obs=ahead, o_range=None), 0.0)
+    far = np.array([[0.8 + O_RANGE, 0.0, 0.1]])
+    np.testing.assert_array_equal(bias([0, 0], [0.5, 0], obs=far), 0.0)
+
+
+def test_biases_add_and_are_clipped_to_the_speed():
+    b = bias([0, 0], [0.5, 0], [[D_TH, 0.0], [D_TH * 0.8, -D_TH * 0.6]], [[0, 0], [0, 0]])
+    assert np.hypot(*b) == pytest.approx(SPEED)
+
+
+def test_offset_integrates_the_bias_then_returns_at_its_rate_and_is_bounded():
+    off = ReferenceOffset(SPEED, return_mps=0.15, max_offset_m=0.5)
+    for _ in range(100):  # 1 s of full bias
+        off.step(np.array([0.0, -SPEED]), 0.01)
+    np.testing.assert_allclose(off.offset, [0.0, -0.25])
+    for _ in range(100):
+        off.step(np.zeros(2), 0.01)
+    np.testing.assert_allclose(off.offset, [0.0, -0.10], atol=1e-9)  # 0.15 m/s back
+    for _ in range(100):
+        off.step(np.zeros(2), 0.01)
+    np.testing.assert_array_equal(off.offset, 0.0)  # never past zero
+    for _ in range(400):
+        off.step(np.array([SPEED, 0.0]), 0.01)
+    assert np.hypot(*off.offset) == pytest.approx(0.5)
+    off.step(np.array([np.nan, 0.0]), 0.01)
+    assert np.isfinite(off.offset).all()
