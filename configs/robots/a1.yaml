@@ -95,6 +95,17 @@ consensus:
   sigma: 0.85              # paper V-A (m)
   rho_lin_m: 0.85          # paper: none. Below sigma, U continues along its tangent (repulsion clipped to 24 eps/sigma);
                            # unclipped, two agents starting 0.62 m apart overshot to 1.10 m with 15 mm height RMS (clipped: 0.97 m, 2 mm)
+deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how near, never which way round:
+                           # in intersect both robots pressed sideways into each other at 0.6 m and fell (7.4 s)
+  rule: right_hand         # right_hand: bend the reference tangentially, to the right of a neighbour, round an
+                           # obstacle on the side already passed; none: the paper's DNMPC alone
+  speed_mps: 0.25          # ours: tangential reference velocity at full weight (about half the walking speed)
+  range_m: 1.3             # ours: COM distance to a neighbour where the bend starts (d_th + 0.7 m)
+  obstacle_range_m: 0.9    # ours: distance to an obstacle's surface where it starts (planner paths keep d_th + margin)
+  closing_mps: 0.2         # ours: the reference's approach speed at which the weight is full
+  return_mps: 0.15         # ours: once clear, the offset returns at most this fast
+  max_offset_m: 1.5
+  obstacles: true
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
   kp_pos: [100.0, 100.0, 150.0]   # paper: not given
