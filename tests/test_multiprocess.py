@@ -208,6 +208,20 @@ class ClockWatch:
         self.tx.close()
 
 
+def kill_agent_at(p: ProcGroup, watch: ClockWatch, tick: int, agent_id: int) -> tuple[int, int]:
+    """Wait (the run alive, within RUN_TIMEOUT_S) for the team's clock to reach ``tick``, then
+    SIGKILL agent ``agent_id``'s process; its pid and the clock's tick just after the kill."""
+    deadline = time.monotonic() + RUN_TIMEOUT_S
+    while watch.tick < tick:
+        assert p.popen.poll() is None, p.output[-3000:]
+        assert time.monotonic() < deadline, f"the run never reached tick {tick} (at {watch.tick})"
+        time.sleep(0.01)
+    victim = p.child_pid("-m quadflock.agent", f"--id {agent_id}")
+    assert victim is not None, p.seen
+    os.kill(victim, signal.SIGKILL)
+    return victim, watch.tick
+
+
 def test_killed_agent_is_named_and_its_robot_damped(tmp_path):
     team = new_team()
     duration = 3.0
@@ -216,15 +230,7 @@ def test_killed_agent_is_named_and_its_robot_damped(tmp_path):
     watch = ClockWatch(team)
     p = start_up(comp, runs)
     try:
-        deadline = time.monotonic() + RUN_TIMEOUT_S
-        while watch.tick < 1000:  # mid-run: 1 s of the 3 s simulated
-            assert p.popen.poll() is None, p.output[-3000:]
-            assert time.monotonic() < deadline, f"the run never reached tick 1000 (at {watch.tick})"
-            time.sleep(0.01)
-        victim = p.child_pid("-m quadflock.agent", "--id 1")
-        assert victim is not None, p.seen
-        os.kill(victim, signal.SIGKILL)
-        killed_at_tick = watch.tick
+        victim, killed_at_tick = kill_agent_at(p, watch, 1000, 1)  # mid-run: 1 s of the 3 s simulated
         rc = p.wait(RUN_TIMEOUT_S)
     finally:
         p.kill()
@@ -278,14 +284,7 @@ def test_killed_agent_in_a_team_keeps_the_other_clear(tmp_path):
     watch = ClockWatch(team)
     p = start_up(comp, runs)
     try:
-        deadline = time.monotonic() + RUN_TIMEOUT_S
-        while watch.tick < 4000:  # mid-walk
-            assert p.popen.poll() is None, p.output[-3000:]
-            assert time.monotonic() < deadline, f"the run never reached tick 4000 (at {watch.tick})"
-            time.sleep(0.01)
-        victim = p.child_pid("-m quadflock.agent", "--id 2")
-        assert victim is not None, p.seen
-        os.kill(victim, signal.SIGKILL)
+        kill_agent_at(p, watch, 4000, 2)  # mid-walk
         rc = p.wait(RUN_TIMEOUT_S)
     finally:
         p.kill()
