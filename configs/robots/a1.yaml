@@ -95,6 +95,9 @@ consensus:
   sigma: 0.85              # paper V-A (m)
   rho_lin_m: 0.85          # paper: none. Below sigma, U continues along its tangent (repulsion clipped to 24 eps/sigma);
                            # unclipped, two agents starting 0.62 m apart overshot to 1.10 m with 15 mm height RMS (clipped: 0.97 m, 2 mm)
+  goal_fade_m: 1.0         # paper: none. The LJ weight fades linearly to 0 over the reference's last 1 m to the goal:
+                           # in four_agents (goals 1.2 m apart, LJ equilibrium 0.95 m) the term outweighed tracking
+                           # near the goals and drew the arrived robots into a cluster (agent 4 ended 1.85 m off its goal)
 deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how near, never which way round:
                            # in intersect both robots pressed sideways into each other at 0.6 m and fell (7.4 s)
   rule: right_hand         # right_hand: bend the reference tangentially, to the right of a neighbour, round an

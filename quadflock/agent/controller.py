@@ -38,6 +38,7 @@ class PlanResult:
     status: int  # Plan.STATUS_*
     solver: str
     timed: bool = True  # False: no optimiser ran (placeholder), so no solve time is reported
+    consensus_gain: float = 1.0  # the factor on the LJ weight w the NMPC used (consensus.goal_fade_m)
 
 
 class Controller(Protocol):

@@ -59,6 +59,7 @@ class PlanPacket:
     message: str = ""
     # wbc_cbf: the CBF's points at t0 (K, 2), their velocities (K, 2), thresholds (K,) and active mask (K,)
     cbf: tuple | None = None
+    consensus_gain: float = 1.0  # the LJ weight's factor this step (consensus.goal_fade_m)
 
 
 class LocomotionPlanner:
@@ -100,6 +101,9 @@ class LocomotionPlanner:
         self.deadlock = robot.deadlock
         self.offset = ReferenceOffset(robot.deadlock.speed_mps, robot.deadlock.return_mps, robot.deadlock.max_offset_m)
         self._bias = np.zeros(2)
+        self.goal = None if agent.goal is None else np.asarray(agent.goal, float)
+        self.goal_fade_m = robot.consensus.goal_fade_m
+        self.consensus_gain = 1.0  # this step's LJ weight factor (consensus.goal_fade_m)
         self._off_away = False
         self.terrain = terrain
         self.foot_radius = robot.model.foot_radius_m
@@ -147,11 +151,15 @@ class LocomotionPlanner:
                              self.t_stance, max(float(x0[2]) - self.terrain(float(x0[0]), float(x0[1])), 0.05),
                              self.fh_params, self.terrain)
         feet = self._horizon_feet(contacts, stance_now, feet_now, holds)
-        res = self.nmpc.solve(x0, x_ref, contacts, feet, **self._team_args(ctx))
+        team = self._team_args(ctx)
+        if team and getattr(self.nmpc, "consensus", False):
+            team["consensus_gain"] = self.consensus_gain
+        res = self.nmpc.solve(x0, x_ref, contacts, feet, **team)
         if not np.isfinite(holds).all():  # a non-finite state: keep the feet where they are
             holds = np.where(np.isfinite(feet_now), feet_now, 0.0)
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
-                          res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.wbc_cbf else None)
+                          res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.wbc_cbf else None,
+                          self.consensus_gain)
 
     def _reference(self, t: float, x0: np.ndarray, ctx: PlanContext | None) -> np.ndarray:
         """x_ref over the horizon: the command's (or plan's), bent by the right-hand rule
@@ -172,10 +180,12 @@ class LocomotionPlanner:
         if not off.any():
             x_ref = cmd.horizon(t, x0, self.N, self.ts, ground=self._ground or 0.0)
             self._off_away = False
+            self.consensus_gain = self._goal_gain(x_ref[0, 0:2])
             return x_ref
         x_shift = np.array(x0, float)
         x_shift[:2] -= off
         x_ref = cmd.horizon(t, x_shift, self.N, self.ts, ground=self._ground or 0.0)
+        self.consensus_gain = self._goal_gain(x_ref[0, 0:2])
         x_ref[:, 0:2] += off + np.outer(np.arange(self.N + 1) * self.ts, bias)
         x_ref[:, 3:5] += bias
         # a bent reference that leaves a standing robot behind (the offset returning after it
@@ -183,6 +193,15 @@ class LocomotionPlanner:
         away = float(np.hypot(*(x_ref[0, 0:2] - x0[:2])))
         self._off_away = away > (0.5 * ARRIVE_M if not self._off_away else 0.25 * ARRIVE_M)
         return x_ref
+
+    def _goal_gain(self, ref_xy: np.ndarray) -> float:
+        """The LJ term's factor: 1, fading linearly to 0 over the reference's last
+        ``consensus.goal_fade_m`` to the goal (measured on the reference, not the robot, so a robot
+        held off by a neighbour cannot hold the consensus on)."""
+        if self.goal is None or self.goal_fade_m <= 0.0:
+            return 1.0
+        d = float(np.hypot(*(np.asarray(ref_xy, float) - self.goal)))
+        return min(d / self.goal_fade_m, 1.0) if math.isfinite(d) else 1.0
 
     def _cbf_points(self, x0: np.ndarray, ctx: PlanContext | None) -> tuple:
         """wbc_cbf: the WBC's CBF points for this step, fixed slots (the nearest n_neighbours
@@ -290,7 +309,7 @@ class LocomotionController:
         pk = self.planner.plan(m, ctx)
         with self._lock:
             self._packet = pk
-        return PlanResult(pk.x, pk.u, pk.status, pk.solver)
+        return PlanResult(pk.x, pk.u, pk.status, pk.solver, consensus_gain=pk.consensus_gain)
 
     def command(self, m: Measurement) -> JointCommand:
         with self._lock:

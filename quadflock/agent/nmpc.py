@@ -249,15 +249,22 @@ class Nmpc:
     def _nb_stage(self, NB, k: int):
         return NB[2 * self.n_neighbours * k:2 * self.n_neighbours * (k + 1)]
 
+    def _lj_weights(self, act):
+        """The LJ term's per-neighbour weights: the slots' last J entries of the active vector
+        (its first J + L mask the HOCBF's slots): the slot's mask times the solve's
+        ``consensus_gain``."""
+        J, L = self.n_neighbours, self.n_obstacles
+        return act[J + L:J + L + J]
+
     def _consensus_stage(self, p, NB, ACT, k: int):
         """w U(x_k, p_hat_k) (eq. 15's consensus term, eq. 16), divided by cost_scale."""
         return (self.w / self.cost_scale) * consensus_potential(
-            p[:2], self._nb_stage(NB, k), self.eps, self.sigma, ACT[:self.n_neighbours], self.rho_lin)
+            p[:2], self._nb_stage(NB, k), self.eps, self.sigma, self._lj_weights(ACT), self.rho_lin)
 
     def _consensus_hessian(self, p, NB, ACT, k: int):
         """The PSD part of the consensus term's xy Hessian at stage k (RTI), divided by cost_scale."""
         return (self.w / self.cost_scale) * convexified_hessian(
-            p[:2], self._nb_stage(NB, k), self.eps, self.sigma, ACT[:self.n_neighbours], self.rho_lin)
+            p[:2], self._nb_stage(NB, k), self.eps, self.sigma, self._lj_weights(ACT), self.rho_lin)
 
     def _barriers(self, p, NB, OBS, ACT, k: int):
         """h(x_k) (paper eq. 6): the min form (one, Sec. V-A) or one per slot (per_pair), as a
@@ -287,7 +294,8 @@ class Nmpc:
         # stage-major (x, y) per neighbour, then one margin per neighbour
         NB = ca.SX.sym("neighbours", 2 * self.n_neighbours * (N + 1) + self.n_neighbours)
         OBS = ca.SX.sym("obstacles", 3 * self.n_obstacles)  # x_1 y_1 x_2 y_2 ... r_1 r_2 ...
-        ACT = ca.SX.sym("active", self.n_neighbours + self.n_obstacles)  # 1: a real slot, 0: parked
+        # 1: a real slot, 0: parked (J neighbours, L obstacles), then the LJ weights of the J neighbours
+        ACT = ca.SX.sym("active", 2 * self.n_neighbours + self.n_obstacles)
         self._n_par = {"nb": NB.numel(), "obs": OBS.numel(), "act": ACT.numel()}
         if self.solver == "ipopt":
             self._build_ipopt(X0, XREF, FEET, NB, OBS, ACT)
@@ -475,16 +483,15 @@ class Nmpc:
             J += self.consensus_cost(x, neighbours)
         return J
 
-    def consensus_cost(self, x: np.ndarray, neighbours) -> float:
+    def consensus_cost(self, x: np.ndarray, neighbours, consensus_gain: float = 1.0) -> float:
         """w sum_{k<N} U(x_k, p_hat_k) (eq. 15-16) of a plan, paper units, the neighbours selected
         and masked as ``solve`` does (0 when the consensus is not built)."""
         if not self.consensus:
             return 0.0
         x = np.asarray(x, dtype=float)
-        nb, _, act = self._hocbf_params(x[0], neighbours, None)
-        J = self.n_neighbours
+        nb, _, act = self._hocbf_params(x[0], neighbours, None, gain=consensus_gain)
         pts = self._nb_xy(nb)[:self.N]
-        return float(self.w * consensus_potential(x[:self.N, :2], pts, self.eps, self.sigma, act[:J],
+        return float(self.w * consensus_potential(x[:self.N, :2], pts, self.eps, self.sigma, self._lj_weights(act),
                                                   self.rho_lin).sum())
 
     def reset(self) -> None:
@@ -536,7 +543,7 @@ class Nmpc:
         self._lam, self._prev_hist = None, None
         return res
 
-    def _check_inputs(self, x0, x_ref, contacts, feet, neighbours, obstacles, margins=None):
+    def _check_inputs(self, x0, x_ref, contacts, feet, neighbours, obstacles, margins=None, gain=1.0):
         """Shapes are a programming error (ValueError); non-finite values a FALLBACK (the reason)."""
         N = self.N
         try:
@@ -571,10 +578,12 @@ class Nmpc:
                         ("neighbour margin", margins)):
             if a is not None and np.size(a) and not np.isfinite(np.asarray(a, dtype=float)).all():
                 return None, f"non-finite {what}"
-        nb, obs, act = self._hocbf_params(x0, neighbours, obstacles, record=True, margins=margins)
+        if not (np.isfinite(gain) and 0.0 <= gain <= 1.0):
+            raise ValueError(f"nmpc.solve: consensus_gain must be in [0, 1], got {gain!r}")
+        nb, obs, act = self._hocbf_params(x0, neighbours, obstacles, record=True, margins=margins, gain=gain)
         return (x0, x_ref, contacts, feet, nb, obs, act), ""
 
-    def _hocbf_params(self, x0, neighbours, obstacles, record: bool = False, margins=None):
+    def _hocbf_params(self, x0, neighbours, obstacles, record: bool = False, margins=None, gain: float = 1.0):
         """The range cut and the slots: neighbours (N+1, M, 2) (with ``margins`` (M,), m added to
         d_th per neighbour) and obstacles (M, 2|3), any M, packed for the solver as (neighbours,
         obstacles, active mask). Kept: obstacles whose surface is within ``obstacle_range_m`` of
@@ -585,7 +594,7 @@ class Nmpc:
         nb = np.empty((N + 1, J, 2))
         nb[:] = p0 + _PARK_M
         mrg = np.zeros(J)
-        act = np.zeros(J + L)
+        act = np.zeros(2 * J + L)
         nb_used = nb_drop = ob_used = ob_drop = 0
         if neighbours is not None and np.size(neighbours):
             a = np.asarray(neighbours, dtype=float)
@@ -623,6 +632,7 @@ class Nmpc:
             obs[:2, :ob_used] = o[near[:ob_used], :2].T
             obs[2, :ob_used] = r[near[:ob_used]]
             act[J:J + ob_used] = 1.0
+        act[J + L:] = act[:J] * gain  # the LJ weights
         if record:
             self._sel = (nb_used, nb_drop, ob_used, ob_drop)
         # solver layout: neighbours stage-major (x, y), then margins; obstacles x_1 y_1 ... x_L y_L, r_1 ... r_L
@@ -638,7 +648,7 @@ class Nmpc:
         self._off[J:] = self.d_th + obs[2 * L:]
         d = pts - xy[:, None]
         h = np.sqrt((d * d).sum(axis=2)) - self._off
-        h[:, act < 0.5] = _H_PARKED
+        h[:, act[:J + L] < 0.5] = _H_PARKED
         return h
 
     def _psi2_violation(self, x: np.ndarray, nb, obs, act) -> float:
@@ -684,12 +694,15 @@ class Nmpc:
         return x, u
 
     def solve(self, x0, x_ref, contacts, feet, neighbours=None, obstacles=None, *,
-              neighbour_margins=None) -> NmpcResult:
+              neighbour_margins=None, consensus_gain: float = 1.0) -> NmpcResult:
         """One NMPC step (see the class doc for the arguments); never raises on non-finite data.
         ``neighbour_margins`` (M,), one per neighbour given (m, >= 0): added to d_th for that
-        neighbour (e.g. a margin growing with the age of a stale plan); default 0."""
+        neighbour (e.g. a margin growing with the age of a stale plan); default 0.
+        ``consensus_gain`` in [0, 1] scales the LJ term's w for this step (the planner fades it
+        near the agent's goal: ``consensus.goal_fade_m``)."""
         t0 = time.perf_counter()
-        args, why = self._check_inputs(x0, x_ref, contacts, feet, neighbours, obstacles, neighbour_margins)
+        args, why = self._check_inputs(x0, x_ref, contacts, feet, neighbours, obstacles, neighbour_margins,
+                                       consensus_gain)
         if args is None:
             return self._fallback(t0, why, None, None, None if why.startswith("non-finite contact") else contacts)
         x0, x_ref, contacts = args[:3]
@@ -716,7 +729,7 @@ class Nmpc:
         if self.consensus:  # eq. 15's w U, with the slots of this solve
             J = self.n_neighbours
             pts = self._nb_xy(args[4])[:self.N]
-            cost += float(self.w * consensus_potential(x[:self.N, :2], pts, self.eps, self.sigma, args[6][:J],
+            cost += float(self.w * consensus_potential(x[:self.N, :2], pts, self.eps, self.sigma, self._lj_weights(args[6]),
                                                        self.rho_lin).sum())
         nu, nd, ou, od = self._sel
         if nd or od:

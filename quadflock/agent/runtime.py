@@ -111,7 +111,8 @@ class AgentCore:
         ctx = self.context(m.tick // self.ticks_per_step)
         r = self.controller.plan(m, ctx)
         ms = (time.perf_counter() - t0) * 1e3
-        self.consensus_cost = plan_consensus_cost(r.x, ctx.neighbours, self.robot) if r.timed else 0.0
+        self.consensus_cost = (plan_consensus_cost(r.x, ctx.neighbours, self.robot) * r.consensus_gain
+                               if r.timed else 0.0)
         if r.timed:
             self.nmpc_timer.add(ms)
         self.placeholder_plan = not r.timed

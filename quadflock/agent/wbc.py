@@ -11,7 +11,8 @@ QP (variables x = [dv (18), f (3 nc)], nc = number of stance feet; ``wbc_tasks``
                                               GRF tracking, a small regularisation
     s.t. M[:6] dv + h[:6] = Jc[:, :6]^T f     floating-base dynamics (the six unactuated rows)
          Jc dv + Jdot_c v = 0                 stance feet fixed
-         friction pyramid, 0 <= f_z <= fz_max (``nmpc.mu``, ``nmpc.fz_max_n``)
+         |f_x| + |f_y| <= mu f_z, 0 <= f_z <= fz_max   friction pyramid (``nmpc.mu``, ``nmpc.fz_max_n``;
+                                              the shape of MuJoCo's pyramidal cone, ``wbc_tasks``)
          |M[6:] dv + h[6:] - Jc[:, 6:]^T f| <= tau_max   (URDF effort limits)
          extra inequality tasks               (the CBF slot: ``step(..., extra=[...])``)
 

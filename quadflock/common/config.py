@@ -149,6 +149,9 @@ class ConsensusCfg(_Strict):
     # ours: below rho_lin_m the LJ potential continues along its tangent (repulsion clipped to
     # |U'(rho_lin_m)|); None: the plain LJ potential
     rho_lin_m: Pos | None = 0.85
+    # ours: the LJ weight fades linearly to 0 over the reference's last goal_fade_m to the agent's
+    # goal (0: never fades). The team walks together; at the end each robot stands at its own goal
+    goal_fade_m: NonNeg = 1.0
 
 
 class WbcCfg(_Strict):
