@@ -139,8 +139,56 @@ def test_friction_pyramid_holds_when_the_reference_asks_for_more(rc, wbc):
         assert out.ok, out.status
         f = out.f[contact]
         assert T.in_pyramid(f, wbc.mu, wbc.fz_max, tol=1e-3), f
-        assert np.isclose(np.abs(f[:, :2]).max(axis=1), wbc.mu * f[:, 2], rtol=1e-3, atol=1e-2).any()  # active
+        assert np.isclose(np.abs(f[:, :2]).sum(axis=1), wbc.mu * f[:, 2], rtol=1e-3, atol=1e-2).any()  # active
         check_dynamics(wbc, q, np.zeros(18), out)
+
+
+@pytest.mark.parametrize("nc", [1, 3])
+def test_friction_pyramid_rows_are_the_diamond(nc):
+    """The QP's rows hold a force exactly when |fx| + |fy| <= mu fz and 0 <= fz <= fz_max."""
+    mu, fz_max = 0.6, 250.0
+    fric = T.friction_pyramid(nc, mu, fz_max)
+    rng = np.random.default_rng(0)
+    f = np.column_stack([rng.uniform(-200, 200, (3600, 2)), rng.uniform(-20, 300, 3600)])
+    for fk in f.reshape(-1, nc, 3)[:1000]:
+        y = fric.C @ fk.ravel()
+        rows_ok = bool(np.all(y >= fric.l - 1e-9) and np.all(y <= fric.u + 1e-9))
+        assert rows_ok == T.in_pyramid(fk, mu, fz_max, tol=1e-9)
+    # the box's corner (inside the old |fx|, |fy| <= mu fz) is outside; the axes' ends are on the edge
+    assert not T.in_pyramid([0.5, 0.5, 1.0], mu, fz_max) and T.in_pyramid([0.6, 0.0, 1.0], mu, fz_max)
+
+
+def test_mujoco_feet_hold_the_pyramid_and_slip_outside_it(rc):
+    """Why the pyramid is a diamond: the sim's contact (pyramidal cone, the feet's friction 0.8)
+    holds |ft| = 0.75 fn along an axis but slides at |ft| = 0.6 fn on the diagonal (its limit
+    there is 0.8 / sqrt(2) = 0.57), which the old box |fx|, |fy| <= 0.6 fz allowed; the WBC
+    pyramid's vertices and edges hold. (Below the limit MuJoCo's soft contact creeps at a few
+    mm/s; past it the foot slides at 0.5 m/s and more.)"""
+    world = W.build_world(config.parse({"name": "cone", "duration_s": 1.0,
+                                        "agents": [{"id": 1, "start": [0.0, 0.0, 0.0]}]},
+                                       config.ScenarioConfig, "cone"), rc)
+    assert world.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    mu_sim, r = rc.model.foot_friction, rc.model.foot_radius_m
+    xml = f"""<mujoco><option timestep="0.001" cone="pyramidal" gravity="0 0 0"/><worldbody>
+      <geom type="plane" size="1 1 0.1"/>
+      <body pos="0 0 {r}"><joint type="slide" axis="1 0 0"/><joint type="slide" axis="0 1 0"/>
+            <joint type="slide" axis="0 0 1"/><geom type="sphere" size="{r}" mass="3" friction="{mu_sim} 0.02 0.01"
+            priority="1" solref="{W.FOOT_SOLREF[0]} {W.FOOT_SOLREF[1]}"/></body></worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+
+    def slide_speed(ratio: float, angle: float) -> float:
+        d = mujoco.MjData(m)
+        fn = 100.0  # pressed down by 100 N (no gravity), pushed sideways by ratio * fn
+        f = [ratio * fn * math.cos(angle), ratio * fn * math.sin(angle), -fn]
+        for _ in range(300):
+            d.xfrc_applied[1, :3] = f
+            mujoco.mj_step(m, d)
+        return float(np.hypot(*d.qvel[:2]))  # slide joints: the foot cannot roll
+
+    assert slide_speed(0.6, math.pi / 4) > 0.3  # in the old box, outside the sim's cone: slides
+    assert slide_speed(0.75, 0.0) < 0.03  # along an axis the sim holds up to 0.8
+    assert slide_speed(0.6 / math.sqrt(2), math.pi / 4) < 0.03  # the pyramid's diagonal edge: holds
+    assert slide_speed(0.6, 0.0) < 0.03  # the pyramid's axis vertex: holds
 
 
 def test_standing_forces_carry_the_weight(rc):

@@ -314,13 +314,19 @@ class _StanceQp:
             self.g2[:NV] += wJt @ self.drift
         if self.qp_relaxed is None:
             self.qp_relaxed = self._new_qp(self.n, 6, self.n_in, cfg)
-        if self.relaxed_initialized:
+        warm = self.relaxed_initialized
+        if warm:
             self.qp_relaxed.update(H=self.H2, g=self.g2, A=self.A_fb, b=self.b_fb, C=self.C, l=self.l, u=self.u,
                                    update_preconditioner=False)
         else:
             self.qp_relaxed.init(self.H2, self.g2, self.A_fb, self.b_fb, self.C, self.l, self.u)
             self.relaxed_initialized = True
         self.qp_relaxed.solve()
+        if warm and self.qp_relaxed.results.info.status not in _SOLVED:
+            # the warm start (or the preconditioner of an earlier state) failed it: once more afresh
+            # (measured: a random state that a fresh init solves in 7 iterations reported infeasible)
+            self.qp_relaxed.init(self.H2, self.g2, self.A_fb, self.b_fb, self.C, self.l, self.u)
+            self.qp_relaxed.solve()
         return self.qp_relaxed
 
 
