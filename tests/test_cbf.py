@@ -122,7 +122,7 @@ def test_range_cut_and_fixed_slots(slots):
     np.testing.assert_array_equal(h[:, :2], _H_PARKED)
     want = sorted(np.linalg.norm(near[:, :2], axis=1) - 0.6 - near[:, 2])[:3]
     np.testing.assert_allclose(np.sort(h[0, 2:]), want, atol=1e-12)
-    assert m._hocbf_params(x0, None, obs, record=True)[2].tolist() == [0, 0, 1, 1, 1] and m._sel == (0, 0, 3, 1)
+    assert m._hocbf_params(x0, None, obs, record=True)[2].tolist() == [0, 0, 1, 1, 1, 0, 0] and m._sel == (0, 0, 3, 1)
     # nothing in range: every slot parked and masked, the problem unchanged in size
     h_none = m.barrier_pairs(x, None, far)
     np.testing.assert_array_equal(h_none, _H_PARKED)

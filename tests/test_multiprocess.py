@@ -299,3 +299,46 @@ def test_killed_agent_in_a_team_keeps_the_other_clear(tmp_path):
     assert not [c for c in s["collisions"] if c["kind"] == "robot-robot"], s["collisions"]
     notes = {msgs.decode(d, "AgentStatus").note for t, d in mcap_raw(run_dir / "log.mcap")["agent/1/status"]}
     assert any("2: gone, held" in n for n in notes), notes
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_agent_killed_mid_intersect_is_damped_and_the_other_finishes_clear(tmp_path):
+    """Issue 7 done-when: intersect over the stack, agent 2 SIGKILLed at 6 s, while the right-hand
+    rule has the two passing each other (nearest ~0.64 m at 7-8 s without the kill): robot 2 is
+    damped within 50 ms of its last command, summary.json names the death, and robot 1 keeps
+    d_th - 0.05 m from it (held at its last position, extrapolated 0.2 s) and reaches its goal."""
+    import yaml
+
+    from quadflock.ops.logs import odom_tracks
+
+    team = new_team()
+    scn = yaml.safe_load((CONFIG_DIR / "scenarios" / "intersect.yaml").read_text())
+    scn_path = write_yaml(tmp_path / "scenario.yaml", scn)
+    comp = write_yaml(tmp_path / "compose.yaml", compose_dict(team, scn_path.name))
+    runs = tmp_path / "runs"
+    watch = ClockWatch(team)
+    p = start_up(comp, runs)
+    try:
+        kill_agent_at(p, watch, 6000, 2)
+        rc = p.wait(4 * RUN_TIMEOUT_S)
+    finally:
+        p.kill()
+        watch.close()
+    assert rc != 0
+    run_dir = run_dir_of(runs)
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["failed_processes"] == ["agent2"]
+    a1, a2 = s["agents"]["1"], s["agents"]["2"]
+    assert a2["agent_died_at_s"] is not None and a2["damped_at_s"] is not None, a2
+    raw = mcap_raw(run_dir / "log.mcap")
+    last_cmd_s = max(t for t, _ in raw["robot/2/lowcmd"]) / 1e9
+    assert 0.0 <= a2["damped_at_s"] - last_cmd_s <= 0.050, (last_cmd_s, a2["damped_at_s"])
+    assert a1["reached"] and not a1["fell"], a1
+    assert not [c for c in s["collisions"] if c["kind"] in ("robot-robot", "trunk-ground") and 1 in (c["a"], c["b"])]
+    tr = odom_tracks(run_dir / "log.mcap")
+    n = min(len(tr[1]["t"]), len(tr[2]["t"]))
+    d = np.hypot(*(tr[1]["pos"][:n, :2] - tr[2]["pos"][:n, :2]).T)
+    assert d.min() >= 0.6 - 0.05, d.min()
+    print(f"\nkilled mid-intersect: robot 1 reached at {a1['reached_at_s']} s, min distance {d.min():.3f} m, "
+          f"robot 2 damped {1e3 * (a2['damped_at_s'] - last_cmd_s):.1f} ms after its last command")

@@ -353,3 +353,25 @@ def test_dnmpc_bench_runs_every_configuration(robot, srb):
         assert {"median", "p99"} <= set(x["solve_ms"]) and {"median", "p99"} <= set(x["cpu_ms"])
         assert x["obstacles_used_mean"] <= robot.hocbf.max_obstacles
         assert x["min_h_agents_m"] > 0 and x["min_h_obstacles_m"] > 0
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_consensus_gain_scales_the_lj_term(solver, robot, srb):
+    """``consensus_gain`` (consensus.goal_fade_m near the goal): 0 gives the plan of the NMPC built
+    without the LJ term (the HOCBF kept), 1 the full term; the reported cost scales with it."""
+    x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
+    N = robot.nmpc.horizon
+    nb = np.tile([[[0.0, 0.8]]], (N + 1, 1, 1))  # inside the LJ equilibrium: repulsion
+    plans = {}
+    for name, kw, gain in (("off", {"consensus": False}, 1.0), ("g0", {}, 0.0), ("g1", {}, 1.0)):
+        m = Nmpc(robot, srb, solver=solver, n_neighbours=1, **kw)
+        for _ in range(3):
+            r = m.solve(x0, x_ref, contacts, feet, neighbours=nb, consensus_gain=gain)
+        plans[name] = r
+    np.testing.assert_allclose(plans["g0"].x, plans["off"].x, atol=1e-7)
+    assert abs(plans["g1"].x[-1, 1] - plans["off"].x[-1, 1]) > 1e-4  # pushed away from the neighbour
+    m = Nmpc(robot, srb, solver=solver, n_neighbours=1)
+    full = m.consensus_cost(plans["g1"].x, nb)
+    assert m.consensus_cost(plans["g1"].x, nb, consensus_gain=0.25) == pytest.approx(0.25 * full)
+    with pytest.raises(ValueError, match="consensus_gain"):
+        m.solve(x0, x_ref, contacts, feet, neighbours=nb, consensus_gain=1.5)

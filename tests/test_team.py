@@ -39,9 +39,6 @@ def test_team_scenario_is_safe_and_arrives(name, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue #4: the symmetric crossing ends with both robots down (robot 1 "
-                   "trips at ~7.3 s while the pair squeezes past at 0.68-0.74 m); runs are deterministic now, "
-                   "so this is the controller's result, not noise")
 def test_intersect_bends_the_crossing_references_apart(tmp_path):
     """Without the HOCBF the references would bring the COMs to 0 m at t ~ 7 s."""
     scn, robot, s = _run("intersect", tmp_path)

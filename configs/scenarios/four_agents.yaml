@@ -1,7 +1,7 @@
 # Paper V-B: four robots through 20 random obstacles over wooden blocks.
 name: four_agents
 seed: 0
-duration_s: 35.0
+duration_s: 45.0  # the detours round the field end by 29 s nominal; the last two arrive after the first two
 terrain: {type: blocks, max_height_m: 0.05, seed: 21, block_size_m: 0.4}
 random_obstacles: {count: 20, region: [1.5, -3.0, 8.5, 3.0], radius: 0.12, seed: 13}
 obstacle_uncertainty_m: 0.05

@@ -76,6 +76,10 @@ class CommandReference:
     def velocity_world(self, t: float) -> np.ndarray:
         return self.v_world if self.active(t) else np.zeros(2)
 
+    def nominal_xy(self, t: float) -> None:
+        """A velocity command has no schedule to its goal (its anchor slides with the robot)."""
+        return None
+
     def yaw_rate(self, t: float) -> float:
         return self.wz if self.active(t) else 0.0
 
@@ -165,6 +169,10 @@ class PlannedReference:
 
     def yaw_rate(self, t: float) -> float:
         return float(self.plan.reference(self.agent_id, self._clock(t), 1)[0, 11])
+
+    def nominal_xy(self, t: float) -> np.ndarray:
+        """Where the plan's own schedule has the reference at ``t`` (its clock never held)."""
+        return self.plan.reference(self.agent_id, t, 1)[0, 0:2].copy()
 
     def lead(self, tau: float, x0: np.ndarray) -> float:
         """How far the plan at ``tau`` leads the robot ALONG the path (its tangent there); where

@@ -180,12 +180,12 @@ class LocomotionPlanner:
         if not off.any():
             x_ref = cmd.horizon(t, x0, self.N, self.ts, ground=self._ground or 0.0)
             self._off_away = False
-            self.consensus_gain = self._goal_gain(x_ref[0, 0:2])
+            self.consensus_gain = self._goal_gain(t, x_ref[0, 0:2])
             return x_ref
         x_shift = np.array(x0, float)
         x_shift[:2] -= off
         x_ref = cmd.horizon(t, x_shift, self.N, self.ts, ground=self._ground or 0.0)
-        self.consensus_gain = self._goal_gain(x_ref[0, 0:2])
+        self.consensus_gain = self._goal_gain(t, x_ref[0, 0:2])
         x_ref[:, 0:2] += off + np.outer(np.arange(self.N + 1) * self.ts, bias)
         x_ref[:, 3:5] += bias
         # a bent reference that leaves a standing robot behind (the offset returning after it
@@ -194,13 +194,19 @@ class LocomotionPlanner:
         self._off_away = away > (0.5 * ARRIVE_M if not self._off_away else 0.25 * ARRIVE_M)
         return x_ref
 
-    def _goal_gain(self, ref_xy: np.ndarray) -> float:
-        """The LJ term's factor: 1, fading linearly to 0 over the reference's last
-        ``consensus.goal_fade_m`` to the goal (measured on the reference, not the robot, so a robot
-        held off by a neighbour cannot hold the consensus on)."""
+    def _goal_gain(self, t: float, ref_xy: np.ndarray) -> float:
+        """The LJ term's factor: 1, fading linearly to 0 over the last ``consensus.goal_fade_m``
+        to the goal, measured on the reference and, for a plan, on where its own schedule has
+        it (the nearer counts). Never on the robot: with w = 1e5 the LJ well outweighs tracking
+        near a neighbour (four_agents: agent 2 held at 0.92 m from arrived agent 1, its plan's
+        clock held with it), so a fade on the robot's or the held reference's distance alone
+        would never release it; the schedule's does, by the plan's nominal end."""
         if self.goal is None or self.goal_fade_m <= 0.0:
             return 1.0
         d = float(np.hypot(*(np.asarray(ref_xy, float) - self.goal)))
+        nominal = self.command_ref.nominal_xy(t)
+        if nominal is not None:
+            d = min(d, float(np.hypot(*(nominal - self.goal))))
         return min(d / self.goal_fade_m, 1.0) if math.isfinite(d) else 1.0
 
     def _cbf_points(self, x0: np.ndarray, ctx: PlanContext | None) -> tuple:
