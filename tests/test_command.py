@@ -56,3 +56,32 @@ def test_lead_is_along_the_tangent(straight_plan):
     x0 = np.zeros(12)
     x0[:2] = p + (-0.1, 0.7)  # 0.1 m behind, 0.7 m beside
     assert ref.lead(tau, x0) == pytest.approx(0.1, abs=1e-6)
+
+
+def test_approach_walks_back_to_a_standing_reference():
+    """command.approach: a still reference 0.4 m away becomes a ramp from the robot to it at
+    min(speed, gain d); a moving reference, or one within ARRIVE_M / 2, is left alone."""
+    from quadflock.agent.command import ARRIVE_M, approach
+
+    n, dt = 11, 0.01
+    ref = np.zeros((n, 12))
+    ref[:, 0:2] = [1.0, 2.0]
+    x0 = np.zeros(12)
+    x0[:2] = [0.6, 2.0]
+    r = ref.copy()
+    assert approach(r, x0, dt, speed=0.3, gain=1.0)
+    np.testing.assert_allclose(r[:, 3], 0.3)  # min(0.3, 1.0 * 0.4)
+    np.testing.assert_allclose(r[:, 0], 0.6 + 0.3 * dt * np.arange(n))
+    np.testing.assert_allclose(r[:, 1], 2.0)
+    near = ref.copy()
+    x0[:2] = [1.0 - 0.4 * ARRIVE_M, 2.0]
+    assert not approach(near, x0, dt, speed=0.3) and np.array_equal(near, ref)
+    moving = ref.copy()
+    moving[:, 3] = 0.4
+    x0[:2] = [0.0, 0.0]
+    assert not approach(moving, x0, dt, speed=0.3)
+    slow = ref.copy()
+    x0[:2] = [1.0, 1.85]  # 0.15 m: speed gain * d = 0.15 m/s, never past the target
+    assert approach(slow, x0, 0.5, speed=0.3)
+    np.testing.assert_allclose(slow[-1, 0:2], [1.0, 2.0])
+    assert np.all(slow[2:, 4] == 0.0) and slow[0, 4] == pytest.approx(0.15)

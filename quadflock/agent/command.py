@@ -39,6 +39,32 @@ def trapezoid(distance: float, speed: float, accel: float, tau: float) -> tuple[
 
 
 ARRIVE_M = 0.2  # a robot farther than half of this from a standing reference walks to it
+APPROACH_GAIN = 1.0  # 1/s: a standing reference d away is approached at min(speed, gain d)
+
+
+def approach(x_ref: np.ndarray, x0: np.ndarray, dt: float, speed: float, gain: float = APPROACH_GAIN,
+             still_mps: float = 0.05) -> bool:
+    """A robot away from a reference that stands still (at its goal, after being pushed or
+    bent round a neighbour) walks back to it: the horizon's xy becomes a ramp from the robot
+    toward the standing point at min(speed, gain d), its velocity that speed. With the still
+    reference alone the NMPC's velocity weight (5x its position weight) left the robot
+    creeping at ~2 cm/s 0.3-0.4 m from its goal (measured, four_agents). In place; True when
+    it applied."""
+    x0 = np.asarray(x0, float)
+    if np.abs(x_ref[:, 3:5]).max() > still_mps:
+        return False
+    target = x_ref[-1, 0:2].copy()
+    e = target - x0[:2]
+    d = float(np.hypot(*e))
+    if d <= 0.5 * ARRIVE_M or not math.isfinite(d):
+        return False
+    u = e / d
+    v = min(speed, gain * d)
+    n = x_ref.shape[0]
+    s = np.minimum(v * dt * np.arange(n), d)
+    x_ref[:, 0:2] = x0[:2] + np.outer(s, u)
+    x_ref[:, 3:5] = np.where((s < d)[:, None], v * u, 0.0)
+    return True
 
 
 @dataclass

@@ -30,7 +30,7 @@ import pinocchio as pin
 from ..common import a1, msgs
 from ..common.config import AgentCfg, RobotConfig
 from . import footsteps as fs
-from .command import ARRIVE_M, CommandReference, PlannedReference
+from .command import ARRIVE_M, CommandReference, PlannedReference, approach
 from .controller import JointCommand, PlanContext, PlanResult
 from .deadlock import ReferenceOffset, right_hand_bias
 from .gait import GaitScheduler
@@ -102,6 +102,7 @@ class LocomotionPlanner:
         self.offset = ReferenceOffset(robot.deadlock.speed_mps, robot.deadlock.return_mps, robot.deadlock.max_offset_m)
         self._bias = np.zeros(2)
         self.goal = None if agent.goal is None else np.asarray(agent.goal, float)
+        self.approach_speed = 0.3  # m/s: back to a standing reference (command.approach)
         self.goal_fade_m = robot.consensus.goal_fade_m
         self.consensus_gain = 1.0  # this step's LJ weight factor (consensus.goal_fade_m)
         self._off_away = False
@@ -134,6 +135,7 @@ class LocomotionPlanner:
             g = float(feet_now[stance_now, 2].mean()) - self.foot_radius
             self._ground = g if self._ground is None else self._ground + GROUND_FILTER * (g - self._ground)
         x_ref = self._reference(t, x0, ctx)
+        approach(x_ref, x0, self.ts, self.approach_speed)
         trotting = self.gait.active is self.gait.trot
         walk = cmd.active(t) or self._off_away
         if walk and not trotting:
