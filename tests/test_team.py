@@ -50,9 +50,7 @@ def test_intersect_bends_the_crossing_references_apart(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["uncertain_obstacles", pytest.param("four_agents", marks=pytest.mark.xfail(
-    strict=True, reason="issue #4: agent 2 never reaches its goal: agents 1 and 2 are both planned round the "
-    "north, agent 1 arrives first and is pushed onto agent 2's goal"))])
+@pytest.mark.parametrize("name", ["uncertain_obstacles", "four_agents"])
 def test_long_team_scenarios(name, tmp_path):
     scn, robot, s = _run(name, tmp_path)
     _check_safe_and_arrived(scn, robot, s)
