@@ -80,6 +80,11 @@ gait:
   swing_apex_m: 0.08       # paper: not given
   raibert_k: 0.0           # paper: not given; foothold feedback k (v - v_des) on top of the capture-point term
   foot_reach_m: 0.15       # paper: not given; foothold clip radius around the hip at touch-down
+  foot_edge_margin_m: 0.04 # ours (paper: none): a foothold with a step > foot_edge_step_m within this (2 cm foot
+                           # + 2 cm landing error) moves to the nearest level point; feet landing on 5 cm block
+                           # edges slipped and tipped the trunk on random block worlds
+  foot_edge_search_m: 0.08 # ours: how far from the nominal foothold a level point is searched (0: off)
+  foot_edge_step_m: 0.005  # ours: height change that counts as a step
 hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s

@@ -108,8 +108,7 @@ class LocomotionPlanner:
         self._off_away = False
         self.terrain = terrain
         self.foot_radius = robot.model.foot_radius_m
-        self.fh_params = fs.FootholdParams(k=robot.gait.raibert_k, reach=robot.gait.foot_reach_m,
-                                           foot_radius=self.foot_radius)
+        self.fh_params = fs.FootholdParams.from_gait(robot.gait, self.foot_radius)
         model = a1.load_pinocchio(robot.model)
         self._pin_model, self._pin_data = model, model.createData()
         self._foot_ids = [model.getFrameId(f) for f in a1.FOOT_FRAMES]

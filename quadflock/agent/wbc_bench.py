@@ -51,7 +51,7 @@ class TrotReference:
         g = robot_cfg.gait
         self.sched = GaitScheduler(g.step_time_s)
         self.swing = SwingLegs(g.swing_apex_m, self.sched.trot.swing_s)
-        self.params = FootholdParams(k=g.raibert_k, reach=g.foot_reach_m, foot_radius=robot_cfg.model.foot_radius_m)
+        self.params = FootholdParams.from_gait(g, robot_cfg.model.foot_radius_m)
         q_stand = a1.stand_q(robot_cfg)
         self.hips = hip_offsets_from_feet(wbc.foot_positions(q_stand) - q_stand[:3])
         self.ref = WbcReference()

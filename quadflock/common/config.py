@@ -107,6 +107,9 @@ class GaitCfg(_Strict):
     swing_apex_m: Pos = 0.08
     raibert_k: NonNeg = 0.0  # foothold feedback k (v - v_des), s; the capture-point term sqrt(z/g) is always on
     foot_reach_m: Pos = 0.15  # footholds clipped to this horizontal distance from the hip at touch-down
+    foot_edge_margin_m: NonNeg = 0.04  # footholds moved off step edges: no step within this of the foot
+    foot_edge_search_m: NonNeg = 0.08  # ... searched this far from the nominal foothold (0: off)
+    foot_edge_step_m: NonNeg = 0.005  # ... a height change above this is a step
 
 
 class HocbfCfg(_Strict):
