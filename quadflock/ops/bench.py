@@ -275,15 +275,21 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
            # less sensitive than the wall clock to what else the machine runs
            "cpu_s_per_sim_s": cpu_s / summary["sim_time_s"] if summary["sim_time_s"] else None,
            "missed_tick_share": miss, "deadline_misses": summary["deadline_misses"],
-           "wbc_tick_ms": summary["wbc_tick_ms"]}
-    table = Table(title=f"sim-host + 2 PD agents, lockstep over Zenoh, {duration_s:.0f} simulated s")
-    for c in ("security", "record", "sim s / wall s", "CPU s / sim s", "missed ticks", "agent tick ms (median / p99)"):
+           "wbc_tick_ms": summary["wbc_tick_ms"], "nmpc_solve_ms": summary.get("nmpc_solve_ms"),
+           # OSDCP: the stalest neighbour plan any agent's NMPC used (steps beyond the one-step delay; age stamp to use)
+           "worst_neighbour_plan_age_steps": summary.get("worst_neighbour_plan_age_steps"),
+           "worst_neighbour_plan_age_s": summary.get("worst_neighbour_plan_age_s")}
+    table = Table(title=f"sim-host + {len(scn.agents)} agents ({base.name}), lockstep over Zenoh, {duration_s:.0f} simulated s")
+    for c in ("security", "record", "sim s / wall s", "CPU s / sim s", "missed ticks", "agent tick ms (median / p99)",
+              "worst plan age (steps / s)"):
         table.add_column(c, justify="right")
     w = summary["wbc_tick_ms"] or {}
     cpu = res["cpu_s_per_sim_s"]
     table.add_row(security, str(record), f"{res['sim_seconds_per_wall_second']:.3f}",
                   "-" if cpu is None else f"{cpu:.3f}", f"{miss:.2%}",
-                  f"{w.get('median', float('nan')):.3f} / {w.get('p99', float('nan')):.3f}")
+                  f"{w.get('median', float('nan')):.3f} / {w.get('p99', float('nan')):.3f}",
+                  "-" if res["worst_neighbour_plan_age_steps"] is None
+                  else f"{res['worst_neighbour_plan_age_steps']} / {res['worst_neighbour_plan_age_s']:.3f}")
     console.print(table)
     console.print(json.dumps(res))
     return res

@@ -112,6 +112,15 @@ def _trunk_size(robot: RobotConfig | None) -> tuple[float, float, float]:
     return 0.267, 0.194, 0.114
 
 
+def _time_panel(rrb, **kw):
+    """``rrb.TimePanel(**kw)`` without the arguments the installed rerun-sdk's TimePanel does not take
+    (0.46 has no ``play_state``: the viewer's own default playback applies there)."""
+    import inspect
+
+    params = inspect.signature(rrb.TimePanel.__init__).parameters
+    return rrb.TimePanel(**{k: v for k, v in kw.items() if k in params})
+
+
 @dataclass
 class Scene:
     """What the dashboard draws that is not in the samples: the scenario's ground and true
@@ -544,7 +553,7 @@ class Dashboard:
                 rrb.Spatial3DView(origin="/world", name="world", eye_controls=eye),
                 rrb.Vertical(rrb.Tabs(*tabs), rrb.Horizontal(*team), row_shares=[3, 1]),
                 column_shares=[1, 1]),
-            rrb.TimePanel(state="expanded", timeline=TIMELINE, play_state="following"), collapse_panels=True)
+            _time_panel(rrb, state="expanded", timeline=TIMELINE, play_state="following"), collapse_panels=True)
         self.rec.send_blueprint(bp)
 
     def _ensure_robot(self, i: int) -> None:
