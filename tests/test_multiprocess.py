@@ -222,6 +222,32 @@ def kill_agent_at(p: ProcGroup, watch: ClockWatch, tick: int, agent_id: int) -> 
     return victim, watch.tick
 
 
+def team_run_killing_agent_2(tmp_path: Path, scenario: str, tick: int, timeout_s: float, **changes) -> tuple[Path, dict]:
+    """``configs/scenarios/<scenario>.yaml`` (with ``changes``) over the stack, agent 2 SIGKILLed
+    at ``tick``: the run folder and its summary, once the run exits non-zero naming agent2."""
+    import yaml
+
+    team = new_team()
+    scn = yaml.safe_load((CONFIG_DIR / "scenarios" / f"{scenario}.yaml").read_text())
+    scn.update(changes)
+    scn_path = write_yaml(tmp_path / "scenario.yaml", scn)
+    comp = write_yaml(tmp_path / "compose.yaml", compose_dict(team, scn_path.name))
+    runs = tmp_path / "runs"
+    watch = ClockWatch(team)
+    p = start_up(comp, runs)
+    try:
+        kill_agent_at(p, watch, tick, 2)
+        rc = p.wait(timeout_s)
+    finally:
+        p.kill()
+        watch.close()
+    assert rc != 0
+    run_dir = run_dir_of(runs)
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["failed_processes"] == ["agent2"]
+    return run_dir, s
+
+
 def test_killed_agent_is_named_and_its_robot_damped(tmp_path):
     team = new_team()
     duration = 3.0
@@ -273,26 +299,8 @@ def test_killed_agent_is_named_and_its_robot_damped(tmp_path):
 def test_killed_agent_in_a_team_keeps_the_other_clear(tmp_path):
     """Team safety (OSDCP): agent 2 is SIGKILLed mid-walk; agent 1 keeps d_th from its robot's
     last known position (held), reaches its goal, and its status names the stale neighbour."""
-    import yaml
-
-    team = new_team()
-    scn = yaml.safe_load((CONFIG_DIR / "scenarios" / "push_pair.yaml").read_text())
-    scn.update(duration_s=18.0, disturbances=[])
-    scn_path = write_yaml(tmp_path / "scenario.yaml", scn)
-    comp = write_yaml(tmp_path / "compose.yaml", compose_dict(team, scn_path.name))
-    runs = tmp_path / "runs"
-    watch = ClockWatch(team)
-    p = start_up(comp, runs)
-    try:
-        kill_agent_at(p, watch, 4000, 2)  # mid-walk
-        rc = p.wait(RUN_TIMEOUT_S)
-    finally:
-        p.kill()
-        watch.close()
-    assert rc != 0
-    run_dir = run_dir_of(runs)
-    s = json.loads((run_dir / "summary.json").read_text())
-    assert s["failed_processes"] == ["agent2"]
+    run_dir, s = team_run_killing_agent_2(tmp_path, "push_pair", 4000, RUN_TIMEOUT_S,  # mid-walk
+                                          duration_s=18.0, disturbances=[])
     a1 = s["agents"]["1"]
     assert a1["reached"] and not a1["fell"], a1
     assert s["min_robot_robot_distance_m"] >= 0.6 - 0.05, s["min_robot_robot_distance_m"]
@@ -308,27 +316,9 @@ def test_agent_killed_mid_intersect_is_damped_and_the_other_finishes_clear(tmp_p
     rule has the two passing each other (nearest ~0.64 m at 7-8 s without the kill): robot 2 is
     damped within 50 ms of its last command, summary.json names the death, and robot 1 keeps
     d_th - 0.05 m from it (held at its last position, extrapolated 0.2 s) and reaches its goal."""
-    import yaml
-
     from quadflock.ops.logs import odom_tracks
 
-    team = new_team()
-    scn = yaml.safe_load((CONFIG_DIR / "scenarios" / "intersect.yaml").read_text())
-    scn_path = write_yaml(tmp_path / "scenario.yaml", scn)
-    comp = write_yaml(tmp_path / "compose.yaml", compose_dict(team, scn_path.name))
-    runs = tmp_path / "runs"
-    watch = ClockWatch(team)
-    p = start_up(comp, runs)
-    try:
-        kill_agent_at(p, watch, 6000, 2)
-        rc = p.wait(4 * RUN_TIMEOUT_S)
-    finally:
-        p.kill()
-        watch.close()
-    assert rc != 0
-    run_dir = run_dir_of(runs)
-    s = json.loads((run_dir / "summary.json").read_text())
-    assert s["failed_processes"] == ["agent2"]
+    run_dir, s = team_run_killing_agent_2(tmp_path, "intersect", 6000, 4 * RUN_TIMEOUT_S)
     a1, a2 = s["agents"]["1"], s["agents"]["2"]
     assert a2["agent_died_at_s"] is not None and a2["damped_at_s"] is not None, a2
     raw = mcap_raw(run_dir / "log.mcap")
