@@ -220,7 +220,8 @@ def test_intersect_crossing_with_dropped_and_delayed_plans(tmp_path):
 def test_intersect_with_dropped_and_delayed_plans_is_safe(tmp_path):
     """Issue 7 done-when: intersect with 30% of plans dropped and 50 ms added: no collision; status
     and summary report the worst neighbour-plan age used. (Slow: ~50 s alone, 90-130 s on a
-    loaded machine.) The robots do not reach their goals: see the issue note."""
+    loaded machine.) With the right-hand rule both robots now pass and reach their goals
+    (12.2 s / 12.9 s; nearest 0.587 m, the stalest plan used 11 steps beyond OSDCP's)."""
     from quadflock.ops.logs import statuses
 
     scn, s = _intersect_chaos(tmp_path)
@@ -228,6 +229,7 @@ def test_intersect_with_dropped_and_delayed_plans_is_safe(tmp_path):
     physical = [c for c in s["collisions"] if c["kind"] in ("robot-robot", "robot-obstacle", "trunk-ground")]
     assert not physical, physical
     assert s["min_robot_robot_distance_m"] >= robot.hocbf.d_th - 0.05
+    assert s["success"] and all(a["reached"] and not a["fell"] for a in s["agents"].values()), s["agents"]
     # 50 ms is 5 NMPC steps: the freshest plan is 4 steps beyond OSDCP's own delay, drops add more
     assert s["worst_neighbour_plan_age_steps"] >= 4
     assert s["worst_neighbour_plan_age_s"] == pytest.approx((s["worst_neighbour_plan_age_steps"] + 1) * 0.01)
