@@ -396,6 +396,37 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
     loop_bench(duration, record, rerun, scenario, security=security[0])
 
 
+@bench_app.command("episode")
+def bench_episode(seed: int = typer.Option(0, "--seed", help="the eval's world of this seed"),
+                  controller: str = typer.Option("hocbf_dnmpc", "--controller"),
+                  agents: int = typer.Option(2, "--agents", min=1),
+                  obstacles: int = typer.Option(20, "--obstacles", min=0),
+                  distance: float = typer.Option(10.0, "--distance", help="start-to-goal distance (m)"),
+                  out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
+    """Where an eval episode's time goes: one in-process episode under cProfile, its functions' own time by
+    component (physics, WBC, NMPC, transport, recorder, planner, other)."""
+    from .profile_episode import COMPONENTS, profile_episode
+
+    try:
+        rep = profile_episode(seed, controller, agents, obstacles, distance)
+    except (ConfigError, ValueError) as exc:
+        _fail(str(exc))
+    from rich.table import Table
+
+    from .bench import console
+
+    table = Table(title=f"eval episode seed {seed}, {controller}, {agents} agents, {obstacles} obstacles: "
+                        f"{rep['sim_time_s']} sim s in {rep['wall_s_profiled']:.1f} s profiled")
+    for c in ("component", "s", "share", "largest (own time)"):
+        table.add_column(c, justify="left" if c.startswith("largest") else "right")
+    for c in COMPONENTS:
+        r = rep["components"][c]
+        table.add_row(c, f"{r['s']:.1f}", f"{r['share']:.1%}", "; ".join(r["top"]))
+    console.print(table)
+    if out is not None:
+        out.write_text(json.dumps(rep, indent=2) + "\n")
+
+
 @bench_app.command("soak")
 def bench_soak(agents: int = typer.Option(8, "--agents", min=1, max=64),
                duration: float = typer.Option(600.0, "--duration", help="simulated seconds"),
