@@ -181,3 +181,36 @@ def test_four_agents(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     (row,) = E.load_rows(tmp_path / E.RESULTS)
     assert set(row["distance_traveled_m"]) == {"1", "2", "3", "4"} and row["failure"] != "error", row["failure_detail"]
+
+
+def test_a_killed_worker_stops_the_eval_without_rows_for_unrun_episodes(tmp_path):
+    """A worker SIGKILLed mid-eval breaks the whole pool: every pending episode's future fails with it,
+    run or not. The eval stops in one line and writes no row for them (the rows of finished
+    episodes stay), so a rerun continues with exactly the missing ones. (Each once was an
+    ``error`` row: 42 of a 200-episode sweep were lost to one killed worker.)"""
+    import os
+    import signal
+    import time
+
+    import psutil
+
+    out = tmp_path / "ev"
+    args = ["--controllers", "hocbf_dnmpc", "--episodes", "6", "--agents", "1", "--obstacles", "0", "--distance", "1",
+            "--workers", "2", "-q", "--out", str(out)]
+    proc = subprocess.Popen([QUADFLOCK, "eval", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not (out / E.RESULTS).exists() or not (out / E.RESULTS).read_text().strip():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-2000:]
+            time.sleep(0.2)
+        workers = [c for c in psutil.Process(proc.pid).children(recursive=True)
+                   if "spawn_main" in " ".join(c.cmdline()) and "resource_tracker" not in " ".join(c.cmdline())]
+        assert workers
+        os.kill(workers[0].pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 2 and "a worker process died" in err and "rerun the same command" in err, err[-2000:]
+    rows = E.load_rows(out / E.RESULTS)
+    assert rows and all(r["failure"] != "error" for r in rows), rows
+    assert len(rows) < 6

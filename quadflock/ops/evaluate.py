@@ -378,6 +378,7 @@ def write_outputs(out: Path, rows: list[dict[str, Any]], spec: EvalSpec, **sessi
 def _local(jobs: list[tuple], workers: int) -> Iterable[dict[str, Any]]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     saved = {k: os.environ.get(k) for k in THREAD_ENV}
     os.environ.update(THREAD_ENV)  # spawned workers inherit it before they load numpy
@@ -390,7 +391,12 @@ def _local(jobs: list[tuple], workers: int) -> Iterable[dict[str, Any]]:
                 j = pending.pop(f)
                 try:
                     yield f.result()
-                except Exception as exc:  # noqa: BLE001 - a worker that died: the episode is an error row
+                except BrokenProcessPool as exc:
+                    # a worker died (killed, or crashed in native code): every pending future fails with
+                    # it, run or not, so none of them is an episode's result; stop, keep the rows written
+                    raise EvalError(f"a worker process died while seed {j[0]} ({j[1]}) or another episode ran "
+                                    f"({exc}); the finished episodes are kept: rerun the same command to continue") from None
+                except Exception as exc:  # noqa: BLE001 - the episode's own failure: an error row
                     yield error_row(j[0], j[1], j[2], f"worker: {type(exc).__name__}: {exc}", 0.0)
     finally:
         procs = list(getattr(pool, "_processes", {}).values())
