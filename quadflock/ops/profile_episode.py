@@ -100,10 +100,11 @@ def profile_episode(seed: int = 0, controller: str = "hocbf_dnmpc", agents: int 
     stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
     by = dict.fromkeys(COMPONENTS, 0.0)
     top: dict[str, list[tuple[float, str]]] = {c: [] for c in COMPONENTS}
+    memo: dict = {}  # charge() of every function resolved so far: each caller chain is walked once
     for fn, (_cc, _nc, tottime, _ct, _callers) in stats.items():
         path, line, name = fn
         label = name if path == "~" else f"{path.rsplit('/', 1)[-1]}:{line}({name})"
-        for comp, share in charge(stats, fn).items():
+        for comp, share in charge(stats, fn, memo).items():
             by[comp] += tottime * share
             top[comp].append((tottime * share, label))
     total = sum(by.values()) or 1.0
