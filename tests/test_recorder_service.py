@@ -127,9 +127,10 @@ def test_killed_recorder_restarts_and_loses_at_most_the_open_chunk(tmp_path):
     for topic in robots:
         # log.mcap: every tick from 0 up to the kill, less at most the open chunk
         assert min(first[topic]) == 0 and first[topic] == set(range(max(first[topic]) + 1))
-        assert max(first[topic]) <= g["from_s"] / DT  # nothing after the sim-host saw it gone
+        assert max(first[topic]) <= g["from_s"] / DT + 1e-6  # nothing after the sim-host saw it gone
         # log.1.mcap: from the restart to the end
-        assert min(second[topic]) <= g["to_s"] / DT + 1 and max(second[topic]) == n_ticks - 1
+        # (1e-6 of a tick: 1.763 / 0.001 is 1762.9999999999998 in floating point, which failed CI once)
+        assert min(second[topic]) <= g["to_s"] / DT + 1 + 1e-6 and max(second[topic]) == n_ticks - 1
         seen = first[topic] | second[topic]
         missing = [k for k in range(n_ticks) if k not in seen and not g["from_s"] <= k * DT < g["to_s"]]
         lost += len(missing)
