@@ -59,3 +59,15 @@ def test_loop_timer_stats_while_another_thread_adds():
     th.join()
     assert not errors, errors
     assert reads > 10 and lt.stats()["count"] == len(lt) == n
+
+
+def test_soak_row_is_spaced_at_the_lj_equilibrium():
+    """At 1.2 m the consensus term drew a row of four together, sideways, until all four fell; at
+    2^(1/6) sigma no robot of the row is pulled."""
+    from quadflock.agent.consensus import lj_equilibrium
+    from quadflock.common.config import load_robot
+
+    eq = lj_equilibrium(load_robot().consensus.sigma)
+    ys = [a.start[1] for a in soak_scenario(4, 10.0).agents]
+    assert all(abs((b - a) - eq) < 1e-3 for a, b in zip(ys, ys[1:])), (ys, eq)
+    assert [a.start[1] for a in soak_scenario(2, 10.0, spacing_m=1.5).agents] == [-0.75, 0.75]

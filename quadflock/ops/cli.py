@@ -437,14 +437,17 @@ def bench_soak(agents: int = typer.Option(8, "--agents", min=1, max=64),
                fault_every_s: float = typer.Option(60.0, "--fault-every-s", help="one agent partitioned for 1 s this often"),
                drop_plan: float = typer.Option(0.05, "--drop-plan", help="share of plans dropped throughout"),
                delay_ms: float = typer.Option(20.0, "--delay-ms", help="delay added to every plan"),
-               record: bool = typer.Option(True, "--record/--no-record")) -> None:
+               record: bool = typer.Option(True, "--record/--no-record"),
+               spacing_m: float = typer.Option(None, "--spacing-m",
+                                               help="row spacing (default: the LJ equilibrium, 2^(1/6) sigma)")) -> None:
     """Many standing agents in lockstep over Zenoh with periodic network faults: RSS, threads and fds of every
     process at the start and the end, missed ticks, exit codes (soak.json)."""
     from .soak import soak
 
     try:
         res = soak(agents, duration, out, controller=controller, sample_s=sample_s, warmup_s=warmup_s,
-                   fault_every_s=fault_every_s, drop_plan=drop_plan, delay_ms=delay_ms, record=record)
+                   fault_every_s=fault_every_s, drop_plan=drop_plan, delay_ms=delay_ms, record=record,
+                   spacing_m=spacing_m)
     except (ConfigError, ValueError) as exc:
         _fail(str(exc))
     raise typer.Exit(0 if res["exit_code"] == 0 else 1)

@@ -21,18 +21,30 @@ import yaml
 from rich.console import Console
 from rich.table import Table
 
-from ..common.config import ScenarioConfig, parse
+from ..agent.consensus import lj_equilibrium
+from ..common.config import ScenarioConfig, load_robot, parse
 
 console = Console()
 
 
-def soak_scenario(agents: int, duration_s: float, controller: str = "hocbf_dnmpc", spacing_m: float = 1.2,
+def soak_spacing_m(robot: str = "a1") -> float:
+    """The soak row's spacing: the Lennard-Jones equilibrium 2^(1/6) sigma (0.954 m for the A1), where
+    the consensus term pulls no robot of the row sideways. (At 1.2 m, the spacing up to session 4,
+    the LJ drew a row of four together: the robots trotted sideways at 0.5-1.2 m/s and all four fell
+    within 2.5 s, after which every fallen robot's WBC spent 35-140 ms per tick in failing QPs; the
+    soak then measured a pile of fallen robots at 0.024 simulated s per wall s.)"""
+    return round(lj_equilibrium(load_robot(robot).consensus.sigma), 3)
+
+
+def soak_scenario(agents: int, duration_s: float, controller: str = "hocbf_dnmpc", spacing_m: float | None = None,
                   fault_every_s: float = 60.0, drop_plan: float = 0.05, delay_ms: float = 20.0,
                   seed: int = 0) -> ScenarioConfig:
-    """``agents`` A1s standing in a row ``spacing_m`` apart (each NMPC solving its HOCBF problem
-    against its neighbours every 10 ms, OSDCP between them); on top of ``drop_plan`` of the plans
-    dropped and ``delay_ms`` added, every ``fault_every_s`` one agent in turn is cut off from the
-    network for one second (partition)."""
+    """``agents`` A1s standing in a row ``spacing_m`` apart (default ``soak_spacing_m()``; each NMPC
+    solving its HOCBF problem against its neighbours every 10 ms, OSDCP between them); on top of
+    ``drop_plan`` of the plans dropped and ``delay_ms`` added, every ``fault_every_s`` one agent in
+    turn is cut off from the network for one second (partition)."""
+    if spacing_m is None:
+        spacing_m = soak_spacing_m()
     rows = [{"id": i + 1, "start": [0.0, spacing_m * (i - (agents - 1) / 2), 0.0],
              "velocity_reference": [0.0, 0.0]} for i in range(agents)]
     partitions = []
@@ -113,11 +125,11 @@ def _figures(tracks: dict[int, ProcTrack], warmup_s: float, sim_per_wall: float)
 
 def soak(agents: int, duration_s: float, out_dir: Path, *, controller: str = "hocbf_dnmpc", sample_s: float = 5.0,
          warmup_s: float = 30.0, fault_every_s: float = 60.0, drop_plan: float = 0.05, delay_ms: float = 20.0,
-         record: bool = True) -> dict:
+         record: bool = True, spacing_m: float | None = None) -> dict:
     from .cli import generated_compose
     from .launcher import Launcher
 
-    scn = soak_scenario(agents, duration_s, controller, fault_every_s=fault_every_s, drop_plan=drop_plan,
+    scn = soak_scenario(agents, duration_s, controller, spacing_m, fault_every_s=fault_every_s, drop_plan=drop_plan,
                         delay_ms=delay_ms)
     compose = generated_compose(scn, "lockstep")
     if not record:
@@ -140,7 +152,9 @@ def soak(agents: int, duration_s: float, out_dir: Path, *, controller: str = "ho
     res = {"agents": agents, "controller": controller, "sim_s": summary.get("sim_time_s"), "wall_s": round(wall, 1),
            "sim_seconds_per_wall_second": sim_per_wall, "exit_code": code,
            "service_exit_codes": {n: s.get("exit_code") for n, s in run.get("services", {}).items()},
-           "success": summary.get("success"), "deadline_misses": summary.get("deadline_misses"),
+           "spacing_m": scn.agents[1].start[1] - scn.agents[0].start[1] if agents > 1 else None,
+           "success": summary.get("success"), "falls_or_contacts": len(summary.get("collisions") or []),
+           "min_robot_robot_distance_m": summary.get("min_robot_robot_distance_m"), "deadline_misses": summary.get("deadline_misses"),
            "missed_tick_share": (summary.get("deadline_misses") or 0) / max(1000 * duration_s * agents, 1),
            "rejected_messages": summary.get("rejected_messages"), "faults": scn.faults.model_dump() if scn.faults else None,
            "processes": _figures(sampler.tracks, warmup_s, sim_per_wall)}
