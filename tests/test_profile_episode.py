@@ -49,3 +49,19 @@ def test_a_short_episode_profile_splits_its_time():
         assert comps[c]["s"] > 0.0, c
     assert comps["recorder"]["s"] == 0.0  # not recording
     assert comps["other"]["share"] < 0.2  # helpers go to their callers
+
+
+def test_a_world_that_cannot_be_generated_is_one_line(monkeypatch):
+    from typer.testing import CliRunner
+
+    import quadflock.ops.profile_episode as pe
+    from quadflock.ops.cli import app
+    from quadflock.ops.scenario_gen import GenerationError
+
+    def nowhere(*_a, **_k):
+        raise GenerationError("seed 3: no reachable world in 20 draws (last: goal blocked)\nmore")
+
+    monkeypatch.setattr(pe, "profile_episode", nowhere)
+    res = CliRunner().invoke(app, ["bench", "episode", "--seed", "3"])
+    assert res.exit_code == 2 and res.exception is None or isinstance(res.exception, SystemExit), res.output
+    assert res.output.strip().splitlines() == ["quadflock: seed 3: no reachable world in 20 draws (last: goal blocked)"]

@@ -406,10 +406,11 @@ def bench_episode(seed: int = typer.Option(0, "--seed", help="the eval's world o
     """Where an eval episode's time goes: one in-process episode under cProfile, its functions' own time by
     component (physics, WBC, NMPC, transport, recorder, planner, other)."""
     from .profile_episode import COMPONENTS, profile_episode
+    from .scenario_gen import GenerationError
 
     try:
         rep = profile_episode(seed, controller, agents, obstacles, distance)
-    except (ConfigError, ValueError) as exc:
+    except (ConfigError, ValueError, GenerationError) as exc:
         _fail(str(exc))
     from rich.table import Table
 
