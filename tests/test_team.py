@@ -69,3 +69,34 @@ def test_consensus_keeps_the_pair_nearer_the_lj_equilibrium(tmp_path):
         eq = 2 ** (1 / 6) * robot.consensus.sigma
         out[name] = float(np.mean(np.abs(d - eq)))
     assert out["consensus_on"] < out["consensus_off"], out
+
+
+def _standing_row(agents: int, seconds: float, spacing: float, while_standing: bool, out):
+    from quadflock.common.config import RobotConfig, load_robot
+    from quadflock.ops.soak import soak_scenario
+
+    d = load_robot().model_dump()
+    d["consensus"]["while_standing"] = while_standing
+    robot = RobotConfig.model_validate(d)
+    scn = soak_scenario(agents, seconds, spacing_m=spacing, drop_plan=0.0, delay_ms=0.0, fault_every_s=1e9)
+    s = run_inprocess(scn, robot, out)
+    tr = odom_tracks(out / "log.mcap")
+    moved = max(float(np.abs(d["pos"][:, 1] - d["pos"][0, 1]).max()) for d in tr.values())
+    return s, moved
+
+
+def test_robots_told_to_stand_are_not_drawn_by_the_lj_term(tmp_path):
+    """consensus.while_standing (ours): a pair standing 1.2 m apart (LJ equilibrium 0.95 m) stays put;
+    with the paper's LJ term always on, the same pair leans into it within a second."""
+    s, moved = _standing_row(2, 1.0, 1.2, False, tmp_path / "off")
+    assert not s["collisions"] and moved < 0.005, (moved, s["collisions"])
+    s, moved = _standing_row(2, 1.0, 1.2, True, tmp_path / "on")
+    assert moved > 0.02, moved
+
+
+@pytest.mark.slow
+def test_a_standing_row_of_four_stays_up(tmp_path):
+    """The soak's row at 1.2 m: with the LJ on while standing all four leaned 15 cm, tipped over
+    their feet's edge and fell by 2.5 s (measured); now none moves."""
+    s, moved = _standing_row(4, 4.0, 1.2, False, tmp_path / "row")
+    assert not s["collisions"] and moved < 0.005 and s["min_robot_robot_distance_m"] > 1.19, (moved, s)

@@ -103,6 +103,9 @@ consensus:
   goal_fade_m: 1.0         # paper: none. The LJ weight fades linearly to 0 over the reference's last 1 m to the goal:
                            # in four_agents (goals 1.2 m apart, LJ equilibrium 0.95 m) the term outweighed tracking
                            # near the goals and drew the arrived robots into a cluster (agent 4 ended 1.85 m off its goal)
+  while_standing: false    # paper: the LJ term always. Ours: not for a robot told to stand and standing on four feet:
+                           # it cannot step toward the LJ well, only lean; a row of four standing 1.2 m apart leaned
+                           # 15 cm into the pull over 1.5 s, tipped over its feet's edge and all four fell by 2.5 s
 deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how near, never which way round:
                            # in intersect both robots pressed sideways into each other at 0.6 m and fell (7.4 s)
   rule: right_hand         # right_hand: bend the reference tangentially, to the right of a neighbour, round an

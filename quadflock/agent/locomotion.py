@@ -104,6 +104,7 @@ class LocomotionPlanner:
         self.goal = None if agent.goal is None else np.asarray(agent.goal, float)
         self.approach_speed = 0.3  # m/s: back to a standing reference (command.approach)
         self.goal_fade_m = robot.consensus.goal_fade_m
+        self.lj_while_standing = robot.consensus.while_standing
         self.consensus_gain = 1.0  # this step's LJ weight factor (consensus.goal_fade_m)
         self._off_away = False
         self.terrain = terrain
@@ -137,6 +138,10 @@ class LocomotionPlanner:
         approach(x_ref, x0, self.ts, self.approach_speed)
         trotting = self.gait.active is self.gait.trot
         walk = cmd.active(t) or self._off_away
+        if not walk and not trotting and not self.lj_while_standing:
+            # consensus.while_standing (ours): told to stand and on four feet, no LJ term; it
+            # returns with the command (or a push that has the robot walk back)
+            self.consensus_gain = 0.0
         if walk and not trotting:
             self.gait.request("trot", t)
             self.mode = "trot"

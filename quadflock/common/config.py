@@ -155,6 +155,9 @@ class ConsensusCfg(_Strict):
     # ours: the LJ weight fades linearly to 0 over the reference's last goal_fade_m to the agent's
     # goal (0: never fades). The team walks together; at the end each robot stands at its own goal
     goal_fade_m: NonNeg = 1.0
+    # ours: a robot told to stand (no active command) and standing on four feet carries the LJ term
+    # only if this is true (the paper's DNMPC always does): it cannot step toward the LJ well, only lean
+    while_standing: bool = False
 
 
 class WbcCfg(_Strict):
