@@ -129,6 +129,7 @@ def soak(agents: int, duration_s: float, out_dir: Path, *, controller: str = "ho
     from .cli import generated_compose
     from .launcher import Launcher
 
+    spacing_m = soak_spacing_m() if spacing_m is None else spacing_m
     scn = soak_scenario(agents, duration_s, controller, spacing_m, fault_every_s=fault_every_s, drop_plan=drop_plan,
                         delay_ms=delay_ms)
     compose = generated_compose(scn, "lockstep")
@@ -152,8 +153,9 @@ def soak(agents: int, duration_s: float, out_dir: Path, *, controller: str = "ho
     res = {"agents": agents, "controller": controller, "sim_s": summary.get("sim_time_s"), "wall_s": round(wall, 1),
            "sim_seconds_per_wall_second": sim_per_wall, "exit_code": code,
            "service_exit_codes": {n: s.get("exit_code") for n, s in run.get("services", {}).items()},
-           "spacing_m": scn.agents[1].start[1] - scn.agents[0].start[1] if agents > 1 else None,
-           "success": summary.get("success"), "falls_or_contacts": len(summary.get("collisions") or []),
+           "spacing_m": spacing_m, "success": summary.get("success"),
+           "falls": sorted(i for i, a in (summary.get("agents") or {}).items() if a.get("fell")),
+           "contacts": len(summary.get("collisions") or []),
            "min_robot_robot_distance_m": summary.get("min_robot_robot_distance_m"), "deadline_misses": summary.get("deadline_misses"),
            "missed_tick_share": (summary.get("deadline_misses") or 0) / max(1000 * duration_s * agents, 1),
            "rejected_messages": summary.get("rejected_messages"), "faults": scn.faults.model_dump() if scn.faults else None,
