@@ -134,14 +134,11 @@ class LocomotionPlanner:
             # the ground under the robot: where its stance feet stand (low-passed)
             g = float(feet_now[stance_now, 2].mean()) - self.foot_radius
             self._ground = g if self._ground is None else self._ground + GROUND_FILTER * (g - self._ground)
-        x_ref = self._reference(t, x0, ctx)
+        x_ref, gain_xy = self._reference(t, x0, ctx)
         approach(x_ref, x0, self.ts, self.approach_speed)
         trotting = self.gait.active is self.gait.trot
         walk = cmd.active(t) or self._off_away
-        if not walk and not trotting and not self.lj_while_standing:
-            # consensus.while_standing (ours): told to stand and on four feet, no LJ term; it
-            # returns with the command (or a push that has the robot walk back)
-            self.consensus_gain = 0.0
+        self.consensus_gain = self._lj_gain(t, gain_xy, walk, trotting)
         if walk and not trotting:
             self.gait.request("trot", t)
             self.mode = "trot"
@@ -167,10 +164,11 @@ class LocomotionPlanner:
                           res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.wbc_cbf else None,
                           self.consensus_gain)
 
-    def _reference(self, t: float, x0: np.ndarray, ctx: PlanContext | None) -> np.ndarray:
+    def _reference(self, t: float, x0: np.ndarray, ctx: PlanContext | None) -> tuple[np.ndarray, np.ndarray]:
         """x_ref over the horizon: the command's (or plan's), bent by the right-hand rule
-        (agent/deadlock.py). The command sees the robot in the offset's frame (its lead and
-        arrival rules then hold for the bent reference), and the offset is added back."""
+        (agent/deadlock.py), and the unbent reference's first xy (what the goal fade measures).
+        The command sees the robot in the offset's frame (its lead and arrival rules then hold
+        for the bent reference), and the offset is added back."""
         cmd, dl = self.command_ref, self.deadlock
         bias = self._bias
         bias[:] = 0.0
@@ -186,19 +184,29 @@ class LocomotionPlanner:
         if not off.any():
             x_ref = cmd.horizon(t, x0, self.N, self.ts, ground=self._ground or 0.0)
             self._off_away = False
-            self.consensus_gain = self._goal_gain(t, x_ref[0, 0:2])
-            return x_ref
+            return x_ref, x_ref[0, 0:2].copy()
         x_shift = np.array(x0, float)
         x_shift[:2] -= off
         x_ref = cmd.horizon(t, x_shift, self.N, self.ts, ground=self._ground or 0.0)
-        self.consensus_gain = self._goal_gain(t, x_ref[0, 0:2])
+        gain_xy = x_ref[0, 0:2].copy()
         x_ref[:, 0:2] += off + np.outer(np.arange(self.N + 1) * self.ts, bias)
         x_ref[:, 3:5] += bias
         # a bent reference that leaves a standing robot behind (the offset returning after it
         # arrived) has it walk back, with the command's arrival hysteresis
         away = float(np.hypot(*(x_ref[0, 0:2] - x0[:2])))
         self._off_away = away > (0.5 * ARRIVE_M if not self._off_away else 0.25 * ARRIVE_M)
-        return x_ref
+        return x_ref, gain_xy
+
+    def _lj_gain(self, t: float, ref_xy: np.ndarray, walk: bool, trotting: bool) -> float:
+        """The factor on the LJ weight w this step (eq. 15's consensus term w U, eq. 16), decided
+        here once: 0 for a robot told to stand and standing on four feet when
+        ``consensus.while_standing`` is false (ours: a standing A1 cannot step toward its
+        neighbours, only lean, and a row of four leaned until it fell); it returns with the
+        command (or a push that has the robot walk back). Otherwise the goal fade
+        (``consensus.goal_fade_m``, ours)."""
+        if not walk and not trotting and not self.lj_while_standing:
+            return 0.0
+        return self._goal_gain(t, ref_xy)
 
     def _goal_gain(self, t: float, ref_xy: np.ndarray) -> float:
         """The LJ term's factor: 1, fading linearly to 0 over the last ``consensus.goal_fade_m``
