@@ -113,11 +113,48 @@ def test_other_world_parameters_are_refused(short_eval):
     (["--workers", "0"], "--workers"),
     (["--backend", "spark"], "--backend"),
     (["--address", "ray://x:10001"], "--address"),
+    (["--set", "deadlock.rule=bogus"], "deadlock.rule"),
+    (["--set", "deadlock"], "SECTION.FIELD=VALUE"),
+    (["--set", "nosuch.field=1"], "no such robot config section"),
 ])
 def test_bad_arguments_one_line(tmp_path, args, what):
     res = CliRunner().invoke(app, ["eval", *args, "--out", str(tmp_path / "x")])
     assert res.exit_code == 2
     assert what in res.output and res.output.strip().count("\n") == 0
+
+
+def test_robot_overrides_reach_every_episode_and_bind_the_folder(short_eval, tmp_path):
+    """--set deadlock.rule=none: each episode's robot config has it (in-process and, through the
+    scenario text, every process of a --zenoh episode); a folder holds one set of overrides, and
+    a folder written before --set existed resumes as one without."""
+    from quadflock.common.config import parse_override, robot_for
+
+    spec = E.EvalSpec(**{**SHORT, "controllers": ("wbc_cbf",)},
+                      robot_overrides=(parse_override("deadlock.rule=none"), parse_override("deadlock.speed_mps=0.1")))
+    spec.validate()
+    for seed in (0, 3):
+        scn = E.episode_scenario(seed, "wbc_cbf", spec)
+        robot = robot_for(scn)
+        assert (robot.deadlock.rule, robot.deadlock.speed_mps, scn.controller) == ("none", 0.1, "wbc_cbf")
+        plain = E.episode_scenario(seed, "wbc_cbf", E.EvalSpec(**SHORT))
+        assert robot_for(plain).deadlock.rule == "right_hand"
+        assert plain.model_dump(exclude={"robot_overrides"}) == scn.model_dump(exclude={"robot_overrides"})
+    out, _ = short_eval
+    proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS, "--set", "deadlock.rule=none", "--out", str(out)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "robot_overrides" in proc.stderr
+    old = tmp_path / "old"
+    old.mkdir()
+    for name in (E.RESULTS, E.PARAMS):
+        (old / name).write_bytes((out / name).read_bytes())
+    params = json.loads((old / E.PARAMS).read_text())
+    del params["robot_overrides"]
+    (old / E.PARAMS).write_text(json.dumps(params))
+    proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS, "--out", str(old)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert len(E.load_rows(old / E.RESULTS)) == 4
 
 
 def test_ray_backend_without_ray_says_so(tmp_path, monkeypatch):

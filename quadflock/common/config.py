@@ -602,6 +602,23 @@ def load_robot(name_or_path: str | Path = "a1") -> RobotConfig:
     return load_yaml(p, RobotConfig)
 
 
+def parse_override(text: str, where: str = "--set") -> tuple[str, str, Any]:
+    """``SECTION.FIELD=VALUE`` (a robot config field; VALUE read as YAML: ``none`` is the string,
+    ``0.3`` a float, ``true`` a bool) -> (section, field, value), for a scenario's
+    ``robot_overrides``. A malformed one is a one-line ConfigError naming ``where``."""
+    key, eq, raw = text.partition("=")
+    section, dot, field = key.strip().partition(".")
+    if not (eq and dot and section and field) or "." in field:
+        raise ConfigError(f"{where} {text!r}: expected SECTION.FIELD=VALUE, e.g. deadlock.rule=none")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        raise ConfigError(f"{where} {text!r}: VALUE is not YAML") from None
+    if value is None:
+        raise ConfigError(f"{where} {text!r}: no VALUE")
+    return section, field, value
+
+
 def robot_for(scenario: ScenarioConfig, name_or_path: str | Path | None = None) -> RobotConfig:
     """The scenario's robot config (``robot``, or ``name_or_path``) with its ``robot_overrides``."""
     robot = load_robot(name_or_path or scenario.robot)

@@ -251,13 +251,20 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
              backend: str = typer.Option("local", "--backend", help="local | ray"),
              address: Optional[str] = typer.Option(None, "--address", help="with --backend ray: a Ray cluster to join"),
              record: bool = typer.Option(False, "--record", help="keep each episode's logs in OUT/episodes/"),
+             overrides: list[str] = typer.Option([], "--set", help="robot config override for every episode, "
+                                                 "SECTION.FIELD=VALUE, e.g. deadlock.rule=none (repeatable)"),
              quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar")) -> None:
     """Monte-Carlo comparison on random worlds (the paper's Fig. 7): results.jsonl, summary.json, success_vs_distance.png."""
+    from ..common.config import parse_override
     from .evaluate import EvalError, EvalSpec, evaluate
 
+    try:
+        sets = tuple(parse_override(o) for o in overrides)
+    except ConfigError as exc:
+        _fail(str(exc))
     spec = EvalSpec(controllers=tuple(c.strip() for c in controllers.split(",") if c.strip()), episodes=episodes,
                     agents=agents, obstacles=obstacles, seed=seed, distance=distance, terrain=terrain,
-                    max_height=max_height, zenoh=zenoh, record=record)
+                    max_height=max_height, zenoh=zenoh, record=record, robot_overrides=sets)
     try:
         summary = evaluate(spec, out, workers=workers, backend=backend, address=address, progress=not quiet)
     except EvalError as exc:

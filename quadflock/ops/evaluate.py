@@ -12,7 +12,12 @@ Outputs, in ``out_dir``:
   there are skipped on a rerun, so an interrupted eval continues where it stopped.
 * ``summary.json``: per controller, success rate with a 95 % Wilson interval, failure reasons.
 * ``success_vs_distance.png``: the paper's Fig. 7.
-* ``eval.json``: the world parameters; a rerun with other ones is refused (one line).
+* ``eval.json``: the world parameters and robot config overrides; a rerun with other ones is
+  refused (one line).
+
+``robot_overrides`` (``--set SECTION.FIELD=VALUE``) change the robot config of every episode,
+as a scenario's ``robot_overrides`` do: e.g. ``--set deadlock.rule=none`` measures the
+controllers without the right-hand rule. They are part of what the folder holds.
 
 Success, as the paper's: every agent reaches its goal (``distance`` away) without a robot-robot
 or robot-obstacle collision and without losing gait stability. A fall is the sim-host's:
@@ -72,10 +77,19 @@ class EvalSpec:
     max_height: float = 0.05
     zenoh: bool = False
     record: bool = False
+    robot_overrides: tuple[tuple[str, str, Any], ...] = ()  # (section, field, value): --set
+
+    def overrides(self) -> dict[str, dict[str, Any]]:
+        """``robot_overrides`` as a scenario's ``robot_overrides`` ({section: {field: value}})."""
+        out: dict[str, dict[str, Any]] = {}
+        for section, field, value in self.robot_overrides:
+            out.setdefault(section, {})[field] = value
+        return out
 
     def world(self) -> dict[str, Any]:
         return {"agents": self.agents, "obstacles": self.obstacles, "distance": self.distance,
-                "terrain": self.terrain, "max_height": self.max_height, "zenoh": self.zenoh}
+                "terrain": self.terrain, "max_height": self.max_height, "zenoh": self.zenoh,
+                "robot_overrides": self.overrides()}
 
     def validate(self) -> None:
         known = controller_names()
@@ -100,6 +114,18 @@ class EvalSpec:
             raise EvalError(f"--terrain: expected flat, blocks or heightfield, got {self.terrain!r}")
         if not 0 <= self.max_height <= 0.2:
             raise EvalError(f"--max-height: must be in [0, 0.2] m, got {self.max_height}")
+        if self.robot_overrides:
+            from ..common.config import ConfigError, RobotConfig, load_robot, parse
+
+            data = load_robot("a1").model_dump()
+            for section, fields in self.overrides().items():
+                if not isinstance(data.get(section), dict):
+                    raise EvalError(f"--set {section}.*: no such robot config section")
+                data[section] = {**data[section], **fields}
+            try:
+                parse(data, RobotConfig, "--set")
+            except ConfigError as exc:
+                raise EvalError(str(exc).splitlines()[0]) from None
 
     def jobs(self) -> list[tuple[int, str]]:
         """(seed, controller), controllers interleaved so running rates stay comparable."""
@@ -234,11 +260,9 @@ def _episode(seed: int, controller: str, spec: EvalSpec, ep: Path, keep: bool, t
 
     from ..common.config import robot_for
     from ..simhost.sim import STOP_WHEN_DECIDED_ENV
-    from .scenario_gen import random_scenario
 
     logging.getLogger().setLevel(logging.WARNING)
-    scn = random_scenario(seed, agents=spec.agents, obstacles=spec.obstacles, terrain=spec.terrain,
-                          max_height=spec.max_height, distance=spec.distance, controller=controller)
+    scn = episode_scenario(seed, controller, spec)
     if spec.zenoh:
         summary = _run_zenoh(scn, ep, keep)
     else:
@@ -251,6 +275,21 @@ def _episode(seed: int, controller: str, spec: EvalSpec, ep: Path, keep: bool, t
             (ep / "scenario.yaml").write_text(yaml.safe_dump(scn.model_dump(), sort_keys=False))
         summary = run_inprocess(scn, robot_for(scn), ep if keep else None, record=keep)
     return row_from_summary(seed, controller, spec, summary, time.monotonic() - t0)
+
+
+def episode_scenario(seed: int, controller: str, spec: EvalSpec):
+    """The ScenarioConfig of episode (seed, controller): the seed's world, the controller, and
+    the eval's robot config overrides."""
+    from .scenario_gen import random_scenario
+
+    scn = random_scenario(seed, agents=spec.agents, obstacles=spec.obstacles, terrain=spec.terrain,
+                          max_height=spec.max_height, distance=spec.distance, controller=controller)
+    if not spec.robot_overrides:
+        return scn
+    merged = {k: dict(v) for k, v in scn.robot_overrides.items()}
+    for section, fields in spec.overrides().items():
+        merged[section] = {**merged.get(section, {}), **fields}
+    return scn.model_copy(update={"robot_overrides": merged})
 
 
 def _job(args: tuple) -> dict[str, Any]:
@@ -287,7 +326,7 @@ def _check_params(out: Path, spec: EvalSpec) -> None:
     if p.exists():
         old = json.loads(p.read_text())
         for k, v in world.items():
-            if old.get(k) != v:
+            if old.get(k, {} if k == "robot_overrides" else None) != v:  # folders before --set: none
                 raise EvalError(f"{out}: holds an eval with {k}={old.get(k)!r}, not {v!r}: use another --out")
     else:
         p.write_text(json.dumps(world, indent=2) + "\n")
