@@ -52,6 +52,8 @@ safety:
   damping_kd: 5.0          # shim's damping mode, as the A1's own safety layer (paper: not given)
   fall_min_height_m: 0.12
   fall_max_tilt_rad: 1.0
+  stop_max_tilt_rad: 1.0   # ours (paper: none): the agent's safety checker latches joint damping beyond this trunk tilt
+                           # (agent/safety.py): a fallen robot's WBC fights the ground (QPs of 35-287 ms per 1 ms tick)
 nmpc:
   horizon: 10              # paper V-A: N = 10
   ts_s: 0.01               # paper V-A: Ts = 10 ms

@@ -28,6 +28,7 @@ from ..common.transport import Transport
 from .consensus import consensus_potential
 from .controller import Controller, PlanContext
 from .osdcp import PlanBuffer
+from .safety import SafetyChecker
 from .state import Measurement, measure
 
 log = logging.getLogger("quadflock.agent")
@@ -85,6 +86,9 @@ class AgentCore:
         self.placeholder_plan = False
         self.stale_plan_inputs = 0  # realtime: measurements replaced before the NMPC took them
         self.consensus_cost = 0.0  # of the newest NMPC plan (AgentStatus.consensus_cost)
+        self.safety = SafetyChecker(robot.safety.stop_max_tilt_rad)
+        self._damp_kd = np.full(12, float(robot.safety.damping_kd))
+        self._zeros12 = np.zeros(12)
 
     def reject(self, topic: str) -> None:
         """One received sample dropped, never acted on; ``topic`` one of RECEIVED_TOPICS."""
@@ -122,14 +126,20 @@ class AgentCore:
         return msgs.encode(self.last_plan, "Plan")
 
     def command(self, m: Measurement) -> bytes:
+        if self.safety.check(m.t, m.base_quat) is not None:  # latched: joint damping, no controller
+            z = self._zeros12
+            cmd = self._LowCmd(tick=m.tick, robot_id=self.id, tau=z, q_des=z, dq_des=z, kp=z, kd=self._damp_kd)
+            return msgs.encode(cmd, "LowCmd")
         c = self.controller.command(m)
         cmd = self._LowCmd(tick=m.tick, robot_id=self.id, tau=c.tau, q_des=c.q_des, dq_des=c.dq_des,
                            kp=c.kp, kd=c.kd)
         return msgs.encode(cmd, "LowCmd")
 
     def status(self, sim_time: float, final: bool = False) -> bytes:
-        mode = "final" if final else self.controller.mode
-        note = "NMPC placeholder: the plan repeats the measured state" if self.placeholder_plan else self.team_note
+        stopped = self.safety.reason
+        mode = "final" if final else ("safety_stop" if stopped else self.controller.mode)
+        note = stopped or ("NMPC placeholder: the plan repeats the measured state" if self.placeholder_plan
+                           else self.team_note)
         st = msgs.cls("AgentStatus")(
             sim_time=sim_time, agent_id=self.id, mode=mode, controller=self.controller.name,
             nmpc_solve_ms=self.nmpc_timer.to_msg(), wbc_tick_ms=self.wbc_timer.to_msg(),

@@ -72,6 +72,9 @@ class SafetyCfg(_Strict):
     damping_kd: Pos = 5.0  # joint torques = -kd dq when no live agent commands the robot
     fall_min_height_m: Pos = 0.12
     fall_max_tilt_rad: Pos = 1.0
+    # the agent's safety checker (agent/safety.py; ours, the paper has none): joints damped,
+    # latched, once the trunk tilts beyond this; = fall_max_tilt_rad, where the sim-host calls it a fall
+    stop_max_tilt_rad: Annotated[float, Field(gt=0.0, le=3.141592653589793)] = 1.0
 
 
 class NmpcCfg(_Strict):

@@ -156,6 +156,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "damped_at_s": _num(sh.damped_at) if sh.damped_at is not None else None,
             "controller": st.controller if st is not None else None,
             "mode": st.mode if st is not None else None,
+            "note": (st.note or None) if st is not None else None,  # the agent's last: e.g. its safety stop
             "nmpc_solve_ms": _stats(st.nmpc_solve_ms) if st is not None else None,
             "wbc_tick_ms": _stats(st.wbc_tick_ms) if st is not None else None,
             "agent_deadline_misses": int(st.deadline_misses) if st is not None else None,
