@@ -283,8 +283,12 @@ def test_chaos_kill_agent_over_the_stack(tmp_path):
 
 @pytest.mark.zenoh
 def test_chaos_stall_agent_over_the_stack(tmp_path):
-    """--stall agent:1@1.0..1.02: SIGSTOP then SIGCONT; the sim-host counts the missed ticks (each
-    waits out the lockstep timeout), agent 1 answers again after, both logged."""
+    """--stall agent:1@1.0..1.03: SIGSTOP then SIGCONT; the sim-host counts the missed ticks (each
+    waits out the lockstep timeout), agent 1 answers again after, both logged. The injector acts
+    on the clock topic, outside the lockstep loop, so on a loaded machine its SIGSTOP lands some
+    ticks after 1.0 (16 ticks late once, in a CI run beside an eval): the misses are bounded by
+    the window, not pinned to it. (30 ticks x the 200 ms lockstep timeout stay inside Zenoh's
+    10 s liveliness lease; a 60-tick stall has the sim-host declare the agent gone.)"""
     import json
     import subprocess
 
@@ -293,13 +297,15 @@ def test_chaos_stall_agent_over_the_stack(tmp_path):
 
     scn = write_yaml(tmp_path / "stand.yaml", scenario_dict(2.0))
     out = tmp_path / "run"
-    r = subprocess.run([QUADFLOCK, "chaos", str(scn), "--stall", "agent:1@1.0..1.02", "--out", str(out), "-q"],
+    r = subprocess.run([QUADFLOCK, "chaos", str(scn), "--stall", "agent:1@1.0..1.03", "--out", str(out), "-q"],
                        capture_output=True, text=True, timeout=240)
     s = json.loads((out / "summary.json").read_text())
     assert r.returncode == 0, r.stderr[-2000:]
     a1, a2 = s["agents"]["1"], s["agents"]["2"]
-    assert a1["deadline_misses"] >= 15 and a1["agent_died_at_s"] is None, a1
-    assert a2["deadline_misses"] <= 2, a2
+    assert 1 <= a1["deadline_misses"] <= 32 and a1["agent_died_at_s"] is None, a1
+    assert a2["deadline_misses"] <= 5, a2  # not stalled (a loaded machine: a few 200 ms waits on it too)
+    ticks = [int(msgs.decode(d, "LowCmd").tick) for _, _, d in iter_samples(out / "log.mcap", "robot/1/lowcmd")]
+    assert max(ticks) >= 1900  # agent 1 answered again after the resume, to the end
     assert [f["kind"] for f in s["faults"]["process"]] == ["stall", "resume"]
     logged = [msgs.decode(d, "Fault").kind for _, _, d in iter_samples(out / "log.mcap", "/faults")]
     assert logged == ["stall", "resume"]
