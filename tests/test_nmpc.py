@@ -91,6 +91,27 @@ def test_one_solve_respects_the_force_constraints(solver, nmpcs, robot, srb):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
+def test_diamond_friction_keeps_the_diagonal_force_inside_mujocos_pyramid(solver, robot, srb):
+    """A reference that asks for a hard diagonal push: the paper's box rows let a leg use
+    |f_x| + |f_y| up to 2 mu f_z (beyond MuJoCo's pyramidal cone); nmpc.friction = diamond keeps
+    every stance leg within |f_x| + |f_y| <= mu f_z, the box rows then hold too."""
+    diamond = robot.model_copy(update={"nmpc": robot.nmpc.model_copy(update={"friction": "diamond"})})
+    x0, _, contacts, feet = _problem(robot, srb, t=0.05)
+    n, dt, h = robot.nmpc.horizon, robot.nmpc.ts_s, robot.stand.nominal_height_m
+    x_ref = reference.from_velocity(x0, (1.5, 1.5, 0.0), n, dt, h)
+    worst = {}
+    for name, cfg in (("box", robot), ("diamond", diamond)):
+        m = Nmpc(cfg, srb, solver=solver)
+        for _ in range(5):
+            res = m.solve(x0, x_ref, contacts, feet)
+        assert res.status in (OK, MAX_ITER), res.message
+        worst[name] = force_violation(res.u, contacts, robot.nmpc.mu, robot.nmpc.fz_max_n, "diamond")["pyramid"]
+        assert max(force_violation(res.u, contacts, robot.nmpc.mu, robot.nmpc.fz_max_n).values()) <= TOL_N
+    assert worst["box"] > 1.0, worst  # newtons beyond the diamond
+    assert worst["diamond"] <= TOL_N, worst
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
 def test_non_finite_input_gives_a_finite_fallback(solver, nmpcs, robot, srb):
     m = nmpcs[solver]
     m.reset()

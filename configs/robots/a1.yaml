@@ -68,6 +68,7 @@ nmpc:
   ipopt_max_iter: 8        # paper V-A: IPOPT, 8 iterations, warm start
   mu: 0.6                  # paper: not given
   fz_max_n: 250.0          # paper: not given
+  friction: box            # paper eq. 14 FC: |f_x|, |f_y| <= mu f_z; diamond = |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone, the WBC's rows)
   cost_scale: 1.0e4        # paper: none. Exact rescaling: solvers see J / cost_scale (same minimiser)
   ipopt_mu_init: 0.1       # paper: not given; IPOPT's default initial barrier
   hpipm_mode: speed_abs    # sqp_hpipm only (paper: IPOPT); HPIPM stops on complementarity only

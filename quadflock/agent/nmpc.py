@@ -147,12 +147,16 @@ def force_bounds(contacts: np.ndarray, mu: float, fz_max: float) -> tuple[np.nda
     return lb, ub
 
 
-def force_violation(u: np.ndarray, contacts: np.ndarray, mu: float, fz_max: float) -> dict:
-    """Worst violations (N, >= 0) of a GRF plan: friction pyramid, 0 <= f_z <= fz_max, swing f = 0."""
+def force_violation(u: np.ndarray, contacts: np.ndarray, mu: float, fz_max: float, friction: str = "box") -> dict:
+    """Worst violations (N, >= 0) of a GRF plan: friction pyramid (``friction``: "box" or
+    "diamond", as ``_pyramid``), 0 <= f_z <= fz_max, swing f = 0."""
     f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3)
     c = np.asarray(contacts, dtype=bool)[: f.shape[0]]
     fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
-    pyr = np.maximum.reduce([np.abs(fx) - mu * fz, np.abs(fy) - mu * fz])
+    if friction == "diamond":
+        pyr = np.abs(fx) + np.abs(fy) - mu * fz
+    else:
+        pyr = np.maximum.reduce([np.abs(fx) - mu * fz, np.abs(fy) - mu * fz])
     bnd = np.maximum(-fz, fz - fz_max)
     swing = np.abs(f).max(axis=-1)
     z = np.zeros(1)
@@ -163,12 +167,18 @@ def force_violation(u: np.ndarray, contacts: np.ndarray, mu: float, fz_max: floa
     }
 
 
-def _pyramid(u_k, mu: float):
-    """Friction pyramid rows (<= 0), 4 per leg: f_x - mu f_z, -f_x - mu f_z, f_y - mu f_z, -f_y - mu f_z."""
+def _pyramid(u_k, mu: float, friction: str = "box"):
+    """Friction pyramid rows (<= 0), 4 per leg (paper eq. 14's FC). "box": f_x - mu f_z,
+    -f_x - mu f_z, f_y - mu f_z, -f_y - mu f_z, i.e. |f_x|, |f_y| <= mu f_z. "diamond":
+    +-f_x +- f_y - mu f_z, i.e. |f_x| + |f_y| <= mu f_z, MuJoCo's pyramidal cone (the box's
+    corners ask the ground for sqrt(2) mu f_z, 41 % more than it gives on the diagonal)."""
     rows = []
     for i in range(N_LEGS):
         fx, fy, fz = u_k[3 * i], u_k[3 * i + 1], u_k[3 * i + 2]
-        rows += [fx - mu * fz, -fx - mu * fz, fy - mu * fz, -fy - mu * fz]
+        if friction == "diamond":
+            rows += [fx + fy - mu * fz, fx - fy - mu * fz, -fx + fy - mu * fz, -fx - fy - mu * fz]
+        else:
+            rows += [fx - mu * fz, -fx - mu * fz, fy - mu * fz, -fy - mu * fz]
     return ca.vertcat(*rows)
 
 
@@ -220,6 +230,7 @@ class Nmpc:
         self.consensus = bool(self.n_neighbours > 0 and self.w > 0 and (consensus is None or consensus))
         self.N, self.dt = cfg.horizon, cfg.ts_s
         self.mu, self.fz_max = cfg.mu, cfg.fz_max_n
+        self.friction = cfg.friction
         self.model = SrbModel.from_params(srb)
         self.q, self.p, self.r = cost_weights(cfg)
         self.cost_scale = cfg.cost_scale
@@ -311,7 +322,7 @@ class Nmpc:
         g = []
         for k in range(N):
             g.append(srb_step(xs[k], us[k], FEET[12 * k:12 * (k + 1)], self.model, self.dt) - xs[k + 1])
-            g.append(_pyramid(us[k], self.mu))
+            g.append(_pyramid(us[k], self.mu, self.friction))
         ng_stage = NX + _N_PYR * N_LEGS
         lbg = np.zeros((N, ng_stage))
         lbg[:, NX:] = -np.inf
@@ -385,7 +396,7 @@ class Nmpc:
             rows.append(gap)
             lbg.append(ca.DM.zeros(nxa))
             ubg.append(ca.DM.zeros(nxa))
-            rows.append(_pyramid(us[k], mu))
+            rows.append(_pyramid(us[k], mu, self.friction))
             lbg.append(-ca.inf * ca.DM.ones(_N_PYR * N_LEGS))
             ubg.append(ca.DM.zeros(_N_PYR * N_LEGS))
             ng.append(_N_PYR * N_LEGS)
@@ -512,8 +523,14 @@ class Nmpc:
         c = np.asarray(contacts, dtype=bool)
         f[..., 2] = np.clip(f[..., 2], 0.0, self.fz_max)
         lim = self.mu * f[..., 2]
-        f[..., 0] = np.clip(f[..., 0], -lim, lim)
-        f[..., 1] = np.clip(f[..., 1], -lim, lim)
+        if self.friction == "diamond":  # scale the tangential force into |f_x| + |f_y| <= mu f_z
+            t = np.abs(f[..., 0]) + np.abs(f[..., 1])
+            k = np.where(t > lim, lim / np.maximum(t, 1e-12), 1.0)
+            f[..., 0] *= k
+            f[..., 1] *= k
+        else:
+            f[..., 0] = np.clip(f[..., 0], -lim, lim)
+            f[..., 1] = np.clip(f[..., 1], -lim, lim)
         f[~c] = 0.0
         return f.reshape(-1, NU)
 
@@ -717,7 +734,7 @@ class Nmpc:
         if status == FALLBACK or not (np.isfinite(x).all() and np.isfinite(u).all()):
             return self._fallback(t0, msg or f"{self.solver}: non-finite solution", x0, x_ref, contacts)
         if status == MAX_ITER:  # an unconverged iterate is used only if its GRFs are admissible
-            worst = max(force_violation(u, contacts, self.mu, self.fz_max).values())
+            worst = max(force_violation(u, contacts, self.mu, self.fz_max, self.friction).values())
             if worst > ACCEPT_VIOLATION_N:
                 return self._fallback(t0, f"{msg}, iterate violates the force constraints by {worst:.3g} N",
                                       x0, x_ref, contacts)

@@ -90,6 +90,9 @@ class NmpcCfg(_Strict):
     ipopt_max_iter: Annotated[int, Field(ge=1)] = 8  # paper V-A
     mu: Pos = 0.6  # friction coefficient of the pyramid; paper: not given
     fz_max_n: Pos = 250.0  # paper: not given
+    # the NMPC's friction rows (4 per stance leg): "box" |f_x|, |f_y| <= mu f_z (paper eq. 14's FC);
+    # "diamond" |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone and the WBC's rows, ours)
+    friction: Literal["box", "diamond"] = "box"
     cost_scale: Pos = 1.0e4  # exact rescaling: the solvers see J / cost_scale (same minimiser); paper: none
     ipopt_mu_init: Pos = 1.0e-1  # IPOPT's initial barrier (its default); paper: not given
     # sqp_hpipm (not in the paper): HPIPM's mode, iteration cap, initial barrier, residual bounds
