@@ -627,15 +627,20 @@ def parse_override(text: str, where: str = "--set") -> tuple[str, str, Any]:
 
 def robot_for(scenario: ScenarioConfig, name_or_path: str | Path | None = None) -> RobotConfig:
     """The scenario's robot config (``robot``, or ``name_or_path``) with its ``robot_overrides``."""
-    robot = load_robot(name_or_path or scenario.robot)
-    if not scenario.robot_overrides:
+    return apply_robot_overrides(load_robot(name_or_path or scenario.robot), scenario.robot_overrides,
+                                 f"scenario {scenario.name}: robot_overrides")
+
+
+def apply_robot_overrides(robot: RobotConfig, overrides: dict[str, dict[str, Any]], where: str) -> RobotConfig:
+    """``robot`` with ``{section: {field: value}}`` replaced, validated; a bad one is a ConfigError naming ``where``."""
+    if not overrides:
         return robot
     data = robot.model_dump()
-    for section, fields in scenario.robot_overrides.items():
+    for section, fields in overrides.items():
         if section not in data or not isinstance(data[section], dict):
-            raise ConfigError(f"scenario {scenario.name}: robot_overrides.{section}: no such robot config section")
+            raise ConfigError(f"{where}.{section}: no such robot config section")
         data[section] = {**data[section], **fields}
-    return parse(data, RobotConfig, f"scenario {scenario.name}: robot_overrides")
+    return parse(data, RobotConfig, where)
 
 
 def load_scenario(path: str | Path) -> ScenarioConfig:

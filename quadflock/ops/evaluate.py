@@ -115,15 +115,10 @@ class EvalSpec:
         if not 0 <= self.max_height <= 0.2:
             raise EvalError(f"--max-height: must be in [0, 0.2] m, got {self.max_height}")
         if self.robot_overrides:
-            from ..common.config import ConfigError, RobotConfig, load_robot, parse
+            from ..common.config import ConfigError, apply_robot_overrides, load_robot
 
-            data = load_robot("a1").model_dump()
-            for section, fields in self.overrides().items():
-                if not isinstance(data.get(section), dict):
-                    raise EvalError(f"--set {section}.*: no such robot config section")
-                data[section] = {**data[section], **fields}
             try:
-                parse(data, RobotConfig, "--set")
+                apply_robot_overrides(load_robot("a1"), self.overrides(), "--set")
             except ConfigError as exc:
                 raise EvalError(str(exc).splitlines()[0]) from None
 
