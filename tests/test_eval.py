@@ -251,3 +251,17 @@ def test_a_killed_worker_stops_the_eval_without_rows_for_unrun_episodes(tmp_path
     rows = E.load_rows(out / E.RESULTS)
     assert rows and all(r["failure"] != "error" for r in rows), rows
     assert len(rows) < 6
+
+
+def test_a_folder_joined_by_several_runs_plots_and_summarises_every_controller(tmp_path):
+    """``--controllers A`` then ``--controllers B,C`` into one folder: the last run's outputs
+    (summary.json and Fig. 7) cover every controller with rows there, not only its own."""
+    rows = [{"seed": s, "controller": c, "success": ok, "failure": None if ok else "fall",
+             "min_progress_m": 10.0 if ok else 3.0, "wall_time_s": 60.0}
+            for s in range(3) for c, ok in (("hocbf_dnmpc", True), ("wbc_cbf", s != 1))]
+    spec = E.EvalSpec(controllers=("euclid_lip", "wbc_cbf"), episodes=3)
+    summary = E.write_outputs(tmp_path, rows, spec)
+    assert list(summary["controllers"]) == ["euclid_lip", "wbc_cbf", "hocbf_dnmpc"]
+    assert summary["controllers"]["hocbf_dnmpc"]["successes"] == 3
+    labels = E.plot(rows, spec, tmp_path / E.FIGURE)
+    assert labels == ["wbc_cbf (66.7 %, n=3)", "hocbf_dnmpc (100.0 %, n=3)"]  # euclid_lip: no rows, no curve

@@ -338,10 +338,16 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     return (0.0 if k == 0 else max(0.0, mid - half), 1.0 if k == n else min(1.0, mid + half))
 
 
+def controllers_of(rows: list[dict[str, Any]], spec: EvalSpec) -> list[str]:
+    """The controllers a folder's outputs cover: this run's, then any other whose rows are in the
+    folder (one folder joined by several runs, ``--controllers A`` then ``--controllers B,C``)."""
+    return list(dict.fromkeys([*spec.controllers, *(r["controller"] for r in rows)]))
+
+
 def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: float | None = None,
               session_episodes: int = 0) -> dict[str, Any]:
     per: dict[str, Any] = {}
-    for c in dict.fromkeys([*spec.controllers, *(r["controller"] for r in rows)]):
+    for c in controllers_of(rows, spec):
         rs = [r for r in rows if r["controller"] == c]
         k = sum(1 for r in rs if r["success"])
         lo, hi = wilson(k, len(rs))
@@ -373,14 +379,15 @@ def survival_curve(rows: list[dict[str, Any]], distance: float, n: int = 201) ->
     return ds, [sum(1 for e in ends if e > d or (e == math.inf)) / len(rows) for d in ds]
 
 
-def plot(rows: list[dict[str, Any]], spec: EvalSpec, path: Path) -> None:
+def plot(rows: list[dict[str, Any]], spec: EvalSpec, path: Path) -> list[str]:
+    """Fig. 7 over every controller with rows in the folder (as the summary); returns the legend."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
-    for c in spec.controllers:
+    for c in controllers_of(rows, spec):
         rs = [r for r in rows if r["controller"] == c]
         if not rs:
             continue
@@ -392,11 +399,13 @@ def plot(rows: list[dict[str, Any]], spec: EvalSpec, path: Path) -> None:
     ax.set_xlim(0, spec.distance)
     ax.set_ylim(0, 102)
     ax.grid(alpha=0.3)
+    labels = [line.get_label() for line in ax.get_lines()]
     ax.legend(loc="lower left")
     ax.set_title(f"{spec.agents} agents, {spec.obstacles} obstacles, {spec.terrain} terrain")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+    return labels
 
 
 def write_outputs(out: Path, rows: list[dict[str, Any]], spec: EvalSpec, **session) -> dict[str, Any]:
