@@ -11,7 +11,8 @@ import time
 import pytest
 
 from conftest import free_port, new_team
-from quadflock.common.config import ComposeConfig, ZenohCfg, parse
+from quadflock.common.config import ZenohCfg, parse
+from quadflock.ops.compose import ComposeConfig
 from quadflock.common.keys import Keys
 from quadflock.common.transport import ZenohTransport
 from quadflock.ops.zenoh_acl import acl_block, make_certs, service_zenoh_cfg, write_security

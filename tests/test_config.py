@@ -10,8 +10,9 @@ import pytest
 import yaml
 
 from conftest import QUADFLOCK, REPO, compose_dict, scenario_dict, write_yaml
-from quadflock.common.config import (CONFIG_DIR, PAPER_FIELDS, ComposeConfig, ConfigError, RobotConfig, ScenarioConfig,
-                                     load_compose, load_robot, load_scenario, resolve_scenario_path)
+from quadflock.common.config import (CONFIG_DIR, PAPER_FIELDS, ConfigError, RobotConfig, ScenarioConfig, load_robot,
+                                     load_scenario)
+from quadflock.ops.compose import ComposeConfig, load_compose, resolve_scenario_path
 
 SCENARIOS = sorted((CONFIG_DIR / "scenarios").glob("*.yaml"))
 COMPOSES = sorted((CONFIG_DIR / "compose").glob("*.yaml"))

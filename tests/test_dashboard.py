@@ -15,7 +15,7 @@ import pytest
 from conftest import QUADFLOCK, VENV_BIN, ProcGroup, compose_dict, new_team, scenario_dict, write_yaml
 from quadflock.common import msgs
 from quadflock.common.config import load_robot, parse, ScenarioConfig
-from quadflock.simhost.dashboard import (NMPC_BUDGET_MS, WBC_BUDGET_MS, Dashboard, LiveDashboard, Scene,
+from quadflock.viz.dashboard import (NMPC_BUDGET_MS, WBC_BUDGET_MS, Dashboard, LiveDashboard, Scene,
                                          open_recording, parse_sink, peek_head, read_rrd, rrd_scalars)
 
 DURATION_S = 2.0

@@ -390,7 +390,7 @@ def test_dashboard_survives_bad_messages(tmp_path, robot):
     """The sim-host's live view decodes what it shows (odom, LowState, plans, statuses, obstacles):
     bad bytes never raise out of it, and none is drawn. (It receives bytes from the transport:
     the non-bytes kinds are not thrown at it.)"""
-    from quadflock.simhost.dashboard import Dashboard, Scene, open_recording
+    from quadflock.viz.dashboard import Dashboard, Scene, open_recording
 
     scn = parse({**scenario_dict(duration_s=1.0), "agents": [{"id": 1, "start": [0.0, 0.0, 0.0]},
                                                               {"id": 2, "start": [0.0, 1.0, 0.0]}]},

@@ -20,7 +20,8 @@ import pytest
 import yaml
 
 from conftest import QUADFLOCK, ProcGroup, compose_dict, new_team, scenario_dict, write_yaml
-from quadflock.common.config import CONFIG_DIR, ConfigError, load_compose
+from quadflock.common.config import CONFIG_DIR, ConfigError
+from quadflock.ops.compose import load_compose
 
 pytestmark = pytest.mark.zenoh
 

@@ -19,7 +19,8 @@ from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from conftest import QUADFLOCK, ProcGroup, new_team, scenario_dict, write_yaml
-from quadflock.common.config import CONFIG_DIR, load_compose
+from quadflock.common.config import CONFIG_DIR
+from quadflock.ops.compose import load_compose
 from quadflock.common.keys import Keys
 from quadflock.ops.logs import LogReadStats, iter_log, run_logs
 from quadflock.simhost.recorder import Recorder, next_log_path

@@ -21,7 +21,7 @@ from quadflock.common.keys import Keys
 from quadflock.common.transport import InprocBus, InprocTransport, ZenohTransport
 from quadflock.ops.cli import app
 from quadflock.ops.logs import LogReadStats, iter_log
-from quadflock.simhost.dashboard import read_rrd, rrd_scalars, start_live
+from quadflock.viz.dashboard import read_rrd, rrd_scalars, start_live
 
 DURATION_S = 2.0
 IDS = (1, 2)

@@ -17,7 +17,8 @@ import pytest
 import yaml
 
 from conftest import QUADFLOCK, ProcGroup, mcap_raw, new_team, scenario_dict, write_yaml
-from quadflock.common.config import CONFIG_DIR, ConfigError, ZenohCfg, load_compose
+from quadflock.common.config import CONFIG_DIR, ConfigError, ZenohCfg
+from quadflock.ops.compose import load_compose
 from quadflock.common.keys import Keys
 from quadflock.common.transport import ZenohTransport
 

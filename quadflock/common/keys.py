@@ -81,3 +81,21 @@ def parse_alive(key: str) -> tuple[str, str] | None:
     if len(parts) >= 5 and parts[2] == "alive":
         return parts[3], parts[4]
     return None
+
+
+def key_matches(key_expr: str, key: str) -> bool:
+    """Zenoh key-expression matching for concrete ``key`` (``*`` one chunk, ``**`` any)."""
+    return _match(key_expr.split("/"), key.split("/"))
+
+
+def _match(pat: list[str], parts: list[str]) -> bool:
+    if not pat:
+        return not parts
+    head = pat[0]
+    if head == "**":
+        return any(_match(pat[1:], parts[i:]) for i in range(len(parts) + 1))
+    if not parts:
+        return False
+    if head == "*" or head == parts[0]:
+        return _match(pat[1:], parts[1:])
+    return False

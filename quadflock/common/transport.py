@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from .config import ZenohCfg
+from .keys import key_matches  # noqa: F401 - re-exported: the transport's matching rule
 
 DataCallback = Callable[[str, bytes], None]
 AliveCallback = Callable[[str, bool], None]
@@ -140,24 +141,6 @@ class ZenohTransport(Transport):
 
 
 # --------------------------------------------------------------------------- in-process
-def key_matches(key_expr: str, key: str) -> bool:
-    """Zenoh key-expression matching for concrete ``key`` (``*`` one chunk, ``**`` any)."""
-    return _match(key_expr.split("/"), key.split("/"))
-
-
-def _match(pat: list[str], parts: list[str]) -> bool:
-    if not pat:
-        return not parts
-    head = pat[0]
-    if head == "**":
-        return any(_match(pat[1:], parts[i:]) for i in range(len(parts) + 1))
-    if not parts:
-        return False
-    if head == "*" or head == parts[0]:
-        return _match(pat[1:], parts[1:])
-    return False
-
-
 @dataclass
 class InprocBus:
     """The shared medium of every InprocTransport in one process."""

@@ -156,7 +156,8 @@ def security_bench(samples: int, rate_hz: float = 1000.0) -> dict:
     (ops/zenoh_acl.py; throw-away certificates). The overhead of access control and TLS."""
     import socket
 
-    from ..common.config import ComposeConfig, ZenohCfg, parse
+    from ..common.config import ZenohCfg, parse
+    from .compose import ComposeConfig
     from .zenoh_acl import make_certs, service_zenoh_cfg, write_security
 
     def port() -> int:
@@ -240,7 +241,7 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
 
     from ..common.config import load_scenario, parse
     from ..common.config import ScenarioConfig
-    from .cli import generated_compose
+    from .compose import generated_compose
     from .launcher import Launcher
 
     base = load_scenario(scenario or CONFIG_DIR / "scenarios" / "stand.yaml")
@@ -256,7 +257,7 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
             scheme = "tls" if security == "tls" else "tcp"
             svcs["services"]["simhost"]["zenoh"] = {"listen": [f"{scheme}/127.0.0.1:0"], "multicast": False}
             svcs["security"] = {"identity": security}
-        from ..common.config import ComposeConfig
+        from .compose import ComposeConfig
 
         compose = parse(svcs, ComposeConfig, "bench")
     with tempfile.TemporaryDirectory() as tmp:

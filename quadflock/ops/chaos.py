@@ -224,7 +224,7 @@ RECORDER_MODULE = "quadflock.simhost.recorder_main"
 def with_recorder_service(compose):
     """The compose with the MCAP recorder as its own service (restart: on-failure) that the sim-host
     waits for (service_healthy); the launcher then runs the sim-host with --no-record."""
-    from ..common.config import ComposeConfig
+    from .compose import ComposeConfig
 
     if any(s.role == "recorder" for s in compose.services.values()):
         return compose
@@ -267,7 +267,7 @@ def run_chaos(scn: ScenarioConfig, robot: RobotConfig, out_dir: Path, *, kill: l
         s = run_chaos_inprocess(scn, robot, out_dir)
         return s, 0 if not [c for c in s["collisions"] if c["kind"] in ("robot-robot", "robot-obstacle")] else 1
     from ..common.transport import ZenohTransport
-    from .cli import generated_compose
+    from .compose import generated_compose
     from .launcher import Launcher
 
     compose = generated_compose(scn, mode)

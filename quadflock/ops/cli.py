@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import sys
-import uuid
 from pathlib import Path
 from typing import Optional
 
@@ -11,6 +10,7 @@ import typer
 import yaml
 
 from ..common.config import CONFIG_DIR, ConfigError, ScenarioConfig, load_robot, load_scenario, parse, robot_for
+from .compose import generated_compose
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="quadflock: teams of A1s under HOCBF-DNMPC.")
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: figures, not pass/fail.")
@@ -142,20 +142,6 @@ def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
     except (ConfigError, LaunchError) as exc:
         _fail(str(exc))
     raise typer.Exit(code)
-
-
-def generated_compose(scn: ScenarioConfig, mode: str):
-    from ..common.config import ComposeConfig
-
-    services: dict = {"simhost": {"role": "simhost"}}
-    if any(a.goal is not None and a.velocity_reference is None for a in scn.agents):
-        services["planner"] = {"role": "planner"}
-    for a in scn.agents:
-        services[f"agent{a.id}"] = {"role": "agent", "id": a.id, "depends_on": ["simhost"]}
-    # A team of its own per run: two runs on one machine never hear each other.
-    team = f"{scn.name.replace('.', '-')}-{uuid.uuid4().hex[:6]}"
-    return parse({"name": scn.name, "team": team, "scenario": "scenario.yaml", "mode": mode,
-                  "services": services}, ComposeConfig, "<generated compose>")
 
 
 @app.command()
@@ -394,7 +380,7 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
         return
 
     if rerun:
-        from ..simhost.dashboard import parse_sink
+        from ..viz.dashboard import parse_sink
 
         try:
             parse_sink(rerun)

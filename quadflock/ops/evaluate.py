@@ -199,9 +199,9 @@ def _run_zenoh(scn, out: Path, record: bool) -> dict[str, Any]:
     """The episode as ``quadflock run`` runs it: planner, sim-host and agents as OS processes over Zenoh."""
     import yaml
 
-    from ..common.config import ComposeConfig, parse
-    from ..simhost.sim import STOP_WHEN_DECIDED_ENV
-    from .cli import generated_compose
+    from ..common.config import parse
+    from .compose import ComposeConfig
+    from .compose import generated_compose
     from .launcher import Launcher
 
     data = generated_compose(scn, "lockstep").model_dump()
@@ -210,7 +210,8 @@ def _run_zenoh(scn, out: Path, record: bool) -> dict[str, Any]:
     # be the in-process one. A dead agent is seen by its liveliness token, not by this timeout.
     data["lockstep_timeout_ms"] = LOCKSTEP_TIMEOUT_MS
     sim = data["services"]["simhost"]
-    sim["environment"] = {**sim["environment"], STOP_WHEN_DECIDED_ENV: "1", **THREAD_ENV}
+    sim["environment"] = {**sim["environment"], **THREAD_ENV}
+    sim["args"] = [*sim["args"], "--stop-when-decided"]
     if not record:
         sim["args"] = [*sim["args"], "--no-record"]
     for name, svc in data["services"].items():
@@ -254,7 +255,6 @@ def _episode(seed: int, controller: str, spec: EvalSpec, ep: Path, keep: bool, t
     import logging
 
     from ..common.config import robot_for
-    from ..simhost.sim import STOP_WHEN_DECIDED_ENV
 
     logging.getLogger().setLevel(logging.WARNING)
     scn = episode_scenario(seed, controller, spec)
@@ -263,12 +263,11 @@ def _episode(seed: int, controller: str, spec: EvalSpec, ep: Path, keep: bool, t
     else:
         from .inprocess import run_inprocess
 
-        os.environ[STOP_WHEN_DECIDED_ENV] = "1"  # this process runs episodes only
         if keep:
             import yaml
 
             (ep / "scenario.yaml").write_text(yaml.safe_dump(scn.model_dump(), sort_keys=False))
-        summary = run_inprocess(scn, robot_for(scn), ep if keep else None, record=keep)
+        summary = run_inprocess(scn, robot_for(scn), ep if keep else None, record=keep, stop_when_decided=True)
     return row_from_summary(seed, controller, spec, summary, time.monotonic() - t0)
 
 

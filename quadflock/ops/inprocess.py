@@ -37,16 +37,19 @@ def plan_for(scenario: ScenarioConfig, robot: RobotConfig, *, perceived: bool = 
 
 
 def run_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | Path | None, *,
-                  team: str = "inproc", record: bool = True, bus: InprocBus | None = None) -> dict[str, Any]:
+                  team: str = "inproc", record: bool = True, bus: InprocBus | None = None,
+                  stop_when_decided: bool = False) -> dict[str, Any]:
     """Run one lockstep episode; writes log.mcap and summary.json to ``out_dir`` when given.
     ``bus``: a bus of the caller's (e.g. to inject samples in a test). The scenario's network
     ``faults`` (if any) sit in every agent's transport; the summary then gains
-    ``fault_injections`` (per agent, samples hit by kind) and ``late_neighbour_plans``."""
+    ``fault_injections`` (per agent, samples hit by kind) and ``late_neighbour_plans``.
+    ``stop_when_decided``: end the episode once its result is decided (SimOptions)."""
     bus = bus if bus is not None else InprocBus()
     keys = Keys(team)
     sim_tx = InprocTransport(bus)
     sim = SimHost(scenario, robot, sim_tx, keys, SimOptions(mode="lockstep", record=record and out_dir is not None,
-                                                            startup_timeout_s=5.0, final_status_timeout_s=0.5),
+                                                            startup_timeout_s=5.0, final_status_timeout_s=0.5,
+                                                            stop_when_decided=stop_when_decided),
                   out_dir=out_dir)
     plan = None
     if any(a.goal is not None and a.velocity_reference is None for a in scenario.agents):

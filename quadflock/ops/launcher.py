@@ -47,10 +47,10 @@ import zenoh
 from rich.console import Console
 from rich.text import Text
 
-from ..common.config import (ComposeConfig, ScenarioConfig, ServiceCfg, ZenohCfg, load_compose, load_scenario,
-                             resolve_scenario_path)
+from ..common.config import ScenarioConfig, ZenohCfg, load_scenario
 from ..common.keys import Keys, parse_alive
 from ..common.transport import ZenohTransport
+from .compose import ComposeConfig, ServiceCfg, load_compose, resolve_scenario_path
 
 PLAN_FILE = "plan.json"  # the planner service's output in the run folder, read by every agent
 COLOURS = ("cyan", "magenta", "green", "yellow", "blue", "bright_red", "bright_cyan", "bright_magenta")
@@ -109,7 +109,7 @@ def service_argv(name: str, svc: ServiceCfg, compose: ComposeConfig, scenario_pa
     if svc.command:
         base = list(svc.command)
     elif svc.role == "simhost":
-        base = [sys.executable, "-m", "quadflock.simhost", *common, "--out", str(run_dir),
+        base = [sys.executable, "-m", "quadflock.ops.simhost_main", *common, "--out", str(run_dir),
                 "--lockstep-timeout-ms", str(compose.lockstep_timeout_ms),
                 "--startup-timeout-s", str(compose.startup_timeout_s)]
         if any(s.role == "recorder" for s in compose.services.values()):

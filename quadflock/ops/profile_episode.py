@@ -82,19 +82,17 @@ def profile_episode(seed: int = 0, controller: str = "hocbf_dnmpc", agents: int 
     import os
 
     from ..common.config import robot_for
-    from ..simhost.sim import STOP_WHEN_DECIDED_ENV
     from .evaluate import THREAD_ENV
     from .inprocess import run_inprocess
     from .scenario_gen import random_scenario
 
     os.environ.update(THREAD_ENV)
-    os.environ[STOP_WHEN_DECIDED_ENV] = "1"
     scn = random_scenario(seed, agents=agents, obstacles=obstacles, terrain=terrain, max_height=max_height,  # type: ignore[arg-type]
                           distance=distance, controller=controller)
     prof = cProfile.Profile()
     t0 = time.perf_counter()
     prof.enable()
-    summary = run_inprocess(scn, robot_for(scn), None, record=False)
+    summary = run_inprocess(scn, robot_for(scn), None, record=False, stop_when_decided=True)
     prof.disable()
     wall = time.perf_counter() - t0
     stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]

@@ -1,6 +1,6 @@
 """``quadflock replay LOG.mcap``: a logged run back as the live dashboard, and/or back on Zenoh.
 
-The log's samples go through the same ``simhost.dashboard.Dashboard.feed`` as the live
+The log's samples go through the same ``viz.dashboard.Dashboard.feed`` as the live
 view's, so a replay shows the same entities. ``--zenoh`` re-publishes every logged sample on
 its logged topic at the logged timing (``log_time`` is sim time, ns) scaled by ``--speed``,
 so a live dashboard or any other subscriber takes a replay for a run. A log cut off by a
@@ -66,7 +66,7 @@ def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_
 
     dash = None
     if sink is not None:
-        from ..simhost.dashboard import Dashboard, Scene, open_recording
+        from ..viz.dashboard import Dashboard, Scene, open_recording
 
         scene = Scene.from_scenario(scn, robot) if scn is not None else Scene(robot=robot)
         plan_file = log.parent / "plan.json"  # the run's planner output: the goal agents' references

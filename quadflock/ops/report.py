@@ -22,7 +22,7 @@ import numpy as np
 from ..common import msgs
 from ..common.a1 import LEGS
 from ..common.config import ConfigError
-from ..simhost.dashboard import NMPC_BUDGET_MS, WBC_BUDGET_MS, Scene, barrier_h
+from ..viz.dashboard import NMPC_BUDGET_MS, WBC_BUDGET_MS, Scene, barrier_h
 from . import logs
 from .replay import find_scenario
 

@@ -126,7 +126,7 @@ def _figures(tracks: dict[int, ProcTrack], warmup_s: float, sim_per_wall: float)
 def soak(agents: int, duration_s: float, out_dir: Path, *, controller: str = "hocbf_dnmpc", sample_s: float = 5.0,
          warmup_s: float = 30.0, fault_every_s: float = 60.0, drop_plan: float = 0.05, delay_ms: float = 20.0,
          record: bool = True, spacing_m: float | None = None) -> dict:
-    from .cli import generated_compose
+    from .compose import generated_compose
     from .launcher import Launcher
 
     spacing_m = soak_spacing_m() if spacing_m is None else spacing_m

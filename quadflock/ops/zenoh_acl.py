@@ -32,7 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from ..common.config import ComposeConfig, ZenohCfg
+from ..common.config import ZenohCfg
+from .compose import ComposeConfig
 
 Identity = Literal["usrpwd", "tls", "both"]
 TOOL_USER = "tool"  # the launcher's observer session, quadflock chaos

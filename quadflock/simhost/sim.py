@@ -22,10 +22,9 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -44,9 +43,6 @@ from .shim import RobotShim
 
 log = logging.getLogger("quadflock.simhost")
 
-# "1": SimOptions' stop_when_decided defaults to on (how ``quadflock eval`` reaches sim-hosts it does not
-# construct: run_inprocess's, and the sim-host process of a multi-process run)
-STOP_WHEN_DECIDED_ENV = "QUADFLOCK_STOP_WHEN_DECIDED"
 CLOCK_EVERY = 10  # ticks: world/clock at 100 Hz
 OBSTACLES_EVERY = 1000  # ticks: perceived obstacles re-sent at 1 Hz for late joiners
 
@@ -61,9 +57,9 @@ class SimOptions:
     record: bool = True
     # End the episode once its result is decided (EpisodeMetrics.decided: a fall or collision,
     # or every goal reached and settle_s passed): summary's stop_reason says which; completed
-    # stays true (the result is complete), sim_time_s is when it stopped. Off (unless the
-    # environment sets STOP_WHEN_DECIDED_ENV=1): the full duration.
-    stop_when_decided: bool = field(default_factory=lambda: os.environ.get(STOP_WHEN_DECIDED_ENV) == "1")
+    # stays true (the result is complete), sim_time_s is when it stopped. Off: the full duration
+    # (``quadflock eval`` turns it on: run_inprocess's argument, the sim-host's --stop-when-decided).
+    stop_when_decided: bool = False
     settle_s: float = 1.0
 
 

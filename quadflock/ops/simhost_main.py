@@ -1,4 +1,5 @@
-"""``quadflock-simhost``: the MuJoCo world, the shims, the clock and the recorder, one process."""
+"""``quadflock-simhost`` (``python -m quadflock.ops.simhost_main``): the MuJoCo world, the shims, the clock and
+the recorder, one process, and the live Rerun dashboard (``quadflock.viz``) wired to it."""
 from __future__ import annotations
 
 import json
@@ -12,7 +13,7 @@ import typer
 from ..common.config import ConfigError, process_config
 from ..common.keys import Keys
 from ..common.transport import ZenohTransport
-from .sim import SimHost, SimOptions
+from ..simhost.sim import SimHost, SimOptions
 
 log = logging.getLogger("quadflock.simhost")
 
@@ -34,13 +35,15 @@ def cli(
                                                                   "(the launcher's security config)"),
     rerun: str = typer.Option("", "--rerun", help="live Rerun dashboard: spawn | connect[:URL] | save:PATH"),
     rerun_rate_hz: float = typer.Option(25.0, "--rerun-rate-hz", help="3D view rate of the dashboard (Hz)"),
+    stop_when_decided: bool = typer.Option(False, "--stop-when-decided/--full-duration",
+                                           help="end once the result is decided (a fall, a collision, every goal)"),
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         scn, rob, zc = process_config(scenario, robot, mode, zenoh_mode, listen, connect, multicast,
                                       zenoh_config=zenoh_config)
         if rerun:
-            from .dashboard import parse_sink
+            from ..viz.dashboard import parse_sink
 
             parse_sink(rerun)
             if not rerun_rate_hz > 0:
@@ -49,12 +52,12 @@ def cli(
         print(f"quadflock-simhost: {str(exc).splitlines()[0]}", file=sys.stderr)
         raise typer.Exit(2)
     opts = SimOptions(mode=mode, lockstep_timeout_s=lockstep_timeout_ms / 1e3, startup_timeout_s=startup_timeout_s,
-                      record=record and bool(out))
+                      record=record and bool(out), stop_when_decided=stop_when_decided)
     tx = ZenohTransport(zc)
     sim = SimHost(scn, rob, tx, Keys(team), opts, out_dir=Path(out) if out else None)
     dash = None
     if rerun:
-        from .dashboard import start_live
+        from ..viz.dashboard import start_live
 
         dash = start_live(rerun, scn, rob, tx, Keys(team), rate_3d_hz=rerun_rate_hz, sim=sim)
 
@@ -79,3 +82,7 @@ def cli(
 
 def main() -> None:
     typer.run(cli)
+
+
+if __name__ == "__main__":
+    main()
