@@ -10,13 +10,12 @@ holds the command half (every 1 ms, paper Sec. IV): the newest packet interpolat
 tick, swing-foot trajectories to the footholds, then the WBC QP. In lockstep the plan of a
 step boundary is accepted before that tick's command, so a run is reproducible.
 
-The scenario's ``controller`` picks the plan half's NMPC (the same gait, footholds, swing and
-WBC for all, as in the paper's V-C comparison): ``srb_nmpc`` / ``hocbf_dnmpc`` the SRB NMPC
-(``nmpc.Nmpc``, with the HOCBF when it has slots); ``euclid_lip`` the LIP DNMPC with Euclidean
-distance constraints (``lip_nmpc.LipNmpc``); ``wbc_cbf`` the SRB NMPC without CBFs, consensus
-kept (``Nmpc(cbf=False)``), and a first-order CBF on COM distances as hard rows of the WBC QP
-(``wbc_tasks.com_distance_cbf_rows``), on the neighbours' and obstacles' positions the plan
-step hands over in the packet (``PlanPacket.cbf``).
+The scenario's ``controller`` names a registered ``ControllerSpec`` (``common/controllers.py``;
+the built-ins in ``agent/controllers/``), which picks the plan half's NMPC, what the NMPC is
+handed of the team, and the WBC extras (the same gait, footholds, swing and WBC for all, as in
+the paper's V-C comparison). The extra ``com_distance_cbf`` (``wbc_cbf``) is a first-order CBF
+on COM distances as hard rows of the WBC QP (``wbc_tasks.com_distance_cbf_rows``), on the
+neighbours' and obstacles' positions the plan step hands over in the packet (``PlanPacket.cbf``).
 """
 from __future__ import annotations
 
@@ -27,8 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from ..common import a1, msgs
+from ..common import a1, controllers, msgs
 from ..common.config import AgentCfg, RobotConfig
+from ..common.robot_model import robot_model
 from . import footsteps as fs
 from .command import ARRIVE_M, CommandReference, PlannedReference, approach
 from .controller import JointCommand, PlanContext, PlanResult
@@ -68,23 +68,19 @@ class LocomotionPlanner:
     def __init__(self, robot: RobotConfig, srb: a1.SrbParams, agent: AgentCfg, terrain=fs.flat,
                  n_neighbours: int = 0, n_obstacles: int = 0, plan=None, controller: str = "srb_nmpc"):
         self.ts = robot.nmpc.ts_s
-        # n_neighbours / n_obstacles > 0: the team's inputs reach the NMPC (hocbf_dnmpc: the HOCBF
-        # constraints of eq. 14; euclid_lip: its distance constraints; wbc_cbf: the consensus term,
-        # the obstacle slots being the WBC's CBF rows)
-        self.safety = n_neighbours > 0 or n_obstacles > 0
+        spec = controllers.get(controller)
+        if spec.planner is None:
+            raise ValueError(f"controller {controller!r}: no plan half (it is not a locomotion controller)")
+        # n_neighbours / n_obstacles > 0: the team's inputs reach the plan half (the spec's
+        # nmpc_team: the NMPC's constraints of eq. 14, or its consensus term only)
+        self.has_team = n_neighbours > 0 or n_obstacles > 0
         self.n_neighbours, self.n_obstacles = n_neighbours, n_obstacles
         self.controller = controller
-        self.wbc_cbf = controller == "wbc_cbf"
+        self.cbf_rows = "com_distance_cbf" in spec.wbc_extras  # the packet carries the WBC's CBF points
+        self.consensus_only = spec.slots.nmpc_team == "consensus"
         self.d_th = robot.hocbf.d_th
         self.cbf_range_m = robot.baselines.wbc_cbf.obstacle_range_m
-        if controller == "euclid_lip":
-            from .lip_nmpc import LipNmpc
-
-            self.nmpc = LipNmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
-        elif self.wbc_cbf:
-            self.nmpc = Nmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=0, cbf=False)  # consensus, no HOCBF
-        else:
-            self.nmpc = Nmpc(robot, srb, n_neighbours=n_neighbours, n_obstacles=n_obstacles)
+        self.nmpc = spec.planner(robot, srb, n_neighbours, n_obstacles)
         self.N = self.nmpc.N
         self.gait = GaitScheduler(robot.gait.step_time_s)
         self.t_stance = self.gait.trot.stance_s
@@ -110,12 +106,13 @@ class LocomotionPlanner:
         self.terrain = terrain
         self.foot_radius = robot.model.foot_radius_m
         self.fh_params = fs.FootholdParams.from_gait(robot.gait, self.foot_radius)
-        model = a1.load_pinocchio(robot.model)
+        rm = robot_model(robot)
+        model = rm.load_pinocchio()
         self._pin_model, self._pin_data = model, model.createData()
-        self._foot_ids = [model.getFrameId(f) for f in a1.FOOT_FRAMES]
-        q_stand = a1.stand_q(robot)
-        self.hip_xy = fs.hip_offsets_from_feet(a1.foot_positions(model, q_stand) - q_stand[:3])
-        self._q = np.zeros(a1.NQ)
+        self._foot_ids = [model.getFrameId(f) for f in rm.foot_frames]
+        q_stand = rm.stand_q(robot)
+        self.hip_xy = fs.hip_offsets_from_feet(rm.foot_positions(model, q_stand) - q_stand[:3])
+        self._q = np.zeros(rm.nq)
         self._ground: float | None = None
         self.mode = "stand"
         self._Plan = msgs.cls("Plan")
@@ -161,7 +158,7 @@ class LocomotionPlanner:
         if not np.isfinite(holds).all():  # a non-finite state: keep the feet where they are
             holds = np.where(np.isfinite(feet_now), feet_now, 0.0)
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
-                          res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.wbc_cbf else None,
+                          res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.cbf_rows else None,
                           self.consensus_gain)
 
     def _reference(self, t: float, x0: np.ndarray, ctx: PlanContext | None) -> tuple[np.ndarray, np.ndarray]:
@@ -255,9 +252,9 @@ class LocomotionPlanner:
         """The HOCBF's inputs (paper eq. 14): neighbours' predicted COMs by OSDCP and the
         perceived obstacles (the NMPC keeps the nearest in its fixed slots); a neighbour gone
         for good is a static obstacle, its margin as radius."""
-        if not self.safety or ctx is None:
+        if not self.has_team or ctx is None:
             return {}
-        if self.wbc_cbf:  # the NMPC's consensus term: the live neighbours' predictions only
+        if self.consensus_only:  # the NMPC's consensus term: the live neighbours' predictions only
             live = [e for e in ctx.neighbours if e.alive]
             return {"neighbours": np.stack([e.xy for e in live], axis=1)} if live and self.n_neighbours else {}
         live = [e for e in ctx.neighbours if e.alive]
@@ -265,7 +262,7 @@ class LocomotionPlanner:
         obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
         if gone:
             obs = np.concatenate([obs, np.asarray(gone, float)])
-        out = {"obstacles": obs if len(obs) else None}
+        out = {"obstacles": obs if len(obs) and self.n_obstacles else None}  # a spec without obstacle slots: none
         if live:  # a stale plan's neighbour gets its margin added to d_th
             out["neighbours"] = np.stack([e.xy for e in live], axis=1)
             out["neighbour_margins"] = np.array([e.margin_m for e in live])
@@ -299,8 +296,8 @@ class LocomotionController:
         self.planner = planner if planner is not None else LocomotionPlanner(
             robot, srb, agent, terrain, n_neighbours=n_neighbours, n_obstacles=n_obstacles, plan=plan,
             controller=name)
-        # wbc_cbf: one CBF row per neighbour and obstacle slot, refilled in place every tick
-        k = n_neighbours + n_obstacles if name == "wbc_cbf" else 0
+        # com_distance_cbf (wbc_cbf): one CBF row per neighbour and obstacle slot, refilled in place every tick
+        k = n_neighbours + n_obstacles if "com_distance_cbf" in controllers.get(name).wbc_extras else 0
         self.wbc = Wbc(robot, n_extra_ineq=k)
         self._cbf = T.InequalityTask(np.zeros((k, 6)), np.zeros(k), np.zeros(k), "com_distance_cbf") if k else None
         self._cbf_extra = (self._cbf,) if k else ()
@@ -315,8 +312,9 @@ class LocomotionController:
         self._lock = threading.Lock()
         self._packet: PlanPacket | None = None
         self._ref = WbcReference()
-        self._q = np.zeros(a1.NQ)
-        self._v = np.zeros(a1.NV)
+        rm = robot_model(robot)
+        self._q = np.zeros(rm.nq)
+        self._v = np.zeros(rm.nv)
         self._zeros = np.zeros(12)
         self.wbc_failures = 0
 

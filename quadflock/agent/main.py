@@ -8,10 +8,11 @@ import sys
 import numpy as np
 import typer
 
-from ..common import a1
+from ..common import controllers
 from ..common.config import (ConfigError, RobotConfig, ScenarioConfig, obstacle_list, perceived_obstacles,
                              process_config)
 from ..common.keys import Keys
+from ..common.robot_model import robot_model
 from ..common.terrain import height_map
 from ..common.transport import Transport, ZenohTransport
 from .runtime import AgentCore, AgentRuntime
@@ -27,24 +28,18 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_
     ids = [a.id for a in scenario.agents]
     if agent_id not in ids:
         raise ConfigError(f"--id: agent {agent_id} is not in scenario {scenario.name!r} (agents {ids})")
-    srb = a1.srb_params(robot)
+    srb = robot_model(robot).srb_params(robot)
     agent = next(a for a in scenario.agents if a.id == agent_id)
     radii = [o.radius for o in obstacle_list(scenario)]
     obstacles = np.c_[perceived_obstacles(scenario)[1], radii] if radii else np.zeros((0, 3))
-    if scenario.controller == "stand":
+    spec = controllers.get(scenario.controller)
+    if spec.planner is None:
         controller = StandController(robot, srb.mass)
     else:
         from .locomotion import LocomotionController
 
-        # hocbf_dnmpc, euclid_lip: neighbours and obstacles in the NMPC (HOCBF / distance constraints);
-        # wbc_cbf: neighbours in the NMPC (consensus), neighbours and obstacles as the WBC's CBF rows
-        safety = scenario.controller in ("hocbf_dnmpc", "euclid_lip", "wbc_cbf")
-        # the NMPC's fixed slots (the nearest in range fill them): never more than the scenario has
-        n_nb = min(len(ids) - 1, robot.hocbf.max_neighbours) if safety else 0
-        if scenario.controller == "wbc_cbf":  # the WBC's obstacle rows (a vanished neighbour keeps its own row)
-            n_ob = min(len(obstacles), robot.baselines.wbc_cbf.max_obstacles)
-        else:  # obstacle slots: the map's, plus one per neighbour (a vanished one is held as an obstacle)
-            n_ob = min(len(obstacles) + n_nb, robot.hocbf.max_obstacles) if safety else 0
+        # the plan half's fixed slots (the nearest in range fill them): never more than the scenario has
+        n_nb, n_ob = spec.slots.sizes(robot, len(ids), len(obstacles))
         planner = None
         if nmpc_process:
             from .nmpc_process import RemotePlanner

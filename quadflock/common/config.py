@@ -52,8 +52,19 @@ Vec2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 
 # --------------------------------------------------------------------------- robot
 class ModelCfg(_Strict):
-    urdf_package: str = "example-robot-data"
+    """Where the robot's URDF comes from and how its parts are named (common/robot_model.py
+    builds a ``RobotModel`` from it). The defaults are the A1's."""
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")] = "a1"
+    urdf_package: str = "example-robot-data"  # the package whose files hold the URDF (and its meshes)
     urdf_relpath: str = "robots/a1_description/urdf/a1.urdf"
+    urdf_file: str | None = None  # a URDF file instead (its package:// meshes still resolved in urdf_package)
+    # the wire order: 4 legs x 3 joints (LowState/LowCmd carry 12); names by the formats below
+    legs: Annotated[list[str], Field(min_length=4, max_length=4)] = ["FL", "FR", "RL", "RR"]
+    joint_kinds: Annotated[list[str], Field(min_length=3, max_length=3)] = ["hip", "thigh", "calf"]
+    joint_name_format: str = "{leg}_{kind}_joint"
+    foot_frame_format: str = "{leg}_foot"
+    root_link: str = "base"  # the free flyer's link
+    trunk_link: str = "trunk"
     paper_mass_kg: Pos = 12.45  # paper V-A; the URDF's total (13.74 kg) is what we use
     foot_friction: Pos = 0.8
     foot_radius_m: Pos = 0.02
@@ -369,11 +380,16 @@ class ScenarioConfig(_Strict):
     spawn_pose: Literal["stand", "lying"] = "stand"  # robots appear standing, or lying on their bellies
     disturbances: list[DisturbanceCfg] = []
     faults: FaultsCfg | None = None  # network faults (quadflock chaos); None: a clean network
-    # stand: joint-PD stand (foundation); srb_nmpc: the SRB NMPC over the WBC, no collision
-    # terms; hocbf_dnmpc: the paper's — HOCBF on neighbours (OSDCP) and perceived obstacles;
-    # the paper's V-C baselines: euclid_lip (a DNMPC on the LIP with Euclidean distance constraints)
-    # and wbc_cbf (the SRB NMPC without CBFs, consensus kept, a first-order CBF in the WBC QP).
-    controller: Literal["stand", "srb_nmpc", "hocbf_dnmpc", "euclid_lip", "wbc_cbf"] = "stand"
+    # a registered controller (common/controllers.py; the built-ins: agent/controllers/<name>.py)
+    controller: str = "stand"
+
+    @field_validator("controller")
+    @classmethod
+    def _registered(cls, v: str) -> str:
+        from . import controllers  # the registry finds its plug-ins lazily; it imports no config
+
+        controllers.get(v)
+        return v
 
     @model_validator(mode="after")
     def _consistent(self) -> "ScenarioConfig":
@@ -442,7 +458,12 @@ def load_robot(name_or_path: str | Path = "a1") -> RobotConfig:
     p = Path(name_or_path)
     if p.suffix not in (".yaml", ".yml"):
         p = CONFIG_DIR / "robots" / f"{name_or_path}.yaml"
-    return load_yaml(p, RobotConfig)
+    robot = load_yaml(p, RobotConfig)
+    urdf = robot.model.urdf_file
+    if urdf is not None and not Path(urdf).expanduser().is_absolute():  # relative to the robot file
+        model = robot.model.model_copy(update={"urdf_file": str((p.parent / urdf).resolve())})
+        robot = robot.model_copy(update={"model": model})
+    return robot
 
 
 def parse_override(text: str, where: str = "--set") -> tuple[str, str, Any]:

@@ -10,10 +10,12 @@ import typer
 import yaml
 
 from ..common.config import CONFIG_DIR, ConfigError, ScenarioConfig, load_robot, load_scenario, parse, robot_for
+from ..common import controllers
 from .compose import generated_compose
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="quadflock: teams of A1s under HOCBF-DNMPC.")
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: figures, not pass/fail.")
+_CONTROLLERS = ", ".join(controllers.names())  # the registry (common/controllers.py)
 app.add_typer(bench_app, name="bench")
 
 DEFAULT_COMPOSE = CONFIG_DIR / "compose" / "demo.yaml"
@@ -108,7 +110,7 @@ def _with_overrides(scn: ScenarioConfig, controller: Optional[str], seed: Option
 
 @app.command()
 def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
-        controller: Optional[str] = typer.Option(None, "--controller"),
+        controller: Optional[str] = typer.Option(None, "--controller", help=f"one of {_CONTROLLERS}"),
         seed: Optional[int] = typer.Option(None, "--seed"),
         out: Optional[Path] = typer.Option(None, "--out", help="run folder (default runs/<scenario>-<time>/)"),
         inprocess: bool = typer.Option(False, "--inprocess", help="one process, in-process transport"),
@@ -223,7 +225,7 @@ def report(run_dir: Path = typer.Argument(..., help="a run folder (log.mcap, sum
 
 
 @app.command("eval")
-def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", help="comma-separated, e.g. hocbf_dnmpc,euclid_lip,wbc_cbf"),
+def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", help=f"comma-separated, of {_CONTROLLERS}"),
              episodes: int = typer.Option(200, "--episodes", help="episodes per controller (seeds SEED .. SEED+N-1)"),
              agents: int = typer.Option(2, "--agents"),
              obstacles: int = typer.Option(20, "--obstacles"),
@@ -391,7 +393,7 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
 
 @bench_app.command("episode")
 def bench_episode(seed: int = typer.Option(0, "--seed", help="the eval's world of this seed"),
-                  controller: str = typer.Option("hocbf_dnmpc", "--controller"),
+                  controller: str = typer.Option("hocbf_dnmpc", "--controller", help=f"one of {_CONTROLLERS}"),
                   agents: int = typer.Option(2, "--agents", min=1),
                   obstacles: int = typer.Option(20, "--obstacles", min=0),
                   distance: float = typer.Option(10.0, "--distance", help="start-to-goal distance (m)"),
@@ -424,7 +426,7 @@ def bench_episode(seed: int = typer.Option(0, "--seed", help="the eval's world o
 @bench_app.command("soak")
 def bench_soak(agents: int = typer.Option(8, "--agents", min=1, max=64),
                duration: float = typer.Option(600.0, "--duration", help="simulated seconds"),
-               controller: str = typer.Option("hocbf_dnmpc", "--controller"),
+               controller: str = typer.Option("hocbf_dnmpc", "--controller", help=f"one of {_CONTROLLERS}"),
                out: Path = typer.Option(Path("runs/soak"), "--out", help="folder: soak.json and the run"),
                sample_s: float = typer.Option(5.0, "--sample-s", help="wall seconds between resource samples"),
                warmup_s: float = typer.Option(60.0, "--warmup-s", help="wall seconds before the first counted sample"),

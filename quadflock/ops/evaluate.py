@@ -42,7 +42,7 @@ import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, get_args
+from typing import Any, Callable, Iterable
 
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 FAILURES = ("robot-robot collision", "robot-obstacle collision", "fall", "timeout", "error")
@@ -57,10 +57,10 @@ class EvalError(ValueError):
 
 
 def controller_names() -> tuple[str, ...]:
-    """The controllers a scenario may name (ScenarioConfig's ``controller`` Literal)."""
-    from ..common.config import ScenarioConfig
+    """The controllers a scenario may name (the registry, common/controllers.py)."""
+    from ..common import controllers
 
-    return tuple(get_args(ScenarioConfig.model_fields["controller"].annotation))
+    return controllers.names()
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ import mujoco
 import numpy as np
 
 from quadflock.common import a1
+from quadflock.common.robot_model import RobotModel, robot_model
 from quadflock.common.config import RobotConfig, ScenarioConfig, obstacle_list
 from quadflock.common.terrain import (BLOCKS_MARGIN_M, HFIELD_BASE_M, HFIELD_CELL_M, HFIELD_FEATURE_M,  # noqa: F401
                                       START_BLEND_M, START_CLEAR_RADIUS_M, HeightMap, _terrain_square, block_heights,
@@ -96,13 +97,15 @@ def _add_sensor(spec: mujoco.MjSpec, name: str, kind: mujoco.mjtSensor, site: st
 
 
 def robot_spec(robot: RobotConfig) -> mujoco.MjSpec:
-    """The A1 as an MjSpec from the URDF: free joint, motors, sensors, fused static links."""
-    spec = mujoco.MjSpec.from_string(a1.urdf_text(robot.model, visuals=False))
+    """The robot (``robot.model``; the A1) as an MjSpec from the URDF: free joint, motors, sensors,
+    fused static links."""
+    rm = robot_model(robot)
+    spec = mujoco.MjSpec.from_string(rm.urdf_text(visuals=False))
     for body in spec.bodies:  # URDF collision geoms are unnamed: name them after their link
         for k, g in enumerate(body.geoms):
             g.name = body.name if k == 0 else f"{body.name}_{k}"
     spec.delete(spec.geom("imu_link"))  # a 1 mm placeholder box inside the trunk box
-    spec.body(a1.ROOT_LINK).add_freejoint(name="root")
+    spec.body(rm.root_link).add_freejoint(name="root")
 
     spec.body("imu_link").add_site(name="imu")
     _add_sensor(spec, "imu_gyro", mujoco.mjtSensor.mjSENS_GYRO, "imu")
@@ -110,7 +113,7 @@ def robot_spec(robot: RobotConfig) -> mujoco.MjSpec:
     _add_sensor(spec, "imu_quat", mujoco.mjtSensor.mjSENS_FRAMEQUAT, "imu")
 
     radius = robot.model.foot_radius_m
-    for foot in a1.FOOT_FRAMES:
+    for foot in rm.foot_frames:
         g = spec.geom(foot)
         if g.type != mujoco.mjtGeom.mjGEOM_SPHERE or abs(g.size[0] - radius) > 1e-9:
             raise a1.ModelError(f"robot model: URDF foot {foot} is not a sphere of model.foot_radius_m={radius}")
@@ -122,8 +125,8 @@ def robot_spec(robot: RobotConfig) -> mujoco.MjSpec:
                                  size=[TOUCH_SITE_SCALE * radius, 0, 0], rgba=[0, 0, 0, 0])
         _add_sensor(spec, f"{foot}_touch", mujoco.mjtSensor.mjSENS_TOUCH, f"{foot}_touch")
 
-    tau_max = a1.torque_limits(robot.model)
-    for name, lim in zip(a1.JOINT_NAMES, tau_max):
+    tau_max = rm.joint_limits().tau_max
+    for name, lim in zip(rm.joint_names, tau_max):
         act = spec.add_actuator(name=name.removesuffix("_joint"), target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_motor()
         act.ctrlrange = [-lim, lim]
@@ -168,21 +171,21 @@ def _sensor_slice(model: mujoco.MjModel, name: str) -> np.ndarray:
     return np.arange(int(s.adr[0]), int(s.adr[0]) + int(s.dim[0]))
 
 
-def robot_index(model: mujoco.MjModel, agent_id: int) -> RobotIndex:
-    """Look up agent ``agent_id``'s robot in ``model`` by name (never by position)."""
+def robot_index(model: mujoco.MjModel, agent_id: int, rm: RobotModel = a1.A1) -> RobotIndex:
+    """Look up agent ``agent_id``'s robot (of model ``rm``) in ``model`` by name (never by position)."""
     p = robot_prefix(agent_id)
-    jids = np.array([model.joint(p + n).id for n in a1.JOINT_NAMES])
+    jids = np.array([model.joint(p + n).id for n in rm.joint_names])
     mj_order = np.sort(jids)
     mj_to_wire = np.searchsorted(mj_order, jids)
     free = model.joint(p + "root")
-    aids = np.array([model.actuator(p + n.removesuffix("_joint")).id for n in a1.JOINT_NAMES])
+    aids = np.array([model.actuator(p + n.removesuffix("_joint")).id for n in rm.joint_names])
     if not np.array_equal(model.actuator_trnid[aids, 0], jids):
         raise a1.ModelError(f"world: robot {p} actuators do not drive the joints of their names")
-    trunk = model.body(p + a1.ROOT_LINK).id
-    feet = np.array([model.geom(p + f).id for f in a1.FOOT_FRAMES])
+    trunk = model.body(p + rm.root_link).id
+    feet = np.array([model.geom(p + f).id for f in rm.foot_frames])
     geoms = np.flatnonzero(model.body_rootid[model.geom_bodyid] == trunk)
     acc = _sensor_slice(model, p + "imu_acc")
-    touch = np.concatenate([_sensor_slice(model, f"{p}{f}_touch") for f in a1.FOOT_FRAMES])
+    touch = np.concatenate([_sensor_slice(model, f"{p}{f}_touch") for f in rm.foot_frames])
     return RobotIndex(
         agent_id=agent_id,
         prefix=p,
@@ -274,9 +277,10 @@ def build_world(scenario: ScenarioConfig, robot: RobotConfig) -> World:
         spec.add_key(name=key)
 
     model = spec.compile()
-    robots = {a.id: robot_index(model, a.id) for a in scenario.agents}
-    if model.nq != a1.NQ * len(robots):
-        raise a1.ModelError(f"world: nq={model.nq}, expected {a1.NQ} per robot")
+    rm = robot_model(robot)
+    robots = {a.id: robot_index(model, a.id, rm) for a in scenario.agents}
+    if model.nq != rm.nq * len(robots):
+        raise a1.ModelError(f"world: nq={model.nq}, expected {rm.nq} per robot")
 
     geom_agent = np.zeros(model.ngeom, dtype=np.int32)
     geom_part = np.full(model.ngeom, PART_NONE, dtype=np.int8)
@@ -307,7 +311,7 @@ def _fill_keyframes(world: World) -> None:
     for key, q_leg in (("lying", world.robot.stand.q_lying), ("stand", world.robot.stand.q_leg)):
         for agent in world.scenario.agents:
             x, y, yaw = agent.start
-            set_pose(model, data, world.robots[agent.id], x, y, yaw, np.tile(q_leg, len(a1.LEGS)),
+            set_pose(model, data, world.robots[agent.id], x, y, yaw, np.tile(q_leg, len(robot_model(world.robot).legs)),
                      ground_z=world.terrain_height(x, y))
         model.key_qpos[model.key(key).id] = data.qpos
 

@@ -1,0 +1,159 @@
+# A second robot model instance (issue 14, item 5): configs/robots/a1.yaml with the A1 URDF
+# under another name, loaded by tests/test_robot_model.py; the A1's own files are not touched.
+# Unitree A1. Paper parameters (Section V-A) are marked "paper V-A"; every other value is
+# ours, with its reason. The model itself (masses, inertias, limits) comes from the
+# example-robot-data URDF, never from here.
+name: a1
+# The paper's Section V-A, verbatim. The values in use are in the sections below; each one
+# that differs is named under deviations with its reason (loading refuses an undocumented one).
+paper:
+  q_p: [1.0e5, 1.0e5, 8.0e6]
+  q_pdot: [5.0e5, 5.0e5, 8.0e6]
+  q_theta: [1.0e4, 1.0e4, 1.0e4]
+  q_omega: [1.0e4, 1.0e4, 1.0e4]
+  p_scale: 100.0
+  r: 1.0
+  horizon: 10
+  ts_s: 0.01
+  ipopt_max_iter: 8
+  d_th: 0.6
+  alpha1: 0.1
+  alpha2: 0.05
+  eps: 50.0
+  sigma: 0.85
+  w: 1.0e9
+  step_time_s: 0.18
+deviations:
+  nmpc.q_theta: >-
+    With the paper's 1e4 the trunk pitched nose-down to 0.23 rad over a 10 m MuJoCo walk
+    (the SRB omits the legs' inertia and the NMPC trades the pitch error for GRF effort);
+    1e6 holds |pitch| < 0.02 rad at 0.5 m/s.
+  consensus.w: >-
+    With the paper's 1e9 the LJ term outweighs tracking by ~1e6 (its radial stiffness
+    w U''(2^(1/6) sigma) = 4e12 per stage against P_p = 1e7) and the OSDCP neighbours
+    over-correct each other: on the SRB closed loop (two agents side by side) it diverged
+    from 2 m (IPOPT-8 and RTI) and from 0.7 and 3 m (RTI), and from 1 m kept the distance
+    only with 8 cm (RTI) / 30 cm (IPOPT) height RMS; 1e6 oscillated from 2 m and 3e5
+    began to (0.06 m/s lateral velocity RMS) and overshot from 0.62 m. 1e5 brings two agents
+    from 1 m to 0.954 m within 0.5 s and from 1.4 m within 2 s, both solvers, with the
+    tracking of the consensus-off run (nmpc_bench.run_consensus); stable from 0.62 to 3 m.
+model:
+  urdf_package: example-robot-data
+  name: a1_copy
+  urdf_relpath: robots/a1_description/urdf/a1.urdf
+  urdf_file: a1_copy.urdf  # beside this file: tests/test_robot_model.py puts the A1 URDF there
+  paper_mass_kg: 12.45    # paper V-A. Deviation: the URDF sums to 13.74 kg; SRB mass is computed from the URDF
+  foot_friction: 0.8      # paper: not given; rubber feet on wood/concrete
+  foot_radius_m: 0.02     # the URDF's collision sphere
+stand:
+  q_leg: [0.0, 0.8, -1.6]     # hip, thigh, calf: trunk 0.29 m unloaded, ~0.28 m under the PD stand (paper: A1 height 0.28 m)
+  q_lying: [0.0, 1.2, -2.6]   # start pose
+  kp: 60.0                    # joint PD stand (paper: not given); holds the trunk in MuJoCo
+  kd: 2.0
+  stand_up_time_s: 1.0
+  nominal_height_m: 0.28
+safety:
+  damping_kd: 5.0          # shim's damping mode, as the A1's own safety layer (paper: not given)
+  fall_min_height_m: 0.12
+  fall_max_tilt_rad: 1.0
+  stop_max_tilt_rad: 1.0   # ours (paper: none): the agent's safety checker latches joint damping beyond this trunk tilt
+                           # (agent/safety.py): a fallen robot's WBC fights the ground (QPs of 35-287 ms per 1 ms tick)
+nmpc:
+  horizon: 10              # paper V-A: N = 10
+  ts_s: 0.01               # paper V-A: Ts = 10 ms
+  q_p: [1.0e5, 1.0e5, 8.0e6]       # paper V-A: Q_p
+  q_pdot: [5.0e5, 5.0e5, 8.0e6]    # paper V-A: Q_pdot
+  q_theta: [1.0e6, 1.0e6, 1.0e6]   # paper V-A: Q_Theta = diag(1e4, 1e4, 1e4). Deviation: with 1e4 the trunk pitched nose-down to 0.23 rad over a 10 m MuJoCo walk (leg inertia the SRB omits); 1e6 holds |pitch| < 0.02
+  q_omega: [1.0e4, 1.0e4, 1.0e4]   # paper V-A: Q_omega
+  p_scale: 100.0           # paper V-A: P = 100 Q
+  r: 1.0                   # paper V-A: R = I
+  solver: sqp_hpipm        # paper V-A: IPOPT (solver: ipopt, 8 iterations); deviation: one SQP-RTI step with HPIPM fits 100 Hz here
+                           # (ipopt = paper V-A; sqp_hpipm = one SQP real-time iteration, HPIPM)
+  ipopt_max_iter: 8        # paper V-A: IPOPT, 8 iterations, warm start
+  mu: 0.6                  # paper: not given
+  fz_max_n: 250.0          # paper: not given
+  friction: box            # paper eq. 14 FC: |f_x|, |f_y| <= mu f_z; diamond = |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone, the WBC's rows)
+  cost_scale: 1.0e4        # paper: none. Exact rescaling: solvers see J / cost_scale (same minimiser)
+  ipopt_mu_init: 0.1       # paper: not given; IPOPT's default initial barrier
+  hpipm_mode: speed_abs    # sqp_hpipm only (paper: IPOPT); HPIPM stops on complementarity only
+  hpipm_iter_max: 30
+  hpipm_mu0: 10.0          # HPIPM's default initial barrier
+  hpipm_tol: 1.0e-5        # HPIPM residual bounds, on the scaled cost
+  hpipm_warm_start: true   # primal warm start from the shifted previous solution
+  hpipm_inf: 1.0e4         # finite stand-in for infinite bounds (CasADi's 1e8 stalls HPIPM)
+  hpipm_min_resolve: true  # min-form HOCBF: re-linearise once when the nearest branch switched (psi_2 to -1.8e-3 without, -2e-5 with)
+gait:
+  step_time_s: 0.18        # paper V-A: trot, 180 ms steps
+  swing_apex_m: 0.08       # paper: not given
+  raibert_k: 0.0           # paper: not given; foothold feedback k (v - v_des) on top of the capture-point term
+  foot_reach_m: 0.15       # paper: not given; foothold clip radius around the hip at touch-down
+  foot_edge_margin_m: 0.04 # ours (paper: none): a foothold with a step > foot_edge_step_m within this (2 cm foot
+                           # + 2 cm landing error) moves to the nearest level point; feet landing on 5 cm block
+                           # edges slipped and tipped the trunk on random block worlds
+  foot_edge_search_m: 0.08 # ours: how far from the nominal foothold a level point is searched (0: off)
+  foot_edge_step_m: 0.005  # ours: height change that counts as a step
+hocbf:
+  d_th: 0.6                # paper V-A
+  alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
+  alpha2: 0.05             # paper V-A: alpha_2(s) = 0.05 s
+  formulation: min         # paper V-A: h = min(min_j h_ij, min_l h_il); per_pair: one psi_2 >= 0 per slot (to compare)
+  obstacle_range_m: 3.0    # paper: not given; obstacles whose surface is farther are left out of the NMPC
+  neighbour_range_m: 10.0  # paper: not given; neighbours never predicted nearer are left out (HOCBF and LJ)
+  max_obstacles: 8         # paper: not given; obstacle slots (Nmpc n_obstacles), the nearest in range fill them
+  max_neighbours: 3        # paper: not given; neighbour slots for the paper's largest team (4 agents)
+consensus:
+  w: 1.0e5                 # paper V-A: w = 1e9. Deviation (see deviations): 1e9 diverges on the SRB loop
+  eps: 50.0                # paper V-A
+  sigma: 0.85              # paper V-A (m)
+  rho_lin_m: 0.85          # paper: none. Below sigma, U continues along its tangent (repulsion clipped to 24 eps/sigma);
+                           # unclipped, two agents starting 0.62 m apart overshot to 1.10 m with 15 mm height RMS (clipped: 0.97 m, 2 mm)
+  goal_fade_m: 1.0         # paper: none. The LJ weight fades linearly to 0 over the reference's last 1 m to the goal:
+                           # in four_agents (goals 1.2 m apart, LJ equilibrium 0.95 m) the term outweighed tracking
+                           # near the goals and drew the arrived robots into a cluster (agent 4 ended 1.85 m off its goal)
+  while_standing: false    # paper: the LJ term always. Ours: not for a robot told to stand and standing on four feet:
+                           # it cannot step toward the LJ well, only lean; a row of four standing 1.2 m apart leaned
+                           # 15 cm into the pull over 1.5 s, tipped over its feet's edge and all four fell by 2.5 s
+deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how near, never which way round:
+                           # in intersect both robots pressed sideways into each other at 0.6 m and fell (7.4 s)
+  rule: right_hand         # right_hand: bend the reference tangentially, to the right of a neighbour, round an
+                           # obstacle on the side already passed; none: the paper's DNMPC alone
+  speed_mps: 0.25          # ours: tangential reference velocity at full weight (about half the walking speed)
+  range_m: 1.3             # ours: COM distance to a neighbour where the bend starts (d_th + 0.7 m)
+  obstacle_range_m: 0.9    # ours: distance to an obstacle's surface where it starts (planner paths keep d_th + margin)
+  closing_mps: 0.2         # ours: the reference's approach speed at which the weight is full
+  return_mps: 0.15         # ours: once clear, the offset returns at most this fast
+  max_offset_m: 1.5
+  obstacles: true
+wbc:
+  rate_hz: 1000.0          # paper: 1 kHz
+  kp_pos: [100.0, 100.0, 150.0]   # paper: not given
+  kd_pos: [20.0, 20.0, 25.0]
+  kp_ori: [150.0, 150.0, 100.0]
+  kd_ori: [20.0, 20.0, 15.0]
+  kp_swing: 400.0
+  kd_swing: 40.0
+  w_trunk: 10.0
+  w_swing: 10.0
+  w_grf: 1.0e-3
+  w_reg: 1.0e-6            # paper: not given; ||dv||^2 regularisation
+  w_contact_relaxed: 1.0e3 # paper: not given; stance feet as a task when the full QP is infeasible
+  qp_eps_abs: 1.0e-4       # ProxSuite absolute tolerance (N, m/s^2): one iteration per tick when warm
+  qp_max_iter: 100
+# The paper's V-C comparison baselines (quadflock run --controller euclid_lip | wbc_cbf). The
+# paper gives none of their parameters (nor does it say how Basit_ASME's LIP DNMPC was weighted):
+# every value below is ours, chosen for good tracking on the flat 10 m walk, not to make them fail.
+baselines:
+  euclid_lip:              # DNMPC on the LIP (COM xy, constant height), ||p_i - p_j|| >= d_th and ||p_i - o_l|| >= d_th + r_l over the horizon
+    horizon: 10            # paper: not given for the LIP; the SRB NMPC's N = 10 at Ts = 10 ms
+    q_p: [1.0e3, 1.0e3]    # paper: not given; COM xy
+    q_v: [1.0e2, 1.0e2]    # paper: not given; COM xy velocity
+    p_scale: 10.0          # paper: not given; terminal P = p_scale Q
+    r_acc: 1.0             # paper: not given; COM acceleration g/h (p - p_cop)
+    r_lambda: 1.0e-2       # paper: not given; COP weights over the stance feet (an even split where free)
+    ipopt_max_iter: 20     # paper: not given (Basit_ASME ran at 5.5 Hz); warm-started IPOPT
+    ipopt_tol: 1.0e-6
+  wbc_cbf:                 # SRB NMPC without CBFs (consensus on), first-order CBF on COM distances in the WBC QP
+    gamma: 2.5             # paper: not given; 1/s, dh/dt >= -gamma h
+    lookahead_s: 0.1       # paper: not given; the row bounds the COM velocity v + a T (ECBF k1 = 1/T = 10, k0 = gamma/T = 25: a double pole at -5)
+    max_obstacles: 8       # paper: not given; obstacle rows in the QP (the nearest in range)
+    obstacle_range_m: 3.0  # paper: not given; as hocbf.obstacle_range_m
