@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from quadflock.agent import nmpc_bench
+from quadflock.bench import nmpc as nmpc_bench
 from quadflock.agent.cbf import distance_barrier, psi2
 from quadflock.agent.nmpc import _H_PARKED, FALLBACK, FORMULATIONS, Nmpc
 

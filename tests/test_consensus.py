@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from quadflock.agent import consensus as lj
-from quadflock.agent import nmpc_bench
+from quadflock.bench import nmpc as nmpc_bench
 from quadflock.agent.nmpc import FALLBACK, SOLVERS, Nmpc
 
 EPS, SIGMA = 50.0, 0.85  # paper V-A

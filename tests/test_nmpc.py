@@ -1,5 +1,5 @@
 """The NMPC of paper eq. 14 (agent/nmpc.py) with both solvers: built once, constraints
-respected, never a failed answer, and an SRB closed-loop trot (agent/nmpc_bench.py) tracked
+respected, never a failed answer, and an SRB closed-loop trot (bench/nmpc.py) tracked
 by both, the fast path several times faster than IPOPT-8. The HOCBF: psi_1/psi_2 of every
 returned plan (hypothesis), min and per-pair formulations, the range cut, the DNMPC bench."""
 from __future__ import annotations
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from quadflock.agent import nmpc_bench, reference
+from quadflock.agent import reference
+from quadflock.bench import nmpc as nmpc_bench
 from quadflock.agent.cbf import psi2
 from quadflock.agent.gait import GaitScheduler
 from quadflock.agent.nmpc import FALLBACK, FORMULATIONS, MAX_ITER, OK, SOLVERS, Nmpc, force_violation

@@ -12,7 +12,7 @@ import pytest
 from quadflock.agent import wbc_tasks as T
 from quadflock.agent.wbc import (Wbc, WbcReference, pin_to_wire, reference_from_plan, rpy_to_rot, state_to_pin,
                                  weight_share_grf, wire_to_pin)
-from quadflock.agent.wbc_bench import TrotReference, run, simulate
+from quadflock.bench.wbc import TrotReference, run, simulate
 from quadflock.common import a1, config
 from quadflock.simhost import world as W
 

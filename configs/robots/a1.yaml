@@ -34,7 +34,7 @@ deviations:
     only with 8 cm (RTI) / 30 cm (IPOPT) height RMS; 1e6 oscillated from 2 m and 3e5
     began to (0.06 m/s lateral velocity RMS) and overshot from 0.62 m. 1e5 brings two agents
     from 1 m to 0.954 m within 0.5 s and from 1.4 m within 2 s, both solvers, with the
-    tracking of the consensus-off run (nmpc_bench.run_consensus); stable from 0.62 to 3 m.
+    tracking of the consensus-off run (bench/nmpc.py run_consensus); stable from 0.62 to 3 m.
 model:
   urdf_package: example-robot-data
   urdf_relpath: robots/a1_description/urdf/a1.urdf

@@ -338,7 +338,7 @@ def bench_nmpc(seconds: float = typer.Option(10.0, "--seconds", help="simulated 
                out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
     """NMPC solve time per step over SRB closed loops, each solver side by side in one run: one walking
     agent, or with --agents the HOCBF-DNMPC team grid (min and per-pair formulations)."""
-    from ..agent import nmpc_bench
+    from ..bench import nmpc as nmpc_bench
     from .bench import print_report
 
     def ints(text: str) -> tuple[int, ...]:
@@ -361,7 +361,7 @@ def bench_wbc(seconds: float = typer.Option(5.0, "--seconds"),
               robot: str = typer.Option("a1", "--robot"),
               out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
     """WBC tick time (model update + QP build + solve) during a MuJoCo trot in place."""
-    from ..agent import wbc_bench
+    from ..bench import wbc as wbc_bench
     from .bench import print_report
 
     try:

@@ -36,13 +36,13 @@ import numpy as np
 
 from ..common import a1
 from ..common.config import RobotConfig
-from .command import CommandReference
-from .consensus import lj_equilibrium
-from .gait import GaitScheduler
-from .cbf import distance_barrier, psi2
-from .nmpc import FORMULATIONS, SOLVERS, Nmpc, force_violation
-from .reference import from_velocity
-from .srb import N_LEGS, SrbModel, rot_zyx, srb_step
+from ..agent.command import CommandReference
+from ..agent.consensus import lj_equilibrium
+from ..agent.gait import GaitScheduler
+from ..agent.cbf import distance_barrier, psi2
+from ..agent.nmpc import FORMULATIONS, SOLVERS, Nmpc, force_violation
+from ..agent.reference import from_velocity
+from ..agent.srb import N_LEGS, SrbModel, rot_zyx, srb_step
 
 
 def hip_offsets(robot_cfg: RobotConfig, srb: a1.SrbParams) -> np.ndarray:

@@ -7,8 +7,9 @@ constant velocity), GRFs = m g shared by the stance legs, the contact schedule f
 write_torques -> mj_step) and logs what the tests check; ``run`` is ``quadflock bench wbc``:
 the WBC's tick time (model update + QP build + solve) during a trot in place.
 
-This module is a harness, not product code: it imports ``quadflock.simhost.world`` (and so
-MuJoCo) inside ``simulate`` only, so importing it stays MuJoCo-free.
+A harness, not product code (``quadflock.bench`` may import agent and simhost): it imports
+``quadflock.simhost.world`` (and so MuJoCo) inside ``simulate`` only, so importing it stays
+MuJoCo-free.
 """
 from __future__ import annotations
 
@@ -20,11 +21,11 @@ import numpy as np
 
 from ..common import a1
 from ..common.config import RobotConfig, ScenarioConfig
-from .footsteps import FootholdParams, Terrain, flat, footholds, hip_offsets_from_feet
-from .gait import GaitScheduler
-from .state import quat_to_rot, rot_to_zyx
-from .swing import SwingLegs
-from .wbc import Wbc, WbcReference, state_to_pin, weight_share_grf
+from ..agent.footsteps import FootholdParams, Terrain, flat, footholds, hip_offsets_from_feet
+from ..agent.gait import GaitScheduler
+from ..agent.state import quat_to_rot, rot_to_zyx
+from ..agent.swing import SwingLegs
+from ..agent.wbc import Wbc, WbcReference, state_to_pin, weight_share_grf
 
 Reference = Callable[[float, np.ndarray, np.ndarray], WbcReference]
 
@@ -117,30 +118,30 @@ def simulate(robot_cfg: RobotConfig, seconds: float, reference: Reference | None
     """
     import mujoco
 
-    from ..simhost import world as W
+    from ..simhost import world as sim_world
 
-    world = W.build_world(_scenario(*start), robot_cfg)
+    world = sim_world.build_world(_scenario(*start), robot_cfg)
     model = world.model
     data = mujoco.MjData(model)
     world.reset(data, "stand")
     idx = world.robots[1]
     wbc = wbc if wbc is not None else Wbc(robot_cfg)
     reference = reference if reference is not None else TrotReference(wbc, robot_cfg, start)
-    n = int(round(seconds / W.TIMESTEP_S))
+    n = int(round(seconds / sim_world.TIMESTEP_S))
     log = {k: np.zeros((n, 3)) for k in ("pos", "rpy", "vel")}
     log.update(t=np.zeros(n), contact=np.zeros((n, 4), bool), planned=np.zeros((n, 4), bool), tau=np.zeros((n, 12)),
                ok=np.zeros(n, bool), relaxed=np.zeros(n, bool), tick_s=np.zeros(n), iterations=np.zeros(n, int), slip=np.zeros(n))
-    st = W.new_state()
+    st = sim_world.new_state()
     q, v = np.zeros(a1.NQ), np.zeros(a1.NV)
     feet_prev = None
     fell = False
     k = 0
     for k in range(n):
-        W.read_state(model, data, idx, out=st)
+        sim_world.read_state(model, data, idx, out=st)
         state_to_pin(st, q, v)
         ref = reference(st.time, q, v)
         out = wbc.step(q, v, ref)
-        W.write_torques(data, idx, out.tau)
+        sim_world.write_torques(data, idx, out.tau)
         mujoco.mj_step(model, data)
         R = wbc_rotation(q)
         log["t"][k] = st.time
@@ -152,7 +153,7 @@ def simulate(robot_cfg: RobotConfig, seconds: float, reference: Reference | None
         if feet is not None and feet_prev is not None:
             both = out.contact & st.contact
             if both.any():
-                log["slip"][k] = float(np.linalg.norm((feet - feet_prev)[both, :2], axis=1).mean() / W.TIMESTEP_S)
+                log["slip"][k] = float(np.linalg.norm((feet - feet_prev)[both, :2], axis=1).mean() / sim_world.TIMESTEP_S)
         feet_prev = None if feet is None else feet.copy()
         tilt = math.acos(max(-1.0, min(1.0, R[2, 2])))
         if st.pos[2] < robot_cfg.safety.fall_min_height_m or tilt > robot_cfg.safety.fall_max_tilt_rad:
@@ -193,10 +194,10 @@ def run(robot_cfg: RobotConfig, seconds: float = 5.0, gil: bool = True) -> dict:
         "wall_time_s": time.perf_counter() - wall0,
     }
     if gil:  # the WBC's 1 kHz slots with the NMPC beside it: in a thread, and in a child process
-        from . import gilbench
+        from . import gil as gil_bench
 
-        g = gilbench.run(robot_cfg, seconds)
-        c = gilbench.run_child(robot_cfg, seconds)["together_nmpc_in_child_process"]
+        g = gil_bench.run(robot_cfg, seconds)
+        c = gil_bench.run_child(robot_cfg, seconds)["together_nmpc_in_child_process"]
         report["deadline_miss_share"] = {
             "wbc_alone": g["wbc_alone"]["wbc_missed_share"],
             "nmpc_thread": g["together"]["wbc_missed_share"],

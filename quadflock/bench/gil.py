@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from .gait import GaitScheduler
-from .nmpc import Nmpc
-from .wbc import Wbc, WbcReference
+from ..agent.gait import GaitScheduler
+from ..agent.nmpc import Nmpc
+from ..agent.wbc import Wbc, WbcReference
 from ..common import a1
 from ..common.config import RobotConfig
 
