@@ -281,6 +281,70 @@ def test_tasks_compose_into_a_least_squares_cost():
     np.testing.assert_allclose(g2, g)
 
 
+class _ToyBlock:
+    """An inequality block a baseline might add: x[col] in [lo, hi] (one row)."""
+    name, constant, rows = "toy", False, 1
+
+    def __init__(self, col: int, lo: float, hi: float):
+        self.col, self.lo, self.hi = col, lo, hi
+
+    def bind(self, C, l, u):
+        self.C, self.l, self.u = C, l, u
+
+    def fill(self, inputs):
+        self.C[0, self.col], self.l[0], self.u[0] = 1.0, self.lo, self.hi
+
+
+def test_row_blocks_stack_in_list_order_with_offsets_from_their_rows(rc, wbc):
+    """The QP of a stance set is the blocks' rows stacked in order (equalities: floating base,
+    contact; inequalities: friction, torque, extra), each filled from the formula's function."""
+    rng = np.random.default_rng(3)
+    q, v = random_state(rc, rng)
+    ref = stand_reference(wbc, q, MASKS[1])
+    extra = [T.InequalityTask(rng.normal(size=(2, 6)), -np.ones(2), np.ones(2), "cbf")]
+    assert wbc.step(q, v, ref, extra=extra).ok
+    qp = wbc.qp_for(MASKS[1])
+    nc, n = 2, 18 + 6
+    assert qp.eq.offsets == {"floating_base": slice(0, 6), "contact": slice(6, 6 + 3 * nc)}
+    assert qp.ineq.offsets == {"friction": slice(0, 5 * nc), "torque": slice(5 * nc, 5 * nc + 12),
+                               "extra": slice(5 * nc + 12, 5 * nc + 14)}
+    assert (qp.n_eq, qp.n_in) == (6 + 3 * nc, 5 * nc + 14) and qp.A.shape == (qp.n_eq, n)
+    # the same numbers as the row functions write into a stack assembled by hand
+    M, h = wbc.data.M, wbc.data.nle
+    A, b = np.zeros((6 + 3 * nc, n)), np.zeros(6 + 3 * nc)
+    T.floating_base_rows(M, h, qp.Jc, A[:6], b[:6])
+    T.contact_rows(qp.Jc, qp.drift, A[6:], b[6:])
+    np.testing.assert_array_equal(qp.A, A)
+    np.testing.assert_array_equal(qp.b, b)
+    C_tau, l_tau, u_tau = np.zeros((12, n)), np.zeros(12), np.zeros(12)
+    T.torque_rows(M, h, qp.Jc, wbc.tau_max, C_tau, l_tau, u_tau)
+    fric = T.friction_pyramid(nc, wbc.mu, wbc.fz_max)
+    C, l, u = T.stack_inequalities([fric, T.InequalityTask(C_tau, l_tau, u_tau, "torque"), extra[0]], n)
+    np.testing.assert_array_equal(qp.C, C)
+    np.testing.assert_array_equal(qp.l, l)
+    np.testing.assert_array_equal(qp.u, u)
+    # every block writes views of the stacked buffers (filled in place, never reallocated)
+    assert np.shares_memory(qp.fb.A, qp.A) and np.shares_memory(qp.torque.C, qp.C)
+
+
+def test_an_added_block_leaves_the_others_rows_alone():
+    inputs = T.RowInputs(np.eye(18), np.arange(18.0), np.ones((3, 18)), np.ones(3))
+    plain = T.RowStack([T.FrictionBlock(1, 0.6, 200.0), T.TorqueBlock(np.full(12, 30.0))], 21, sides=2)
+    more = T.RowStack([T.FrictionBlock(1, 0.6, 200.0), T.TorqueBlock(np.full(12, 30.0)), _ToyBlock(2, 0.5, 9.0),
+                       T.ContactBlock(0)], 21, sides=2)
+    plain.fill(inputs)
+    more.fill(inputs)
+    assert more.offsets["toy"] == slice(17, 18) and "contact" not in more.offsets  # no rows: left out
+    np.testing.assert_array_equal(more.mat[:17], plain.mat)
+    for a, b in zip(more.bounds, plain.bounds):
+        np.testing.assert_array_equal(a[:17], b)
+    assert more.mat[17, 2] == 1.0 and (more.bounds[0][17], more.bounds[1][17]) == (0.5, 9.0)
+    with pytest.raises(ValueError, match="two blocks named 'torque'"):
+        T.RowStack([T.TorqueBlock(np.ones(12)), T.TorqueBlock(np.ones(12))], 18, sides=2)
+    with pytest.raises(ValueError, match="sides"):
+        T.RowStack([], 18, sides=3)
+
+
 def test_pd_targets_are_the_virtual_constraints():
     # at the reference and at rest, the trunk and swing targets are zero accelerations
     R = rpy_to_rot([0.1, -0.2, 0.3])

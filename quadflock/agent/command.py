@@ -46,10 +46,8 @@ def approach(x_ref: np.ndarray, x0: np.ndarray, dt: float, speed: float, gain: f
              still_mps: float = 0.05) -> bool:
     """A robot away from a reference that stands still (at its goal, after being pushed or
     bent round a neighbour) walks back to it: the horizon's xy becomes a ramp from the robot
-    toward the standing point at min(speed, gain d), its velocity that speed. With the still
-    reference alone the NMPC's velocity weight (5x its position weight) left the robot
-    creeping at ~2 cm/s 0.3-0.4 m from its goal (measured, four_agents). In place; True when
-    it applied."""
+    toward the standing point at min(speed, gain d), its velocity that speed (why:
+    docs/notes/reference.md, "Approach"). In place; True when it applied."""
     x0 = np.asarray(x0, float)
     if np.abs(x_ref[:, 3:5]).max() > still_mps:
         return False
@@ -204,9 +202,7 @@ class PlannedReference:
         """How far the plan at ``tau`` leads the robot ALONG the path (its tangent there); where
         the plan stands still, the plain distance. A robot beside the path (yielding sideways
         to an obstacle or a neighbour, or cutting a bend) but keeping pace does not stop the
-        clock: with the plain distance, 0.25 m sideways froze it for good, the reference
-        point stayed behind while its velocity kept pointing along the old tangent, and the
-        robot walked off the map along that line (measured on a Monte-Carlo world, seed 0)."""
+        clock (why not the plain distance: docs/notes/reference.md, "Lead along the path")."""
         r = self.plan.reference(self.agent_id, tau, 1)[0]
         d = r[:2] - np.asarray(x0, float)[:2]
         speed = float(np.hypot(r[3], r[4]))

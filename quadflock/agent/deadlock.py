@@ -4,8 +4,8 @@ CBFs alone would leave it pressed against (ours; the paper gives no deadlock rul
 A CBF only stops an agent from coming nearer; it never says which way round. Two agents whose
 references cross symmetrically (the paper's ``intersect``) or meet head-on come to a stand
 0.6 m apart with their references still pulling them into each other, and the NMPCs push
-sideways against each other until a robot loses its footing (measured: both robots fell in
-``intersect`` at 7.4 s). The standard cure (Wang, Ames and Egerstedt 2017; Grover et al. 2020)
+sideways against each other until a robot loses its footing (docs/notes/reference.md,
+"Deadlock"). The standard cure (Wang, Ames and Egerstedt 2017; Grover et al. 2020)
 is a tie-breaking perturbation tangential to the line of sight. Here it bends the reference:
 
 * a neighbour j nearer than ``range_m`` that the reference drives into (closing speed of the

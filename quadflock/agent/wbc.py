@@ -16,10 +16,14 @@ QP (variables x = [dv (18), f (3 nc)], nc = number of stance feet; ``wbc_tasks``
          |M[6:] dv + h[6:] - Jc[:, 6:]^T f| <= tau_max   (URDF effort limits)
          extra inequality tasks               (the CBF slot: ``step(..., extra=[...])``)
 
-and tau = M[6:] dv + h[6:] - Jc[:, 6:]^T f (tau is eliminated from the QP). Swing feet
-have no force variables: one QP per stance set (a 4-bit mask), built on first use and
-then updated in place and warm-started from its own last solution, never re-initialised
-(DESIGN.md "The WBC's floor").
+and tau = M[6:] dv + h[6:] - Jc[:, 6:]^T f (tau is eliminated from the QP). The cost is a
+``Cost`` (a sum of ``Task``s); the constraints are row blocks (``wbc_tasks.RowBlock``) stacked
+by ``RowStack`` in list order, each filling views of its own rows: equalities [floating base,
+contact], inequalities [friction, torque, extra]; the offsets follow from the list (the row
+order is the QP's, and ProxSuite's result depends on it). Swing feet have no force
+variables: one QP per stance set (a 4-bit mask), built on first use and then updated in place
+and warm-started from its own last solution, never re-initialised (DESIGN.md "The WBC's
+floor"). Notes on the layout and its measurements: docs/notes/wbc.md.
 
 Conventions
 -----------
@@ -57,7 +61,9 @@ from .proxsuite_portable import proxqp
 
 from ..common import a1
 from ..common.config import RobotConfig
-from . import wbc_tasks as T
+from .wbc_tasks import (ContactBlock, Cost, ExtraInequalityBlock, FloatingBaseBlock, FrictionBlock, InequalityTask,
+                        RowBlock, RowInputs, RowStack, Task, TorqueBlock, regularisation_task, swing_foot_task,
+                        trunk_orientation_task, trunk_position_task)
 from .state import quat_to_rot
 
 NV = a1.NV
@@ -218,10 +224,11 @@ class WbcOutput:
 
 # --------------------------------------------------------------------------- one QP per stance set
 class _StanceQp:
-    """The live QP of one stance set: buffers, constant rows, the ProxSuite object."""
+    """The live QP of one stance set: its cost tasks and constraint blocks, their buffers, the
+    ProxSuite object and its relaxed twin. Built on the stance set's first use; the 1 kHz loop
+    then refills views only."""
 
     def __init__(self, mask: int, wbc: "Wbc"):
-        cfg = wbc.cfg
         self.mask = mask
         self.stance = tuple(i for i in range(4) if mask >> i & 1)
         self.swing = tuple(i for i in range(4) if not mask >> i & 1)
@@ -229,56 +236,61 @@ class _StanceQp:
         self.swing_rows = np.array([3 * i + a for i in self.swing for a in range(3)], dtype=int)
         nc = len(self.stance)
         self.nc, self.nf = nc, 3 * nc
-        self.n = n = NV + 3 * nc
-        self.n_eq = 6 + 3 * nc
-        self.r_tau = 5 * nc  # first torque row in C
-        self.r_extra = self.r_tau + 12
-        self.n_in = self.r_extra + wbc.n_extra_ineq
-        self.H = np.zeros((n, n))
-        self.g = np.zeros(n)
-        self.A = np.zeros((self.n_eq, n))
-        self.b = np.zeros(self.n_eq)
-        self.C = np.zeros((self.n_in, n))
-        self.l = np.zeros(self.n_in)
-        self.u = np.zeros(self.n_in)
-        # fixed views into the buffers (the 1 kHz loop slices nothing)
-        self.A_fb, self.b_fb, self.A_c, self.b_c = self.A[:6], self.b[:6], self.A[6:], self.b[6:]
-        self.C_tau, self.l_tau, self.u_tau = self.C[self.r_tau:self.r_extra], self.l[self.r_tau:self.r_extra], \
-            self.u[self.r_tau:self.r_extra]
+        self.n = NV + 3 * nc
         self.Jc = np.zeros((3 * nc, NV))
         self.drift = np.zeros(3 * nc)
         self.f_ref = np.zeros(3 * nc)
-        fric = T.friction_pyramid(nc, wbc.mu, wbc.fz_max)
-        self.C[:self.r_tau, NV:] = fric.C
-        self.l[:self.r_tau], self.u[:self.r_tau] = fric.l, fric.u
-        self.l[self.r_extra:], self.u[self.r_extra:] = -1.0, 1.0  # unused extra rows: 0 in [-1, 1]
-        self.grf = T.Task(np.eye(3 * nc), self.f_ref, cfg.w_grf, "grf", NV, True)  # b is f_ref itself
-        # the swing feet as one stacked task (one Hessian product per tick); per-leg views into it
+        self._build_cost(wbc)
+        self._build_constraints(wbc)
+        self.qp = self._new_qp(self.n, self.n_eq, self.n_in, wbc.cfg)
+        self.initialized = False
+        # the relaxed twin (made on first need): stance feet as a heavy task, not a constraint
+        self.w_contact = wbc.cfg.w_contact_relaxed
+        self.qp_relaxed: proxqp.dense.QP | None = None
+        self.relaxed_initialized = False
+        self.H2 = np.zeros((self.n, self.n))
+        self.g2 = np.zeros(self.n)
+
+    def _build_cost(self, wbc: "Wbc") -> None:
+        """The cost tasks: the trunk pose (shared with the Wbc), the GRFs (stance feet), the swing
+        feet stacked as one task (one Hessian product per tick; per-leg views for inspection), and
+        the Hessian of the static tasks plus the regularisation, once."""
+        cfg, nc, n = wbc.cfg, self.nc, self.n
+        self.grf = Task(np.eye(3 * nc), self.f_ref, cfg.w_grf, "grf", NV, True)  # b is f_ref itself
         ns = len(self.swing)
-        self.swing_feet = T.Task(np.zeros((3 * ns, NV)), np.zeros(3 * ns), cfg.w_swing, "swing_feet", 0, False)
-        self.swing_tasks = {i: T.Task(self.swing_feet.A[3 * k:3 * k + 3], self.swing_feet.b[3 * k:3 * k + 3],
-                                      cfg.w_swing, f"swing_{a1.LEGS[i]}", 0, False)
-                            for k, i in enumerate(self.swing)}  # per-leg views, for inspection
+        self.swing_feet = Task(np.zeros((3 * ns, NV)), np.zeros(3 * ns), cfg.w_swing, "swing_feet", 0, False)
+        self.swing_tasks = {i: Task(self.swing_feet.A[3 * k:3 * k + 3], self.swing_feet.b[3 * k:3 * k + 3],
+                                    cfg.w_swing, f"swing_{a1.LEGS[i]}", 0, False)
+                            for k, i in enumerate(self.swing)}
         self.sw_drift = np.zeros(3 * ns)
         self.sw_pos = np.zeros(3 * ns)
-        self.cost = T.Cost((wbc.trunk,))
+        self.cost = Cost((wbc.trunk,))
         if nc:
             self.cost = self.cost + self.grf
         if ns:
             self.cost = self.cost + self.swing_feet
-        # Hessian of the static tasks (trunk, GRF) and the regularisation, once
+        self.H = np.zeros((n, n))
+        self.g = np.zeros(n)
         self.H_static = np.zeros((n, n))
         self.bound_cost = self.cost.bind(self.H, self.g)
-        static = T.Cost(tuple(t for t in self.cost if t.static)) + T.regularisation_task(NV, cfg.w_reg)
+        static = Cost(tuple(t for t in self.cost if t.static)) + regularisation_task(NV, cfg.w_reg)
         static.accumulate(self.H_static, np.zeros(n))
-        self.qp = self._new_qp(n, self.n_eq, self.n_in, cfg)
-        self.initialized = False
-        # the relaxed twin (made on first need): stance feet as a heavy task, not a constraint
-        self.w_contact = cfg.w_contact_relaxed
-        self.qp_relaxed: proxqp.dense.QP | None = None
-        self.relaxed_initialized = False
-        self.H2 = np.zeros((n, n))
-        self.g2 = np.zeros(n)
+
+    def _build_constraints(self, wbc: "Wbc") -> None:
+        """The constraint blocks, stacked in this order (the QP's row order):
+        equalities [floating base (6), contact (3 nc)], inequalities [friction (5 nc),
+        torque (12), the extra slot (``n_extra_ineq``, when reserved)]."""
+        self.fb = FloatingBaseBlock()
+        self.torque = TorqueBlock(wbc.tau_max)
+        ineq: list[RowBlock] = [FrictionBlock(self.nc, wbc.mu, wbc.fz_max), self.torque]
+        if wbc.n_extra_ineq:
+            ineq.append(ExtraInequalityBlock(wbc.n_extra_ineq))
+        self.eq = RowStack((self.fb, ContactBlock(self.nc)), self.n, sides=1)
+        self.ineq = RowStack(ineq, self.n, sides=2)
+        self.A, (self.b,) = self.eq.mat, self.eq.bounds
+        self.C, (self.l, self.u) = self.ineq.mat, self.ineq.bounds
+        self.n_eq, self.n_in = self.eq.rows, self.ineq.rows
+        self.inputs = RowInputs(np.zeros((NV, NV)), np.zeros(NV), self.Jc, self.drift)
 
     @staticmethod
     def _new_qp(n: int, n_eq: int, n_in: int, cfg) -> proxqp.dense.QP:
@@ -290,6 +302,14 @@ class _StanceQp:
         s.verbose = False
         s.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         return qp
+
+    def refill_cost(self, extra_cost: Sequence[Task]) -> None:
+        """H, g of this tick: the static Hessian (made once), the tasks' terms, the extra tasks."""
+        np.copyto(self.H, self.H_static)
+        self.g.fill(0.0)
+        self.bound_cost.accumulate()  # == self.cost.accumulate(self.H, self.g, static=False)
+        for t in extra_cost:
+            Cost((t,)).accumulate(self.H, self.g)
 
     def solve(self) -> proxqp.dense.QP:
         if self.initialized:
@@ -304,8 +324,8 @@ class _StanceQp:
     def solve_relaxed(self, cfg) -> proxqp.dense.QP:
         """The same QP with ``Jc dv + Jdot_c v = 0`` moved into the cost (weight
         ``wbc.w_contact_relaxed``): only the floating-base rows stay equalities, so it is always
-        feasible (f = 0, tau = 0, dv = -M^-1 h satisfies every row). Used when the full QP fails
-        (e.g. a planned stance foot that is still moving or in the air)."""
+        feasible (f = 0, tau = 0, dv = -M^-1 h satisfies every row). A warm start that fails is
+        retried once from a fresh init (docs/notes/wbc.md, "The relaxed QP's retry")."""
         np.copyto(self.H2, self.H)
         np.copyto(self.g2, self.g)
         if self.nc:
@@ -313,30 +333,43 @@ class _StanceQp:
             self.H2[:NV, :NV] += wJt @ self.Jc
             self.g2[:NV] += wJt @ self.drift
         if self.qp_relaxed is None:
-            self.qp_relaxed = self._new_qp(self.n, 6, self.n_in, cfg)
+            self.qp_relaxed = self._new_qp(self.n, self.fb.rows, self.n_in, cfg)
         warm = self.relaxed_initialized
         if warm:
-            self.qp_relaxed.update(H=self.H2, g=self.g2, A=self.A_fb, b=self.b_fb, C=self.C, l=self.l, u=self.u,
+            self.qp_relaxed.update(H=self.H2, g=self.g2, A=self.fb.A, b=self.fb.b, C=self.C, l=self.l, u=self.u,
                                    update_preconditioner=False)
         else:
-            self.qp_relaxed.init(self.H2, self.g2, self.A_fb, self.b_fb, self.C, self.l, self.u)
+            self.qp_relaxed.init(self.H2, self.g2, self.fb.A, self.fb.b, self.C, self.l, self.u)
             self.relaxed_initialized = True
         self.qp_relaxed.solve()
         if warm and self.qp_relaxed.results.info.status not in _SOLVED:
-            # the warm start (or the preconditioner of an earlier state) failed it: once more afresh
-            # (measured: a random state that a fresh init solves in 7 iterations reported infeasible)
-            self.qp_relaxed.init(self.H2, self.g2, self.A_fb, self.b_fb, self.C, self.l, self.u)
+            self.qp_relaxed.init(self.H2, self.g2, self.fb.A, self.fb.b, self.C, self.l, self.u)
             self.qp_relaxed.solve()
         return self.qp_relaxed
+
+    def solve_with_fallback(self, cfg):
+        """The full QP, or when it fails its relaxed twin: (results, ``"solved"`` |
+        ``"relaxed:<why the full QP failed>"``), or (None, ``"qp_failed:<why>"``). A failed QP
+        starts afresh at its next use."""
+        res = self.solve().results
+        if res.info.status in _SOLVED:
+            return res, "solved"
+        self.initialized = False
+        first = res.info.status.name
+        res = self.solve_relaxed(cfg).results
+        if res.info.status not in _SOLVED:
+            self.relaxed_initialized = False
+            return None, f"qp_failed:{first}"
+        return res, f"relaxed:{first}"
 
 
 # --------------------------------------------------------------------------- the controller
 class Wbc:
     """Built once per model; ``step`` at 1 kHz.
 
-    ``n_extra_ineq``: rows reserved for extra inequality tasks (the CBF slot); each
-    ``step(..., extra=[InequalityTask, ...])`` fills up to that many rows over the QP
-    variables [dv, f] (unused rows are inactive).
+    ``n_extra_ineq``: rows reserved for extra inequality tasks (the CBF slot, one more
+    inequality block after the others); each ``step(..., extra=[InequalityTask, ...])`` fills
+    up to that many rows over the QP variables [dv, f] (unused rows are inactive).
     """
 
     def __init__(self, robot_cfg: RobotConfig, model: pin.Model | None = None, n_extra_ineq: int = 0):
@@ -359,9 +392,9 @@ class Wbc:
         self.kp_ori, self.kd_ori = np.array(cfg.kp_ori), np.array(cfg.kd_ori)
         # tasks made once, refilled in place every tick
         # the trunk pose as one 6-row task (A = I on dv[0:6]); position and orientation rows as views
-        self.trunk = T.Task(np.eye(6), np.zeros(6), cfg.w_trunk, "trunk_pose", 0, True)
-        self.trunk_pos = T.Task(self.trunk.A[0:3, 0:3], self.trunk.b[0:3], cfg.w_trunk, "trunk_position", 0, True)
-        self.trunk_ori = T.Task(self.trunk.A[3:6, 3:6], self.trunk.b[3:6], cfg.w_trunk, "trunk_orientation", 3, True)
+        self.trunk = Task(np.eye(6), np.zeros(6), cfg.w_trunk, "trunk_pose", 0, True)
+        self.trunk_pos = Task(self.trunk.A[0:3, 0:3], self.trunk.b[0:3], cfg.w_trunk, "trunk_position", 0, True)
+        self.trunk_ori = Task(self.trunk.A[3:6, 3:6], self.trunk.b[3:6], cfg.w_trunk, "trunk_orientation", 3, True)
         self._qps: dict[int, _StanceQp] = {}
         self.last: WbcOutput | None = None
 
@@ -403,76 +436,83 @@ class Wbc:
 
     # ------------------------------------------------------------------ the tick
     def step(self, q: np.ndarray, v: np.ndarray, ref: WbcReference,
-             extra: Sequence[T.InequalityTask] = (), extra_cost: Sequence[T.Task] = ()) -> WbcOutput:
-        """Joint torques for Pinocchio state (q (19), v (18)) tracking ``ref``."""
+             extra: Sequence[InequalityTask] = (), extra_cost: Sequence[Task] = ()) -> WbcOutput:
+        """Joint torques for Pinocchio state (q (19), v (18)) tracking ``ref``: the model update,
+        the tasks' and the constraint blocks' refill, the QP solved (its relaxed twin when it
+        fails), the torques tau = M[6:] dv + h[6:] - Jc[:, 6:]^T f."""
         t0 = time.perf_counter()
         contact = ref.contact
         if np.shape(q) != (NQ,) or np.shape(v) != (NV,):
             return self._fallback(t0, np.zeros(NV), contact, "bad_input_shape")
         if not math.isfinite(float(q.sum() + v.sum()) + ref.finite_sum()):
             return self._fallback(t0, v, contact, "nonfinite_input")
-        m, d, cfg = self.model, self.data, self.cfg
-        pin.computeAllTerms(m, d, q, v)  # kinematics, Jacobians, M (symmetric), nle; data.a = drift
-        M, h = d.M, d.nle
-        R = d.oMi[1].rotation
-        v_local, omega_b = v[0:3], v[3:6]
         qp = self.qp_for(contact)
-        # feet: stance rows of Jc and their drift Jdot v; swing feet's J, drift, position
+        R = self._update_model(qp, q, v)
+        t_model = time.perf_counter()
+        self._refill_tasks(qp, q, v, R, ref)
+        qp.refill_cost(extra_cost)
+        self._refill_constraints(qp, extra)
+        t_build = time.perf_counter()
+        res, status = qp.solve_with_fallback(self.cfg)
+        if res is None:
+            return self._fallback(t0, v, contact, status)
+        return self._output(qp, res, status, v, contact, (t0, t_model, t_build))
+
+    def _update_model(self, qp: _StanceQp, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Kinematics, Jacobians, M (symmetric) and h = nle at (q, v); the stance feet's Jc rows
+        and drift Jdot v, the swing feet's J, drift and position into ``qp``'s buffers. Returns
+        the trunk's rotation R (world from trunk)."""
+        m, d = self.model, self.data
+        pin.computeAllTerms(m, d, q, v)  # data.a = drift
+        R = d.oMi[1].rotation
         for k, i in enumerate(qp.stance):
             f = self.foot_ids[i]
             qp.Jc[3 * k:3 * k + 3] = pin.getFrameJacobian(m, d, f, LWA)[:3]
             qp.drift[3 * k:3 * k + 3] = pin.getFrameClassicalAcceleration(m, d, f, LWA).linear
-        sw = qp.swing_feet  # stacked rows of the swing feet: A = J (3 ns, 18); drift and position stacked
+        sw = qp.swing_feet  # stacked rows of the swing feet: A = J (3 ns, 18)
         for k, i in enumerate(qp.swing):
             f = self.foot_ids[i]
             sw.A[3 * k:3 * k + 3] = pin.getFrameJacobian(m, d, f, LWA)[:3]
             qp.sw_drift[3 * k:3 * k + 3] = pin.getFrameClassicalAcceleration(m, d, f, LWA).linear
             qp.sw_pos[3 * k:3 * k + 3] = pin.updateFramePlacement(m, d, f).translation
-        t_model = time.perf_counter()
+        return R
 
-        # tasks: trunk (trunk frame, A = I), swing feet, GRFs
+    def _refill_tasks(self, qp: _StanceQp, q: np.ndarray, v: np.ndarray, R: np.ndarray, ref: WbcReference) -> None:
+        """The tracking tasks' targets in place: trunk position and orientation (trunk frame,
+        A = I), the swing feet (A = J), the stance feet's reference GRFs."""
+        cfg = self.cfg
+        v_local, omega_b = v[0:3], v[3:6]
         R_ref, p_ref, v_ref, a_ref = self.base_reference(ref)
-        T.trunk_position_task(R, v_local, omega_b, q[0:3], R @ v_local, p_ref, v_ref, a_ref,
-                              self.kp_pos, self.kd_pos, cfg.w_trunk, out=self.trunk_pos)
-        T.trunk_orientation_task(R, omega_b, R_ref, ref.omega, ref.omega_dot, self.kp_ori, self.kd_ori,
-                                 cfg.w_trunk, out=self.trunk_ori)
+        trunk_position_task(R, v_local, omega_b, q[0:3], R @ v_local, p_ref, v_ref, a_ref,
+                            self.kp_pos, self.kd_pos, cfg.w_trunk, out=self.trunk_pos)
+        trunk_orientation_task(R, omega_b, R_ref, ref.omega, ref.omega_dot, self.kp_ori, self.kd_ori,
+                               cfg.w_trunk, out=self.trunk_ori)
         if qp.swing:
+            sw = qp.swing_feet
             si = qp.swing_rows  # flat indices of the swing feet's (x, y, z) in a (4, 3) array
-            T.swing_foot_task(sw.A, qp.sw_drift, qp.sw_pos, sw.A @ v, ref.foot_pos.ravel()[si],
-                              ref.foot_vel.ravel()[si], ref.foot_acc.ravel()[si], cfg.kp_swing, cfg.kd_swing,
-                              cfg.w_swing, out=sw)
+            swing_foot_task(sw.A, qp.sw_drift, qp.sw_pos, sw.A @ v, ref.foot_pos.ravel()[si],
+                            ref.foot_vel.ravel()[si], ref.foot_acc.ravel()[si], cfg.kp_swing, cfg.kd_swing,
+                            cfg.w_swing, out=sw)
         if qp.nc:
             np.take(ref.grf.ravel(), qp.stance_rows, out=qp.f_ref)
-        # cost: static Hessian once per stance set, the swing tasks' each tick
-        np.copyto(qp.H, qp.H_static)
-        qp.g.fill(0.0)
-        qp.bound_cost.accumulate()  # == qp.cost.accumulate(qp.H, qp.g, static=False)
-        for t in extra_cost:
-            T.Cost((t,)).accumulate(qp.H, qp.g)
-        # constraints
-        T.floating_base_rows(M, h, qp.Jc, qp.A_fb, qp.b_fb)
-        if qp.nc:
-            T.contact_rows(qp.Jc, qp.drift, qp.A_c, qp.b_c)
-        T.torque_rows(M, h, qp.Jc, self.tau_max, qp.C_tau, qp.l_tau, qp.u_tau)
-        if self.n_extra_ineq:
-            self._fill_extra(qp, extra)
-        elif extra:
-            raise ValueError("Wbc.step: extra inequality tasks need Wbc(..., n_extra_ineq=rows)")
 
-        t_build = time.perf_counter()
-        status_str = "solved"
-        res = qp.solve().results
-        if res.info.status not in _SOLVED:
-            qp.initialized = False  # the next use of this stance set starts afresh
-            first = res.info.status.name
-            res = qp.solve_relaxed(cfg).results
-            if res.info.status not in _SOLVED:
-                qp.relaxed_initialized = False
-                return self._fallback(t0, v, contact, f"qp_failed:{first}")
-            status_str = f"relaxed:{first}"
+    def _refill_constraints(self, qp: _StanceQp, extra: Sequence[InequalityTask]) -> None:
+        """Every non-constant constraint block's rows, from this tick's M, h, Jc, drift, extra."""
+        if extra and not self.n_extra_ineq:
+            raise ValueError("Wbc.step: extra inequality tasks need Wbc(..., n_extra_ineq=rows)")
+        d, inputs = self.data, qp.inputs
+        inputs.M, inputs.h, inputs.extra = d.M, d.nle, extra
+        qp.eq.fill(inputs)
+        qp.ineq.fill(inputs)
+
+    def _output(self, qp: _StanceQp, res, status: str, v: np.ndarray, contact,
+                times: tuple[float, float, float]) -> WbcOutput:
+        """tau = M[6:] dv + h[6:] - Jc[:, 6:]^T f from the solution x = [dv, f] (clipped to the
+        limits; a non-finite one gives the fallback), the GRFs in the (4, 3) leg layout."""
+        t0, t_model, t_build = times
         x = res.x
-        tau = qp.C_tau @ x
-        tau += h[6:]
+        tau = qp.torque.C @ x
+        tau += qp.inputs.h[6:]
         if not math.isfinite(float(tau.sum())):
             qp.initialized = False
             return self._fallback(t0, v, contact, "nonfinite_output")
@@ -481,21 +521,7 @@ class Wbc:
         if qp.nc:
             f_out.ravel()[qp.stance_rows] = x[NV:]
         t1 = time.perf_counter()
-        out = WbcOutput(tau, True, status_str, f_out, x[:NV].copy(), np.array(contact, dtype=bool),
+        out = WbcOutput(tau, True, status, f_out, x[:NV].copy(), np.array(contact, dtype=bool),
                         t1 - t0, int(res.info.iter), (t_model - t0, t_build - t_model, t1 - t_build))
         self.last = out
         return out
-
-    def _fill_extra(self, qp: _StanceQp, extra: Sequence[T.InequalityTask]) -> None:
-        r0 = qp.r_extra
-        qp.C[r0:].fill(0.0)
-        qp.l[r0:], qp.u[r0:] = -1.0, 1.0
-        r = r0
-        for t in extra:
-            if t.col0 + t.C.shape[1] > qp.n:
-                raise ValueError(f"Wbc.step: extra task {t.name!r} spans columns beyond the QP's {qp.n}")
-            if r + t.rows > qp.n_in:
-                raise ValueError(f"Wbc.step: extra tasks need more than the {self.n_extra_ineq} reserved rows")
-            qp.C[r:r + t.rows, t.cols] = t.C
-            qp.l[r:r + t.rows], qp.u[r:r + t.rows] = t.l, t.u
-            r += t.rows

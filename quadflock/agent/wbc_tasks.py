@@ -8,6 +8,11 @@ compose"); tasks add up into a ``Cost``, whose Hessian and gradient are
 An ``InequalityTask`` is a hard row block ``l <= C x[c] <= u``: the WBC's extra-inequality
 slot (a CBF baseline adds one without touching the tasks below).
 
+The constraints compose as row blocks (``RowBlock``: floating base, contact, friction, torque,
+the extra slot), each declaring its row count and filling views of its own rows; a
+``RowStack`` stacks a list of them into one preallocated matrix with its bounds, the offsets
+computed from the list, and refills the blocks in place each tick.
+
 The tracking tasks are the paper's virtual constraints: an output y (trunk position,
 trunk orientation, swing-foot position, each minus its reference) is driven to zero by the
 PD-shaped acceleration target  y_ddot = -Kp y - Kd y_dot (+ the reference's feed-forward).
@@ -22,8 +27,9 @@ overwrites in place (the 1 kHz loop allocates no tasks); without it, it allocate
 """
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
@@ -343,3 +349,164 @@ def stack_inequalities(tasks: Iterable[InequalityTask], n: int) -> tuple[np.ndar
         l[r:r + t.rows], u[r:r + t.rows] = t.l, t.u
         r += t.rows
     return C, l, u
+
+
+# --------------------------------------------------------------------------- constraint blocks
+@dataclass(slots=True)
+class RowInputs:
+    """What the constraint blocks read at a tick: the joint-space inertia ``M`` (18, 18) and
+    nonlinear effects ``h`` (18,) of M dv + h = S^T tau + Jc^T f, the stance feet's stacked
+    Jacobian ``Jc`` (3nc, 18) and drift ``drift`` = Jdot_c v (3nc,), the tick's ``extra``
+    inequality tasks."""
+
+    M: np.ndarray
+    h: np.ndarray
+    Jc: np.ndarray
+    drift: np.ndarray
+    extra: Sequence[InequalityTask] = ()
+
+
+class RowBlock(Protocol):
+    """A block of QP constraint rows (after legged_control's task algebra). ``bind`` gets, once,
+    the views of its rows in the stacked arrays (equality: A, b; inequality: C, l, u) and writes
+    whatever is constant there; ``fill`` rewrites them each tick (not called when ``constant``)."""
+
+    name: str
+    rows: int
+    constant: bool
+
+    def bind(self, *views: np.ndarray) -> None: ...
+
+    def fill(self, inputs: RowInputs) -> None: ...
+
+
+class FloatingBaseBlock:
+    """Equality, 6 rows: the unactuated rows of M dv + h = S^T tau + Jc^T f (``floating_base_rows``)."""
+
+    __slots__ = ("rows", "A", "b")
+    name = "floating_base"
+    constant = False
+
+    def __init__(self) -> None:
+        self.rows = 6
+
+    def bind(self, A: np.ndarray, b: np.ndarray) -> None:
+        self.A, self.b = A, b
+
+    def fill(self, inputs: RowInputs) -> None:
+        floating_base_rows(inputs.M, inputs.h, inputs.Jc, self.A, self.b)
+
+
+class ContactBlock:
+    """Equality, 3 rows per stance foot: Jc dv + Jdot_c v = 0 (``contact_rows``)."""
+
+    __slots__ = ("rows", "A", "b")
+    name = "contact"
+    constant = False
+
+    def __init__(self, nc: int) -> None:
+        self.rows = 3 * nc
+
+    def bind(self, A: np.ndarray, b: np.ndarray) -> None:
+        self.A, self.b = A, b
+
+    def fill(self, inputs: RowInputs) -> None:
+        contact_rows(inputs.Jc, inputs.drift, self.A, self.b)
+
+
+class FrictionBlock:
+    """Inequality, 5 rows per stance foot, constant: the friction pyramid (``friction_pyramid``)
+    over the force columns."""
+
+    __slots__ = ("rows", "nc", "mu", "fz_max")
+    name = "friction"
+    constant = True
+
+    def __init__(self, nc: int, mu: float, fz_max: float) -> None:
+        self.rows, self.nc, self.mu, self.fz_max = 5 * nc, nc, mu, fz_max
+
+    def bind(self, C: np.ndarray, l: np.ndarray, u: np.ndarray) -> None:
+        fric = friction_pyramid(self.nc, self.mu, self.fz_max)
+        C[:, fric.cols] = fric.C
+        l[:], u[:] = fric.l, fric.u
+
+    def fill(self, inputs: RowInputs) -> None:
+        """Nothing to refill: the rows are constant (written in ``bind``)."""
+
+
+class TorqueBlock:
+    """Inequality, 12 rows: |tau| <= tau_max, tau = M[6:] dv + h[6:] - Jc[:, 6:]^T f (``torque_rows``).
+    ``C`` is also the map x -> tau - h[6:] that gives the torques from the solution."""
+
+    __slots__ = ("rows", "tau_max", "C", "l", "u")
+    name = "torque"
+    constant = False
+
+    def __init__(self, tau_max: np.ndarray) -> None:
+        self.rows, self.tau_max = len(tau_max), tau_max
+
+    def bind(self, C: np.ndarray, l: np.ndarray, u: np.ndarray) -> None:
+        self.C, self.l, self.u = C, l, u
+
+    def fill(self, inputs: RowInputs) -> None:
+        torque_rows(inputs.M, inputs.h, inputs.Jc, self.tau_max, self.C, self.l, self.u)
+
+
+class ExtraInequalityBlock:
+    """Inequality, ``rows`` reserved for the tick's extra tasks (the CBF slot,
+    ``Wbc.step(..., extra=[...])``): each task's rows in turn over its columns; unused rows are
+    0 in [-1, 1] (inactive)."""
+
+    __slots__ = ("rows", "C", "l", "u")
+    name = "extra"
+    constant = False
+
+    def __init__(self, rows: int) -> None:
+        self.rows = rows
+
+    def bind(self, C: np.ndarray, l: np.ndarray, u: np.ndarray) -> None:
+        self.C, self.l, self.u = C, l, u
+        l[:], u[:] = -1.0, 1.0
+
+    def fill(self, inputs: RowInputs) -> None:
+        C, l, u = self.C, self.l, self.u
+        C.fill(0.0)
+        l[:], u[:] = -1.0, 1.0
+        n = C.shape[1]
+        r = 0
+        for t in inputs.extra:
+            if t.col0 + t.C.shape[1] > n:
+                raise ValueError(f"Wbc.step: extra task {t.name!r} spans columns beyond the QP's {n}")
+            if r + t.rows > self.rows:
+                raise ValueError(f"Wbc.step: extra tasks need more than the {self.rows} reserved rows")
+            C[r:r + t.rows, t.cols] = t.C
+            l[r:r + t.rows], u[r:r + t.rows] = t.l, t.u
+            r += t.rows
+
+
+class RowStack:
+    """Constraint blocks stacked in list order over ``n`` QP variables into one preallocated
+    matrix ``mat`` and its bound vectors ``bounds`` (``sides`` 1: A x = b; 2: l <= C x <= u).
+    A block's rows start after the rows of the blocks before it (``offsets``); blocks of no rows
+    are left out. ``fill`` refills the non-constant blocks' views in place (no allocation)."""
+
+    def __init__(self, blocks: Iterable[RowBlock], n: int, sides: int):
+        if sides not in (1, 2):
+            raise ValueError(f"RowStack: sides must be 1 (equalities) or 2 (inequalities), got {sides}")
+        self.blocks = tuple(b for b in blocks if b.rows)
+        self.rows = sum(b.rows for b in self.blocks)
+        self.mat = np.zeros((self.rows, n))
+        self.bounds = tuple(np.zeros(self.rows) for _ in range(sides))
+        self.offsets: dict[str, slice] = {}
+        r = 0
+        for blk in self.blocks:
+            if blk.name in self.offsets:
+                raise ValueError(f"RowStack: two blocks named {blk.name!r}")
+            rows = self.offsets[blk.name] = slice(r, r + blk.rows)
+            blk.bind(self.mat[rows], *(side[rows] for side in self.bounds))
+            r += blk.rows
+        self._live = tuple(b for b in self.blocks if not b.constant)
+
+    def fill(self, inputs: RowInputs) -> None:
+        for blk in self._live:
+            blk.fill(inputs)

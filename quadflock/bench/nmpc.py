@@ -1,6 +1,6 @@
 """NMPC benchmark: each solver in an SRB closed loop, side by side in one run.
 
-The plant is the SRB model itself (eq. 13), integrated by forward Euler at ``plant_dt``
+The plant is the SRB model itself (eq. 11), integrated by forward Euler at ``plant_dt``
 (1 ms) with the NMPC's first GRF held for one NMPC period (10 ms). The trot comes from
 ``GaitScheduler``; a foot lands where a Raibert rule puts it; the command is a body-frame
 velocity (0.5 m/s forward by default) at the nominal height. The solvers' closed loops are
