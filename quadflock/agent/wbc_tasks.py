@@ -505,8 +505,8 @@ class RowStack:
             rows = self.offsets[blk.name] = slice(r, r + blk.rows)
             blk.bind(self.mat[rows], *(side[rows] for side in self.bounds))
             r += blk.rows
-        self._live = tuple(b for b in self.blocks if not b.constant)
+        self.fills = tuple(b.fill for b in self.blocks if not b.constant)  # bound once, called each tick
 
     def fill(self, inputs: RowInputs) -> None:
-        for blk in self._live:
-            blk.fill(inputs)
+        for fill in self.fills:
+            fill(inputs)
