@@ -1,6 +1,6 @@
 """NMPC benchmark: each solver in an SRB closed loop, side by side in one run.
 
-The plant is the SRB model itself (eq. 13), integrated by forward Euler at ``plant_dt``
+The plant is the SRB model itself (eq. 11), integrated by forward Euler at ``plant_dt``
 (1 ms) with the NMPC's first GRF held for one NMPC period (10 ms). The trot comes from
 ``GaitScheduler``; a foot lands where a Raibert rule puts it; the command is a body-frame
 velocity (0.5 m/s forward by default) at the nominal height. The solvers' closed loops are
@@ -36,13 +36,13 @@ import numpy as np
 
 from ..common import a1
 from ..common.config import RobotConfig
-from .command import CommandReference
-from .consensus import lj_equilibrium
-from .gait import GaitScheduler
-from .cbf import distance_barrier, psi2
-from .nmpc import FORMULATIONS, SOLVERS, Nmpc, force_violation
-from .reference import from_velocity
-from .srb import N_LEGS, SrbModel, rot_zyx, srb_step
+from ..agent.command import CommandReference
+from ..agent.consensus import lj_equilibrium
+from ..agent.gait import GaitScheduler
+from ..agent.cbf import distance_barrier, psi2
+from ..agent.nmpc import FORMULATIONS, SOLVERS, Nmpc, force_violation
+from ..agent.reference import from_velocity
+from ..agent.srb import N_LEGS, SrbModel, rot_zyx, srb_step
 
 
 def hip_offsets(robot_cfg: RobotConfig, srb: a1.SrbParams) -> np.ndarray:
