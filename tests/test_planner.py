@@ -71,6 +71,13 @@ def max_turn_per_window(path: np.ndarray, window: float) -> float:
 def check_agent_plan(plan: Plan, aid: int, obstacles, params: PlannerParams, speed: float):
     a = plan.agents[aid]
     centres, radii = keepout(obstacles, params)
+    # the margin is eased only around obstacles whose keep-out holds a start or goal, never below d_th (+ r)
+    ends = np.array([p[:2] for q in plan.agents.values() for p in (q.start, q.goal)], float)
+    holds = np.array([np.any(np.hypot(*(ends - c).T) < r) for c, r in zip(centres, radii)], bool)
+    floor = keepout(obstacles, PlannerParams(margin_m=0.0))[1]
+    assert np.all(plan.keepout_m[~holds] == radii[~holds])
+    assert np.all((plan.keepout_m[holds] < radii[holds]) & (plan.keepout_m[holds] >= floor[holds]))
+    radii = np.asarray(plan.keepout_m)
     # ends
     assert np.allclose(a.path[0], a.start[:2]) and np.allclose(a.path[-1], a.goal)
     s = a.samples
@@ -118,13 +125,13 @@ random_map = st.fixed_dictionaries({
 @given(m=random_map)
 def test_random_maps_clear_smooth_short_and_bounded(m):
     start, goal = (0.0, m["y0"], m["yaw0"]), (m["x1"], m["y1"])
-    centres, radii = keepout(m["obstacles"], FAST)
+    centres, radii = keepout(m["obstacles"], PlannerParams(margin_m=0.0))  # h < 0: refused; in the margin: eased
     inside = [len(centres) > 0 and bool(np.any(np.linalg.norm(centres - p[:2], axis=1) < radii)) for p in (start, goal)]
     scn = make_scenario(m["obstacles"], [agent(3, start, goal)])
     event(f"{len(m['obstacles'])} obstacles" if len(m["obstacles"]) < 4 else "4+ obstacles")
     if any(inside):
         event("start or goal inside a keep-out")
-        with pytest.raises(PlanningError, match="agent 3: (goal|start) .* is inside obstacle"):
+        with pytest.raises(PlanningError, match=r"agent 3: (goal|start) .* is inside obstacle .*\(h < 0\)"):
             plan_scenario(scn, ROBOT, speed=m["speed"], params=FAST)
         return
     plan = plan_scenario(scn, ROBOT, speed=m["speed"], params=FAST)
@@ -242,20 +249,32 @@ def test_turns_in_place_before_leaving():
 
 
 # --------------------------------------------------------------------------- unreachable goals
-def test_goal_inside_an_inflated_obstacle_raises():
-    # 0.5 m from the centre: outside the 0.15 m obstacle, inside its 0.8 m keep-out
+def test_goal_that_violates_d_th_raises_naming_agent_and_obstacle():
+    # 0.5 m from the centre: outside the 0.15 m obstacle, inside d_th + radius = 0.75 m (h < 0)
     scn = make_scenario([(5.0, 0.0, 0.15)], [agent(1, (0, 1, 0), (9, 1)), agent(2, (0, 0, 0), (5.5, 0.0))])
     with pytest.raises(PlanningError) as err:
         plan_scenario(scn, ROBOT, params=FAST)
     msg = str(err.value)
-    assert "\n" not in msg and msg.startswith("agent 2: goal (5.50, 0.00) is inside obstacle #0")
-    assert "keep-out 0.80 m" in msg
+    assert "\n" not in msg and msg.startswith("agent 2: goal (5.50, 0.00) is inside obstacle #0 at (5.00, 0.00)")
+    assert "under d_th 0.6 + radius 0.15 = 0.75 m (h < 0)" in msg
 
 
-def test_start_inside_an_inflated_obstacle_raises():
+def test_start_that_violates_d_th_raises():
     scn = make_scenario([(0.3, 0.0, 0.1)], [agent(4, (0, 0, 0), (5, 0))])
     with pytest.raises(PlanningError, match=r"^agent 4: start \(0.00, 0.00\) is inside obstacle #0"):
         plan_scenario(scn, ROBOT, params=FAST)
+
+
+def test_goal_in_the_margin_but_safe_is_planned_with_the_margin_eased(caplog):
+    # 0.8 m from a 0.15 m obstacle: h = 0.8 - (0.6 + 0.15) = 0.05 >= 0, inside the 0.9 m keep-out of margin 0.15
+    params = PlannerParams(resolution_m=0.1, margin_m=0.15)
+    scn = make_scenario([(5.0, 0.0, 0.15), (2.5, 2.0, 0.15)], [agent(1, (0, 0, 0), (5.8, 0.0))])
+    with caplog.at_level("WARNING", logger="quadflock.planner"):
+        plan = plan_scenario(scn, ROBOT, params=params)
+    np.testing.assert_allclose(plan.keepout_m, [0.775, 0.9])  # halfway between d_th + r and the goal; the other kept
+    assert "planning margin there reduced from 0.15 to 0.025 m" in plan.agents[1].note
+    assert any(r.getMessage().startswith("agent 1: goal (5.80, 0.00) is 0.80 m from obstacle #0") for r in caplog.records)
+    check_agent_plan(plan, 1, [(5.0, 0.0, 0.15), (2.5, 2.0, 0.15)], params, 0.5)
 
 
 def test_walled_in_goal_raises_no_path():

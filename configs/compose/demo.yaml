@@ -1,10 +1,11 @@
-# quadflock up: the sim-host and two agents, each its own OS process, over Zenoh (peer
-# mode, multicast scouting on loopback). Paths are relative to this file.
+# quadflock up (no argument): the sim-host and two HOCBF-DNMPC agents, each its own OS process,
+# over Zenoh (peer mode, multicast scouting on loopback), crossing on 5 cm blocks past an
+# obstacle (scenarios/demo.yaml). The joint-PD stand is demo-stand.yaml. Paths are relative to this file.
 name: demo
 team: demo
-scenario: ../scenarios/stand.yaml
+scenario: ../scenarios/demo.yaml
 mode: lockstep
-lockstep_timeout_ms: 200
+lockstep_timeout_ms: 500
 services:
   simhost:
     role: simhost

@@ -16,7 +16,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-CONFIG_DIR = REPO_ROOT / "configs"
+# a source tree's configs/; in an installed wheel, the copy shipped as package data (quadflock/configs)
+_PACKAGE_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIG_DIR = REPO_ROOT / "configs" if (REPO_ROOT / "configs" / "robots").is_dir() else _PACKAGE_CONFIGS
 
 
 class ConfigError(ValueError):
@@ -373,7 +375,19 @@ class ScenarioConfig(_Strict):
     # terms; hocbf_dnmpc: the paper's — HOCBF on neighbours (OSDCP) and perceived obstacles;
     # the paper's V-C baselines: euclid_lip (a DNMPC on the LIP with Euclidean distance constraints)
     # and wbc_cbf (the SRB NMPC without CBFs, consensus kept, a first-order CBF in the WBC QP).
+    # no controller line: hocbf_dnmpc when an agent has a goal or a velocity reference, else stand
     controller: Literal["stand", "srb_nmpc", "hocbf_dnmpc", "euclid_lip", "wbc_cbf"] = "stand"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_controller(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "controller" not in data and isinstance(data.get("agents"), list):
+            def walks(a: Any) -> bool:
+                get = a.get if isinstance(a, dict) else (lambda k: getattr(a, k, None))
+                return get("goal") is not None or get("velocity_reference") is not None
+            if any(walks(a) for a in data["agents"]):
+                data = {**data, "controller": "hocbf_dnmpc"}
+        return data
 
     @model_validator(mode="after")
     def _consistent(self) -> "ScenarioConfig":

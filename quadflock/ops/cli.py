@@ -19,21 +19,49 @@ app.add_typer(bench_app, name="bench")
 DEFAULT_COMPOSE = CONFIG_DIR / "compose" / "demo.yaml"
 
 
+def _show_version(value: bool) -> None:
+    if value:
+        from .. import __version__
+
+        typer.echo(f"quadflock {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_show_version, is_eager=True,
+                                       help="print the version and exit")) -> None:
+    """quadflock: teams of A1s under HOCBF-DNMPC."""
+
+
 def _fail(msg: str, code: int = 2) -> None:
     typer.echo(f"quadflock: {msg.splitlines()[0]}", err=True)
     raise typer.Exit(code)
 
 
 @app.command()
-def up(compose: Path = typer.Argument(DEFAULT_COMPOSE, help="compose file"),
+def up(compose: Optional[Path] = typer.Argument(None, help="compose file (default: the demo, configs/compose/demo.yaml)"),
        runs: Path = typer.Option(Path("runs"), "--runs", help="folder for run folders"),
        quiet: bool = typer.Option(False, "--quiet", "-q"),
        detach: bool = typer.Option(False, "--detach", "-d", help="start the group in the background and return; "
-                                                                 "see ps, logs, down")) -> None:
+                                                                 "see ps, logs, down"),
+       rerun: str = typer.Option("", "--rerun", help="the sim-host's live Rerun view: spawn | connect[:URL] | save:PATH"),
+       report: Optional[bool] = typer.Option(None, "--report/--no-report",
+                                             help="write RUN/report/ after the run (default: on for the demo)")) -> None:
     """Start the compose file's services (sim-host, agents) as OS processes over Zenoh until the scenario ends."""
     from .launcher import LaunchError, Launcher
 
+    demo = compose is None
+    compose = DEFAULT_COMPOSE if demo else compose
     try:
+        if rerun:
+            from ..simhost.dashboard import parse_sink
+
+            try:
+                parse_sink(rerun)
+            except ValueError as exc:
+                raise ConfigError(f"--rerun: {exc}") from None
+            if detach:
+                raise ConfigError("--rerun: not with --detach (the viewer belongs to a foreground run)")
         if detach:
             from .compose_state import detach as start_detached
 
@@ -43,10 +71,58 @@ def up(compose: Path = typer.Argument(DEFAULT_COMPOSE, help="compose file"),
                 typer.echo(f"supervisor pid {pid}; quadflock ps / logs / down --runs {runs}")
             raise typer.Exit(0)
         launcher = Launcher.from_file(compose, runs_root=runs, quiet=quiet)
+        if rerun:
+            launcher.compose = _with_simhost_args(launcher.compose, ["--rerun", rerun])
         code = launcher.up()
     except (ConfigError, LaunchError) as exc:
         _fail(str(exc))
+    run_dir = launcher.run_dir
+    if run_dir is not None and (run_dir / "log.mcap").exists():
+        page = None
+        if (demo if report is None else report):
+            from .report import write_report
+
+            try:
+                page = write_report(run_dir)
+            except (ConfigError, ValueError, OSError) as exc:
+                typer.echo(f"quadflock: report: {str(exc).splitlines()[0]}", err=True)
+        if not quiet:
+            again = "quadflock up" + ("" if demo else f" {compose}")
+            typer.echo(f"log      {run_dir / 'log.mcap'}")
+            typer.echo(f"summary  {run_dir / 'summary.json'}")
+            typer.echo(f"report   {page}" if page else f"report   quadflock report {run_dir}")
+            typer.echo(f"live     {again} --rerun spawn (as it runs), or quadflock replay {run_dir / 'log.mcap'} --spawn")
     raise typer.Exit(code)
+
+
+def _with_simhost_args(compose, args: list[str]):
+    """The compose with ``args`` added to each sim-host service's command line."""
+    services = {n: s.model_copy(update={"args": [*s.args, *args]}) if s.role == "simhost" else s
+                for n, s in compose.services.items()}
+    return compose.model_copy(update={"services": services})
+
+
+@app.command()
+def init(folder: Path = typer.Argument(..., help="folder for the copies (robots/, scenarios/, compose/)"),
+         force: bool = typer.Option(False, "--force", help="overwrite files that are there")) -> None:
+    """Write editable copies of the shipped configs (robots, scenarios, compose files); then e.g.
+    ``quadflock up FOLDER/compose/demo.yaml``."""
+    import shutil
+
+    files = sorted(p for p in CONFIG_DIR.glob("*/*.yaml") if p.is_file())
+    if not files:
+        _fail(f"{CONFIG_DIR}: no configs shipped with this install")
+    there = [f.relative_to(CONFIG_DIR) for f in files if (folder / f.relative_to(CONFIG_DIR)).exists()]
+    if there and not force:
+        _fail(f"{folder / there[0]}: exists (and {len(there) - 1} more); --force overwrites")
+    if folder.exists() and not folder.is_dir():
+        _fail(f"{folder}: not a folder")
+    for f in files:
+        dst = folder / f.relative_to(CONFIG_DIR)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(f, dst)
+    typer.echo(f"{len(files)} config files written to {folder} (from {CONFIG_DIR}); "
+               f"try quadflock up {folder / 'compose' / 'demo.yaml'}")
 
 
 _RUNS_OPT = typer.Option(Path("runs"), "--runs", help="folder for run folders (where up -d left its pointer)")

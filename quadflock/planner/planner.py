@@ -2,6 +2,7 @@
 field, time-parameterisation, per agent, each on its own."""
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,6 +13,8 @@ from .field import field_path, fillet_path, relax
 from .grid import TOL, Grid, bounding_box, build_grid, keepout_radii, nearest_violation, obstacle_array, path_clearance
 from ..common.planfile import AgentPlan, Plan, PlannerParams, PlanningError
 from .trajectory import densify, time_parameterise
+
+log = logging.getLogger("quadflock.planner")
 
 
 @dataclass
@@ -35,6 +38,7 @@ class PathPlanner:
         self.centres = self.obstacles[:, :2].copy()
         self.radii = keepout_radii(self.obstacles, d_th, params.margin_m, params.include_radius)
         self.d_th = d_th
+        self._extent = extent_points
         self.bbox = bounding_box(extent_points, self.centres, self.radii, params.padding_m)
         self._grid: Grid | None = None
         self._graph = None
@@ -50,6 +54,39 @@ class PathPlanner:
         if self._graph is None:
             self._graph = A.grid_graph(self.grid, self.params.buffer_m, self.params.buffer_cost)
         return self._graph
+
+    def ease_margins(self, points) -> list[str]:
+        """Keep the margin where it can be kept: for each ``(label, xy)`` (starts and goals)
+        inside obstacle k's keep-out disc but outside its safe-set boundary ``d_th (+ r_k)``
+        (h >= 0, paper Sec. II), R_k shrinks to halfway between that boundary and the point.
+        Returns one line per reduction; raises PlanningError, naming the point and the
+        obstacle, for a point with h < 0 (no margin can make it safe)."""
+        floor = keepout_radii(self.obstacles, self.d_th, 0.0, self.params.include_radius)
+        radii = self.radii.copy()
+        notes = []
+        for label, xy in points:
+            xy = np.asarray(xy, float)[:2]
+            if not len(self.centres):
+                break
+            dist = np.hypot(self.centres[:, 0] - xy[0], self.centres[:, 1] - xy[1])
+            bad = np.nonzero(floor - dist > TOL)[0]
+            if bad.size:
+                k = int(bad[np.argmax((floor - dist)[bad])])
+                x, y, r = self.obstacles[k]
+                parts = f"d_th {self.d_th:g}" + (f" + radius {r:g}" if self.params.include_radius else "")
+                raise PlanningError(f"{label} ({xy[0]:.2f}, {xy[1]:.2f}) is inside obstacle #{k} at ({x:.2f}, {y:.2f}): "
+                                    f"{dist[k]:.2f} m from its centre, under {parts} = {floor[k]:.2f} m (h < 0)")
+            for k in np.nonzero(radii - dist > TOL)[0]:
+                radii[k] = floor[k] + 0.5 * (dist[k] - floor[k])
+                x, y, _ = self.obstacles[k]
+                notes.append(f"{label} ({xy[0]:.2f}, {xy[1]:.2f}) is {dist[k]:.2f} m from obstacle #{k} at ({x:.2f}, {y:.2f}): "
+                             f"planning margin there reduced from {self.radii[k] - floor[k]:.3g} to "
+                             f"{radii[k] - floor[k]:.3g} m (keep-out {radii[k]:.3f} m)")
+        if notes:
+            self.radii = radii
+            self.bbox = bounding_box(self._extent, self.centres, self.radii, self.params.padding_m)
+            self._grid = self._graph = None
+        return notes
 
     def _why_inside(self, what: str, xy) -> str | None:
         v = nearest_violation(xy, self.centres, self.radii)
@@ -124,6 +161,11 @@ def plan_scenario(scenario: ScenarioConfig, robot: RobotConfig, obstacles_xy_r=N
     agents = [a for a in scenario.agents if a.goal is not None]
     pts = [a.start[:2] for a in agents] + [a.goal for a in agents]
     planner = PathPlanner(obs, robot.hocbf.d_th, params, pts or [[0.0, 0.0]])
+    eased: dict[int, list[str]] = {}
+    for a in agents:
+        for line in planner.ease_margins([(f"agent {a.id}: goal", a.goal), (f"agent {a.id}: start", a.start[:2])]):
+            log.warning(line)
+            eased.setdefault(a.id, []).append(line.split(": ", 1)[1])
     plan = Plan(scenario=scenario.name, dt=params.dt, speed_mps=float(speed), height_m=robot.stand.nominal_height_m,
                 start_time_s=float(start_time_s), d_th=robot.hocbf.d_th, params=params,
                 grid={**planner.grid.describe(), "bbox": list(planner.bbox)} if agents else {},
@@ -144,5 +186,5 @@ def plan_scenario(scenario: ScenarioConfig, robot: RobotConfig, obstacles_xy_r=N
             agent_id=a.id, start=tuple(float(v) for v in a.start), goal=tuple(float(v) for v in a.goal),
             samples=samples, path=res.path, waypoints=res.waypoints, method=res.method,
             astar_length_m=res.astar_length_m, path_length_m=res.length_m, min_clearance_m=min(clr, res.min_clearance_m),
-            note=res.note)
+            note="; ".join(filter(None, [res.note] + eased.get(a.id, []))))
     return plan
