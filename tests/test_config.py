@@ -11,7 +11,7 @@ import yaml
 
 from conftest import QUADFLOCK, REPO, compose_dict, scenario_dict, write_yaml
 from quadflock.common.config import (CONFIG_DIR, PAPER_FIELDS, ComposeConfig, ConfigError, RobotConfig, ScenarioConfig,
-                                     load_compose, load_robot, load_scenario, resolve_scenario_path)
+                                     load_compose, load_robot, load_scenario, parse, resolve_scenario_path)
 
 SCENARIOS = sorted((CONFIG_DIR / "scenarios").glob("*.yaml"))
 COMPOSES = sorted((CONFIG_DIR / "compose").glob("*.yaml"))
@@ -315,3 +315,30 @@ def test_cli_run_bad_controller_override(tmp_path):
 def test_wrong_scalar_type_is_not_coerced(tmp_path, mod, field):
     msg, p = _err(tmp_path, load_scenario, scenario_dict(**mod))
     assert msg.startswith(f"{p}: {field}: "), msg
+
+
+def test_a_scenario_with_goals_and_no_controller_line_gets_hocbf_dnmpc():
+    base = {"name": "c", "duration_s": 1.0}
+    goal = {"id": 1, "start": [0.0, 0.0, 0.0], "goal": [3.0, 0.0]}
+    walk = {"id": 2, "start": [0.0, 1.0, 0.0], "velocity_reference": [0.3, 0.0]}
+    still = {"id": 3, "start": [0.0, 2.0, 0.0], "velocity_reference": [0.0, 0.0]}
+    get = lambda agents, **kw: parse({**base, "agents": agents, **kw}, ScenarioConfig, "t").controller  # noqa: E731
+    assert get([goal, still]) == "hocbf_dnmpc" and get([walk]) == "hocbf_dnmpc"
+    assert get([still]) == "stand" and get([{"id": 1, "start": [0.0, 0.0, 0.0]}]) == "stand"
+    assert get([goal], controller="stand") == "stand" and get([still], controller="srb_nmpc") == "srb_nmpc"
+    # a round trip keeps what was chosen
+    scn = parse({**base, "agents": [goal]}, ScenarioConfig, "t")
+    assert parse(scn.model_dump(), ScenarioConfig, "t") == scn
+
+
+def test_the_demo_is_the_mission_and_the_stand_demo_stays():
+    from quadflock.ops.cli import DEFAULT_COMPOSE
+
+    assert DEFAULT_COMPOSE == CONFIG_DIR / "compose" / "demo.yaml"
+    scn = load_scenario(resolve_scenario_path(DEFAULT_COMPOSE, load_compose(DEFAULT_COMPOSE)))
+    assert scn.controller == "hocbf_dnmpc" and len(scn.agents) == 2 and len(scn.obstacles) >= 1
+    assert scn.terrain.type == "blocks" and scn.terrain.max_height_m == 0.05
+    roles = sorted(s.role for s in load_compose(DEFAULT_COMPOSE).services.values())
+    assert roles == ["agent", "agent", "simhost"]
+    stand = CONFIG_DIR / "compose" / "demo-stand.yaml"
+    assert load_scenario(resolve_scenario_path(stand, load_compose(stand))).controller == "stand"

@@ -8,7 +8,7 @@ import subprocess
 import pytest
 from typer.testing import CliRunner
 
-from conftest import QUADFLOCK
+from conftest import QUADFLOCK, VENV_BIN
 from quadflock.ops import evaluate as E
 from quadflock.ops.cli import app
 
@@ -178,18 +178,72 @@ def test_survival_curve():
     assert ss[0] == 0.75 and ss[4] == 0.5 and ss[9] == 0.5 and ss[10] == 0.25
 
 
-def test_ray_backend_gives_the_local_rows(short_eval, tmp_path):
-    """The same seeds as Ray tasks on a local Ray instance (num_cpus=2): the same rows."""
-    ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'quadflock[cluster]')")
+def _ray_head(temp_dir: str, port: int, env: dict) -> None:
+    """``ray start --head`` on loopback: a real local cluster, as a lab's would be (a token of its own:
+    Ray >= 2.52 may refuse to start without one)."""
+    proc = subprocess.run([str(VENV_BIN / "ray"), "start", "--head", f"--port={port}", "--num-cpus=2",
+                           "--node-ip-address=127.0.0.1", "--include-dashboard=false", "--disable-usage-stats",
+                           f"--temp-dir={temp_dir}"], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def _stop_ray_head(temp_dir: str) -> None:
+    """Stop the head's processes (those naming its temp dir, and their children) by pid: not ``ray stop``,
+    which stops every Ray on the machine."""
+    import psutil
+
+    mine = [p for p in psutil.process_iter(["cmdline"]) if any(temp_dir in c for c in (p.info["cmdline"] or []))]
+    procs = {p.pid: p for p in mine}
+    for p in mine:
+        try:
+            procs.update({c.pid: c for c in p.children(recursive=True)})
+        except psutil.NoSuchProcess:
+            pass
+    for p in procs.values():
+        try:
+            p.terminate()
+        except psutil.NoSuchProcess:
+            pass
+    _, alive = psutil.wait_procs(list(procs.values()), timeout=10)
+    for p in alive:
+        try:
+            p.kill()
+        except psutil.NoSuchProcess:
+            pass
+    psutil.wait_procs(alive, timeout=5)
+
+
+def test_ray_backend_on_a_local_ray_head_gives_the_local_rows(short_eval, tmp_path):
+    """``quadflock eval --backend ray --address`` joins a Ray head started for the test (``ray start --head``):
+    the same seeds as Ray tasks give the local backend's rows. .ci/run installs the cluster extra: there
+    (CI set) a missing Ray fails; elsewhere it skips."""
+    import os
+    import secrets
+    import shutil
+    import tempfile
+
+    from conftest import free_port
+
+    if os.environ.get("CI"):
+        import ray  # noqa: F401
+    else:
+        pytest.importorskip("ray", reason="ray is not installed (pip install 'quadflock[cluster]')")
     out, _ = short_eval
     local = _rows(out)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": dict(E.THREAD_ENV)})
+    env = {**os.environ, "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    temp_dir = tempfile.mkdtemp(prefix="qfray")  # short: Ray's socket paths live under it
+    port = free_port()
     try:
-        spec = E.EvalSpec(**{**SHORT, "episodes": 2})
-        E.evaluate(spec, tmp_path / "ray", backend="ray", workers=2, progress=False)
+        _ray_head(temp_dir, port, env)
+        args = list(SHORT_ARGS)
+        args[args.index("--episodes") + 1] = "2"
+        proc = subprocess.run([QUADFLOCK, "eval", *args, "--backend", "ray", "--address", f"127.0.0.1:{port}",
+                               "--out", str(tmp_path / "ray")], env=env, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "Connected to Ray cluster" in proc.stderr or "existing Ray cluster" in proc.stderr, proc.stderr[-2000:]
     finally:
-        ray.shutdown()
+        _stop_ray_head(temp_dir)
+        shutil.rmtree(temp_dir, ignore_errors=True)
     rows = _rows(tmp_path / "ray")
     assert set(rows) == {(0, "hocbf_dnmpc"), (1, "hocbf_dnmpc")}
     for key, r in rows.items():

@@ -375,7 +375,7 @@ class ScenarioConfig(_Strict):
     # terms; hocbf_dnmpc: the paper's — HOCBF on neighbours (OSDCP) and perceived obstacles;
     # the paper's V-C baselines: euclid_lip (a DNMPC on the LIP with Euclidean distance constraints)
     # and wbc_cbf (the SRB NMPC without CBFs, consensus kept, a first-order CBF in the WBC QP).
-    # no controller line: hocbf_dnmpc when an agent has a goal or a velocity reference, else stand
+    # no controller line: hocbf_dnmpc when an agent has a goal or a non-zero velocity reference, else stand
     controller: Literal["stand", "srb_nmpc", "hocbf_dnmpc", "euclid_lip", "wbc_cbf"] = "stand"
 
     @model_validator(mode="before")
@@ -384,7 +384,8 @@ class ScenarioConfig(_Strict):
         if isinstance(data, dict) and "controller" not in data and isinstance(data.get("agents"), list):
             def walks(a: Any) -> bool:
                 get = a.get if isinstance(a, dict) else (lambda k: getattr(a, k, None))
-                return get("goal") is not None or get("velocity_reference") is not None
+                v = get("velocity_reference")
+                return get("goal") is not None or (v is not None and any(c != 0 for c in v))
             if any(walks(a) for a in data["agents"]):
                 data = {**data, "controller": "hocbf_dnmpc"}
         return data

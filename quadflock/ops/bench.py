@@ -230,7 +230,7 @@ LOOP_SECURITY = ("none", "usrpwd", "tls")
 
 
 def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path | None = None,
-               security: str = "none") -> dict:
+               security: str = "none", progress: bool = True) -> dict:
     """The whole multi-process stack in lockstep over Zenoh for ``duration_s`` simulated seconds,
     on ``scenario`` (default: the stand scenario, two PD agents; e.g. walk_flat: one walking agent).
     ``rerun``: the sim-host's live dashboard sink (``save:PATH`` etc.; empty: off). ``security``:
@@ -262,9 +262,13 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
     with tempfile.TemporaryDirectory() as tmp:
         launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump()),
                             scenario_text=yaml.safe_dump(scn.model_dump()), out_dir=Path(tmp) / "run", quiet=True)
-        cpu0 = _cpu_s()
-        code = launcher.up()
-        cpu_s = _cpu_s() - cpu0
+        from .progress import ZenohClockProgress
+
+        # the bar's peer joins only a security-less team (under the ACL it would need an identity)
+        with ZenohClockProgress("bench loop", duration_s, compose.team, enabled=progress and security == "none"):
+            cpu0 = _cpu_s()
+            code = launcher.up()
+            cpu_s = _cpu_s() - cpu0
         summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
     ticks = summary["sim_time_s"] * 1000.0
     miss = summary["deadline_misses"] / max(ticks * len(scn.agents), 1)

@@ -285,7 +285,7 @@ def replay(log: Path = typer.Argument(..., help="a run's log.mcap"),
         _fail(f"--rate: must be > 0, got {rate}")
     try:
         do_replay(log, sink=sinks[0] if sinks else None, speed=speed, t_from=t_from, t_to=t_to, zenoh=zenoh, team=team,
-                  scenario=scenario, rate_3d_hz=rate, echo=typer.echo)
+                  scenario=scenario, rate_3d_hz=rate, echo=typer.echo, progress=True)
     except (ConfigError, ValueError, OSError) as exc:
         _fail(str(exc))
     if screenshot is not None:
@@ -492,7 +492,7 @@ def bench_episode(seed: int = typer.Option(0, "--seed", help="the eval's world o
     from .scenario_gen import GenerationError
 
     try:
-        rep = profile_episode(seed, controller, agents, obstacles, distance)
+        rep = profile_episode(seed, controller, agents, obstacles, distance, progress=True)
     except (ConfigError, ValueError, GenerationError) as exc:
         _fail(str(exc))
     from rich.table import Table

@@ -77,7 +77,8 @@ def charge(stats: dict, fn: tuple, _memo: dict | None = None, _active: frozenset
 
 
 def profile_episode(seed: int = 0, controller: str = "hocbf_dnmpc", agents: int = 2, obstacles: int = 20,
-                    distance: float = 10.0, terrain: str = "blocks", max_height: float = 0.05) -> dict[str, Any]:
+                    distance: float = 10.0, terrain: str = "blocks", max_height: float = 0.05,
+                    progress: bool = False) -> dict[str, Any]:
     """Run the episode of ``seed`` under cProfile; its row's facts and the time per component."""
     import os
 
@@ -91,12 +92,20 @@ def profile_episode(seed: int = 0, controller: str = "hocbf_dnmpc", agents: int 
     os.environ[STOP_WHEN_DECIDED_ENV] = "1"
     scn = random_scenario(seed, agents=agents, obstacles=obstacles, terrain=terrain, max_height=max_height,  # type: ignore[arg-type]
                           distance=distance, controller=controller)
+    from ..common.keys import Keys
+    from ..common.transport import InprocBus, InprocTransport
+    from .progress import SimProgress
+
+    bus = InprocBus()
     prof = cProfile.Profile()
-    t0 = time.perf_counter()
-    prof.enable()
-    summary = run_inprocess(scn, robot_for(scn), None, record=False)
-    prof.disable()
-    wall = time.perf_counter() - t0
+    with SimProgress(f"episode seed {seed}", scn.duration_s, enabled=progress) as bar:
+        if progress:  # run_inprocess's team: its clock on the bus feeds the bar (a few us per 10 ms tick)
+            InprocTransport(bus).subscribe(Keys("inproc").clock, bar.on_clock)
+        t0 = time.perf_counter()
+        prof.enable()
+        summary = run_inprocess(scn, robot_for(scn), None, record=False, bus=bus)
+        prof.disable()
+        wall = time.perf_counter() - t0
     stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
     by = dict.fromkeys(COMPONENTS, 0.0)
     top: dict[str, list[tuple[float, str]]] = {c: [] for c in COMPONENTS}

@@ -36,6 +36,19 @@ class ReplayResult:
         return "; ".join(parts) + f"; {self.wall_s:.2f} s wall"
 
 
+def check_mcap(log: Path) -> None:
+    """A one-line ConfigError unless ``log`` is a file that starts with the MCAP magic (before any
+    sink is opened or file written)."""
+    from .logs import MCAP_MAGIC
+
+    if not log.is_file():
+        raise ConfigError(f"replay: {log}: not a file")
+    with open(log, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        raise ConfigError(f"replay: {log}: not an MCAP file (it does not start with the MCAP magic)")
+
+
 def find_scenario(log: Path, scenario: Path | None = None) -> tuple[ScenarioConfig | None, RobotConfig]:
     """The run's scenario: ``scenario`` if given, else ``scenario.yaml`` beside the log (the run
     folder's copy); and its robot with the scenario's overrides (a1 without a scenario)."""
@@ -48,13 +61,14 @@ def find_scenario(log: Path, scenario: Path | None = None) -> tuple[ScenarioConf
 
 def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_from: float | None = None,
            t_to: float | None = None, zenoh: bool = False, team: str | None = None, scenario: Path | None = None,
-           rate_3d_hz: float = 25.0, zenoh_cfg=None, echo=None) -> ReplayResult:
+           rate_3d_hz: float = 25.0, zenoh_cfg=None, echo=None, progress: bool = False) -> ReplayResult:
     """Replay ``log`` into the Rerun sink ``sink`` (``save:PATH`` | ``spawn`` | ``connect[:URL]``)
     and/or onto Zenoh. ``speed``: sim seconds per wall second (None: as fast as possible without
     Zenoh or a viewer, 1.0 with them); ``t_from``/``t_to``: sim-time window (s); ``team``: publish
-    under ``qf/<team>/`` instead of the logged team."""
+    under ``qf/<team>/`` instead of the logged team. ``progress``: a bar of sim seconds on stderr."""
     if not log.exists():
         raise ConfigError(f"replay: {log}: no such file")
+    check_mcap(log)
     if speed is not None and not speed > 0:
         raise ConfigError(f"--speed: must be > 0, got {speed}")
     if t_from is not None and t_to is not None and t_to < t_from:
@@ -87,8 +101,16 @@ def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_
     t0_ns = None
     wall0 = time.monotonic()
     next_flush = wall0 + 0.25
+    from .progress import SimProgress
+
+    end_s = t_to if t_to is not None else (scn.duration_s if scn is not None else None)
+    bar = SimProgress("replay", end_s, enabled=progress).__enter__()
+    shown_s = -1.0
     try:
         for topic, t_ns, data in iter_log(log, stats):
+            if t_ns >= shown_s + 1e8:  # the bar at 10 Hz of sim time
+                shown_s = t_ns
+                bar.update(t_ns / 1e9)
             if (lo is not None and t_ns < lo) or (hi is not None and t_ns > hi):
                 continue
             if t0_ns is None:
@@ -113,6 +135,7 @@ def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_
                     dash.flush()
                     next_flush = time.monotonic() + 0.25
     finally:
+        bar.__exit__(None, None, None)
         if dash is not None:
             dash.close()
         if tx is not None:

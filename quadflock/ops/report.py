@@ -9,7 +9,13 @@ embedding them beside the summary table:
 * ``distances.png`` (more than one robot, or obstacles): inter-agent distances with d_th,
   and per robot min h with h = 0 (Fig. 6 d);
 * ``timing.png``: NMPC solve time per step against its 10 ms budget, WBC tick time
-  (AgentStatus running median / p99 / max) against 1 ms, deadline misses.
+  (AgentStatus running median / p99 / max) against 1 ms, deadline misses;
+* ``topdown.png``: the robots' paths seen from above, the obstacles with their safe-set
+  boundaries d_th + r, and the closest robot-robot approach with a d_th circle;
+* ``consensus.png`` (a run whose consensus term is on): AgentStatus.consensus_cost, the
+  consensus term of eq. 15 on each robot's newest plan, over time (Fig. 6 c).
+
+Legends sit outside the axes.
 """
 from __future__ import annotations
 
@@ -38,6 +44,7 @@ class RunData:
     summary: dict = field(default_factory=dict)
     scenario: str | None = None
     commanded: dict[int, callable] = field(default_factory=dict)  # t (array) -> (n, 2) commanded v_xy
+    obstacles_r: np.ndarray = field(default_factory=lambda: np.zeros(0))  # radius per obstacle (0: unknown)
 
 
 def load_run(run_dir: Path) -> RunData:
@@ -63,16 +70,20 @@ def load_run(run_dir: Path) -> RunData:
                      "median": np.array([s.wbc_tick_ms.median for s in ss]),
                      "p99": np.array([s.wbc_tick_ms.p99 for s in ss]),
                      "max": np.array([s.wbc_tick_ms.max for s in ss]),
-                     "misses": np.array([s.deadline_misses for s in ss], float)}
+                     "misses": np.array([s.deadline_misses for s in ss], float),
+                     "consensus": np.array([float(getattr(s, "consensus_cost", 0.0)) for s in ss])}
     obstacles = scene.obstacles_true[:, :2]
+    radii = scene.obstacles_true[:, 2]
     if not len(obstacles):  # no scenario: the perceived ones from the log
         for _topic, _t, data in logs.iter_samples(log, "/obstacles"):
             m = msgs.decode(data, "Obstacles")
             obstacles = np.c_[m.x, m.y]
+            radii = np.asarray(m.radius, float).reshape(-1)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     commanded = {a.id: _commanded(a) for a in scn.agents if a.velocity_reference is not None} if scn else {}
-    return RunData(odom, plans, status, obstacles, scene.d_th, stats, summary, scn.name if scn else None, commanded)
+    return RunData(odom, plans, status, obstacles, scene.d_th, stats, summary, scn.name if scn else None, commanded,
+                   np.resize(radii, len(obstacles)) if len(radii) else np.zeros(len(obstacles)))
 
 
 def _commanded(agent):
@@ -115,6 +126,9 @@ def team_distances(odom: dict[int, dict[str, np.ndarray]], obstacles_xy: np.ndar
     return ticks / 1000.0, dist, h
 
 
+_LEGEND = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8)  # outside the data
+
+
 def _plt():
     import matplotlib
 
@@ -142,12 +156,12 @@ def fig_velocity(d: RunData, path: Path) -> None:
                         label="commanded (scenario)")
             ax.set_ylabel(f"robot {i}: ${name}$ (m/s)")
             ax.grid(alpha=0.3)
-            ax.legend(loc="upper right", fontsize=8)
+            ax.legend(**_LEGEND)
     for ax in axes[-1]:
         ax.set_xlabel("sim time (s)")
     fig.suptitle("COM velocity tracking (paper Fig. 5 a-b)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -161,11 +175,11 @@ def fig_grf(d: RunData, path: Path) -> None:
             ax.plot(d.plans[i]["t"], d.plans[i]["fz"][:, k], lw=0.8, label=leg)
         ax.set_ylabel(f"robot {i}: $f_z$ (N)")
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8, ncol=4)
+        ax.legend(**_LEGEND)
     axes[-1, 0].set_xlabel("sim time (s)")
     fig.suptitle("NMPC vertical ground reaction forces, u*_0 (paper Fig. 5 c)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -184,7 +198,7 @@ def fig_distances(d: RunData, path: Path) -> bool:
         ax.axhline(d.d_th, color="k", ls="--", lw=1, label=f"d_th = {d.d_th:g} m")
         ax.set_ylabel("distance (m)")
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
+        ax.legend(**_LEGEND)
         r = 1
     ax = axes[r, 0]
     for i, v in h.items():
@@ -193,10 +207,84 @@ def fig_distances(d: RunData, path: Path) -> bool:
     ax.set_ylabel("min h (m)")
     ax.set_xlabel("sim time (s)")
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(**_LEGEND)
     fig.suptitle("Inter-agent distances and the barrier h (paper Fig. 6 d)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return True
+
+
+def closest_approach(t: np.ndarray, dist: dict) -> tuple[float, int, int, float] | None:
+    """(t, i, j, distance) of the smallest robot-robot distance over the run."""
+    if not dist or not len(t):
+        return None
+    (a, b), v = min(dist.items(), key=lambda kv: float(np.min(kv[1])))
+    k = int(np.argmin(v))
+    return float(t[k]), a, b, float(v[k])
+
+
+def fig_topdown(d: RunData, path: Path) -> bool:
+    """Paths from above; each obstacle and its safe-set boundary d_th + r; at the closest approach
+    the two robots, the segment between them and a d_th circle around each."""
+    if not d.odom:
+        return False
+    plt = _plt()
+    from matplotlib.patches import Circle
+
+    fig, ax = plt.subplots(figsize=(8, 6))
+    colours = {}
+    for i in sorted(d.odom):
+        xy = d.odom[i]["pos"][:, :2]
+        (line,) = ax.plot(xy[:, 0], xy[:, 1], lw=1.2, label=f"robot {i}")
+        colours[i] = line.get_color()
+        ax.plot(*xy[0], "o", color=colours[i], ms=5)
+        ax.plot(*xy[-1], "s", color=colours[i], ms=5)
+    for n, ((x, y), r) in enumerate(zip(d.obstacles_xy, d.obstacles_r)):
+        ax.add_patch(Circle((x, y), max(r, 0.02), color="0.35", label="obstacle" if n == 0 else None))
+        ax.add_patch(Circle((x, y), r + d.d_th, fill=False, ls="--", lw=0.9, color="0.35",
+                            label="d_th + r (safe-set boundary)" if n == 0 else None))
+    t, dist, _h = team_distances(d.odom, d.obstacles_xy, d.d_th)
+    ca = closest_approach(t, dist)
+    if ca is not None:
+        tc, a, b, dc = ca
+        p = {}
+        for i in (a, b):
+            k = int(np.argmin(np.abs(d.odom[i]["t"] - tc)))
+            p[i] = d.odom[i]["pos"][k, :2]
+            ax.add_patch(Circle(p[i], d.d_th, fill=False, lw=1.0, color=colours[i],
+                                label=f"d_th = {d.d_th:g} m at t = {tc:.2f} s" if i == a else None))
+            ax.plot(*p[i], "x", color=colours[i], ms=8, mew=2)
+        ax.plot([p[a][0], p[b][0]], [p[a][1], p[b][1]], "k-", lw=0.8,
+                label=f"closest approach {dc:.3f} m (robots {a}, {b})")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(**_LEGEND)
+    ax.set_title("Paths from above (start o, end s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return True
+
+
+def fig_consensus(d: RunData, path: Path) -> bool:
+    """AgentStatus.consensus_cost over time per robot (paper Fig. 6 c); False when it is zero throughout."""
+    series = {i: s for i, s in d.status.items() if len(s["t"]) and np.any(s["consensus"] != 0)}
+    if not series:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(11, 3.2))
+    for i, s in sorted(series.items()):
+        ax.plot(s["t"], s["consensus"], lw=1.0, label=f"robot {i}")
+    ax.set_xlabel("sim time (s)")
+    ax.set_ylabel("consensus cost w sum U")
+    ax.grid(alpha=0.3)
+    ax.legend(**_LEGEND)
+    fig.suptitle("Consensus cost over time (paper Fig. 6 c)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return True
 
@@ -211,7 +299,7 @@ def fig_timing(d: RunData, path: Path) -> None:
             ax.plot(d.plans[i]["t"], d.plans[i]["solve_ms"], ".", ms=2, label="solve")
         ax.axhline(NMPC_BUDGET_MS, color="r", ls="--", lw=1, label=f"budget {NMPC_BUDGET_MS:g} ms")
         ax.set_ylabel(f"robot {i}: NMPC (ms)")
-        ax.legend(loc="upper right", fontsize=8)
+        ax.legend(**_LEGEND)
         ax = axes[r, 1]
         if i in d.status:
             s = d.status[i]
@@ -220,7 +308,7 @@ def fig_timing(d: RunData, path: Path) -> None:
         ax.axhline(WBC_BUDGET_MS, color="r", ls="--", lw=1, label=f"budget {WBC_BUDGET_MS:g} ms")
         ax.set_yscale("log")
         ax.set_ylabel("WBC tick (ms, running)")
-        ax.legend(loc="upper right", fontsize=8)
+        ax.legend(**_LEGEND)
         ax = axes[r, 2]
         if i in d.status:
             ax.step(d.status[i]["t"], d.status[i]["misses"], where="post")
@@ -231,7 +319,7 @@ def fig_timing(d: RunData, path: Path) -> None:
         ax.set_xlabel("sim time (s)")
     fig.suptitle("Solve and tick times against their budgets")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -250,9 +338,15 @@ def _summary_md(summary: dict) -> list[str]:
         return ["(no summary.json)"]
     out = ["| key | value |", "|---|---|"]
     for k, v in summary.items():
-        if k in ("agents", "collisions", "rejected_messages"):
+        if k in ("agents", "collisions", "rejected_messages", "processes"):
             continue
         out.append(f"| {k} | {_fmt(v)} |")
+    procs = summary.get("processes") or {}
+    if procs:
+        cols = ["pid", "exit_code", "restarts", "signal"]
+        out += ["", "| process | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+        for name, p in procs.items():
+            out.append(f"| {name} | " + " | ".join(_fmt(p.get(c)) if isinstance(p, dict) else "-" for c in cols) + " |")
     agents = summary.get("agents") or {}
     if agents:
         cols = ["reached", "fell", "distance_traveled_m", "deadline_misses", "nmpc_solve_ms", "wbc_tick_ms"]
@@ -268,8 +362,8 @@ def write_report(run_dir: Path, out: Path | None = None) -> Path:
     """Write the figures and ``report.md`` to ``out`` (default ``RUN_DIR/report``); return the page."""
     run_dir = Path(run_dir)
     out = Path(out) if out is not None else run_dir / "report"
+    d = load_run(run_dir)  # before anything is written: a wrong folder leaves nothing behind
     out.mkdir(parents=True, exist_ok=True)
-    d = load_run(run_dir)
     figs = [("velocity.png", "COM velocity tracking (Fig. 5 a-b)")]
     fig_velocity(d, out / "velocity.png")
     if d.plans:
@@ -277,6 +371,11 @@ def write_report(run_dir: Path, out: Path | None = None) -> Path:
         figs.append(("grf.png", "NMPC vertical GRFs (Fig. 5 c)"))
     if fig_distances(d, out / "distances.png"):
         figs.append(("distances.png", "Inter-agent distances and min h (Fig. 6 d)"))
+    if fig_topdown(d, out / "topdown.png"):
+        figs.append(("topdown.png", "Paths from above, obstacles, d_th at the closest approach"))
+    consensus = fig_consensus(d, out / "consensus.png")
+    if consensus:
+        figs.append(("consensus.png", "Consensus cost over time (Fig. 6 c)"))
     fig_timing(d, out / "timing.png")
     figs.append(("timing.png", "NMPC solve and WBC tick times"))
     lines = [f"# Run report: {d.summary.get('scenario') or d.scenario or run_dir.name}", "",
@@ -284,6 +383,8 @@ def write_report(run_dir: Path, out: Path | None = None) -> Path:
     if not d.stats.complete:
         lines += ["**The log was cut off** (the recorder did not finish it): the figures show what was recovered.", ""]
     lines += ["## Summary", ""] + _summary_md(d.summary) + [""]
+    if d.status and not consensus:
+        lines += ["Consensus cost: 0 throughout (the consensus term is off in this run, w = 0): no Fig. 6 c.", ""]
     for name, title in figs:
         lines += [f"## {title}", "", f"![{title}]({name})", ""]
     page = out / "report.md"

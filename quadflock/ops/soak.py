@@ -125,7 +125,7 @@ def _figures(tracks: dict[int, ProcTrack], warmup_s: float, sim_per_wall: float)
 
 def soak(agents: int, duration_s: float, out_dir: Path, *, controller: str = "hocbf_dnmpc", sample_s: float = 5.0,
          warmup_s: float = 30.0, fault_every_s: float = 60.0, drop_plan: float = 0.05, delay_ms: float = 20.0,
-         record: bool = True, spacing_m: float | None = None) -> dict:
+         record: bool = True, spacing_m: float | None = None, progress: bool = True) -> dict:
     from .cli import generated_compose
     from .launcher import Launcher
 
@@ -142,8 +142,11 @@ def soak(agents: int, duration_s: float, out_dir: Path, *, controller: str = "ho
                         scenario_text=yaml.safe_dump(scn.model_dump(), sort_keys=False), out_dir=run_dir, quiet=True)
     sampler = Sampler(run_dir, sample_s)
     sampler.start()
+    from .progress import ZenohClockProgress
+
     t0 = time.monotonic()
-    code = launcher.up()
+    with ZenohClockProgress(f"soak ({agents} agents)", duration_s, compose.team, enabled=progress):
+        code = launcher.up()
     wall = time.monotonic() - t0
     sampler.stop.set()
     sampler.join()
