@@ -342,3 +342,22 @@ def test_the_demo_is_the_mission_and_the_stand_demo_stays():
     assert roles == ["agent", "agent", "simhost"]
     stand = CONFIG_DIR / "compose" / "demo-stand.yaml"
     assert load_scenario(resolve_scenario_path(stand, load_compose(stand))).controller == "stand"
+
+
+def test_version_and_init(tmp_path):
+    from typer.testing import CliRunner
+
+    from quadflock import __version__
+    from quadflock.ops.cli import app
+
+    runner = CliRunner()
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.output.strip() == f"quadflock {__version__}"
+    r = runner.invoke(app, ["init", str(tmp_path / "cfg")])
+    assert r.exit_code == 0, r.output
+    shipped = sorted(p.relative_to(CONFIG_DIR) for p in CONFIG_DIR.glob("*/*.yaml"))
+    assert sorted(p.relative_to(tmp_path / "cfg") for p in (tmp_path / "cfg").glob("*/*.yaml")) == shipped
+    assert load_compose(tmp_path / "cfg" / "compose" / "demo.yaml") == load_compose(CONFIG_DIR / "compose" / "demo.yaml")
+    r = runner.invoke(app, ["init", str(tmp_path / "cfg")])  # no silent overwrite
+    assert r.exit_code == 2 and "exists" in r.output and r.output.strip().count("\n") == 0
+    assert runner.invoke(app, ["init", str(tmp_path / "cfg"), "--force"]).exit_code == 0

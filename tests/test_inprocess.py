@@ -156,3 +156,25 @@ def test_cli_run_inprocess_writes_the_run_folder(tmp_path):
     assert summary["success"] and summary["seed"] == 3 and summary["sim_time_s"] == pytest.approx(0.5)
     assert load_scenario(out / "scenario.yaml").seed == 3  # the run folder records the override
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_safe_goal_inside_the_planning_margin_is_planned_and_reached(tmp_path, caplog):
+    """The goal 0.8 m from a 0.15 m obstacle: h = 0.8 - (d_th 0.6 + 0.15) = 0.05 >= 0, inside the planner's
+    d_th + margin + r keep-out. The margin is eased there (said in a log line and the plan), the robot
+    (hocbf_dnmpc by default: the scenario names no controller) walks there and keeps h >= 0."""
+    from quadflock.common.config import ScenarioConfig, parse, robot_for
+    from quadflock.common.planfile import load_plan
+
+    scn = parse({"name": "near-obstacle", "seed": 0, "duration_s": 9.0, "terrain": {"type": "flat"},
+                 "obstacles": [{"x": 2.0, "y": 0.8, "radius": 0.15}],
+                 "agents": [{"id": 1, "start": [0.0, 0.0, 0.0], "goal": [2.0, 0.0]}]}, ScenarioConfig, "t")
+    assert scn.controller == "hocbf_dnmpc"
+    with caplog.at_level("WARNING", logger="quadflock.planner"):
+        summary = run_inprocess(scn, robot_for(scn), tmp_path)
+    assert any("agent 1: goal (2.00, 0.00) is 0.80 m from obstacle #0" in r.getMessage() for r in caplog.records)
+    plan = load_plan(tmp_path / "plan.json")
+    assert "planning margin there reduced" in plan.agents[1].note
+    assert plan.keepout_m[0] == pytest.approx(0.775)
+    a = summary["agents"]["1"]
+    assert summary["success"] and a["reached"] and not a["fell"], summary
+    assert summary["min_robot_obstacle_distance_m"] >= 0.75 - 0.02, summary["min_robot_obstacle_distance_m"]

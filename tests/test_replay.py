@@ -228,3 +228,13 @@ def test_replay_screenshot(run, tmp_path):
     assert share(left, (31, 119, 180)) > 0.001 and share(left, (44, 160, 44)) > 0.001  # robot 1 blue, robot 2 green
     assert share(right, (31, 119, 180)) > 0.0005  # robot 1's series in the panels
     assert len(np.unique(right.reshape(-1, 3) // 16, axis=0)) > 20  # plots, not a blank panel
+
+
+def test_a_file_that_is_not_an_mcap_fails_in_one_line_and_writes_nothing(tmp_path):
+    bad = tmp_path / "notanmcap.yaml"
+    bad.write_text("a: 1\n")
+    r = runner.invoke(app, ["replay", str(bad), "--rrd", str(tmp_path / "x.rrd")])
+    assert r.exit_code == 2 and r.output.strip().count("\n") == 0, r.output
+    assert "not an MCAP file" in r.output and not (tmp_path / "x.rrd").exists()
+    r = runner.invoke(app, ["replay", str(tmp_path), "--rrd", str(tmp_path / "x.rrd")])
+    assert r.exit_code == 2 and "not a file" in r.output and not (tmp_path / "x.rrd").exists()

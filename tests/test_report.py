@@ -55,7 +55,7 @@ def test_report_of_two_robots(two):
     r = runner.invoke(app, ["report", str(two)])
     assert r.exit_code == 0, r.output
     out = two / "report"
-    figs = ("velocity.png", "grf.png", "distances.png", "timing.png")
+    figs = ("velocity.png", "grf.png", "distances.png", "topdown.png", "timing.png")
     for f in figs:
         assert _is_png(out / f), f
     md = (out / "report.md").read_text()
@@ -112,3 +112,36 @@ def test_report_of_a_cut_off_log(two, tmp_path, keep):
 def test_report_of_a_missing_run_fails_in_one_line(tmp_path):
     r = runner.invoke(app, ["report", str(tmp_path / "nothing")])
     assert r.exit_code == 2 and r.output.startswith("quadflock: report:") and r.output.strip().count("\n") == 0
+    assert not (tmp_path / "nothing").exists()  # nothing made before the run folder was found wanting
+    r = runner.invoke(app, ["report", str(tmp_path / "nothing"), "--out", str(tmp_path / "rep")])
+    assert r.exit_code == 2 and not (tmp_path / "rep").exists()
+
+
+def test_report_md_lists_processes_as_a_table():
+    from quadflock.ops.report import _summary_md
+
+    md = _summary_md({"success": True, "processes": {"simhost": {"pid": 11, "exit_code": 0, "restarts": 0, "signal": None},
+                                                     "agent1": {"pid": 12, "exit_code": -9, "restarts": 1,
+                                                                "signal": "SIGKILL"}}})
+    assert "| process | pid | exit_code | restarts | signal |" in md
+    assert "| simhost | 11 | 0 | 0 | - |" in md and "| agent1 | 12 | -9 | 1 | SIGKILL |" in md
+    assert not any(line.startswith("| processes |") for line in md)
+
+
+def test_topdown_and_consensus_figures(two, tmp_path):
+    """The top-down view (paths, obstacle, closest approach) and Fig. 6 c, the latter drawn only when the
+    consensus cost is not zero throughout (here: AgentStatus.consensus_cost of a run with the term on, made up)."""
+    import numpy as np
+
+    from quadflock.ops.report import closest_approach, fig_consensus, fig_topdown
+
+    d = load_run(two)
+    assert len(d.obstacles_xy) == 1 and d.obstacles_r.tolist() == [0.15]
+    assert fig_topdown(d, tmp_path / "top.png") and _is_png(tmp_path / "top.png")
+    t, dist, _h = team_distances(d.odom, d.obstacles_xy, d.d_th)
+    tc, a, b, dc = closest_approach(t, dist)
+    assert (a, b) == (1, 2) and dc == pytest.approx(float(dist[(1, 2)].min())) and t[0] <= tc <= t[-1]
+    assert not fig_consensus(d, tmp_path / "c.png") and not (tmp_path / "c.png").exists()
+    for i, s in d.status.items():
+        s["consensus"] = -1e3 * i * np.exp(-s["t"])
+    assert fig_consensus(d, tmp_path / "c.png") and _is_png(tmp_path / "c.png")
