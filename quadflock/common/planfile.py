@@ -50,7 +50,7 @@ class PlannerParams:
 
     resolution_m: float = 0.05  # grid cell
     padding_m: float = 1.0  # around starts, goals and keep-out discs
-    margin_m: float = 0.05  # keep-out radius R = d_th + margin (+ obstacle radius)
+    margin_m: float = 0.05  # keep-out radius R = d_th + margin (+ obstacle radius); eased near a safe start/goal
     include_radius: bool = True  # count the obstacle's own radius in R (the paper uses centres)
     buffer_m: float = 0.10  # A* prefers this much room beyond R where it is cheap (cell penalty ramp)
     buffer_cost: float = 1.0  # the penalty's weight: an edge on a keep-out circle costs (1 + this) x its length

@@ -17,7 +17,8 @@ from ..common.transport import InprocBus, InprocTransport
 from ..simhost.sim import SimHost, SimOptions
 
 
-PLAN_MARGIN_M = 0.15  # the planner's keep-out beyond d_th (+ the perceived error): room for the HOCBF
+PLAN_MARGIN_M = 0.15  # the planner's keep-out beyond d_th (+ the perceived error): room for the HOCBF; a preference
+# (planner.PathPlanner.ease_margins: reduced around an obstacle near a start or goal where h >= 0 still holds)
 
 
 def plan_for(scenario: ScenarioConfig, robot: RobotConfig, *, perceived: bool = True, speed: float = 0.5):
