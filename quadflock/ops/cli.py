@@ -79,7 +79,7 @@ def up(compose: Optional[Path] = typer.Argument(None, help="compose file (defaul
     run_dir = launcher.run_dir
     if run_dir is not None and (run_dir / "log.mcap").exists():
         page = None
-        if (demo if report is None else report):
+        if (demo if report is None else report) and code != 130:  # not after a Ctrl-C
             from .report import write_report
 
             try:

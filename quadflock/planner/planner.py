@@ -77,10 +77,11 @@ class PathPlanner:
                 raise PlanningError(f"{label} ({xy[0]:.2f}, {xy[1]:.2f}) is inside obstacle #{k} at ({x:.2f}, {y:.2f}): "
                                     f"{dist[k]:.2f} m from its centre, under {parts} = {floor[k]:.2f} m (h < 0)")
             for k in np.nonzero(radii - dist > TOL)[0]:
+                before = radii[k]
                 radii[k] = floor[k] + 0.5 * (dist[k] - floor[k])
                 x, y, _ = self.obstacles[k]
                 notes.append(f"{label} ({xy[0]:.2f}, {xy[1]:.2f}) is {dist[k]:.2f} m from obstacle #{k} at ({x:.2f}, {y:.2f}): "
-                             f"planning margin there reduced from {self.radii[k] - floor[k]:.3g} to "
+                             f"planning margin there reduced from {before - floor[k]:.3g} to "
                              f"{radii[k] - floor[k]:.3g} m (keep-out {radii[k]:.3f} m)")
         if notes:
             self.radii = radii
