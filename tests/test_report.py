@@ -55,7 +55,7 @@ def test_report_of_two_robots(two):
     r = runner.invoke(app, ["report", str(two)])
     assert r.exit_code == 0, r.output
     out = two / "report"
-    figs = ("velocity.png", "grf.png", "distances.png", "topdown.png", "timing.png")
+    figs = ("velocity.png", "grf.png", "distances.png", "topdown.png", "consensus.png", "timing.png")
     for f in figs:
         assert _is_png(out / f), f
     md = (out / "report.md").read_text()
@@ -130,7 +130,7 @@ def test_report_md_lists_processes_as_a_table():
 
 def test_topdown_and_consensus_figures(two, tmp_path):
     """The top-down view (paths, obstacle, closest approach) and Fig. 6 c, the latter drawn only when the
-    consensus cost is not zero throughout (here: AgentStatus.consensus_cost of a run with the term on, made up)."""
+    consensus cost is not zero throughout (two robots 0.8 m apart: the Lennard-Jones term is on)."""
     import numpy as np
 
     from quadflock.ops.report import closest_approach, fig_consensus, fig_topdown
@@ -141,7 +141,8 @@ def test_topdown_and_consensus_figures(two, tmp_path):
     t, dist, _h = team_distances(d.odom, d.obstacles_xy, d.d_th)
     tc, a, b, dc = closest_approach(t, dist)
     assert (a, b) == (1, 2) and dc == pytest.approx(float(dist[(1, 2)].min())) and t[0] <= tc <= t[-1]
-    assert not fig_consensus(d, tmp_path / "c.png") and not (tmp_path / "c.png").exists()
-    for i, s in d.status.items():
-        s["consensus"] = -1e3 * i * np.exp(-s["t"])
+    assert all(np.any(s["consensus"] != 0) for s in d.status.values())
     assert fig_consensus(d, tmp_path / "c.png") and _is_png(tmp_path / "c.png")
+    for s in d.status.values():
+        s["consensus"] = np.zeros_like(s["consensus"])
+    assert not fig_consensus(d, tmp_path / "none.png") and not (tmp_path / "none.png").exists()

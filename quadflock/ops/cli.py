@@ -59,7 +59,7 @@ def up(compose: Optional[Path] = typer.Argument(None, help="compose file (defaul
             try:
                 parse_sink(rerun)
             except ValueError as exc:
-                raise ConfigError(f"--rerun: {exc}") from None
+                raise ConfigError(str(exc)) from None
             if detach:
                 raise ConfigError("--rerun: not with --detach (the viewer belongs to a foreground run)")
         if detach:
