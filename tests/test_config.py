@@ -361,3 +361,13 @@ def test_version_and_init(tmp_path):
     r = runner.invoke(app, ["init", str(tmp_path / "cfg")])  # no silent overwrite
     assert r.exit_code == 2 and "exists" in r.output and r.output.strip().count("\n") == 0
     assert runner.invoke(app, ["init", str(tmp_path / "cfg"), "--force"]).exit_code == 0
+
+
+def test_up_refuses_a_bad_live_view_sink_before_starting(tmp_path):
+    from typer.testing import CliRunner
+
+    from quadflock.ops.cli import app
+
+    r = CliRunner().invoke(app, ["up", "--rerun", "bogus", "--runs", str(tmp_path / "runs")])
+    assert r.exit_code == 2 and "--rerun" in r.output and r.output.strip().count("\n") == 0, r.output
+    assert not (tmp_path / "runs").exists()
