@@ -1,8 +1,8 @@
 """A non-editable install (issue 16, "install and versions"): the wheel built from this tree, installed
 into a fresh venv that borrows this venv's third-party packages (nothing downloaded but the build
 backend), works from an empty folder: ``--version``, ``plan`` and ``up`` on the configs shipped as
-package data, and ``init`` writes editable copies. Measured on the shared 2-core machine: 162 s wall
-under a load of 16, 25 s of CPU."""
+package data, and ``init`` writes editable copies. Measured on the shared 2-core machine: 33 s wall (162 s
+under a load of 16; 25 s of CPU)."""
 from __future__ import annotations
 
 import json
