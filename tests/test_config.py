@@ -11,7 +11,7 @@ import yaml
 
 from conftest import QUADFLOCK, REPO, compose_dict, scenario_dict, write_yaml
 from quadflock.common.config import (CONFIG_DIR, PAPER_FIELDS, ConfigError, RobotConfig, ScenarioConfig, load_robot,
-                                     load_scenario)
+                                     load_scenario, parse)
 from quadflock.ops.compose import ComposeConfig, load_compose, resolve_scenario_path
 
 SCENARIOS = sorted((CONFIG_DIR / "scenarios").glob("*.yaml"))
@@ -316,3 +316,59 @@ def test_cli_run_bad_controller_override(tmp_path):
 def test_wrong_scalar_type_is_not_coerced(tmp_path, mod, field):
     msg, p = _err(tmp_path, load_scenario, scenario_dict(**mod))
     assert msg.startswith(f"{p}: {field}: "), msg
+
+
+def test_a_scenario_with_goals_and_no_controller_line_gets_hocbf_dnmpc():
+    base = {"name": "c", "duration_s": 1.0}
+    goal = {"id": 1, "start": [0.0, 0.0, 0.0], "goal": [3.0, 0.0]}
+    walk = {"id": 2, "start": [0.0, 1.0, 0.0], "velocity_reference": [0.3, 0.0]}
+    still = {"id": 3, "start": [0.0, 2.0, 0.0], "velocity_reference": [0.0, 0.0]}
+    get = lambda agents, **kw: parse({**base, "agents": agents, **kw}, ScenarioConfig, "t").controller  # noqa: E731
+    assert get([goal, still]) == "hocbf_dnmpc" and get([walk]) == "hocbf_dnmpc"
+    assert get([still]) == "stand" and get([{"id": 1, "start": [0.0, 0.0, 0.0]}]) == "stand"
+    assert get([goal], controller="stand") == "stand" and get([still], controller="srb_nmpc") == "srb_nmpc"
+    # a round trip keeps what was chosen
+    scn = parse({**base, "agents": [goal]}, ScenarioConfig, "t")
+    assert parse(scn.model_dump(), ScenarioConfig, "t") == scn
+
+
+def test_the_demo_is_the_mission_and_the_stand_demo_stays():
+    from quadflock.ops.cli import DEFAULT_COMPOSE
+
+    assert DEFAULT_COMPOSE == CONFIG_DIR / "compose" / "demo.yaml"
+    scn = load_scenario(resolve_scenario_path(DEFAULT_COMPOSE, load_compose(DEFAULT_COMPOSE)))
+    assert scn.controller == "hocbf_dnmpc" and len(scn.agents) == 2 and len(scn.obstacles) >= 1
+    assert scn.terrain.type == "blocks" and scn.terrain.max_height_m == 0.05
+    roles = sorted(s.role for s in load_compose(DEFAULT_COMPOSE).services.values())
+    assert roles == ["agent", "agent", "simhost"]
+    stand = CONFIG_DIR / "compose" / "demo-stand.yaml"
+    assert load_scenario(resolve_scenario_path(stand, load_compose(stand))).controller == "stand"
+
+
+def test_version_and_init(tmp_path):
+    from typer.testing import CliRunner
+
+    from quadflock import __version__
+    from quadflock.ops.cli import app
+
+    runner = CliRunner()
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.output.strip() == f"quadflock {__version__}"
+    r = runner.invoke(app, ["init", str(tmp_path / "cfg")])
+    assert r.exit_code == 0, r.output
+    shipped = sorted(p.relative_to(CONFIG_DIR) for p in CONFIG_DIR.glob("*/*.yaml"))
+    assert sorted(p.relative_to(tmp_path / "cfg") for p in (tmp_path / "cfg").glob("*/*.yaml")) == shipped
+    assert load_compose(tmp_path / "cfg" / "compose" / "demo.yaml") == load_compose(CONFIG_DIR / "compose" / "demo.yaml")
+    r = runner.invoke(app, ["init", str(tmp_path / "cfg")])  # no silent overwrite
+    assert r.exit_code == 2 and "exists" in r.output and r.output.strip().count("\n") == 0
+    assert runner.invoke(app, ["init", str(tmp_path / "cfg"), "--force"]).exit_code == 0
+
+
+def test_up_refuses_a_bad_live_view_sink_before_starting(tmp_path):
+    from typer.testing import CliRunner
+
+    from quadflock.ops.cli import app
+
+    r = CliRunner().invoke(app, ["up", "--rerun", "bogus", "--runs", str(tmp_path / "runs")])
+    assert r.exit_code == 2 and "--rerun" in r.output and r.output.strip().count("\n") == 0, r.output
+    assert not (tmp_path / "runs").exists()

@@ -16,7 +16,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-CONFIG_DIR = REPO_ROOT / "configs"
+# a source tree's configs/; in an installed wheel, the copy shipped as package data (quadflock/configs)
+_PACKAGE_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIG_DIR = REPO_ROOT / "configs" if (REPO_ROOT / "configs" / "robots").is_dir() else _PACKAGE_CONFIGS
 
 
 class ConfigError(ValueError):
@@ -380,6 +382,7 @@ class ScenarioConfig(_Strict):
     spawn_pose: Literal["stand", "lying"] = "stand"  # robots appear standing, or lying on their bellies
     disturbances: list[DisturbanceCfg] = []
     faults: FaultsCfg | None = None  # network faults (quadflock chaos); None: a clean network
+    # no controller line: hocbf_dnmpc when an agent has a goal or a non-zero velocity reference, else stand
     # a registered controller (common/controllers.py; the built-ins: agent/controllers/<name>.py)
     controller: str = "stand"
 
@@ -390,6 +393,18 @@ class ScenarioConfig(_Strict):
 
         controllers.get(v)
         return v
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_controller(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "controller" not in data and isinstance(data.get("agents"), list):
+            def walks(a: Any) -> bool:
+                get = a.get if isinstance(a, dict) else (lambda k: getattr(a, k, None))
+                v = get("velocity_reference")
+                return get("goal") is not None or (v is not None and any(c != 0 for c in v))
+            if any(walks(a) for a in data["agents"]):
+                data = {**data, "controller": "hocbf_dnmpc"}
+        return data
 
     @model_validator(mode="after")
     def _consistent(self) -> "ScenarioConfig":
