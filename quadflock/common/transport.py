@@ -57,6 +57,16 @@ class Transport(ABC):
     def put(self, key: str, payload: bytes) -> None:
         self.publisher(key)(payload)
 
+    def attached_publisher(self, key: str) -> Callable[[bytes, bytes], None]:
+        """Declare once, call per sample with ``(payload, attachment)`` (rmw_zenoh's per-sample
+        metadata, common/ros2.py). Default: the attachment is dropped."""
+        pub = self.publisher(key)
+        return lambda payload, _attachment: pub(payload)
+
+    def session_id(self) -> str:
+        """This participant's id as 32 hex digits (Zenoh's session id; rmw_zenoh's graph names it)."""
+        return f"{id(self):032x}"
+
 
 # --------------------------------------------------------------------------- zenoh
 def zenoh_config(cfg: ZenohCfg | None) -> zenoh.Config:
@@ -107,6 +117,14 @@ class ZenohTransport(Transport):
             pub = p.put
             self._publishers[key] = pub
         return pub
+
+    def attached_publisher(self, key: str) -> Callable[[bytes, bytes], None]:
+        p = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._handles.append(_ZHandle(p))
+        return lambda payload, attachment: p.put(payload, attachment=attachment)
+
+    def session_id(self) -> str:
+        return str(self.session.zid())
 
     def subscribe(self, key_expr: str, callback: DataCallback, remote_only: bool = False) -> Handle:
         def _cb(sample: zenoh.Sample) -> None:
