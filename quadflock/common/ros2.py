@@ -314,3 +314,20 @@ def planned_path(plan: Any) -> Any:
     i = int(plan.agent_id)
     return cls(MARKERS)(markers=[_marker(float(plan.sim_time), f"{robot_ns(i)}/plan", 0, M.LINE_STRIP, (0, 0, 0),
                                          (0.02, 0.0, 0.0), _color(0.2, 0.5, 0.9), points=com)])
+
+
+# --------------------------------------------------------------------------- on qf/ and in the log
+def qf_key(root: str, topic: str) -> str:
+    """The key a standard topic travels on inside our own tree: ``qf/<team>/ros/robot_1/joint_states``
+    (so a recorder of its own logs it); ``topic`` is its MCAP channel name (``/robot_1/joint_states``)."""
+    return f"{root}/ros{topic}"
+
+
+def log_channel(root: str, key: str) -> tuple[str, str] | None:
+    """(MCAP channel name, standard type) of a ``qf_key``, or None."""
+    prefix = f"{root}/ros/"
+    if not key.startswith(prefix):
+        return None
+    topic = key[len(prefix) - 1:]
+    typ = topic_type(topic)
+    return None if typ is None else (topic, typ)

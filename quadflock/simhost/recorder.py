@@ -3,8 +3,10 @@
 Channels carry ``cdr`` message encoding and ``ros2msg`` schemas, so Foxglove, the
 ``mcap`` CLI, ``mcap_ros2`` and any ROS 2 reader open the log without project code.
 Samples arrive on transport threads and are queued; one writer thread owns the file.
-``log_time`` is the sim time of the tick during which the sample arrived (the timeline
-of replay); ``publish_time`` is the wall clock at arrival.
+``log_time`` and ``publish_time`` are on one clock, the sim time of the tick during which the
+sample was published or arrived (the timeline of replay; the header stamps of the standard
+messages, common/ros2.py, are the same sim time). Samples on ``qf/<team>/ros/<topic>`` are
+logged on channel ``/<topic>`` with their standard ROS 2 type.
 
 Durability (the recorder as its own process, simhost/recorder_main.py): with ``chunk_s`` set,
 a chunk is closed once it spans ``chunk_s`` of log (sim) time, and every written chunk is
@@ -21,7 +23,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from ..common import msgs
+from ..common import msgs, ros2
 from ..common.keys import Keys
 
 _STOP = object()
@@ -68,7 +70,7 @@ class Recorder:
 
     # -- intake (any thread; the sim-host taps its own and every received sample) ----
     def record(self, key: str, payload: bytes) -> None:
-        self._q.put((key, payload, self.sim_ns, time.time_ns()))
+        self._q.put((key, payload, self.sim_ns))
 
     # -- writer thread -----------------------------------------------------------------
     def _channel(self, key: str) -> int | None:
@@ -76,15 +78,25 @@ class Recorder:
         if ch is not None:
             return ch
         short = self.keys.topic_type(key)
+        topic = key
         if short is None:
-            return None
-        sid = self._schemas.get(short)
-        if sid is None:
-            sid = self._writer.register_schema(
-                name=f"{msgs.PACKAGE}/msg/{short}", encoding="ros2msg", data=msgs.ros2msg_schema(short).encode()
-            )
-            self._schemas[short] = sid
-        ch = self._writer.register_channel(topic=key, message_encoding="cdr", schema_id=sid)
+            std = ros2.log_channel(self.keys.root, key)
+            if std is None:
+                return None
+            topic, typ = std
+            sid = self._schemas.get(typ)
+            if sid is None:
+                sid = self._writer.register_schema(name=typ, encoding="ros2msg",
+                                                   data=ros2.ros2msg_schema(typ).encode())
+                self._schemas[typ] = sid
+        else:
+            sid = self._schemas.get(short)
+            if sid is None:
+                sid = self._writer.register_schema(
+                    name=f"{msgs.PACKAGE}/msg/{short}", encoding="ros2msg", data=msgs.ros2msg_schema(short).encode()
+                )
+                self._schemas[short] = sid
+        ch = self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=sid)
         self._channels[key] = ch
         return ch
 
@@ -107,7 +119,7 @@ class Recorder:
                 self._file.flush()  # chunks the writer closed (by size) reach the OS, not just our buffer
             time.sleep(BATCH_S)
 
-    def _write(self, key: str, payload: bytes, sim_ns: int, wall_ns: int) -> None:
+    def _write(self, key: str, payload: bytes, sim_ns: int) -> None:
         ch = self._channel(key)
         if ch is None:
             self.unknown_topics += 1
@@ -121,7 +133,7 @@ class Recorder:
                 self._chunk_t0 = sim_ns
         seq = self._seq.get(key, 0)
         self._seq[key] = seq + 1
-        self._writer.add_message(ch, log_time=sim_ns, data=payload, publish_time=wall_ns, sequence=seq)
+        self._writer.add_message(ch, log_time=sim_ns, data=payload, publish_time=sim_ns, sequence=seq)
         self.counts[key] = seq + 1
 
     # -- end ---------------------------------------------------------------------------

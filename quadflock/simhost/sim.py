@@ -36,10 +36,12 @@ from ..common import msgs
 from ..common.config import RobotConfig, ScenarioConfig, obstacle_list, perceived_obstacles
 from ..common.keys import Keys, parse_alive
 from ..common.timing import LoopTimer
-from ..common.transport import Transport
+from ..common.ros2 import Ros2Cfg
+from ..common.transport import InprocTransport, Transport
 from . import world as W
 from .metrics import EpisodeMetrics, build_summary, write_summary
 from .recorder import Recorder
+from .ros2_publisher import STD_EVERY, StandardTopics
 from .shim import RobotShim
 
 log = logging.getLogger("quadflock.simhost")
@@ -65,6 +67,10 @@ class SimOptions:
     # environment sets STOP_WHEN_DECIDED_ENV=1): the full duration.
     stop_when_decided: bool = field(default_factory=lambda: os.environ.get(STOP_WHEN_DECIDED_ENV) == "1")
     settle_s: float = 1.0
+    # ROS 2 standard messages beside ours (simhost/ros2_publisher.py), every std_every ticks (0: off);
+    # ros2: the --ros2 naming mode (rmw_zenoh's keys, attachment and graph tokens) for them
+    std_every: int = STD_EVERY
+    ros2: Ros2Cfg | None = None
 
 
 class SimHost:
@@ -101,8 +107,10 @@ class SimHost:
         # Optional tap on every sample the recorder records, (key, payload) on the publishing or
         # receiving thread (the live dashboard); it must return at once, never block.
         self.sample_observer = None
+        self.std: StandardTopics | None = None
         self._spawn()
         self._wire()
+        self.std = self._standard_topics()
 
     # -- setup ---------------------------------------------------------------------------
     def _spawn(self) -> None:
@@ -141,6 +149,23 @@ class SimHost:
         self.tx.watch_alive(k.alive("recorder", "*"), self._on_recorder_alive)
         self._token = self.tx.declare_token(k.alive("simhost", 0))
         self._LowState, self._Odom, self._Clock = msgs.cls("LowState"), msgs.cls("Odom"), msgs.cls("Clock")
+
+    def _standard_topics(self) -> StandardTopics | None:
+        ros2_on = self.opt.ros2 is not None and self.opt.ros2.enabled
+        # nobody could hear them: no log, no ROS, an in-process bus (e.g. an evaluation episode)
+        heard = self.recorder is not None or ros2_on or not isinstance(self.tx, InprocTransport)
+        if self.opt.std_every <= 0 or not heard:
+            return None
+        node = None
+        if ros2_on:
+            from ..common.ros2_node import Ros2Node
+
+            node = Ros2Node(self.tx, "quadflock_simhost", self.opt.ros2, self.keys.team)
+        std = StandardTopics(self.ids, {i: self.world.robots[i].foot_geoms for i in self.ids}, self.keys.root,
+                             self._pub, node, every=self.opt.std_every)
+        if self.recorder is None:  # else _on_remote hands it every plan
+            self.tx.subscribe(self.keys.plan("*"), lambda _k, b: std.on_plan(b), remote_only=True)
+        return std
 
     def _on_alive(self, key: str, alive: bool) -> None:
         parsed = parse_alive(key)
@@ -181,6 +206,8 @@ class SimHost:
             offer(payload)
         elif key.endswith("/status"):
             self._on_status(key, payload)
+        elif self.std is not None and key.endswith("/plan"):
+            self.std.on_plan(payload)
 
     def _on_status(self, key: str, payload: bytes) -> None:
         try:
@@ -201,6 +228,8 @@ class SimHost:
             radius=np.array([o.radius for o in obstacle_list(self.scn)], float),
             uncertainty_m=float(self.scn.obstacle_uncertainty_m))
         self._pub_obstacles(msgs.encode(ob, "Obstacles"))
+        if self.std is not None:
+            self.std.publish_obstacles(t, np.c_[ob.x, ob.y, ob.radius])
 
     def _publish_clock(self, state: str) -> None:
         c = self._Clock(tick=self.tick, sim_time=self.tick * self.dt, mode=self.opt.mode, state=state)
@@ -297,6 +326,8 @@ class SimHost:
         for i in self.ids:
             self.shims[i].begin_tick(self.tick)
             self._publish_robot(i, states[i], t)
+        if self.std is not None and self.std.due(self.tick):
+            self.std.publish_state(t, states, d.geom_xpos)
         if self.tick % CLOCK_EVERY == 0:
             self._publish_clock("running")
         if self.tick % OBSTACLES_EVERY == 0:
@@ -384,6 +415,8 @@ class SimHost:
         return self.metrics.decided(t, self.opt.settle_s)
 
     def close(self) -> None:
+        if self.std is not None:
+            self.std.close()
         if self.recorder is not None:
             self.recorder.close()
         self._token.close()
