@@ -84,8 +84,8 @@ def free_port() -> int:
 
 # --------------------------------------------------------------------------- MCAP
 def topic_suffix(topic: str) -> str:
-    """``qf/<team>/robot/1/lowstate`` -> ``robot/1/lowstate``."""
-    return topic.split("/", 2)[2]
+    """``qf/<team>/robot/1/lowstate`` -> ``robot/1/lowstate``; a standard topic (``/tf``) stays as it is."""
+    return topic.split("/", 2)[2] if topic.startswith("qf/") else topic
 
 
 def mcap_raw(path: Path) -> dict[str, list[tuple[int, bytes]]]:

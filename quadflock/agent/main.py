@@ -8,10 +8,12 @@ import sys
 import numpy as np
 import typer
 
-from ..common import a1
+from ..common import a1, msgs, ros2
 from ..common.config import (ConfigError, RobotConfig, ScenarioConfig, obstacle_list, perceived_obstacles,
                              process_config)
 from ..common.keys import Keys
+from ..common.ros2 import Ros2Cfg, ros2_config
+from ..common.ros2_node import Ros2Node
 from ..common.terrain import height_map
 from ..common.transport import Transport, ZenohTransport
 from .runtime import AgentCore, AgentRuntime
@@ -61,9 +63,31 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_
                      neighbour_ids=tuple(i for i in ids if i != agent_id), obstacles=obstacles)
 
 
+def ros2_plans(agent_id: int, transport: Transport, keys: Keys, cfg: Ros2Cfg, every: int = 10):
+    """The ``--ros2`` mode: this agent's node in rmw_zenoh's graph, publishing every ``every``-th of
+    its own plans as ``/robot_<i>/planned_path`` (a MarkerArray of the predicted COM path)."""
+    node = Ros2Node(transport, f"quadflock_agent_{agent_id}", cfg, keys.team)
+    topic = ros2.planned_path_topic(agent_id)
+
+    def on_plan(_key: str, payload: bytes) -> None:
+        step = ros2.plan_step(payload)
+        if step is None or step % every:
+            return
+        try:
+            plan = msgs.decode_checked(payload, "Plan")
+        except msgs.MessageError:
+            return
+        node.publish(topic, ros2.MARKERS, ros2.encode(ros2.planned_path(plan), ros2.MARKERS))
+
+    transport.subscribe(keys.plan(agent_id), on_plan)
+    return node
+
+
 def run_agent(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, transport: Transport, team: str,
-              lockstep: bool, nmpc_process: bool = True, plan_path: str | None = None) -> int:
+              lockstep: bool, nmpc_process: bool = True, plan_path: str | None = None,
+              ros2_cfg: Ros2Cfg | None = None) -> int:
     core = make_core(agent_id, scenario, robot, nmpc_process=nmpc_process, plan_path=plan_path)
+    node = ros2_plans(agent_id, transport, Keys(team), ros2_cfg) if ros2_cfg is not None else None
     rt = AgentRuntime(core, transport, Keys(team), threaded=True, lockstep=lockstep,
                       faults=scenario.faults, fault_seed=scenario.seed)  # a chaos scenario's network faults
 
@@ -77,6 +101,8 @@ def run_agent(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, trans
     code = rt.wait()
     log.info("agent %d exits %d: %s", agent_id, code, rt.exit_reason)
     rt.close()
+    if node is not None:
+        node.close()
     close = getattr(core.controller, "close", None)
     if close is not None:
         close()
@@ -98,18 +124,22 @@ def cli(
     plan: str = typer.Option("", "--plan", help="plan file of quadflock plan (agents with a goal, no velocity reference)"),
     nmpc_process: bool = typer.Option(True, "--nmpc-process/--nmpc-thread",
                                       help="the NMPC in a child process (default) or a thread of this one"),
+    ros2: bool = typer.Option(False, "--ros2/--no-ros2", help="publish the planned path under rmw_zenoh's names"),
+    ros2_domain: int = typer.Option(-1, "--ros2-domain", help="ROS domain id (default $ROS_DOMAIN_ID or 0)"),
+    ros2_namespace: str = typer.Option("", "--ros2-namespace", help="topic namespace (default: the team)"),
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         scn, rob, zc = process_config(scenario, robot, mode, zenoh_mode, listen, connect, multicast,
                                       zenoh_config=zenoh_config)
+        ros2_cfg = ros2_config(ros2, ros2_domain, ros2_namespace)
     except (ConfigError, ValueError) as exc:
         print(f"quadflock-agent: {str(exc).splitlines()[0]}", file=sys.stderr)
         raise typer.Exit(2)
     tx = ZenohTransport(zc)
     try:
         code = run_agent(id, scn, rob, tx, team, lockstep=(mode == "lockstep"), nmpc_process=nmpc_process,
-                         plan_path=plan or None)
+                         plan_path=plan or None, ros2_cfg=ros2_cfg)
     finally:
         tx.close()
     raise typer.Exit(code)

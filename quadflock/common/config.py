@@ -15,6 +15,8 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from .ros2 import Ros2Cfg
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 CONFIG_DIR = REPO_ROOT / "configs"
 
@@ -523,6 +525,7 @@ class ComposeConfig(_Strict):
     restart_backoff_max_s: Pos = 8.0
     services: Annotated[dict[str, ServiceCfg], Field(min_length=1)]
     security: SecurityCfg = SecurityCfg()
+    ros2: Ros2Cfg = Ros2Cfg()  # the --ros2 naming mode of the sim-host and every agent (common/ros2.py)
 
     @model_validator(mode="after")
     def _security_endpoints(self) -> "ComposeConfig":

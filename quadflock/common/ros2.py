@@ -23,7 +23,7 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from rosbags.typesys import Stores, get_typestore
 
 # The MCAP channel names of the standard topics (not ending in one of our own topic suffixes,
@@ -197,8 +197,37 @@ class Ros2Cfg(BaseModel):
     domain_id: int = Field(default_factory=lambda: int(os.environ.get(DOMAIN_ENV, "0") or 0), ge=0, le=232)
     namespace: str | None = None
 
+    @field_validator("namespace")
+    @classmethod
+    def _ros_namespace(cls, v: str | None) -> str | None:
+        if v is not None and v.strip("/") and not all(ROS_NAME.match(t) for t in v.strip("/").split("/")):
+            raise ValueError(f"{v!r} is not a ROS namespace (tokens [A-Za-z][A-Za-z0-9_]* joined by /)")
+        return v
+
     def resolved_namespace(self, team: str) -> str:
         return ros_name_token(team) if self.namespace is None else self.namespace.strip("/")
+
+    def argv(self) -> list[str]:
+        """The process options of this configuration (the launcher's)."""
+        if not self.enabled:
+            return []
+        return ["--ros2", "--ros2-domain", str(self.domain_id)] + \
+            (["--ros2-namespace", self.namespace] if self.namespace is not None else [])
+
+
+def ros2_config(enabled: bool, domain_id: int = -1, namespace: str = "") -> Ros2Cfg | None:
+    """A process's ``--ros2`` options as a Ros2Cfg (None when off); raises ValueError naming the option."""
+    if not enabled:
+        return None
+    kw: dict[str, Any] = {"enabled": True, "namespace": namespace or None}
+    if domain_id >= 0:
+        kw["domain_id"] = domain_id
+    try:
+        return Ros2Cfg(**kw)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        opt = "--ros2-namespace" if err["loc"] == ("namespace",) else "--ros2-domain"
+        raise ValueError(f"{opt}: {err['msg'].removeprefix('Value error, ')}") from None
 
 
 # --------------------------------------------------------------------------- builders
@@ -303,6 +332,14 @@ def obstacle_markers(t_s: float, xy_r: np.ndarray) -> Any:
     return cls(MARKERS)(markers=[
         _marker(t_s, "obstacles", k, M.CYLINDER, (x, y, h / 2), (2 * r, 2 * r, h), _color(0.8, 0.3, 0.2))
         for k, (x, y, r) in enumerate(np.asarray(xy_r, float).reshape(-1, 3))])
+
+
+def plan_step(payload: bytes) -> int | None:
+    """The step of a quadflock Plan's CDR payload without decoding it (its first field, a uint64), or
+    None where the payload is not little-endian CDR; only to skip plans, never to act on one."""
+    if len(payload) >= 12 and payload[:2] == b"\x00\x01":
+        return struct.unpack_from("<Q", payload, 4)[0]
+    return None
 
 
 def planned_path(plan: Any) -> Any:

@@ -114,12 +114,14 @@ def service_argv(name: str, svc: ServiceCfg, compose: ComposeConfig, scenario_pa
                 "--startup-timeout-s", str(compose.startup_timeout_s)]
         if any(s.role == "recorder" for s in compose.services.values()):
             base.append("--no-record")  # the recorder service writes the log (simhost/recorder_main.py)
+        base += compose.ros2.argv()
     elif svc.role == "recorder":  # log.mcap, then log.N.mcap after each restart
         base = [sys.executable, "-m", "quadflock.simhost.recorder_main", *common, "--out", str(run_dir)]
     elif svc.role == "agent":
         base = [sys.executable, "-m", "quadflock.agent", "--id", str(svc.id), *common]
         if any(s.role == "planner" for s in compose.services.values()):
             base += ["--plan", str(run_dir / PLAN_FILE)]
+        base += compose.ros2.argv()
     else:  # planner: one-shot, before everything else; no Zenoh
         return [sys.executable, "-m", "quadflock.ops", "plan", str(scenario_path), "-o", str(run_dir / PLAN_FILE),
                 *svc.args]

@@ -11,7 +11,9 @@ import typer
 
 from ..common.config import ConfigError, process_config
 from ..common.keys import Keys
+from ..common.ros2 import ros2_config
 from ..common.transport import ZenohTransport
+from .ros2_publisher import STD_EVERY
 from .sim import SimHost, SimOptions
 
 log = logging.getLogger("quadflock.simhost")
@@ -34,11 +36,20 @@ def cli(
                                                                   "(the launcher's security config)"),
     rerun: str = typer.Option("", "--rerun", help="live Rerun dashboard: spawn | connect[:URL] | save:PATH"),
     rerun_rate_hz: float = typer.Option(25.0, "--rerun-rate-hz", help="3D view rate of the dashboard (Hz)"),
+    std_topics: bool = typer.Option(True, "--std-topics/--no-std-topics",
+                                    help="ROS 2 standard messages beside ours (JointState, Odometry, /tf, ...)"),
+    std_every: int = typer.Option(STD_EVERY, "--std-every", help="ticks between standard-message samples (10: 100 Hz)"),
+    ros2: bool = typer.Option(False, "--ros2/--no-ros2", help="also publish them under rmw_zenoh's names"),
+    ros2_domain: int = typer.Option(-1, "--ros2-domain", help="ROS domain id (default $ROS_DOMAIN_ID or 0)"),
+    ros2_namespace: str = typer.Option("", "--ros2-namespace", help="topic namespace (default: the team)"),
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         scn, rob, zc = process_config(scenario, robot, mode, zenoh_mode, listen, connect, multicast,
                                       zenoh_config=zenoh_config)
+        if std_every < 1:
+            raise ConfigError(f"--std-every: must be >= 1 tick, got {std_every}")
+        ros2_cfg = ros2_config(ros2, ros2_domain, ros2_namespace)
         if rerun:
             from .dashboard import parse_sink
 
@@ -49,7 +60,7 @@ def cli(
         print(f"quadflock-simhost: {str(exc).splitlines()[0]}", file=sys.stderr)
         raise typer.Exit(2)
     opts = SimOptions(mode=mode, lockstep_timeout_s=lockstep_timeout_ms / 1e3, startup_timeout_s=startup_timeout_s,
-                      record=record and bool(out))
+                      record=record and bool(out), std_every=std_every if std_topics else 0, ros2=ros2_cfg)
     tx = ZenohTransport(zc)
     sim = SimHost(scn, rob, tx, Keys(team), opts, out_dir=Path(out) if out else None)
     dash = None

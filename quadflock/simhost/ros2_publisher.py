@@ -15,7 +15,6 @@ Only reads the sim state: the control loop is untouched.
 """
 from __future__ import annotations
 
-import struct
 from collections.abc import Callable
 from typing import Any
 
@@ -78,9 +77,9 @@ class StandardTopics:
     def on_plan(self, payload: bytes) -> None:
         """A received Plan (any thread): every ``plan_every``-th step's predicted COM path, logged
         (the agent publishes it to ROS itself in its ``--ros2`` mode)."""
-        if len(payload) >= 12 and payload[1] == 1:  # little-endian CDR: Plan.step is the first field
-            if struct.unpack_from("<Q", payload, 4)[0] % self.plan_every:
-                return
+        step = ros2.plan_step(payload)
+        if step is not None and step % self.plan_every:
+            return
         try:
             plan = msgs.decode_checked(payload, "Plan")
         except msgs.MessageError:
