@@ -230,12 +230,13 @@ LOOP_SECURITY = ("none", "usrpwd", "tls")
 
 
 def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path | None = None,
-               security: str = "none") -> dict:
+               security: str = "none", std_topics: bool = True) -> dict:
     """The whole multi-process stack in lockstep over Zenoh for ``duration_s`` simulated seconds,
     on ``scenario`` (default: the stand scenario, two PD agents; e.g. walk_flat: one walking agent).
     ``rerun``: the sim-host's live dashboard sink (``save:PATH`` etc.; empty: off). ``security``:
     ``none`` (peers), or the compose ``security.identity`` (``usrpwd``: user/password, ``tls``:
-    mutual TLS), both with the team's ACL on the sim-host as router (loopback, a free port)."""
+    mutual TLS), both with the team's ACL on the sim-host as router (loopback, a free port).
+    ``std_topics``: the sim-host's ROS 2 standard messages (simhost/ros2_publisher.py) on or off."""
     import yaml
 
     from ..common.config import load_scenario, parse
@@ -246,7 +247,8 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
     base = load_scenario(scenario or CONFIG_DIR / "scenarios" / "stand.yaml")
     scn = parse({**base.model_dump(), "duration_s": duration_s, "name": "bench-loop"}, ScenarioConfig, "bench")
     compose = generated_compose(scn, "lockstep")
-    sim_args = ([] if record else ["--no-record"]) + (["--rerun", rerun] if rerun else [])
+    sim_args = ([] if record else ["--no-record"]) + (["--rerun", rerun] if rerun else []) + \
+        ([] if std_topics else ["--no-std-topics"])
     if security not in LOOP_SECURITY:
         raise ValueError(f"--security: expected one of {', '.join(LOOP_SECURITY)}, got {security!r}")
     if sim_args or security != "none":
@@ -269,7 +271,7 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
     ticks = summary["sim_time_s"] * 1000.0
     miss = summary["deadline_misses"] / max(ticks * len(scn.agents), 1)
     res = {"exit_code": code, "sim_s": summary["sim_time_s"], "record": record, "rerun": rerun or None,
-           "security": security,
+           "security": security, "std_topics": std_topics,
            "sim_seconds_per_wall_second": summary["sim_seconds_per_wall_second"],
            # CPU (user + sys) of every process of the stack and the launcher per simulated second: the cost,
            # less sensitive than the wall clock to what else the machine runs

@@ -379,7 +379,9 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
                                                        help="default: two PD agents standing; e.g. walk_flat.yaml"),
                security: list[str] = typer.Option(["none"], "--security",
                                                   help="none | usrpwd | tls: Zenoh access control (and TLS) on the "
-                                                       "stack; repeat to run each in turn, e.g. none tls none tls")) -> None:
+                                                       "stack; repeat to run each in turn, e.g. none tls none tls"),
+               std_topics: bool = typer.Option(True, "--std-topics/--no-std-topics",
+                                               help="the sim-host's ROS 2 standard messages (JointState, /tf, ...)")) -> None:
     """The whole stack in lockstep over Zenoh (default: sim-host and two PD agents): sim seconds per wall second,
     share of missed ticks; with several --security, each in turn and its ratio to the none runs."""
     from .bench import LOOP_SECURITY, loop_bench, loop_security_bench
@@ -400,7 +402,7 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
             parse_sink(rerun)
         except ValueError as exc:
             _fail(str(exc))
-    loop_bench(duration, record, rerun, scenario, security=security[0])
+    loop_bench(duration, record, rerun, scenario, security=security[0], std_topics=std_topics)
 
 
 @bench_app.command("episode")
