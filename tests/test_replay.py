@@ -191,7 +191,8 @@ def test_zenoh_republishes_the_logged_bytes_at_speed(run):
     assert len(got) >= 0.99 * len(logged), (len(got), len(logged))
     sent = {}
     for _t, k, b in logged:
-        sent.setdefault("qf/" + team + "/" + k.split("/", 2)[2], []).append(b)
+        rest = k.split("/", 2)[2] if k.startswith("qf/") else "ros" + k  # a standard topic: qf/<team>/ros/<topic>
+        sent.setdefault("qf/" + team + "/" + rest, []).append(b)
     for k, bs in sent.items():
         rec = [b for _w, kk, b in got if kk == k]
         assert rec == bs[: len(rec)] and len(rec) >= 0.99 * len(bs), k  # the wire bytes, in order

@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..common import ros2
 from ..common.config import ConfigError, RobotConfig, ScenarioConfig, load_robot, load_scenario, robot_for
 from .logs import LogReadStats, iter_log
 
@@ -85,6 +86,7 @@ def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_
     lo = None if t_from is None else int(round(t_from * 1e9))
     hi = None if t_to is None else int(round(t_to * 1e9))
     t0_ns = None
+    log_root = None  # qf/<team> of the logged run
     wall0 = time.monotonic()
     next_flush = wall0 + 0.25
     try:
@@ -99,7 +101,11 @@ def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_
                     time.sleep(ahead)
             res.replayed += 1
             if tx is not None:
-                key = topic if team is None else _retarget(topic, team)
+                if topic.startswith("qf/") and log_root is None:
+                    log_root = "/".join(topic.split("/", 2)[:2])
+                key = _replay_key(topic, team, log_root)
+                if key is None:  # a standard topic before any of ours named the team
+                    continue
                 pub = pubs.get(key)
                 if pub is None:
                     pub = pubs[key] = tx.publisher(key)
@@ -121,6 +127,15 @@ def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_
     if echo is not None:
         echo(res.describe())
     return res
+
+
+def _replay_key(topic: str, team: str | None, log_root: str | None) -> str | None:
+    """The Zenoh key of a logged channel: ours as logged (or under ``team``); a standard topic
+    (``/tf``, logged from ``qf/<team>/ros/tf``, common/ros2.py) back under its qf/ key."""
+    if topic.startswith("/"):
+        root = f"qf/{team}" if team is not None else log_root
+        return None if root is None else ros2.qf_key(root, topic)
+    return topic if team is None else _retarget(topic, team)
 
 
 def _retarget(topic: str, team: str) -> str:
