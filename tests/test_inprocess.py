@@ -8,6 +8,7 @@ from collections import Counter
 import pytest
 
 from conftest import mcap_raw, payloads, topic_suffix
+from quadflock.common import ros2
 from quadflock.common.config import CONFIG_DIR, load_robot, load_scenario
 from quadflock.ops.inprocess import run_inprocess
 
@@ -102,7 +103,7 @@ def test_mcap_opens_with_mcap_ros2_alone(stand_runs):
     for ch in summ.channels.values():
         sch = summ.schemas[ch.schema_id]
         assert ch.message_encoding == "cdr" and sch.encoding == "ros2msg"
-        assert sch.name.startswith("quadflock_msgs/msg/")
+        assert sch.name.startswith("quadflock_msgs/msg/") or sch.name in ros2.STD_TYPES  # ours, or ROS 2's beside them
     counts: Counter = Counter()
     ticks: dict[str, list[int]] = {}
     answered: dict[str, list[int]] = {}
