@@ -77,6 +77,15 @@ def test_ros2_options_fail_in_one_line():
         ros2.ros2_config(True, 0, "9x")
     assert ros2.ros2_config(False, 999) is None
     assert ros2.Ros2Cfg(enabled=True, domain_id=4).argv() == ["--ros2", "--ros2-domain", "4"]
+    none = ros2.Ros2Cfg(enabled=True, domain_id=1, namespace="").argv()  # no namespace survives the command line
+    assert ros2.ros2_config(True, int(none[2]), none[4]).resolved_namespace("t-1") == ""
+    assert ros2.Ros2Cfg(enabled=True).resolved_namespace("t-1.x") == "t_1_x"
+
+
+def test_a_bad_ros_domain_id_environment_is_one_line(monkeypatch):
+    monkeypatch.setenv("ROS_DOMAIN_ID", "seven")
+    with pytest.raises(ValueError, match=r"^ROS_DOMAIN_ID: 'seven' is not an integer$"):
+        ros2.ros2_config(True)
 
 
 # --------------------------------------------------------------------------- the log

@@ -126,7 +126,7 @@ def cli(
                                       help="the NMPC in a child process (default) or a thread of this one"),
     ros2: bool = typer.Option(False, "--ros2/--no-ros2", help="publish the planned path under rmw_zenoh's names"),
     ros2_domain: int = typer.Option(-1, "--ros2-domain", help="ROS domain id (default $ROS_DOMAIN_ID or 0)"),
-    ros2_namespace: str = typer.Option("", "--ros2-namespace", help="topic namespace (default: the team)"),
+    ros2_namespace: str = typer.Option("", "--ros2-namespace", help="topic namespace (default: the team; / for none)"),
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:

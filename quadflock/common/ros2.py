@@ -188,13 +188,22 @@ def attachment(seq: int, timestamp_ns: int, gid: bytes) -> bytes:
 DOMAIN_ENV = "ROS_DOMAIN_ID"
 
 
+def env_domain_id() -> int:
+    """``$ROS_DOMAIN_ID`` (0 when unset or empty); a value that is not an integer is a one-line error."""
+    raw = os.environ.get(DOMAIN_ENV, "").strip()
+    try:
+        return int(raw) if raw else 0
+    except ValueError:
+        raise ValueError(f"{DOMAIN_ENV}: {raw!r} is not an integer") from None
+
+
 class Ros2Cfg(BaseModel):
     """The ``--ros2`` naming mode: ``domain_id`` (default ``$ROS_DOMAIN_ID`` or 0) and the namespace
     of every topic (default: the team, so two runs on one machine stay apart as they do on qf/)."""
 
     model_config = ConfigDict(extra="forbid")
     enabled: bool = False
-    domain_id: int = Field(default_factory=lambda: int(os.environ.get(DOMAIN_ENV, "0") or 0), ge=0, le=232)
+    domain_id: int = Field(default_factory=env_domain_id, ge=0, le=232)
     namespace: str | None = None
 
     @field_validator("namespace")
@@ -212,7 +221,7 @@ class Ros2Cfg(BaseModel):
         if not self.enabled:
             return []
         return ["--ros2", "--ros2-domain", str(self.domain_id)] + \
-            (["--ros2-namespace", self.namespace] if self.namespace is not None else [])
+            (["--ros2-namespace", self.namespace or "/"] if self.namespace is not None else [])  # "/": none
 
 
 def ros2_config(enabled: bool, domain_id: int = -1, namespace: str = "") -> Ros2Cfg | None:

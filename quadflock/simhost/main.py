@@ -41,7 +41,7 @@ def cli(
     std_every: int = typer.Option(STD_EVERY, "--std-every", help="ticks between standard-message samples (10: 100 Hz)"),
     ros2: bool = typer.Option(False, "--ros2/--no-ros2", help="also publish them under rmw_zenoh's names"),
     ros2_domain: int = typer.Option(-1, "--ros2-domain", help="ROS domain id (default $ROS_DOMAIN_ID or 0)"),
-    ros2_namespace: str = typer.Option("", "--ros2-namespace", help="topic namespace (default: the team)"),
+    ros2_namespace: str = typer.Option("", "--ros2-namespace", help="topic namespace (default: the team; / for none)"),
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
