@@ -70,6 +70,14 @@ def test_odometry_has_ros_conventions():
     assert (v.x, v.y, v.z) == pytest.approx((1.0, 0.0, 0.0), abs=1e-12)
 
 
+def test_foot_wrench_fast_path_is_rosbags_bytes():
+    rng = np.random.default_rng(0)
+    for k in range(500):
+        t = k * 0.001 if k % 2 else float(rng.uniform(0, 1e6))
+        i, leg, fz = int(rng.integers(1, 255)), ros2.FOOT_NAMES[k % 4], float(rng.normal() * 100)
+        assert ros2.foot_wrench_cdr(t, i, leg, fz) == ros2.encode(ros2.foot_wrench(t, i, leg, (0.0, 0.0, fz)), ros2.WRENCH)
+
+
 def test_ros2_options_fail_in_one_line():
     with pytest.raises(ValueError, match=r"^--ros2-domain: .*232"):
         ros2.ros2_config(True, 999)

@@ -94,6 +94,7 @@ def typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
+@lru_cache(maxsize=None)
 def cls(typ: str):
     return typestore().types[typ]
 
@@ -305,6 +306,28 @@ def transform(t_s: float, parent: str, child: str, pos, q_wxyz=_IDENTITY) -> Any
 
 def tf_message(transforms: list[Any]) -> Any:
     return cls(TF)(transforms=transforms)
+
+
+_F64X6 = struct.Struct("<6d")
+_TIME = struct.Struct("<iI")
+
+
+@lru_cache(maxsize=None)
+def _header_tail(frame: str) -> tuple[bytes, int]:
+    """CDR of Header.frame_id (uint32 length with the NUL, the bytes, the NUL) and the padding after
+    it to the next 8-byte boundary; offsets count from the end of the 4-byte encapsulation header."""
+    raw = frame.encode() + b"\0"
+    end = 8 + 4 + len(raw)  # stamp (8), length (4), string
+    return struct.pack("<I", len(raw)) + raw, -end % 8
+
+
+def foot_wrench_cdr(t_s: float, i: int, leg: str, fz: float) -> bytes:
+    """``encode(foot_wrench(t_s, i, leg, (0, 0, fz)), WRENCH)``, byte for byte, packed directly
+    (WrenchStamped is fixed-layout; 8 of them per sample make rosbags' generic path the main cost)."""
+    ns = int(round(t_s * 1e9))
+    tail, pad = _header_tail(foot_frame(i, leg))
+    return (b"\x00\x01\x00\x00" + _TIME.pack(ns // 1_000_000_000, ns % 1_000_000_000) + tail + b"\0" * pad
+            + _F64X6.pack(0.0, 0.0, float(fz), 0.0, 0.0, 0.0))
 
 
 def foot_wrench(t_s: float, i: int, leg: str, force_world: np.ndarray) -> Any:

@@ -43,7 +43,9 @@ class StandardTopics:
         self.bad_plans = 0
 
     def _emit(self, topic: str, typ: str, msg: Any, to_ros: bool = True) -> None:
-        payload = ros2.encode(msg, typ)
+        self._emit_cdr(topic, typ, ros2.encode(msg, typ), to_ros)
+
+    def _emit_cdr(self, topic: str, typ: str, payload: bytes, to_ros: bool = True) -> None:
         pub = self._pubs.get(topic)
         if pub is None:
             pub = self._pubs[topic] = self._publisher(ros2.qf_key(self._root, topic))
@@ -67,8 +69,7 @@ class StandardTopics:
             feet = geom_xpos[self._feet[i]]
             for leg, p, fz in zip(ros2.FOOT_NAMES, feet, st.foot_force):
                 tfs.append(ros2.transform(t, ros2.WORLD_FRAME, ros2.foot_frame(i, leg), p))
-                self._emit(ros2.foot_wrench_topic(i, leg), ros2.WRENCH,
-                           ros2.foot_wrench(t, i, leg, (0.0, 0.0, float(fz))))
+                self._emit_cdr(ros2.foot_wrench_topic(i, leg), ros2.WRENCH, ros2.foot_wrench_cdr(t, i, leg, fz))
         self._emit(ros2.TF_TOPIC, ros2.TF, ros2.tf_message(tfs))
 
     def publish_obstacles(self, t: float, xy_r: np.ndarray) -> None:
