@@ -26,10 +26,11 @@ from quadflock.common import ros2
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
 RERUN = str(Path(sys.executable).parent / "rerun")
 # docs/design.md of ros2/rmw_zenoh, verbatim
-DOC_CHATTER_KEY = "0/chatter/std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+DOC_CHATTER_KEY = "0/chatter/std_msgs::msg::dds_::String_/" + STRING_HASH
 DOC_LISTENER_NODE = "@ros2_lv/2/aac3178e146ba6f1fc6e6a4085e77f21/0/0/NN/%/%/listener"
-DOC_TALKER_PUB = ("@ros2_lv/2/8b20917502ee955ac4476e0266340d5c/0/10/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/"
-                  "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18/::,7:,:,:,,")
+DOC_TALKER_PUB = ("@ros2_lv/2/8b20917502ee955ac4476e0266340d5c/0/10/MP/%/%/talker/%chatter/"
+                  "std_msgs::msg::dds_::String_/" + STRING_HASH + "/::,7:,:,:,,")
 
 
 # --------------------------------------------------------------------------- formats
@@ -75,7 +76,8 @@ def test_foot_wrench_fast_path_is_rosbags_bytes():
     for k in range(500):
         t = k * 0.001 if k % 2 else float(rng.uniform(0, 1e6))
         i, leg, fz = int(rng.integers(1, 255)), ros2.FOOT_NAMES[k % 4], float(rng.normal() * 100)
-        assert ros2.foot_wrench_cdr(t, i, leg, fz) == ros2.encode(ros2.foot_wrench(t, i, leg, (0.0, 0.0, fz)), ros2.WRENCH)
+        slow = ros2.encode(ros2.foot_wrench(t, i, leg, (0.0, 0.0, fz)), ros2.WRENCH)
+        assert ros2.foot_wrench_cdr(t, i, leg, fz) == slow
 
 
 def test_ros2_options_fail_in_one_line():
@@ -108,7 +110,7 @@ def std_log(tmp_path_factory):
 
 
 STATE_TOPICS = ("/robot_1/joint_states", "/robot_2/joint_states", "/robot_1/odometry", "/robot_2/odometry", "/tf",
-                *(f"/robot_{i}/foot_wrench/{leg}" for i in (1, 2) for leg in ("FL", "FR", "RL", "RR")))
+                *(f"/robot_{i}/foot_wrench/{leg}" for i in (1, 2) for leg in ros2.FOOT_NAMES))
 
 
 def test_log_has_the_standard_topics_on_one_sim_clock(std_log):

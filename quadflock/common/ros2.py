@@ -349,7 +349,8 @@ def _marker(t_s: float, ns: str, mid: int, mtype: int, pos, scale, color, points
              scale=vec3(scale), color=color,
              lifetime=C["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=False,
              points=[point(p) for p in points], colors=[], texture_resource="",
-             texture=C["sensor_msgs/msg/CompressedImage"](header=header(0.0, ""), format="", data=np.zeros(0, np.uint8)),
+             texture=C["sensor_msgs/msg/CompressedImage"](header=header(0.0, ""), format="",
+                                                           data=np.zeros(0, np.uint8)),
              uv_coordinates=[], text="", mesh_resource="", mesh_file=C["visualization_msgs/msg/MeshFile"](
                  filename="", data=np.zeros(0, np.uint8)), mesh_use_embedded_materials=False)
 
