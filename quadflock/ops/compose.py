@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator, model_validator
 
 from ..common.config import Pos, ScenarioConfig, ZenohCfg, _Strict, load_yaml, parse
+from ..common.ros2 import Ros2Cfg
 
 
 # depends_on conditions, as in docker compose; the short spellings are ours
@@ -138,6 +139,7 @@ class ComposeConfig(_Strict):
     restart_backoff_max_s: Pos = 8.0
     services: Annotated[dict[str, ServiceCfg], Field(min_length=1)]
     security: SecurityCfg = SecurityCfg()
+    ros2: Ros2Cfg = Ros2Cfg()  # the --ros2 naming mode of the sim-host and every agent (common/ros2.py)
 
     @model_validator(mode="after")
     def _security_endpoints(self) -> "ComposeConfig":

@@ -12,7 +12,9 @@ import typer
 
 from ..common.config import ConfigError, process_config
 from ..common.keys import Keys
+from ..common.ros2 import ros2_config
 from ..common.transport import ZenohTransport
+from ..simhost.ros2_publisher import STD_EVERY
 from ..simhost.sim import SimHost, SimOptions
 
 log = logging.getLogger("quadflock.simhost")
@@ -37,11 +39,20 @@ def cli(
     rerun_rate_hz: float = typer.Option(25.0, "--rerun-rate-hz", help="3D view rate of the dashboard (Hz)"),
     stop_when_decided: bool = typer.Option(False, "--stop-when-decided/--full-duration",
                                            help="end once the result is decided (a fall, a collision, every goal)"),
+    std_topics: bool = typer.Option(True, "--std-topics/--no-std-topics",
+                                    help="ROS 2 standard messages beside ours (JointState, Odometry, /tf, ...)"),
+    std_every: int = typer.Option(STD_EVERY, "--std-every", help="ticks between standard-message samples (10: 100 Hz)"),
+    ros2: bool = typer.Option(False, "--ros2/--no-ros2", help="also publish them under rmw_zenoh's names"),
+    ros2_domain: int = typer.Option(-1, "--ros2-domain", help="ROS domain id (default $ROS_DOMAIN_ID or 0)"),
+    ros2_namespace: str = typer.Option("", "--ros2-namespace", help="topic namespace (default: the team; / for none)"),
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         scn, rob, zc = process_config(scenario, robot, mode, zenoh_mode, listen, connect, multicast,
                                       zenoh_config=zenoh_config)
+        if std_every < 1:
+            raise ConfigError(f"--std-every: must be >= 1 tick, got {std_every}")
+        ros2_cfg = ros2_config(ros2, ros2_domain, ros2_namespace)
         if rerun:
             from ..viz.dashboard import parse_sink
 
@@ -52,7 +63,8 @@ def cli(
         print(f"quadflock-simhost: {str(exc).splitlines()[0]}", file=sys.stderr)
         raise typer.Exit(2)
     opts = SimOptions(mode=mode, lockstep_timeout_s=lockstep_timeout_ms / 1e3, startup_timeout_s=startup_timeout_s,
-                      record=record and bool(out), stop_when_decided=stop_when_decided)
+                      record=record and bool(out), stop_when_decided=stop_when_decided,
+                      std_every=std_every if std_topics else 0, ros2=ros2_cfg)
     tx = ZenohTransport(zc)
     sim = SimHost(scn, rob, tx, Keys(team), opts, out_dir=Path(out) if out else None)
     dash = None
