@@ -290,6 +290,17 @@ class TerrainCfg(_Strict):
     seed: Annotated[int, Field(ge=0)] = 0
     size_m: Vec2 = [30.0, 30.0]
     block_size_m: Pos = 0.4
+    # blocks cover this rectangle [xmin, ymin, xmax, ymax] (within size_m); None: the agents'
+    # starts and goals plus a margin (terrain.walk_area). A world family sets it to the whole
+    # area its planner may use, so a detour walks on blocks too
+    area_m: Annotated[list[Finite], Field(min_length=4, max_length=4)] | None = None
+
+    @field_validator("area_m")
+    @classmethod
+    def _area_ordered(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and not (v[0] < v[2] and v[1] < v[3]):
+            raise ValueError("area_m must be [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax")
+        return v
 
 
 class ObstacleCfg(_Strict):

@@ -67,17 +67,21 @@ def _terrain_square(t: TerrainCfg) -> tuple[float, float, float, float]:
 
 
 def walk_area(scenario: ScenarioConfig) -> tuple[float, float, float, float]:
-    """(xmin, ymin, xmax, ymax) the agents walk in: their starts and goals plus
-    BLOCKS_MARGIN_M, within the terrain square ``terrain.size_m`` centred on the origin; the
-    whole square when an agent has no goal (a velocity reference can take it anywhere)."""
+    """(xmin, ymin, xmax, ymax) the agents walk in, within the terrain square ``terrain.size_m``
+    centred on the origin: ``terrain.area_m`` when given; else the agents' starts and goals
+    plus BLOCKS_MARGIN_M; the whole square when an agent has no goal (a velocity reference can
+    take it anywhere)."""
     sq = _terrain_square(scenario.terrain)
-    if any(a.goal is None for a in scenario.agents):
+    if scenario.terrain.area_m is not None:
+        lo, hi = np.array(scenario.terrain.area_m[:2]), np.array(scenario.terrain.area_m[2:])
+    elif any(a.goal is None for a in scenario.agents):
         return sq
-    pts = np.array([a.start[:2] for a in scenario.agents] + [a.goal for a in scenario.agents])
-    lo, hi = pts.min(axis=0) - BLOCKS_MARGIN_M, pts.max(axis=0) + BLOCKS_MARGIN_M
+    else:
+        pts = np.array([a.start[:2] for a in scenario.agents] + [a.goal for a in scenario.agents])
+        lo, hi = pts.min(axis=0) - BLOCKS_MARGIN_M, pts.max(axis=0) + BLOCKS_MARGIN_M
     box = (max(lo[0], sq[0]), max(lo[1], sq[1]), min(hi[0], sq[2]), min(hi[1], sq[3]))
     if box[0] >= box[2] or box[1] >= box[3]:
-        raise ValueError(f"scenario {scenario.name}: the agents' starts and goals lie outside terrain.size_m {scenario.terrain.size_m}")
+        raise ValueError(f"scenario {scenario.name}: the walk area {[float(v) for v in (*lo, *hi)]} lies outside terrain.size_m {scenario.terrain.size_m}")
     return box
 
 
