@@ -253,6 +253,8 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
              record: bool = typer.Option(False, "--record", help="keep each episode's logs in OUT/episodes/"),
              overrides: list[str] = typer.Option([], "--set", help="robot config override for every episode, "
                                                  "SECTION.FIELD=VALUE, e.g. deadlock.rule=none (repeatable)"),
+             family: str = typer.Option("team", "--family", help="world family: team (the team must pass one gate "
+                                        "together) | corridor (the first 3 x 200 sweep's worlds)"),
              quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar")) -> None:
     """Monte-Carlo comparison on random worlds (the paper's Fig. 7): results.jsonl, summary.json, success_vs_distance.png."""
     from ..common.config import parse_override
@@ -264,7 +266,7 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
         _fail(str(exc))
     spec = EvalSpec(controllers=tuple(c.strip() for c in controllers.split(",") if c.strip()), episodes=episodes,
                     agents=agents, obstacles=obstacles, seed=seed, distance=distance, terrain=terrain,
-                    max_height=max_height, zenoh=zenoh, record=record, robot_overrides=sets)
+                    max_height=max_height, zenoh=zenoh, record=record, robot_overrides=sets, family=family)
     try:
         summary = evaluate(spec, out, workers=workers, backend=backend, address=address, progress=not quiet)
     except EvalError as exc:

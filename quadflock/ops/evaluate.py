@@ -78,6 +78,7 @@ class EvalSpec:
     zenoh: bool = False
     record: bool = False
     robot_overrides: tuple[tuple[str, str, Any], ...] = ()  # (section, field, value): --set
+    family: str = "team"  # ops/worlds.FAMILIES; folders from before families resume as "corridor"
 
     def overrides(self) -> dict[str, dict[str, Any]]:
         """``robot_overrides`` as a scenario's ``robot_overrides`` ({section: {field: value}})."""
@@ -89,7 +90,7 @@ class EvalSpec:
     def world(self) -> dict[str, Any]:
         return {"agents": self.agents, "obstacles": self.obstacles, "distance": self.distance,
                 "terrain": self.terrain, "max_height": self.max_height, "zenoh": self.zenoh,
-                "robot_overrides": self.overrides()}
+                "robot_overrides": self.overrides(), "family": self.family}
 
     def validate(self) -> None:
         known = controller_names()
@@ -110,6 +111,10 @@ class EvalSpec:
             raise EvalError(f"--seed: must be >= 0, got {self.seed}")
         if not (self.distance > 0 and math.isfinite(self.distance)):
             raise EvalError(f"--distance: must be a finite number > 0, got {self.distance}")
+        from .worlds import FAMILIES
+
+        if self.family not in FAMILIES:
+            raise EvalError(f"--family: unknown {self.family!r} (known: {', '.join(FAMILIES)})")
         if self.terrain not in ("flat", "blocks", "heightfield"):
             raise EvalError(f"--terrain: expected flat, blocks or heightfield, got {self.terrain!r}")
         if not 0 <= self.max_height <= 0.2:
@@ -176,6 +181,8 @@ def row_from_summary(seed: int, controller: str, spec: EvalSpec, summary: dict[s
         "min_robot_robot_distance_m": summary.get("min_robot_robot_distance_m"),
         "min_robot_obstacle_distance_m": summary.get("min_robot_obstacle_distance_m"),
         "min_h": summary.get("min_h"),
+        "family": spec.family,
+        "interaction": {**(summary.get("reference_interaction") or {}), **(summary.get("interaction") or {})} or None,
         "body_ground_contacts": sum(1 for c in summary.get("collisions", []) if c["kind"] == "body-ground"),
         "deadline_misses": summary.get("deadline_misses"),
         "stop_reason": summary.get("stop_reason"),
@@ -275,10 +282,10 @@ def _episode(seed: int, controller: str, spec: EvalSpec, ep: Path, keep: bool, t
 def episode_scenario(seed: int, controller: str, spec: EvalSpec):
     """The ScenarioConfig of episode (seed, controller): the seed's world, the controller, and
     the eval's robot config overrides."""
-    from .scenario_gen import random_scenario
+    from .worlds import world
 
-    scn = random_scenario(seed, agents=spec.agents, obstacles=spec.obstacles, terrain=spec.terrain,
-                          max_height=spec.max_height, distance=spec.distance, controller=controller)
+    scn = world(spec.family, seed, agents=spec.agents, obstacles=spec.obstacles, terrain=spec.terrain,
+                max_height=spec.max_height, distance=spec.distance, controller=controller)
     if not spec.robot_overrides:
         return scn
     merged = {k: dict(v) for k, v in scn.robot_overrides.items()}
@@ -315,13 +322,17 @@ def load_rows(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
+_PARAM_DEFAULTS = {"robot_overrides": {}, "family": "corridor"}
+
+
 def _check_params(out: Path, spec: EvalSpec) -> None:
     p = out / PARAMS
     world = spec.world()
     if p.exists():
         old = json.loads(p.read_text())
         for k, v in world.items():
-            if old.get(k, {} if k == "robot_overrides" else None) != v:  # folders before --set: none
+            # folders from before --set hold no overrides; from before families, the corridor family
+            if old.get(k, _PARAM_DEFAULTS.get(k)) != v:
                 raise EvalError(f"{out}: holds an eval with {k}={old.get(k)!r}, not {v!r}: use another --out")
     else:
         p.write_text(json.dumps(world, indent=2) + "\n")
@@ -358,6 +369,7 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
             "failures": {f: sum(1 for r in rs if r["failure"] == f) for f in FAILURES},
             "mean_episode_wall_s": round(sum(walls) / len(walls), 2) if walls else None,
             "episodes_per_worker_hour": round(3600 * len(walls) / sum(walls), 1) if walls else None,
+            "interaction": interaction_summary(rs),
         }
     out = {"world": spec.world(), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
            "episodes": len(rows)}
@@ -367,6 +379,32 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
                           "episodes_per_hour": round(3600 * session_episodes / session_wall_s, 1),
                           "cpus": os.cpu_count(), "load_average_1_5_15": [round(v, 2) for v in os.getloadavg()]}
     return out
+
+
+def _median(values: list[float]) -> float | None:
+    v = sorted(x for x in values if x is not None)
+    if not v:
+        return None
+    m = len(v) // 2
+    return round(v[m] if len(v) % 2 else 0.5 * (v[m - 1] + v[m]), 4)
+
+
+def interaction_summary(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """How hard a controller's worlds were (rows' ``interaction``): the fraction of worlds whose
+    references alone violate d_th, and the medians over episodes of each interaction figure."""
+    inter = [r["interaction"] for r in rows if r.get("interaction")]
+    if not inter:
+        return None
+    ref = [i["ref_violates_d_th"] for i in inter if "ref_violates_d_th" in i]
+    return {
+        "episodes": len(inter),
+        "reference_violates_d_th_fraction": round(sum(ref) / len(ref), 4) if ref else None,
+        "median_reference_min_robot_robot_m": _median([i.get("ref_min_robot_robot_m") for i in inter]),
+        "median_together_fraction": _median([i.get("together_fraction") for i in inter]),
+        "median_near_active_fraction": _median([i.get("near_active_fraction") for i in inter]),
+        "median_team_distance_m": _median([i.get("median_team_distance_m") for i in inter]),
+        "median_lj_deviation_m": _median([i.get("mean_lj_deviation_m") for i in inter]),
+    }
 
 
 def survival_curve(rows: list[dict[str, Any]], distance: float, n: int = 201) -> tuple[list[float], list[float]]:

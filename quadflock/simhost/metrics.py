@@ -31,6 +31,56 @@ class RobotTrack:
     progress: float = 0.0  # the farthest the COM got along start -> goal (m), the corridor's distance
 
 
+TOGETHER_M = 1.5  # a pair counts as walking together within this (COM xy)
+NEAR_ACTIVE_M = 0.05  # the barrier counts as near active when h is below this
+TEAM_SAMPLE_TICKS = 10  # the team's nearest-pair distance is kept every this many ticks (for its median)
+
+
+@dataclass
+class Interaction:
+    """How much the team interacted while it walked (the ticks before every goal is reached):
+    the fraction of those ticks with some pair within TOGETHER_M, the fraction with the team's
+    barrier h = min(pair distance, obstacle distance) - d_th below NEAR_ACTIVE_M, the median of
+    the nearest-pair distance and the mean |nearest-neighbour distance - LJ equilibrium| over
+    the robots (the consensus well, paper eq. 16: 2^(1/6) sigma)."""
+
+    lj_equilibrium_m: float
+    d_th: float
+    walking_ticks: int = 0
+    together_ticks: int = 0
+    near_active_ticks: int = 0
+    lj_dev_sum: float = 0.0
+    lj_dev_count: int = 0
+    team_distance: list[float] = field(default_factory=list)
+
+    def update(self, pair_d: np.ndarray | None, nn_d: np.ndarray | None, min_ro: float) -> None:
+        """One walking tick: ``pair_d`` every pair's distance, ``nn_d`` each robot's nearest
+        neighbour's, ``min_ro`` the nearest obstacle centre to any robot (inf: none)."""
+        self.walking_ticks += 1
+        nearest = float(pair_d.min()) if pair_d is not None else math.inf
+        if nearest <= TOGETHER_M:
+            self.together_ticks += 1
+        if min(nearest, min_ro) - self.d_th < NEAR_ACTIVE_M:
+            self.near_active_ticks += 1
+        if nn_d is not None:
+            self.lj_dev_sum += float(np.abs(nn_d - self.lj_equilibrium_m).sum())
+            self.lj_dev_count += len(nn_d)
+            if self.walking_ticks % TEAM_SAMPLE_TICKS == 1:
+                self.team_distance.append(nearest)
+
+    def summary(self) -> dict[str, Any]:
+        n = self.walking_ticks
+        return {
+            "walking_ticks": n,
+            "together_fraction": _num(self.together_ticks / n) if n else None,
+            "near_active_fraction": _num(self.near_active_ticks / n) if n else None,
+            "median_team_distance_m": _num(float(np.median(self.team_distance))) if self.team_distance else None,
+            "mean_lj_deviation_m": _num(self.lj_dev_sum / self.lj_dev_count) if self.lj_dev_count else None,
+            "together_within_m": TOGETHER_M, "near_active_below_m": NEAR_ACTIVE_M,
+            "lj_equilibrium_m": _num(self.lj_equilibrium_m),
+        }
+
+
 @dataclass
 class EpisodeMetrics:
     scenario: ScenarioConfig
@@ -42,8 +92,11 @@ class EpisodeMetrics:
     min_ro: float = math.inf
     collisions: list[dict[str, Any]] = field(default_factory=list)
     _active_contacts: set[tuple] = field(default_factory=set)
+    interaction: Interaction | None = None
 
     def __post_init__(self) -> None:
+        c = self.robot.consensus
+        self.interaction = Interaction(2.0 ** (1.0 / 6.0) * c.sigma, self.robot.hocbf.d_th)
         for a in self.scenario.agents:
             goal = np.array(a.goal, float) if a.goal is not None else None
             self.tracks[a.id] = RobotTrack(a.id, goal, start=np.array(a.start[:2], float))
@@ -53,13 +106,22 @@ class EpisodeMetrics:
         """One tick. ``com_xy`` (n, 2), ``base_z`` (n,), ``tilt`` (n,) in the order of ``ids``."""
         safety = self.robot.safety
         n = len(ids)
+        pair_d = nn_d = None
+        ro = math.inf
         if n > 1:
             diff = com_xy[:, None, :] - com_xy[None, :, :]
-            d = np.sqrt((diff**2).sum(-1))[np.triu_indices(n, 1)]
+            full = np.sqrt((diff**2).sum(-1))
+            d = full[np.triu_indices(n, 1)]
             self.min_rr = min(self.min_rr, float(d.min()))
+            pair_d = d
+            np.fill_diagonal(full, np.inf)
+            nn_d = full.min(axis=1)
         if len(self.obstacles_xy):
             d = self.obstacles_xy[None, :, :] - com_xy[:, None, :]
-            self.min_ro = min(self.min_ro, float(np.sqrt((d**2).sum(-1)).min()))
+            ro = float(np.sqrt((d**2).sum(-1)).min())
+            self.min_ro = min(self.min_ro, ro)
+        if any(tr.goal is not None and not tr.reached for tr in self.tracks.values()):
+            self.interaction.update(pair_d, nn_d, ro)
         for k, i in enumerate(ids):
             tr = self.tracks[i]
             x, y = float(com_xy[k, 0]), float(com_xy[k, 1])
@@ -180,6 +242,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
         "min_robot_obstacle_distance_m": _num(m.min_ro),
         "collisions": m.collisions,
         "min_h": _num(m.min_h) if m.min_h is not None else None,
+        "interaction": m.interaction.summary(),
         "nmpc_solve_ms": _worst([a["nmpc_solve_ms"] for a in agents.values()]),
         "wbc_tick_ms": _worst([a["wbc_tick_ms"] for a in agents.values()]),
         "deadline_misses": sum(s.deadline_misses for s in shims.values()),
