@@ -12,9 +12,11 @@ from conftest import QUADFLOCK
 from quadflock.ops import evaluate as E
 from quadflock.ops.cli import app
 
-SHORT = dict(controllers=("hocbf_dnmpc",), episodes=4, agents=2, obstacles=4, seed=0, distance=3.0)
+# the eval machinery (resume, determinism, backends) on the quick corridor family's short worlds;
+# the team family's worlds: tests/test_worlds.py
+SHORT = dict(controllers=("hocbf_dnmpc",), episodes=4, agents=2, obstacles=4, seed=0, distance=3.0, family="corridor")
 SHORT_ARGS = ["--controllers", "hocbf_dnmpc", "--episodes", "4", "--agents", "2", "--obstacles", "4", "--seed", "0",
-              "--distance", "3", "--workers", "2", "-q"]
+              "--distance", "3", "--family", "corridor", "--workers", "2", "-q"]
 
 
 def same_episode(a: dict, b: dict) -> None:
@@ -149,7 +151,7 @@ def test_robot_overrides_reach_every_episode_and_bind_the_folder(short_eval, tmp
     for name in (E.RESULTS, E.PARAMS):
         (old / name).write_bytes((out / name).read_bytes())
     params = json.loads((old / E.PARAMS).read_text())
-    del params["robot_overrides"]
+    del params["robot_overrides"], params["family"]  # a folder from before --set and --family
     (old / E.PARAMS).write_text(json.dumps(params))
     proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS, "--out", str(old)], capture_output=True, text=True,
                           timeout=120)

@@ -332,8 +332,9 @@ def _check_params(out: Path, spec: EvalSpec) -> None:
         old = json.loads(p.read_text())
         for k, v in world.items():
             # folders from before --set hold no overrides; from before families, the corridor family
-            if old.get(k, _PARAM_DEFAULTS.get(k)) != v:
-                raise EvalError(f"{out}: holds an eval with {k}={old.get(k)!r}, not {v!r}: use another --out")
+            have = old.get(k, _PARAM_DEFAULTS.get(k))
+            if have != v:
+                raise EvalError(f"{out}: holds an eval with {k}={have!r}, not {v!r}: use another --out")
     else:
         p.write_text(json.dumps(world, indent=2) + "\n")
 

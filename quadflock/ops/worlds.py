@@ -63,7 +63,7 @@ def team_scenario(seed: int, agents: int = 2, obstacles: int = 20, terrain: str 
         clear = sg._keepout(robot.hocbf.d_th, PLAN_MARGIN_M + uncertainty, radius)
         points = np.array([a["start"][:2] for a in base["agents"]] + [a["goal"] for a in base["agents"]], float)
         try:
-            gate, gap = _gate(rng, distance)
+            gate, gap = _gate(rng, distance, obstacles)
             lane = np.array([[0.0, 0.0], gap, [distance, float(np.mean([a["goal"][1] for a in base["agents"]]))]])
             xy = gate + _scatter(rng, obstacles - len(gate), distance, points, clear, lane)
         except sg.GenerationError as exc:
@@ -112,14 +112,15 @@ def _team_base(seed: int, rng: np.random.Generator, agents: int, terrain: str, m
             "obstacle_uncertainty_m": float(uncertainty), "agents": lines, "controller": "hocbf_dnmpc"}
 
 
-def _gate(rng: np.random.Generator, distance: float) -> tuple[list[list[float]], list[float]]:
-    """A wall across the corridor at x_g with one gap centred at y_g: (its obstacles, [x_g, y_g])."""
+def _gate(rng: np.random.Generator, distance: float, budget: int) -> tuple[list[list[float]], list[float]]:
+    """A wall across the corridor at x_g with one gap centred at y_g: (its obstacles, [x_g, y_g]).
+    The wall takes pairs from the obstacle ``budget`` (up to GATE_HALF_WIDTH_M on each side)."""
     xg = float(rng.uniform(*GATE_X)) * distance
     yg = float(rng.uniform(-GATE_Y_M, GATE_Y_M))
     half = float(rng.uniform(*GATE_GAP_M)) / 2.0
-    n = int(math.ceil(GATE_HALF_WIDTH_M / GATE_PITCH_M))
+    pairs = min(int(math.ceil(GATE_HALF_WIDTH_M / GATE_PITCH_M)) + 1, budget // 2)
     out = []
-    for k in range(n + 1):
+    for k in range(pairs):
         out += [[xg, yg + half + k * GATE_PITCH_M], [xg, yg - half - k * GATE_PITCH_M]]
     return out, [xg, yg]
 
