@@ -258,7 +258,7 @@ def test_lip_nmpc_tracks_and_its_plan_is_srb_shaped():
     np.testing.assert_allclose(res.x[1:, 8], 0.2)
     f = res.u.reshape(N, 4, 3)
     np.testing.assert_allclose(f[:, :, 2].sum(axis=1), m.mass * G, rtol=1e-3)
-    assert np.all(np.abs(f[..., :2]) <= ROBOT.nmpc.mu * f[..., 2:3] + 1e-6)  # in the pyramid
+    assert np.all(np.abs(f[..., :2]) <= ROBOT.contact.mu * f[..., 2:3] + 1e-6)  # in the pyramid
 
 
 # --------------------------------------------------------------------------- wbc_cbf's NMPC

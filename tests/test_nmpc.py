@@ -82,7 +82,7 @@ def test_one_solve_respects_the_force_constraints(solver, nmpcs, robot, srb):
     assert res.status in (OK, MAX_ITER), res.message
     assert res.x.shape == (m.N + 1, 12) and res.u.shape == (m.N, 12)
     np.testing.assert_array_equal(res.x[0], x0)
-    v = force_violation(res.u, contacts, robot.nmpc.mu, robot.nmpc.fz_max_n)
+    v = force_violation(res.u, contacts, robot.contact.mu, robot.contact.fz_max_n)
     assert max(v.values()) <= TOL_N, v
     # the stance legs carry the weight (the reference is level, at the nominal height)
     fz = res.u.reshape(m.N, 4, 3)[..., 2].sum(axis=1)
@@ -93,9 +93,9 @@ def test_one_solve_respects_the_force_constraints(solver, nmpcs, robot, srb):
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_diamond_friction_keeps_the_diagonal_force_inside_mujocos_pyramid(solver, robot, srb):
     """A reference that asks for a hard diagonal push: the paper's box rows let a leg use
-    |f_x| + |f_y| up to 2 mu f_z (beyond MuJoCo's pyramidal cone); nmpc.friction = diamond keeps
+    |f_x| + |f_y| up to 2 mu f_z (beyond MuJoCo's pyramidal cone); contact.nmpc_cone = diamond keeps
     every stance leg within |f_x| + |f_y| <= mu f_z, the box rows then hold too."""
-    diamond = robot.model_copy(update={"nmpc": robot.nmpc.model_copy(update={"friction": "diamond"})})
+    diamond = robot.model_copy(update={"contact": robot.contact.model_copy(update={"nmpc_cone": "diamond"})})
     x0, _, contacts, feet = _problem(robot, srb, t=0.05)
     n, dt, h = robot.nmpc.horizon, robot.nmpc.ts_s, robot.stand.nominal_height_m
     x_ref = reference.from_velocity(x0, (1.5, 1.5, 0.0), n, dt, h)
@@ -105,8 +105,8 @@ def test_diamond_friction_keeps_the_diagonal_force_inside_mujocos_pyramid(solver
         for _ in range(5):
             res = m.solve(x0, x_ref, contacts, feet)
         assert res.status in (OK, MAX_ITER), res.message
-        worst[name] = force_violation(res.u, contacts, robot.nmpc.mu, robot.nmpc.fz_max_n, "diamond")["pyramid"]
-        assert max(force_violation(res.u, contacts, robot.nmpc.mu, robot.nmpc.fz_max_n).values()) <= TOL_N
+        worst[name] = force_violation(res.u, contacts, robot.contact.mu, robot.contact.fz_max_n, "diamond")["pyramid"]
+        assert max(force_violation(res.u, contacts, robot.contact.mu, robot.contact.fz_max_n).values()) <= TOL_N
     assert worst["box"] > 1.0, worst  # newtons beyond the diamond
     assert worst["diamond"] <= TOL_N, worst
 
@@ -127,7 +127,7 @@ def test_non_finite_input_gives_a_finite_fallback(solver, nmpcs, robot, srb):
     assert res.status == FALLBACK and "shifted previous" in res.message
     assert np.isfinite(res.x).all() and np.isfinite(res.u).all()
     np.testing.assert_array_equal(res.x[:-1], good.x[1:])
-    assert max(force_violation(res.u, contacts, robot.nmpc.mu, robot.nmpc.fz_max_n).values()) <= TOL_N
+    assert max(force_violation(res.u, contacts, robot.contact.mu, robot.contact.fz_max_n).values()) <= TOL_N
     for what in ("x_ref", "feet"):
         args = {"x0": x0, "x_ref": x_ref.copy(), "contacts": contacts, "feet": feet.copy()}
         if what == "x_ref":

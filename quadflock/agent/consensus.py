@@ -121,6 +121,13 @@ def consensus_potential(p_xy, points, eps: float, sigma: float, weights=None, rh
     return u.sum(axis=-1)
 
 
+def consensus_cost(p_xy, points, w: float, eps: float, sigma: float, weights=None,
+                   rho_lin: float | None = None) -> float:
+    """Eq. 15's consensus term of a plan, w sum_k U^i(p_k, p_hat_k) (U^i eq. 16), numpy: p_xy
+    (K, 2) the plan's COM xy, points (K, M, 2) the neighbours' predictions at the same knots."""
+    return float(w * consensus_potential(p_xy, points, eps, sigma, weights, rho_lin).sum())
+
+
 def consensus_gradient(p_xy, points, eps: float, sigma: float, weights=None, rho_lin: float | None = None):
     """d U^i / d p_xy (numpy): p_xy (2,), points (M, 2) -> (2,). The force on the robot is its negative."""
     p_xy, points = np.asarray(p_xy, dtype=float), np.asarray(points, dtype=float).reshape(-1, 2)
@@ -170,6 +177,6 @@ def equilibrium_stiffness(eps: float, sigma: float) -> float:
 
 __all__ = [
     "lj_equilibrium", "lj_max_attraction_distance", "lj_potential", "lj_gradient", "lj_curvature",
-    "clipped_potential", "clipped_gradient", "clipped_curvature", "consensus_potential", "consensus_gradient",
+    "clipped_potential", "clipped_gradient", "clipped_curvature", "consensus_potential", "consensus_cost", "consensus_gradient",
     "convexified_hessian", "equilibrium_stiffness",
 ]

@@ -48,6 +48,7 @@ import numpy as np
 
 from ..common.a1 import SrbParams
 from ..common.config import RobotConfig
+from . import slots
 from .nmpc import FALLBACK, MAX_ITER, OK, NmpcResult
 from .srb import G0, NX, N_LEGS
 
@@ -159,10 +160,10 @@ def balance_moments(f, feet, com, stance, damping: float = 1e-6) -> np.ndarray:
 
 def select_slots(p0, neighbours, obstacles, margins, n_neighbours: int, n_obstacles: int, n_stages: int,
                  neighbour_range_m: float, obstacle_range_m: float):
-    """The range cut and nearest-first fixed slots (as ``nmpc.py``'s): neighbours (K+1, M, 2)
-    (resampled to ``n_stages`` + 1 knots: cut, or continued at the last predicted velocity),
-    obstacles (M, 2|3). Returns (nb (n+1, J, 2), margins (J,), obs (L, 3), active (J+L,), counts
-    (nb used, nb dropped, obs used, obs dropped)); unused slots sit at p0 and are masked."""
+    """The range cut and nearest-first fixed slots of ``slots.py``: neighbours (K+1, M, 2)
+    (resampled to ``n_stages`` + 1 knots, ``slots.resample``), obstacles (M, 2|3). Returns (nb
+    (n+1, J, 2), margins (J,), obs (L, 3), active (J+L,), counts (nb used, nb dropped, obs used,
+    obs dropped)); unused slots sit at p0 and are masked."""
     J, L, n = n_neighbours, n_obstacles, n_stages
     p0 = np.asarray(p0, float)[:2]
     nb = np.tile(p0, (n + 1, J, 1))
@@ -172,29 +173,18 @@ def select_slots(p0, neighbours, obstacles, margins, n_neighbours: int, n_obstac
     act = np.zeros(J + L)
     nu = nd = ou = od = 0
     if neighbours is not None and np.size(neighbours) and J:
-        a = np.asarray(neighbours, float)
-        if a.shape[0] < n + 1:  # continue at the last predicted velocity
-            v = a[-1] - a[-2] if a.shape[0] > 1 else np.zeros_like(a[-1])
-            extra = a[-1][None] + np.arange(1, n + 2 - a.shape[0])[:, None, None] * v[None]
-            a = np.concatenate([a, extra])
-        a = a[:n + 1]
-        e = a - p0
-        d = (e * e).sum(axis=2).min(axis=0)
-        near = np.flatnonzero(d <= neighbour_range_m ** 2)
-        near = near[np.argsort(d[near], kind="stable")]
-        nu, nd = min(len(near), J), max(len(near) - J, 0)
-        nb[:, :nu] = a[:, near[:nu]]
+        a = slots.resample(np.asarray(neighbours, float), n)
+        pk = slots.pick(slots.approach_sq(a, p0), neighbour_range_m ** 2, J)
+        nu, nd = pk.used, pk.dropped
+        nb[:, :nu] = a[:, pk.idx]
         act[:nu] = 1.0
         if margins is not None:
-            mrg[:nu] = np.asarray(margins, float).reshape(-1)[near[:nu]]
+            mrg[:nu] = np.asarray(margins, float).reshape(-1)[pk.idx]
     if obstacles is not None and np.size(obstacles) and L:
-        o = np.asarray(obstacles, float)
-        r = o[:, 2] if o.shape[1] == 3 else np.zeros(len(o))
-        s = np.hypot(*(o[:, :2] - p0).T) - r
-        near = np.flatnonzero(s <= obstacle_range_m)
-        near = near[np.argsort(s[near], kind="stable")]
-        ou, od = min(len(near), L), max(len(near) - L, 0)
-        obs[:ou, :2], obs[:ou, 2] = o[near[:ou], :2], r[near[:ou]]
+        o = slots.as_obstacles(obstacles)
+        pk = slots.pick(slots.surface_distance(o, p0), obstacle_range_m, L)
+        ou, od = pk.used, pk.dropped
+        obs[:ou] = o[pk.idx]
         act[J:J + ou] = 1.0
     return nb, mrg, obs, act, (nu, nd, ou, od)
 
@@ -211,7 +201,7 @@ class LipNmpc:
         self.mass = srb.mass
         self.height = robot_cfg.stand.nominal_height_m + float(srb.com_offset_body[2])  # COM above the ground
         self.w2 = G0 / self.height
-        self.mu = robot_cfg.nmpc.mu
+        self.mu = robot_cfg.contact.mu
         self.d_th = robot_cfg.hocbf.d_th
         self.neighbour_range_m, self.obstacle_range_m = robot_cfg.hocbf.neighbour_range_m, \
             robot_cfg.hocbf.obstacle_range_m

@@ -30,6 +30,7 @@ import pinocchio as pin
 from ..common import a1, msgs
 from ..common.config import AgentCfg, RobotConfig
 from . import footsteps as fs
+from . import slots
 from .command import ARRIVE_M, CommandReference, PlannedReference, approach
 from .controller import JointCommand, PlanContext, PlanResult
 from .deadlock import ReferenceOffset, right_hand_bias
@@ -234,21 +235,21 @@ class LocomotionPlanner:
         if ctx is None:
             return pts, vel, thr, act
         p0 = np.asarray(x0, float)[:2]
-        nbs = sorted(ctx.neighbours, key=lambda e: float(np.hypot(*(e.xy[0] - p0))))[:J]
-        for i, e in enumerate(nbs):
-            pts[i] = e.xy[0]
-            if e.alive and len(e.xy) > 1:
-                vel[i] = (e.xy[1] - e.xy[0]) / self.ts
-            thr[i] += e.margin_m
-            act[i] = 1.0
+        nbs = ctx.neighbours
+        if J and nbs:
+            pk = slots.pick(np.array([float(np.hypot(*(e.xy[0] - p0))) for e in nbs]), None, J)
+            for i, e in enumerate(nbs[j] for j in pk.idx):
+                pts[i] = e.xy[0]
+                if e.alive and len(e.xy) > 1:
+                    vel[i] = (e.xy[1] - e.xy[0]) / self.ts
+                thr[i] += e.margin_m
+                act[i] = 1.0
         obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
         if L and len(obs):
-            s = np.hypot(*(obs[:, :2] - p0).T) - obs[:, 2]
-            near = np.flatnonzero(s <= self.cbf_range_m)
-            near = near[np.argsort(s[near], kind="stable")][:L]
-            pts[J:J + len(near)] = obs[near, :2]
-            thr[J:J + len(near)] += obs[near, 2]
-            act[J:J + len(near)] = 1.0
+            pk = slots.pick(slots.surface_distance(obs, p0), self.cbf_range_m, L)
+            pts[J:J + pk.used] = obs[pk.idx, :2]
+            thr[J:J + pk.used] += obs[pk.idx, 2]
+            act[J:J + pk.used] = 1.0
         return pts, vel, thr, act
 
     def _team_args(self, ctx: PlanContext | None) -> dict:

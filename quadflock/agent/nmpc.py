@@ -92,8 +92,10 @@ import numpy as np
 
 from ..common.a1 import SrbParams
 from ..common.config import RobotConfig
+from ..common.contact import FrictionCone
 from .cbf import distance_barrier, psi2
-from .consensus import consensus_potential, convexified_hessian
+from . import slots
+from .consensus import consensus_cost, convexified_hessian, consensus_potential
 from .srb import G0, NU, NX, N_LEGS, SrbModel, srb_step
 
 SOLVERS = ("ipopt", "sqp_hpipm")
@@ -104,7 +106,7 @@ _TWO_PI = 2.0 * np.pi
 _N_PYR = 4  # friction pyramid rows per leg
 _PSI2_ROW_SCALE = 100.0  # sqp_hpipm: the QP row is 100 psi_2 >= 0 (exact; psi_2 ~ 1e-3 m is small for the IPM)
 _EMPTY = np.zeros(0)
-_PARK_M = 1.0e3  # unused neighbour/obstacle slots sit this far (x and y) from the robot
+_PARK_M = slots.PARK_M
 _H_PARKED = 10.0  # h of an unused (masked) slot: constant, never binding (psi_2 = alpha1 alpha2 10 > 0)
 ACCEPT_VIOLATION_N = 1e-3  # an iterate stopped by an iteration limit is used if its GRFs violate no bound by more
 
@@ -138,48 +140,13 @@ def cost_weights(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def force_bounds(contacts: np.ndarray, mu: float, fz_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """Box bounds (lb, ub) (n, 12) on the GRFs for a contact schedule (n, 4): stance legs
-    0 <= f_z <= fz_max and |f_x|, |f_y| <= mu fz_max (the pyramid does the rest); swing 0."""
-    c = np.repeat(np.asarray(contacts, dtype=float), 3, axis=1)  # (n, 12)
-    per = np.tile([mu * fz_max, mu * fz_max, fz_max], N_LEGS)
-    ub = c * per
-    lb = -c * np.tile([mu * fz_max, mu * fz_max, 0.0], N_LEGS)
-    return lb, ub
+    """Box bounds (lb, ub) (n, 12) on the GRFs for a contact schedule (n, 4) (``FrictionCone.bounds``)."""
+    return FrictionCone("box", mu, fz_max).bounds(contacts)
 
 
 def force_violation(u: np.ndarray, contacts: np.ndarray, mu: float, fz_max: float, friction: str = "box") -> dict:
-    """Worst violations (N, >= 0) of a GRF plan: friction pyramid (``friction``: "box" or
-    "diamond", as ``_pyramid``), 0 <= f_z <= fz_max, swing f = 0."""
-    f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3)
-    c = np.asarray(contacts, dtype=bool)[: f.shape[0]]
-    fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
-    if friction == "diamond":
-        pyr = np.abs(fx) + np.abs(fy) - mu * fz
-    else:
-        pyr = np.maximum.reduce([np.abs(fx) - mu * fz, np.abs(fy) - mu * fz])
-    bnd = np.maximum(-fz, fz - fz_max)
-    swing = np.abs(f).max(axis=-1)
-    z = np.zeros(1)
-    return {
-        "pyramid": float(np.max(np.concatenate([pyr[c], z]))),
-        "fz_bounds": float(np.max(np.concatenate([bnd[c], z]))),
-        "swing": float(np.max(np.concatenate([swing[~c], z]))),
-    }
-
-
-def _pyramid(u_k, mu: float, friction: str = "box"):
-    """Friction pyramid rows (<= 0), 4 per leg (paper eq. 14's FC). "box": f_x - mu f_z,
-    -f_x - mu f_z, f_y - mu f_z, -f_y - mu f_z, i.e. |f_x|, |f_y| <= mu f_z. "diamond":
-    +-f_x +- f_y - mu f_z, i.e. |f_x| + |f_y| <= mu f_z, MuJoCo's pyramidal cone (the box's
-    corners ask the ground for sqrt(2) mu f_z, 41 % more than it gives on the diagonal)."""
-    rows = []
-    for i in range(N_LEGS):
-        fx, fy, fz = u_k[3 * i], u_k[3 * i + 1], u_k[3 * i + 2]
-        if friction == "diamond":
-            rows += [fx + fy - mu * fz, fx - fy - mu * fz, -fx + fy - mu * fz, -fx - fy - mu * fz]
-        else:
-            rows += [fx - mu * fz, -fx - mu * fz, fy - mu * fz, -fy - mu * fz]
-    return ca.vertcat(*rows)
+    """Worst violations (N, >= 0) of a GRF plan (``FrictionCone.violation`` of shape ``friction``)."""
+    return FrictionCone(friction, mu, fz_max).violation(u, contacts)
 
 
 class Nmpc:
@@ -229,8 +196,8 @@ class Nmpc:
         self.w, self.eps, self.sigma, self.rho_lin = cc.w, cc.eps, cc.sigma, cc.rho_lin_m
         self.consensus = bool(self.n_neighbours > 0 and self.w > 0 and (consensus is None or consensus))
         self.N, self.dt = cfg.horizon, cfg.ts_s
-        self.mu, self.fz_max = cfg.mu, cfg.fz_max_n
-        self.friction = cfg.friction
+        self.cone = FrictionCone.from_config(robot_cfg.contact, "nmpc")
+        self.mu, self.fz_max, self.friction = self.cone.mu, self.cone.fz_max, self.cone.shape
         self.model = SrbModel.from_params(srb)
         self.q, self.p, self.r = cost_weights(cfg)
         self.cost_scale = cfg.cost_scale
@@ -322,7 +289,7 @@ class Nmpc:
         g = []
         for k in range(N):
             g.append(srb_step(xs[k], us[k], FEET[12 * k:12 * (k + 1)], self.model, self.dt) - xs[k + 1])
-            g.append(_pyramid(us[k], self.mu, self.friction))
+            g.append(self.cone.rows(us[k]))
         ng_stage = NX + _N_PYR * N_LEGS
         lbg = np.zeros((N, ng_stage))
         lbg[:, NX:] = -np.inf
@@ -396,7 +363,7 @@ class Nmpc:
             rows.append(gap)
             lbg.append(ca.DM.zeros(nxa))
             ubg.append(ca.DM.zeros(nxa))
-            rows.append(_pyramid(us[k], mu, self.friction))
+            rows.append(self.cone.rows(us[k]))
             lbg.append(-ca.inf * ca.DM.ones(_N_PYR * N_LEGS))
             ubg.append(ca.DM.zeros(_N_PYR * N_LEGS))
             ng.append(_N_PYR * N_LEGS)
@@ -435,8 +402,7 @@ class Nmpc:
               "p": ca.vertcat(X0, X0[:2], X0[:2])}[self._hist]
         z0 = ca.substitute(z0, W, ca.vertcat(X0, ca.DM.zeros(nw - NX)))  # h(x_0) from the measured x0
         lbx, ubx = [z0], [z0]
-        per_ub = np.tile([mu * fz_max, mu * fz_max, fz_max], N_LEGS)
-        per_lb = np.tile([mu * fz_max, mu * fz_max, 0.0], N_LEGS)
+        per_lb, per_ub = self.cone.stage_limits()
         for k in range(N):
             c = ca.vertcat(*[C[N_LEGS * k + i] for i in range(N_LEGS) for _ in range(3)])
             lbx.append(-c * ca.DM(per_lb))
@@ -502,8 +468,7 @@ class Nmpc:
         x = np.asarray(x, dtype=float)
         nb, _, act = self._hocbf_params(x[0], neighbours, None, gain=consensus_gain)
         pts = self._nb_xy(nb)[:self.N]
-        return float(self.w * consensus_potential(x[:self.N, :2], pts, self.eps, self.sigma, self._lj_weights(act),
-                                                  self.rho_lin).sum())
+        return consensus_cost(x[:self.N, :2], pts, self.w, self.eps, self.sigma, self._lj_weights(act), self.rho_lin)
 
     def reset(self) -> None:
         """Forget the previous solution (warm start, fallback)."""
@@ -519,20 +484,7 @@ class Nmpc:
         return u.reshape(c.shape[0], NU)
 
     def _project_u(self, u: np.ndarray, contacts: np.ndarray) -> np.ndarray:
-        f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3).copy()
-        c = np.asarray(contacts, dtype=bool)
-        f[..., 2] = np.clip(f[..., 2], 0.0, self.fz_max)
-        lim = self.mu * f[..., 2]
-        if self.friction == "diamond":  # scale the tangential force into |f_x| + |f_y| <= mu f_z
-            t = np.abs(f[..., 0]) + np.abs(f[..., 1])
-            k = np.where(t > lim, lim / np.maximum(t, 1e-12), 1.0)
-            f[..., 0] *= k
-            f[..., 1] *= k
-        else:
-            f[..., 0] = np.clip(f[..., 0], -lim, lim)
-            f[..., 1] = np.clip(f[..., 1], -lim, lim)
-        f[~c] = 0.0
-        return f.reshape(-1, NU)
+        return self.cone.project(u, contacts)
 
     def _shifted(self) -> tuple[np.ndarray, np.ndarray] | None:
         if self._prev is None:
@@ -618,20 +570,16 @@ class Nmpc:
             if a.ndim != 3 or a.shape[0] != N + 1 or a.shape[2] != 2 or (J == 0 and a.shape[1]):
                 raise ValueError(f"nmpc.solve: neighbours must be ({N + 1}, M, 2) with neighbour slots "
                                  f"(n_neighbours = {J}), got {a.shape}")
-            e = a - p0
-            d = (e * e).sum(axis=2).min(axis=0)  # nearest approach over the horizon, squared, per neighbour
-            near = np.flatnonzero(d <= self.neighbour_range_m ** 2)
-            if len(near) > J:  # more in range than slots: the nearest
-                near = near[np.argsort(d[near], kind="stable")]
-            nb_used, nb_drop = min(len(near), J), max(len(near) - J, 0)
-            nb[:, :nb_used] = a[:, near[:nb_used]]
+            pk = slots.pick(slots.approach_sq(a, p0), self.neighbour_range_m ** 2, J, sort_all=False)
+            nb_used, nb_drop = pk.used, pk.dropped
+            nb[:, :nb_used] = a[:, pk.idx]
             act[:nb_used] = 1.0
             if margins is not None:
                 mg = np.asarray(margins, dtype=float).reshape(-1)
                 if mg.shape != (a.shape[1],) or (mg < 0).any():
                     raise ValueError(f"nmpc.solve: neighbour_margins must be ({a.shape[1]},), >= 0 (m), "
                                      f"one per neighbour, got {mg.shape}")
-                mrg[:nb_used] = mg[near[:nb_used]]
+                mrg[:nb_used] = mg[pk.idx]
         obs = np.zeros((3, L))
         obs[:2] = (p0 + _PARK_M)[:, None]
         if obstacles is not None and np.size(obstacles):
@@ -639,15 +587,10 @@ class Nmpc:
             if o.ndim != 2 or o.shape[1] not in (2, 3) or (L == 0 and o.shape[0]):
                 raise ValueError(f"nmpc.solve: obstacles must be (M, 2 or 3) with obstacle slots "
                                  f"(n_obstacles = {L}), got {o.shape}")
-            r = o[:, 2] if o.shape[1] == 3 else np.zeros(len(o))
-            e = o[:, :2] - p0
-            s = np.sqrt((e * e).sum(axis=1)) - r  # to the surface
-            near = np.flatnonzero(s <= self.obstacle_range_m)
-            if len(near) > L:  # more in range than slots: the nearest
-                near = near[np.argsort(s[near], kind="stable")]
-            ob_used, ob_drop = min(len(near), L), max(len(near) - L, 0)
-            obs[:2, :ob_used] = o[near[:ob_used], :2].T
-            obs[2, :ob_used] = r[near[:ob_used]]
+            o = slots.as_obstacles(o)
+            pk = slots.pick(slots.surface_distance(o, p0, hypot=False), self.obstacle_range_m, L, sort_all=False)
+            ob_used, ob_drop = pk.used, pk.dropped
+            obs[:, :ob_used] = o[pk.idx].T
             act[J:J + ob_used] = 1.0
         act[J + L:] = act[:J] * gain  # the LJ weights
         if record:
@@ -734,7 +677,7 @@ class Nmpc:
         if status == FALLBACK or not (np.isfinite(x).all() and np.isfinite(u).all()):
             return self._fallback(t0, msg or f"{self.solver}: non-finite solution", x0, x_ref, contacts)
         if status == MAX_ITER:  # an unconverged iterate is used only if its GRFs are admissible
-            worst = max(force_violation(u, contacts, self.mu, self.fz_max, self.friction).values())
+            worst = max(self.cone.violation(u, contacts).values())
             if worst > ACCEPT_VIOLATION_N:
                 return self._fallback(t0, f"{msg}, iterate violates the force constraints by {worst:.3g} N",
                                       x0, x_ref, contacts)
@@ -746,8 +689,8 @@ class Nmpc:
         if self.consensus:  # eq. 15's w U, with the slots of this solve
             J = self.n_neighbours
             pts = self._nb_xy(args[4])[:self.N]
-            cost += float(self.w * consensus_potential(x[:self.N, :2], pts, self.eps, self.sigma, self._lj_weights(args[6]),
-                                                       self.rho_lin).sum())
+            cost += consensus_cost(x[:self.N, :2], pts, self.w, self.eps, self.sigma, self._lj_weights(args[6]),
+                                   self.rho_lin)
         nu, nd, ou, od = self._sel
         if nd or od:
             cut = f"range cut: {nd} neighbour(s), {od} obstacle(s) in range without a slot"
@@ -837,7 +780,7 @@ class Nmpc:
         xg, ug = self._guess(x0, x_ref, contacts, project=True)
         v0 = np.empty((N, blk))
         v0[:, :NU], v0[:, NU:] = ug, xg[1:]
-        lb_u, ub_u = force_bounds(contacts, self.mu, self.fz_max)
+        lb_u, ub_u = self.cone.bounds(contacts)
         lbx = np.full((N, blk), -np.inf)
         ubx = np.full((N, blk), np.inf)
         lbx[:, :NU], ubx[:, :NU] = lb_u, ub_u

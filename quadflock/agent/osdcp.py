@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .slots import extrapolate
+
 KEEP = 8  # plans kept per neighbour
 DEAD_EXTRAPOLATION_S = 0.2  # a vanished neighbour's last plan is followed this far, then held
 
@@ -132,8 +134,7 @@ def shifted_xy(x: np.ndarray, shift: int, n: int, ts: float, held: bool = False)
     inside = k <= m
     xy[inside] = x[k[inside], 0:2]
     if (~inside).any():
-        v = x[m, 3:5]
-        xy[~inside] = x[m, 0:2] + np.outer((k[~inside] - m), v) * ts
+        xy[~inside] = extrapolate(x[m, 0:2], x[m, 3:5], k[~inside] - m, ts)
     if held:
         xy[:] = xy[0]
     return xy

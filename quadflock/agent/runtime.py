@@ -25,7 +25,8 @@ from ..common.faults import FaultyTransport
 from ..common.keys import Keys, parse_alive
 from ..common.timing import LoopTimer
 from ..common.transport import Transport
-from .consensus import consensus_potential
+from . import slots
+from .consensus import consensus_cost
 from .controller import Controller, PlanContext
 from .osdcp import PlanBuffer
 from .safety import SafetyChecker
@@ -50,13 +51,10 @@ def plan_consensus_cost(x: np.ndarray, neighbours, robot: RobotConfig) -> float:
     x = np.asarray(x, float)
     pts = np.stack(live, axis=1)  # (N+1, M, 2)
     n = min(x.shape[0], pts.shape[0]) - 1
-    e = pts[:n + 1] - x[0, :2]
-    d = (e * e).sum(axis=2).min(axis=0)
-    near = np.flatnonzero(d <= hc.neighbour_range_m ** 2)
-    near = near[np.argsort(d[near], kind="stable")][:hc.max_neighbours]
-    if not len(near) or n < 1:
+    pk = slots.pick(slots.approach_sq(pts[:n + 1], x[0, :2]), hc.neighbour_range_m ** 2, hc.max_neighbours)
+    if not pk.used or n < 1:
         return 0.0
-    return float(c.w * consensus_potential(x[:n, :2], pts[:n, near], c.eps, c.sigma, rho_lin=c.rho_lin_m).sum())
+    return consensus_cost(x[:n, :2], pts[:n, pk.idx], c.w, c.eps, c.sigma, rho_lin=c.rho_lin_m)
 
 
 class AgentCore:

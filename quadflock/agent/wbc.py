@@ -11,7 +11,7 @@ QP (variables x = [dv (18), f (3 nc)], nc = number of stance feet; ``wbc_tasks``
                                               GRF tracking, a small regularisation
     s.t. M[:6] dv + h[:6] = Jc[:, :6]^T f     floating-base dynamics (the six unactuated rows)
          Jc dv + Jdot_c v = 0                 stance feet fixed
-         |f_x| + |f_y| <= mu f_z, 0 <= f_z <= fz_max   friction pyramid (``nmpc.mu``, ``nmpc.fz_max_n``;
+         |f_x| + |f_y| <= mu f_z, 0 <= f_z <= fz_max   friction cone (``contact``, common/contact.py;
                                               the shape of MuJoCo's pyramidal cone, ``wbc_tasks``)
          |M[6:] dv + h[6:] - Jc[:, 6:]^T f| <= tau_max   (URDF effort limits)
          extra inequality tasks               (the CBF slot: ``step(..., extra=[...])``)
@@ -57,6 +57,7 @@ from .proxsuite_portable import proxqp
 
 from ..common import a1
 from ..common.config import RobotConfig
+from ..common.contact import FrictionCone
 from . import wbc_tasks as T
 from .state import quat_to_rot
 
@@ -248,7 +249,7 @@ class _StanceQp:
         self.Jc = np.zeros((3 * nc, NV))
         self.drift = np.zeros(3 * nc)
         self.f_ref = np.zeros(3 * nc)
-        fric = T.friction_pyramid(nc, wbc.mu, wbc.fz_max)
+        fric = T.friction_task(nc, wbc.cone)
         self.C[:self.r_tau, NV:] = fric.C
         self.l[:self.r_tau], self.u[:self.r_tau] = fric.l, fric.u
         self.l[self.r_extra:], self.u[self.r_extra:] = -1.0, 1.0  # unused extra rows: 0 in [-1, 1]
@@ -347,8 +348,8 @@ class Wbc:
         self._fk_data = self.model.createData()
         self.foot_ids = tuple(self.model.getFrameId(f) for f in a1.FOOT_FRAMES)
         self.tau_max = np.array(self.model.effortLimit[6:], dtype=float)
-        self.mu = float(robot_cfg.nmpc.mu)
-        self.fz_max = float(robot_cfg.nmpc.fz_max_n)
+        self.cone = FrictionCone.from_config(robot_cfg.contact, "wbc")
+        self.mu, self.fz_max = self.cone.mu, self.cone.fz_max
         self.damping_kd = float(robot_cfg.safety.damping_kd)
         self.n_extra_ineq = int(n_extra_ineq)
         srb = a1.srb_params(robot_cfg)

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from ..common.contact import FrictionCone
+
 NV = 18  # generalised velocity: 6 free flyer + 12 joints
 F_COL0 = NV  # first force column
 
@@ -244,33 +246,17 @@ def torque_rows(M: np.ndarray, h: np.ndarray, Jc: np.ndarray, tau_max: np.ndarra
     np.subtract(tau_max, h[6:], out=u)
 
 
-def friction_pyramid(nc: int, mu: float, fz_max: float, col0: int = F_COL0) -> InequalityTask:
-    """Per stance foot (fx, fy, fz): |fx| + |fy| <= mu fz, 0 <= fz <= fz_max, as 5 rows:
-    fx + fy and fx - fy each in [-mu fz, mu fz] (two rows apiece), fz in [0, fz_max]. The
-    open sides get the finite bound 4 mu fz_max, which every force in the pyramid satisfies.
-
-    The pyramid's edges are n +- mu t_x and n +- mu t_y: the shape of MuJoCo's (default)
-    pyramidal friction cone, whose tangential force is at most mu_sim fn along the contact
-    axes but mu_sim fn / sqrt(2) along the diagonals. The box |fx|, |fy| <= mu fz this
-    replaces allowed sqrt(2) mu = 0.85 fz on the diagonals, more than the sim's feet
-    (friction 0.8) hold there (0.57 fz): a stance foot pushed sideways while braking slid
-    10 cm and the robot fell (random_scenario(1, distance=3), robot 2 at 3.2 s). This
-    pyramid is also inscribed in the circular cone of mu, so it is safe on real ground too.
-    """
-    C = np.zeros((5 * nc, 3 * nc))
-    l = np.zeros(5 * nc)
-    u = np.zeros(5 * nc)
-    big = 4.0 * mu * fz_max
-    for k in range(nc):
-        r, c = 5 * k, 3 * k
-        for a, sy in enumerate((1.0, -1.0)):  # fx + fy, fx - fy
-            C[r + 2 * a, c], C[r + 2 * a, c + 1], C[r + 2 * a, c + 2] = 1.0, sy, -mu
-            l[r + 2 * a], u[r + 2 * a] = -big, 0.0
-            C[r + 2 * a + 1, c], C[r + 2 * a + 1, c + 1], C[r + 2 * a + 1, c + 2] = 1.0, sy, mu
-            l[r + 2 * a + 1], u[r + 2 * a + 1] = 0.0, big
-        C[r + 4, c + 2] = 1.0
-        l[r + 4], u[r + 4] = 0.0, fz_max
+def friction_task(nc: int, cone: FrictionCone, col0: int = F_COL0) -> InequalityTask:
+    """The contact model's friction cone (paper eq. 14's FC, ``FrictionCone.qp_rows``: 5 rows per
+    stance foot) over the stance feet's forces."""
+    C, l, u = cone.qp_rows(nc)
     return InequalityTask(C, l, u, "friction_pyramid", col0)
+
+
+def friction_pyramid(nc: int, mu: float, fz_max: float, col0: int = F_COL0) -> InequalityTask:
+    """``friction_task`` of the diamond cone |fx| + |fy| <= mu fz, 0 <= fz <= fz_max (the shape of
+    MuJoCo's pyramidal cone; docs/notes/contact.md)."""
+    return friction_task(nc, FrictionCone("diamond", mu, fz_max), col0)
 
 
 def com_distance_cbf_rows(R: np.ndarray, v_local: np.ndarray, omega_b: np.ndarray, c_body: np.ndarray,
@@ -324,12 +310,9 @@ def com_distance_cbf_rows(R: np.ndarray, v_local: np.ndarray, omega_b: np.ndarra
 
 
 def in_pyramid(f: np.ndarray, mu: float, fz_max: float, tol: float = 1e-6) -> bool:
-    """Whether every row of ``f`` (k, 3) lies in the friction pyramid |fx| + |fy| <= mu fz,
-    0 <= fz <= fz_max (``friction_pyramid``), within ``tol``."""
-    f = np.atleast_2d(f)
-    fz = f[:, 2]
-    return bool(np.all(fz >= -tol) and np.all(fz <= fz_max + tol)
-                and np.all(np.abs(f[:, 0]) + np.abs(f[:, 1]) <= mu * fz + tol))
+    """Whether every row of ``f`` (k, 3) lies in the diamond cone of ``friction_pyramid`` within
+    ``tol`` (``FrictionCone.contains``)."""
+    return FrictionCone("diamond", mu, fz_max).contains(f, tol)
 
 
 def stack_inequalities(tasks: Iterable[InequalityTask], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

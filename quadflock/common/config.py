@@ -88,11 +88,6 @@ class NmpcCfg(_Strict):
     r: Pos = 1.0  # paper V-A: R = I
     solver: Literal["ipopt", "sqp_hpipm"] = "sqp_hpipm"
     ipopt_max_iter: Annotated[int, Field(ge=1)] = 8  # paper V-A
-    mu: Pos = 0.6  # friction coefficient of the pyramid; paper: not given
-    fz_max_n: Pos = 250.0  # paper: not given
-    # the NMPC's friction rows (4 per stance leg): "box" |f_x|, |f_y| <= mu f_z (paper eq. 14's FC);
-    # "diamond" |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone and the WBC's rows, ours)
-    friction: Literal["box", "diamond"] = "box"
     cost_scale: Pos = 1.0e4  # exact rescaling: the solvers see J / cost_scale (same minimiser); paper: none
     ipopt_mu_init: Pos = 1.0e-1  # IPOPT's initial barrier (its default); paper: not given
     # sqp_hpipm (not in the paper): HPIPM's mode, iteration cap, initial barrier, residual bounds
@@ -106,6 +101,17 @@ class NmpcCfg(_Strict):
     # sqp_hpipm, HOCBF min form: one more SQP iteration when the solution's nearest neighbour/obstacle
     # differs from the linearisation point's at some stage (the min's kink; ~1.5% of steps)
     hpipm_min_resolve: bool = True
+
+
+class ContactCfg(_Strict):
+    """The friction cone of paper eq. 14's FC (``common/contact.py``), read by the NMPC and the WBC."""
+
+    mu: Pos = 0.6  # friction coefficient of the cone; paper: not given
+    fz_max_n: Pos = 250.0  # normal force cap per foot; paper: not given
+    # the cone's shape per user: "box" |f_x|, |f_y| <= mu f_z (paper eq. 14's FC, linearised);
+    # "diamond" |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone, ours)
+    nmpc_cone: Literal["box", "diamond"] = "box"
+    wbc_cone: Literal["box", "diamond"] = "diamond"
 
 
 class GaitCfg(_Strict):
@@ -253,6 +259,7 @@ class RobotConfig(_Strict):
     stand: StandCfg = StandCfg()
     safety: SafetyCfg = SafetyCfg()
     nmpc: NmpcCfg = NmpcCfg()
+    contact: ContactCfg = ContactCfg()
     gait: GaitCfg = GaitCfg()
     hocbf: HocbfCfg = HocbfCfg()
     consensus: ConsensusCfg = ConsensusCfg()

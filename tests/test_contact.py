@@ -1,0 +1,61 @@
+"""The contact model (common/contact.py): one friction cone, its CasADi rows, box bounds,
+projection, violations, WBC rows and containment agree with each other."""
+import casadi as ca
+import numpy as np
+import pytest
+
+from quadflock.common.config import load_robot
+from quadflock.common.contact import FrictionCone
+
+MU, FZ = 0.6, 250.0
+
+
+@pytest.mark.parametrize("shape", ["box", "diamond"])
+def test_rows_projection_violation_and_containment_agree(shape):
+    cone = FrictionCone(shape, MU, FZ)
+    rng = np.random.default_rng(0)
+    u = rng.normal(0.0, 80.0, (50, 12))
+    u[:, 2::3] = rng.uniform(-20.0, 300.0, (50, 4))
+    contacts = rng.random((50, 4)) > 0.3
+    rows = ca.Function("rows", [U := ca.SX.sym("u", 12)], [cone.rows(U)])
+    for uk, ck in zip(u, contacts):
+        f = uk.reshape(4, 3)
+        g = np.asarray(rows(uk)).ravel().reshape(4, 4)
+        for leg in range(4):
+            inside = cone.contains(f[leg], tol=1e-9)
+            assert inside == bool((g[leg] <= 1e-9).all() and -1e-9 <= f[leg, 2] <= FZ + 1e-9)
+    p = cone.project(u, contacts)
+    v = cone.violation(p, contacts)
+    assert max(v.values()) <= 1e-9
+    assert all(cone.contains(f) for f in p.reshape(-1, 4, 3)[contacts])
+    assert max(cone.violation(u, contacts).values()) > 1.0  # the raw forces do violate
+    lb, ub = cone.bounds(contacts)
+    assert np.all(p >= lb - 1e-12) and np.all(p <= ub + 1e-12)
+
+
+@pytest.mark.parametrize("shape", ["box", "diamond"])
+def test_wbc_rows_hold_exactly_the_cone(shape):
+    cone = FrictionCone(shape, MU, FZ)
+    C, l, u = cone.qp_rows(2)
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        f = np.r_[rng.normal(0, 100, 2), rng.uniform(-10, 280), rng.normal(0, 100, 2), rng.uniform(-10, 280)]
+        r = C @ f
+        assert bool(np.all(r >= l - 1e-9) and np.all(r <= u + 1e-9)) == cone.contains(f.reshape(2, 3), tol=1e-9)
+
+
+def test_box_and_diamond_differ_on_the_diagonal_and_bad_cones_are_refused():
+    f = np.array([0.5, 0.5, 1.0])
+    assert FrictionCone("box", MU, FZ).contains(f) and not FrictionCone("diamond", MU, FZ).contains(f)
+    with pytest.raises(ValueError, match="cone shape"):
+        FrictionCone("circle", MU, FZ)
+    with pytest.raises(ValueError, match="mu and fz_max"):
+        FrictionCone("box", 0.0, FZ)
+
+
+def test_the_robot_config_gives_each_user_its_cone():
+    rc = load_robot("a1")
+    nm, wb = FrictionCone.from_config(rc.contact, "nmpc"), FrictionCone.from_config(rc.contact, "wbc")
+    assert (nm.shape, wb.shape) == ("box", "diamond") and nm.mu == wb.mu == rc.contact.mu
+    with pytest.raises(ValueError, match="user"):
+        FrictionCone.from_config(rc.contact, "planner")
