@@ -272,7 +272,7 @@ def test_consensus_nmpc_has_no_cbf_rows_and_keeps_the_lj_term(solver):
     srb = a1.srb_params(ROBOT)
     c = Nmpc(ROBOT, srb, solver=solver, n_neighbours=1, cbf=False)
     plain = Nmpc(ROBOT, srb, solver=solver)
-    assert c.consensus and c.slots and not c.hocbf and (solver != "sqp_hpipm" or c._hist == "") and getattr(c, "_n_cbf_rows", 0) == 0
+    assert c.consensus and c.slots and not c.hocbf and (solver != "sqp_hpipm" or c.backend.hist == "") and getattr(c.backend, "n_cbf_rows", 0) == 0
     N, h = ROBOT.nmpc.horizon, ROBOT.stand.nominal_height_m + float(srb.com_offset_body[2])
     x0 = np.zeros(12)
     x0[2] = h

@@ -102,10 +102,10 @@ def test_nmpc_barrier_is_the_min_over_its_pairs(seed, slots):
     np.testing.assert_array_equal(m_pp.hocbf_values(x, nb, obs), pairs)
     np.testing.assert_allclose(m_min.hocbf_values(x, nb, obs)[:, 0], pairs.min(axis=1), atol=1e-12)
     # the symbolic barriers of both problems, at stage 3
-    nbp, obp, act = m_min._hocbf_params(x[0], nb, obs)
+    nbp, obp, act, _ = m_min.problem.pack_team(x[0], nb, obs)
     X, NB, OB, AC = ca.SX.sym("x", 12), ca.SX.sym("nb", nbp.size), ca.SX.sym("ob", obp.size), ca.SX.sym("a", act.size)
     for m, want in ((m_min, pairs[3].min()), (m_pp, pairs[3])):
-        f = ca.Function("h", [X, NB, OB, AC], [m._barriers(X, NB, OB, AC, 3)])
+        f = ca.Function("h", [X, NB, OB, AC], [m.problem.barriers(X, NB, OB, AC, 3)])
         np.testing.assert_allclose(np.array(f(x[3], nbp, obp, act)).ravel(), np.atleast_1d(want), atol=1e-9)
 
 
@@ -122,7 +122,8 @@ def test_range_cut_and_fixed_slots(slots):
     np.testing.assert_array_equal(h[:, :2], _H_PARKED)
     want = sorted(np.linalg.norm(near[:, :2], axis=1) - 0.6 - near[:, 2])[:3]
     np.testing.assert_allclose(np.sort(h[0, 2:]), want, atol=1e-12)
-    assert m._hocbf_params(x0, None, obs, record=True)[2].tolist() == [0, 0, 1, 1, 1, 0, 0] and m._sel == (0, 0, 3, 1)
+    _, _, act, sel = m.problem.pack_team(x0, None, obs)
+    assert act.tolist() == [0, 0, 1, 1, 1, 0, 0] and sel == (0, 0, 3, 1)
     # nothing in range: every slot parked and masked, the problem unchanged in size
     h_none = m.barrier_pairs(x, None, far)
     np.testing.assert_array_equal(h_none, _H_PARKED)
@@ -130,7 +131,7 @@ def test_range_cut_and_fixed_slots(slots):
     k = np.arange(N + 1)[:, None]
     nb = np.stack([np.hstack([np.full((N + 1, 1), 12.0), np.zeros((N + 1, 1))]),
                    np.hstack([10.05 - 0.01 * k, np.zeros((N + 1, 1))])], axis=1)
-    assert m._hocbf_params(x0, nb, None)[2][:2].tolist() == [1.0, 0.0]
+    assert m.problem.pack_team(x0, nb, None)[2][:2].tolist() == [1.0, 0.0]
 
 
 # --------------------------------------------------------------------------- closed loops

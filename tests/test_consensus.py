@@ -130,7 +130,7 @@ def test_w_zero_removes_the_term(robot, srb):
         ref = Nmpc(robot, srb, solver=solver, n_neighbours=1, consensus=False)
         assert not ref.consensus
         if solver == "sqp_hpipm":  # the QP's Hessian is the constant tracking one: no LJ entries
-            assert m._qp_data.sparsity_out(0).nnz() == m._H.nnz()
+            assert m.backend.qp_data.sparsity_out(0).nnz() == m.backend.H.nnz()
         on = Nmpc(robot, srb, solver=solver, n_neighbours=1)
         assert on.consensus
         assert not Nmpc(robot, srb, solver=solver).consensus  # no neighbour slots, no consensus

@@ -1,4 +1,4 @@
-"""The NMPC of paper eq. 14 (agent/nmpc.py) with both solvers: built once, constraints
+"""The NMPC of paper eq. 14 (agent/nmpc/) with both solvers: built once, constraints
 respected, never a failed answer, and an SRB closed-loop trot (agent/nmpc_bench.py) tracked
 by both, the fast path several times faster than IPOPT-8. The HOCBF: psi_1/psi_2 of every
 returned plan (hypothesis), min and per-pair formulations, the range cut, the DNMPC bench."""
@@ -52,7 +52,7 @@ def _problem(robot, srb, t=0.0, x0=None):
 def test_solve_builds_nothing(solver, nmpcs, robot, srb, monkeypatch):
     m = nmpcs[solver]
     m.reset()
-    fn = m._rti if solver == "sqp_hpipm" else m._nlp
+    fn = m.backend.rti if solver == "sqp_hpipm" else m.backend.nlp
     ids = (id(fn), id(fn.__this__) if hasattr(fn, "__this__") else None)
 
     def boom(*a, **k):
@@ -67,7 +67,7 @@ def test_solve_builds_nothing(solver, nmpcs, robot, srb, monkeypatch):
     for _ in range(3):
         res = m.solve(x0, x_ref, contacts, feet)
         assert res.status in (OK, MAX_ITER), res.message
-    fn2 = m._rti if solver == "sqp_hpipm" else m._nlp
+    fn2 = m.backend.rti if solver == "sqp_hpipm" else m.backend.nlp
     assert (id(fn2), id(fn2.__this__) if hasattr(fn2, "__this__") else None) == ids
 
 
@@ -342,7 +342,7 @@ def test_problem_size_does_not_grow_with_the_map(robot, srb):
     import time
 
     m = Nmpc(robot, srb, n_neighbours=1, n_obstacles=robot.hocbf.max_obstacles)
-    nw, fn = m._nw, m._rti
+    nw, fn = m.backend.nw, m.backend.rti
     x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
     rng = np.random.default_rng(0)
     cpu = {}
@@ -360,7 +360,7 @@ def test_problem_size_does_not_grow_with_the_map(robot, srb):
         assert res.obstacles_used == min(in_range, m.n_obstacles)
         assert res.obstacles_dropped == max(in_range - m.n_obstacles, 0)
         cpu[n] = float(np.median(ts))
-    assert m._nw == nw and m._rti is fn
+    assert m.backend.nw == nw and m.backend.rti is fn
     print(f"\nsolve CPU ms median: 5 obstacles {cpu[5] * 1e3:.2f}, 500 obstacles {cpu[500] * 1e3:.2f}")
     assert cpu[500] < 1.5 * cpu[5] + 0.5e-3
 
@@ -396,3 +396,25 @@ def test_consensus_gain_scales_the_lj_term(solver, robot, srb):
     assert m.consensus_cost(plans["g1"].x, nb, consensus_gain=0.25) == pytest.approx(0.25 * full)
     with pytest.raises(ValueError, match="consensus_gain"):
         m.solve(x0, x_ref, contacts, feet, neighbours=nb, consensus_gain=1.5)
+
+
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_named_constraints_are_reported_by_name(formulation, robot, srb):
+    """The problem registers its constraints by name; every accepted answer reports the worst
+    violation of each (a plan pushed into a neighbour's psi_2 shows under its slot's name)."""
+    m = Nmpc(robot, srb, n_neighbours=1, n_obstacles=1, formulation=formulation)
+    hocbf = ["hocbf/min"] if formulation == "min" else ["hocbf/neighbour_0", "hocbf/obstacle_0"]
+    assert list(m.problem.constraints) == ["dynamics", "friction_cone/FL", "friction_cone/FR", "friction_cone/RL",
+                                          "friction_cone/RR", *hocbf]
+    x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
+    k = np.arange(m.N + 1)
+    ahead = np.column_stack([0.62 - 0.5 * m.dt * k, np.zeros(m.N + 1)])[:, None, :]  # closing, nearly at d_th
+    res = m.solve(x0, x_ref, contacts, feet, neighbours=ahead, obstacles=np.array([[5.0, 5.0, 0.1]]))
+    assert res.status != FALLBACK, res.message
+    assert set(res.violations) == set(m.problem.constraints) | {"fz_bounds", "swing"}
+    assert all(v >= 0.0 for v in res.violations.values())
+    assert res.violations["dynamics"] == res.defect
+    assert res.psi2_violation == max(res.violations[h] for h in hocbf)
+    assert max(res.violations[f"friction_cone/{leg}"] for leg in ("FL", "FR", "RL", "RR")) <= TOL_N
+    if formulation == "per_pair":
+        assert res.violations["hocbf/obstacle_0"] == 0.0  # 7 m away: never binding

@@ -1,4 +1,4 @@
-"""Discrete-time high-order control barrier functions (paper Sec. II, eqs. 8-12; Sec. III).
+"""Discrete-time high-order control barrier functions (paper Sec. II, eqs. 7-10; Sec. III, eq. 13).
 
 Written once for floats, numpy arrays and CasADi symbols alike, so the same function is
 unit tested numerically and used symbolically in the NMPC.
@@ -10,7 +10,8 @@ import numpy as np
 
 
 def psi2(h_k, h_k1, h_k2, alpha1, alpha2):
-    """Discrete-time HOCBF of relative degree 2 (paper eq. 10, r = 2)."""
+    """psi_2 of the discrete-time HOCBF of relative degree 2 (paper eq. 8, r = 2, alpha_a(s) = alpha_a s);
+    the condition psi_2 >= 0 is eq. 10 (eq. 13 in the NMPC)."""
     psi1_k = h_k1 - h_k + alpha1 * h_k
     psi1_k1 = h_k2 - h_k1 + alpha1 * h_k1
     return psi1_k1 - psi1_k + alpha2 * psi1_k
@@ -18,7 +19,7 @@ def psi2(h_k, h_k1, h_k2, alpha1, alpha2):
 
 def distance_barrier(p_xy, points, d_th, radii=None):
     """h = min_l (||p_xy - points_l|| - d_th - radii_l): the paper's h^{i,j} (neighbours) and
-    h^{i,l} (obstacles) of eq. 6 under Sec. V-A's min reformulation (one h per agent).
+    h^{i,l} (obstacles) of eq. 6 under eq. 17's min reformulation (one h per agent).
 
     numpy: p_xy (..., 2), points (..., M, 2), radii (M,) or None -> h (...). CasADi: p_xy a
     2-vector, points a 2M column (x_1, y_1, x_2, ...), radii an M column or None -> scalar.

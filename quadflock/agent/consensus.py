@@ -6,7 +6,7 @@ predicted xy distances to every neighbour, added to the NMPC's stage cost as ``w
 Written once for floats, numpy arrays and CasADi symbols alike (like ``cbf.psi2``), so the
 same function is unit tested numerically and used symbolically in the NMPC.
 
-Two additions of ours, both documented where they are used (nmpc.py, a1.yaml):
+Two additions of ours, both documented where they are used (agent/nmpc/, a1.yaml):
 
 - ``rho_lin`` (``consensus.rho_lin_m``): below this distance the potential is continued
   along its tangent (value and slope continuous, C^1): the repulsive force is clipped to

@@ -26,8 +26,8 @@ Problem (N = ``baselines.euclid_lip.horizon`` stages of ``nmpc.ts_s``)::
          ||p_k - p_hat_j,k|| >= d_th + margin_j     k = 1..N, every neighbour slot (OSDCP predictions)
          ||p_k - o_l|| >= d_th + r_l                k = 1..N, every obstacle slot
 
-(squared, so smooth). The range cut and fixed nearest-first slots of ``nmpc.py`` (same
-``hocbf`` ranges and slot counts): the problem is built once, every changing quantity is a
+(squared, so smooth). The range cut and fixed nearest-first slots of ``slots.py`` (same
+``hocbf`` ranges and slot counts as the SRB NMPC): the problem is built once, every changing quantity is a
 parameter, unused slots are masked. IPOPT, warm-started from the shifted previous solution
 (primal and dual).
 
@@ -55,6 +55,8 @@ from .srb import G0, NX, N_LEGS
 _YAW = 8
 _TWO_PI = 2.0 * np.pi
 SOLVER = "ipopt_lip"
+_STATUS = {"Solve_Succeeded": (OK, ""), "Solved_To_Acceptable_Level": (OK, ""),
+           "Maximum_Iterations_Exceeded": (MAX_ITER, "ipopt: iteration limit")}  # IPOPT return status -> ours
 
 
 # --------------------------------------------------------------------------- LIP maths
@@ -265,6 +267,11 @@ class LipNmpc:
         r = REF[4 * N:]
         J_cost += cfg.p_scale * (ca.dot(qp, (ss[N][0:2] - r[0:2]) ** 2) + ca.dot(qv, (ss[N][2:4] - r[2:4]) ** 2))
         nlp = {"x": W, "p": ca.vertcat(S0, REF, FEET, NB, NBR, OBS, ACT), "f": J_cost, "g": ca.vertcat(*g)}
+        self._compile(nlp, lbg, ubg)
+
+    def _compile(self, nlp: dict, lbg: list, ubg: list) -> None:
+        """IPOPT on the NLP (warm-started, ``baselines.euclid_lip`` options) and its bounds."""
+        N, cfg = self.N, self.cfg
         opts = {"print_time": False, "ipopt": {
             "max_iter": cfg.ipopt_max_iter, "tol": cfg.ipopt_tol, "print_level": 0, "sb": "yes",
             "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
@@ -310,14 +317,7 @@ class LipNmpc:
         """One step: x0 (12) the measured SRB state, x_ref (N+1, 12), contacts (N, 4), feet (N, 4, 3)
         (stance legs' contact points), neighbours (N'+1, M, 2), obstacles (M, 2|3), margins (M,)."""
         t0 = time.perf_counter()
-        N = self.N
-        x0 = np.asarray(x0, float).reshape(NX)
-        x_ref = np.array(x_ref, float).reshape(N + 1, NX)
-        contacts = np.asarray(contacts).reshape(N, N_LEGS).astype(bool)
-        feet = np.array(feet, float).reshape(N, N_LEGS, 3)
-        contacts = np.where(contacts.any(axis=1, keepdims=True), contacts, True)  # no stance: all feet
-        feet[~contacts] = 0.0
-        x_ref[:, _YAW] += _TWO_PI * np.round((x0[_YAW] - x_ref[0, _YAW]) / _TWO_PI)
+        x0, x_ref, contacts, feet = self._inputs(x0, x_ref, contacts, feet)
         team = [a for a in (neighbours, obstacles, neighbour_margins) if a is not None and np.size(a)]
         if not (np.isfinite(x0).all() and np.isfinite(x_ref).all() and np.isfinite(feet).all()
                 and all(np.isfinite(np.asarray(a, float)).all() for a in team)):
@@ -326,11 +326,51 @@ class LipNmpc:
         s0 = np.r_[x0[0:2], x0[3:5]]
         ref = x_ref[:, [0, 1, 3, 4]]
         par = np.concatenate([s0, ref.ravel(), feet[:, :, :2].ravel(), nb.ravel(), nbr, obs.ravel(), act])
+        args = self._warm_start(s0, par, contacts, feet)
+        try:
+            sol = self._nlp(**args)
+        except RuntimeError as exc:
+            return self._fallback(t0, f"ipopt raised: {str(exc).splitlines()[0]}", x0, x_ref, contacts)
+        st = self._nlp.stats()
+        rs, iters = st.get("return_status", ""), int(st.get("iter_count", -1))
+        lam = np.asarray(sol["x"]).ravel()[self._lam_idx].reshape(self.N, 4)
+        if not np.isfinite(lam).all():
+            return self._fallback(t0, f"ipopt: {rs}, non-finite iterate", x0, x_ref, contacts)
+        status, msg = _STATUS.get(rs, (FALLBACK, f"ipopt: {rs}; its iterate rolled out"))
+        lam = project_weights(lam, contacts)
+        self._lam_prev = lam
+        self._duals = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()) if status != FALLBACK \
+            else None
+        x, u = self._plan(x0, x_ref, lam, feet, contacts)
+        msg = self._message(msg, status, x, neighbours, obstacles, neighbour_margins)
+        nu, nd, ou, od = self._sel
+        res = NmpcResult(x=x, u=u, status=status, solve_ms=(time.perf_counter() - t0) * 1e3, iterations=iters,
+                         solver=self.solver, cost=float(sol["f"]), defect=0.0, message=msg,
+                         neighbours_used=nu, neighbours_dropped=nd, obstacles_used=ou, obstacles_dropped=od)
+        self._prev = res
+        return res
+
+    def _inputs(self, x0, x_ref, contacts, feet):
+        """The step's inputs as arrays: no stance at a stage means all feet; swing feet zeroed; the
+        reference's yaw moved by whole turns next to x0's."""
+        N = self.N
+        x0 = np.asarray(x0, float).reshape(NX)
+        x_ref = np.array(x_ref, float).reshape(N + 1, NX)
+        contacts = np.asarray(contacts).reshape(N, N_LEGS).astype(bool)
+        feet = np.array(feet, float).reshape(N, N_LEGS, 3)
+        contacts = np.where(contacts.any(axis=1, keepdims=True), contacts, True)  # no stance: all feet
+        feet[~contacts] = 0.0
+        x_ref[:, _YAW] += _TWO_PI * np.round((x0[_YAW] - x_ref[0, _YAW]) / _TWO_PI)
+        return x0, x_ref, contacts, feet
+
+    def _warm_start(self, s0, par, contacts, feet) -> dict:
+        """IPOPT's arguments: the shifted weights rolled out from x(t) (dynamically consistent), the
+        bounds of this schedule, and the previous multipliers shifted by one stage."""
+        N = self.N
         if self._lam_prev is None:
             lam0 = project_weights(np.ones((N, 4)), contacts)
         else:
             lam0 = project_weights(np.vstack([self._lam_prev[1:], self._lam_prev[-1:]]), contacts)
-        # the guess: the shifted weights rolled out from x(t) (dynamically consistent)
         p, v = lip_rollout(s0[:2], s0[2:], cop_from_weights(lam0, feet[:, :, :2]), self.height, self.dt)
         w0 = np.empty(8 * N + 4)
         blk = w0[:8 * N].reshape(N, 8)
@@ -350,39 +390,19 @@ class LipNmpc:
             lgs = np.concatenate([st1[0, :3], st1[0, -4:], st1[1:].ravel(), st1[-1], lg[n0 + (N - 1) * ns:]])
             if lgs.shape == lg.shape:
                 args.update(lam_x0=lxs, lam_g0=lgs)
-        try:
-            sol = self._nlp(**args)
-        except RuntimeError as exc:
-            return self._fallback(t0, f"ipopt raised: {str(exc).splitlines()[0]}", x0, x_ref, contacts)
-        st = self._nlp.stats()
-        rs, iters = st.get("return_status", ""), int(st.get("iter_count", -1))
-        lam = np.asarray(sol["x"]).ravel()[self._lam_idx].reshape(N, 4)
-        if not np.isfinite(lam).all():
-            return self._fallback(t0, f"ipopt: {rs}, non-finite iterate", x0, x_ref, contacts)
-        if rs in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
-            status, msg = OK, ""
-        elif rs == "Maximum_Iterations_Exceeded":
-            status, msg = MAX_ITER, "ipopt: iteration limit"
-        else:
-            status, msg = FALLBACK, f"ipopt: {rs}; its iterate rolled out"
-        lam = project_weights(lam, contacts)
-        self._lam_prev = lam
-        self._duals = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()) if status != FALLBACK \
-            else None
-        x, u = self._plan(x0, x_ref, lam, feet, contacts)
-        nu, nd, ou, od = self._sel
+        return args
+
+    def _message(self, msg, status, x, neighbours, obstacles, margins) -> str:
+        """The answer's message: the solver's, the range cut's counts, a missed distance row."""
+        _, nd, _, od = self._sel
         if nd or od:
             cut = f"range cut: {nd} neighbour(s), {od} obstacle(s) in range without a slot"
             msg = f"{msg}; {cut}" if msg else cut
-        viol = self.distance_violation(x, neighbours, obstacles, neighbour_margins) if self.hocbf else 0.0
+        viol = self.distance_violation(x, neighbours, obstacles, margins) if self.hocbf else 0.0
         if viol > 1e-4 and status != FALLBACK:
             msg = f"{msg}; distance constraints missed by {viol:.2g} m" if msg else \
                 f"distance constraints missed by {viol:.2g} m"
-        res = NmpcResult(x=x, u=u, status=status, solve_ms=(time.perf_counter() - t0) * 1e3, iterations=iters,
-                         solver=self.solver, cost=float(sol["f"]), defect=0.0, message=msg,
-                         neighbours_used=nu, neighbours_dropped=nd, obstacles_used=ou, obstacles_dropped=od)
-        self._prev = res
-        return res
+        return msg
 
     def _plan(self, x0, x_ref, lam, feet, contacts) -> tuple[np.ndarray, np.ndarray]:
         """The SRB-shaped plan of the weights: LIP xy, reference height/yaw, level trunk; LIP GRFs."""

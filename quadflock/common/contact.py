@@ -75,17 +75,22 @@ class FrictionCone:
         per_lb, per_ub = self.stage_limits()
         return -c * per_lb, c * per_ub
 
+    def tangential_excess(self, f: np.ndarray) -> np.ndarray:
+        """How far each force f (..., 3) is outside the cone's tangential rows (N; <= 0 inside):
+        box max(|f_x|, |f_y|) - mu f_z, diamond |f_x| + |f_y| - mu f_z."""
+        mu = self.mu
+        fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
+        if self.shape == "diamond":
+            return np.abs(fx) + np.abs(fy) - mu * fz
+        return np.maximum.reduce([np.abs(fx) - mu * fz, np.abs(fy) - mu * fz])
+
     def violation(self, u: np.ndarray, contacts: np.ndarray) -> dict:
         """Worst violations (N, >= 0) of a GRF plan u (n, 12) under contacts (n, 4): the cone
         ("pyramid"), 0 <= f_z <= fz_max ("fz_bounds"), swing f = 0 ("swing")."""
-        mu = self.mu
         f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3)
         c = np.asarray(contacts, dtype=bool)[: f.shape[0]]
-        fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
-        if self.shape == "diamond":
-            pyr = np.abs(fx) + np.abs(fy) - mu * fz
-        else:
-            pyr = np.maximum.reduce([np.abs(fx) - mu * fz, np.abs(fy) - mu * fz])
+        fz = f[..., 2]
+        pyr = self.tangential_excess(f)
         bnd = np.maximum(-fz, fz - self.fz_max)
         swing = np.abs(f).max(axis=-1)
         z = np.zeros(1)
