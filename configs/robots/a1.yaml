@@ -79,7 +79,7 @@ contact:                   # the friction cone of paper eq. 14's FC, read by the
   mu: 0.6                  # paper: not given
   fz_max_n: 250.0          # paper: not given
   nmpc_cone: box           # paper eq. 14 FC: |f_x|, |f_y| <= mu f_z; diamond = |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone)
-  wbc_cone: diamond        # ours: the shape of MuJoCo's pyramidal cone (the box slid a braking foot; docs/notes/nmpc.md)
+  wbc_cone: diamond        # ours: the shape of MuJoCo's pyramidal cone (the box slid a braking foot: docs/notes/contact.md)
 gait:
   step_time_s: 0.18        # paper V-A: trot, 180 ms steps
   swing_apex_m: 0.08       # paper: not given

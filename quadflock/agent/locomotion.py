@@ -225,8 +225,9 @@ class LocomotionPlanner:
         return min(d / self.goal_fade_m, 1.0) if math.isfinite(d) else 1.0
 
     def _cbf_points(self, x0: np.ndarray, ctx: PlanContext | None) -> tuple:
-        """wbc_cbf: the WBC's CBF points for this step, fixed slots (the nearest n_neighbours
-        neighbours, then the nearest n_obstacles obstacles in range): positions at t0 (a
+        """wbc_cbf: the WBC's CBF points for this step, fixed slots (``slots.pick``: the nearest
+        n_neighbours neighbours at t0, no range cut, then the nearest n_obstacles obstacles within
+        ``cbf_range_m`` of the surface): positions at t0 (a
         neighbour's from OSDCP, its estimate at t0), velocities (a neighbour's from its first
         predicted step, a held one's 0), thresholds d_th + margin (neighbour) or + radius, mask."""
         J, L = self.n_neighbours, self.n_obstacles
