@@ -59,3 +59,13 @@ def test_the_robot_config_gives_each_user_its_cone():
     assert (nm.shape, wb.shape) == ("box", "diamond") and nm.mu == wb.mu == rc.contact.mu
     with pytest.raises(ValueError, match="user"):
         FrictionCone.from_config(rc.contact, "planner")
+
+
+def test_the_old_nmpc_friction_fields_say_where_they_moved():
+    from quadflock.common.config import ConfigError, apply_robot_overrides
+
+    rc = load_robot("a1")
+    with pytest.raises(ConfigError, match="moved to contact.nmpc_cone"):
+        apply_robot_overrides(rc, {"nmpc": {"friction": "diamond"}}, "eval.json")
+    out = apply_robot_overrides(rc, {"contact": {"nmpc_cone": "diamond"}}, "eval.json")
+    assert FrictionCone.from_config(out.contact, "nmpc").shape == "diamond"

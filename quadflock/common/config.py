@@ -77,6 +77,9 @@ class SafetyCfg(_Strict):
     stop_max_tilt_rad: Annotated[float, Field(gt=0.0, le=3.141592653589793)] = 1.0
 
 
+_MOVED_TO_CONTACT = {"mu": "mu", "fz_max_n": "fz_max_n", "friction": "nmpc_cone"}  # nmpc.X -> contact.Y
+
+
 class NmpcCfg(_Strict):
     horizon: Annotated[int, Field(ge=2, le=100)] = 10  # paper V-A: N = 10
     ts_s: Pos = 0.01  # paper V-A: Ts = 10 ms
@@ -101,6 +104,16 @@ class NmpcCfg(_Strict):
     # sqp_hpipm, HOCBF min form: one more SQP iteration when the solution's nearest neighbour/obstacle
     # differs from the linearisation point's at some stage (the min's kink; ~1.5% of steps)
     hpipm_min_resolve: bool = True
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved_to_contact(cls, data: Any) -> Any:
+        """The friction cone's fields live in ``contact`` (common/contact.py): say where."""
+        if isinstance(data, dict):
+            for old, new in _MOVED_TO_CONTACT.items():
+                if old in data:
+                    raise ValueError(f"nmpc.{old} moved to contact.{new}")
+        return data
 
 
 class ContactCfg(_Strict):

@@ -71,6 +71,8 @@ class SrbOcp:
         self._pts = np.empty((self.N + 1, self.n_neighbours + self.n_obstacles, 2))  # scratch (numpy h)
         self._off = np.full(self.n_neighbours + self.n_obstacles, self.d_th)
         self.constraints = self._register()
+        self._leg_names = [f"friction_cone/{leg}" for leg in LEGS]
+        self._hocbf_names = [n for n in self.constraints if n.startswith("hocbf/")]
 
     def _register(self) -> dict[str, int]:
         """The named constraints and their rows per stage (OCS2-style registration): what the
@@ -263,19 +265,18 @@ class SrbOcp:
     def violations(self, x, u, contacts, defect: float, team) -> dict[str, float]:
         """Worst violation (>= 0) of a plan per named constraint (``constraints``' names, the
         cone's box and swing rows as ``fz_bounds`` and ``swing``): "dynamics" the nonlinear
-        defect, "friction_cone/<leg>", "hocbf/<slot|min>" max(0, -psi_2) (m)."""
-        out = {"dynamics": float(defect)}
+        defect, "friction_cone/<leg>" the tangential excess (N), "hocbf/<slot|min>" max(0, -psi_2) (m)."""
         f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3)
-        c = np.asarray(contacts, dtype=bool)
-        pyr = np.where(c[:f.shape[0]], self.cone.tangential_excess(f), 0.0)
-        for i, leg in enumerate(LEGS):
-            out[f"friction_cone/{leg}"] = float(max(pyr[:, i].max(initial=0.0), 0.0))
-        v = self.cone.violation(u, contacts)
-        out["fz_bounds"], out["swing"] = v["fz_bounds"], v["swing"]
+        c = np.asarray(contacts, dtype=bool)[:f.shape[0]]
+        fz = f[..., 2]
+        legs = np.maximum(np.where(c, self.cone.tangential_excess(f), 0.0).max(axis=0), 0.0)
+        bnd = np.where(c, np.maximum(-fz, fz - self.cone.fz_max), 0.0).max()
+        swing = np.where(c, 0.0, np.abs(f).max(axis=-1)).max()
+        out = {"dynamics": float(defect)}
+        out.update(zip(self._leg_names, legs.tolist()))
+        out["fz_bounds"], out["swing"] = max(float(bnd), 0.0), max(float(swing), 0.0)
         if self.hocbf:
             p2 = self.psi2_values(x, *team)
-            names = ["hocbf/min"] if self.formulation == "min" else [f"hocbf/{s}" for s in self.slot_names()]
-            p2 = p2.reshape(len(p2), -1)
-            for j, name in enumerate(names):
-                out[name] = float(max(0.0, -p2[:, j].min()))
+            worst = np.maximum(-p2.reshape(len(p2), -1).min(axis=0), 0.0)
+            out.update(zip(self._hocbf_names, worst.tolist()))
         return out
