@@ -258,7 +258,7 @@ def test_lip_nmpc_tracks_and_its_plan_is_srb_shaped():
     np.testing.assert_allclose(res.x[1:, 8], 0.2)
     f = res.u.reshape(N, 4, 3)
     np.testing.assert_allclose(f[:, :, 2].sum(axis=1), m.mass * G, rtol=1e-3)
-    assert np.all(np.abs(f[..., :2]) <= ROBOT.nmpc.mu * f[..., 2:3] + 1e-6)  # in the pyramid
+    assert np.all(np.abs(f[..., :2]) <= ROBOT.contact.mu * f[..., 2:3] + 1e-6)  # in the pyramid
 
 
 # --------------------------------------------------------------------------- wbc_cbf's NMPC
@@ -272,7 +272,7 @@ def test_consensus_nmpc_has_no_cbf_rows_and_keeps_the_lj_term(solver):
     srb = a1.srb_params(ROBOT)
     c = Nmpc(ROBOT, srb, solver=solver, n_neighbours=1, cbf=False)
     plain = Nmpc(ROBOT, srb, solver=solver)
-    assert c.consensus and c.slots and not c.hocbf and (solver != "sqp_hpipm" or c._hist == "") and getattr(c, "_n_cbf_rows", 0) == 0
+    assert c.consensus and c.slots and not c.hocbf and (solver != "sqp_hpipm" or c.backend.hist == "") and getattr(c.backend, "n_cbf_rows", 0) == 0
     N, h = ROBOT.nmpc.horizon, ROBOT.stand.nominal_height_m + float(srb.com_offset_body[2])
     x0 = np.zeros(12)
     x0[2] = h

@@ -14,6 +14,7 @@ from quadflock.agent.wbc import (Wbc, WbcReference, pin_to_wire, reference_from_
                                  weight_share_grf, wire_to_pin)
 from quadflock.bench.wbc import TrotReference, run, simulate
 from quadflock.common import a1, config
+from quadflock.common.contact import FrictionCone
 from quadflock.simhost import world as W
 
 MASKS = [np.array(m, bool) for m in ([1, 1, 1, 1], [1, 0, 0, 1], [0, 1, 1, 0], [1, 1, 1, 0], [0, 0, 0, 0])]
@@ -329,8 +330,8 @@ def test_row_blocks_stack_in_list_order_with_offsets_from_their_rows(rc, wbc):
 
 def test_an_added_block_leaves_the_others_rows_alone():
     inputs = T.RowInputs(np.eye(18), np.arange(18.0), np.ones((3, 18)), np.ones(3))
-    plain = T.RowStack([T.FrictionBlock(1, 0.6, 200.0), T.TorqueBlock(np.full(12, 30.0))], 21, sides=2)
-    more = T.RowStack([T.FrictionBlock(1, 0.6, 200.0), T.TorqueBlock(np.full(12, 30.0)), _ToyBlock(2, 0.5, 9.0),
+    plain = T.RowStack([T.FrictionBlock(1, FrictionCone("diamond", 0.6, 200.0)), T.TorqueBlock(np.full(12, 30.0))], 21, sides=2)
+    more = T.RowStack([T.FrictionBlock(1, FrictionCone("diamond", 0.6, 200.0)), T.TorqueBlock(np.full(12, 30.0)), _ToyBlock(2, 0.5, 9.0),
                        T.ContactBlock(0)], 21, sides=2)
     plain.fill(inputs)
     more.fill(inputs)

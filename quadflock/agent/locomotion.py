@@ -30,6 +30,7 @@ from ..common import a1, controllers, msgs
 from ..common.config import AgentCfg, RobotConfig
 from ..common.robot_model import robot_model
 from . import footsteps as fs
+from . import slots
 from .command import ARRIVE_M, CommandReference, PlannedReference, approach
 from .controller import JointCommand, PlanContext, PlanResult
 from .deadlock import ReferenceOffset, right_hand_bias
@@ -221,8 +222,9 @@ class LocomotionPlanner:
         return min(d / self.goal_fade_m, 1.0) if math.isfinite(d) else 1.0
 
     def _cbf_points(self, x0: np.ndarray, ctx: PlanContext | None) -> tuple:
-        """wbc_cbf: the WBC's CBF points for this step, fixed slots (the nearest n_neighbours
-        neighbours, then the nearest n_obstacles obstacles in range): positions at t0 (a
+        """wbc_cbf: the WBC's CBF points for this step, fixed slots (``slots.pick``: the nearest
+        n_neighbours neighbours at t0, no range cut, then the nearest n_obstacles obstacles within
+        ``cbf_range_m`` of the surface): positions at t0 (a
         neighbour's from OSDCP, its estimate at t0), velocities (a neighbour's from its first
         predicted step, a held one's 0), thresholds d_th + margin (neighbour) or + radius, mask."""
         J, L = self.n_neighbours, self.n_obstacles
@@ -231,21 +233,21 @@ class LocomotionPlanner:
         if ctx is None:
             return pts, vel, thr, act
         p0 = np.asarray(x0, float)[:2]
-        nbs = sorted(ctx.neighbours, key=lambda e: float(np.hypot(*(e.xy[0] - p0))))[:J]
-        for i, e in enumerate(nbs):
-            pts[i] = e.xy[0]
-            if e.alive and len(e.xy) > 1:
-                vel[i] = (e.xy[1] - e.xy[0]) / self.ts
-            thr[i] += e.margin_m
-            act[i] = 1.0
+        nbs = ctx.neighbours
+        if J and nbs:
+            pk = slots.pick(np.array([float(np.hypot(*(e.xy[0] - p0))) for e in nbs]), None, J)
+            for i, e in enumerate(nbs[j] for j in pk.idx):
+                pts[i] = e.xy[0]
+                if e.alive and len(e.xy) > 1:
+                    vel[i] = (e.xy[1] - e.xy[0]) / self.ts
+                thr[i] += e.margin_m
+                act[i] = 1.0
         obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
         if L and len(obs):
-            s = np.hypot(*(obs[:, :2] - p0).T) - obs[:, 2]
-            near = np.flatnonzero(s <= self.cbf_range_m)
-            near = near[np.argsort(s[near], kind="stable")][:L]
-            pts[J:J + len(near)] = obs[near, :2]
-            thr[J:J + len(near)] += obs[near, 2]
-            act[J:J + len(near)] = 1.0
+            pk = slots.pick(slots.surface_distance(obs, p0), self.cbf_range_m, L)
+            pts[J:J + pk.used] = obs[pk.idx, :2]
+            thr[J:J + pk.used] += obs[pk.idx, 2]
+            act[J:J + pk.used] = 1.0
         return pts, vel, thr, act
 
     def _team_args(self, ctx: PlanContext | None) -> dict:

@@ -11,7 +11,7 @@ QP (variables x = [dv (18), f (3 nc)], nc = number of stance feet; ``wbc_tasks``
                                               GRF tracking, a small regularisation
     s.t. M[:6] dv + h[:6] = Jc[:, :6]^T f     floating-base dynamics (the six unactuated rows)
          Jc dv + Jdot_c v = 0                 stance feet fixed
-         |f_x| + |f_y| <= mu f_z, 0 <= f_z <= fz_max   friction pyramid (``nmpc.mu``, ``nmpc.fz_max_n``;
+         |f_x| + |f_y| <= mu f_z, 0 <= f_z <= fz_max   friction cone (``contact``, common/contact.py;
                                               the shape of MuJoCo's pyramidal cone, ``wbc_tasks``)
          |M[6:] dv + h[6:] - Jc[:, 6:]^T f| <= tau_max   (URDF effort limits)
          extra inequality tasks               (the CBF slot: ``step(..., extra=[...])``)
@@ -61,6 +61,7 @@ from .proxsuite_portable import proxqp
 
 from ..common import a1
 from ..common.config import RobotConfig
+from ..common.contact import FrictionCone
 from .wbc_tasks import (ContactBlock, Cost, ExtraInequalityBlock, FloatingBaseBlock, FrictionBlock, InequalityTask,
                         RowBlock, RowInputs, RowStack, Task, TorqueBlock, regularisation_task, swing_foot_task,
                         trunk_orientation_task, trunk_position_task)
@@ -282,7 +283,7 @@ class _StanceQp:
         torque (12), the extra slot (``n_extra_ineq``, when reserved)]."""
         self.fb = FloatingBaseBlock()
         self.torque = TorqueBlock(wbc.tau_max)
-        ineq: list[RowBlock] = [FrictionBlock(self.nc, wbc.mu, wbc.fz_max), self.torque]
+        ineq: list[RowBlock] = [FrictionBlock(self.nc, wbc.cone), self.torque]
         if wbc.n_extra_ineq:
             ineq.append(ExtraInequalityBlock(wbc.n_extra_ineq))
         self.eq = RowStack((self.fb, ContactBlock(self.nc)), self.n, sides=1)
@@ -380,8 +381,8 @@ class Wbc:
         self._fk_data = self.model.createData()
         self.foot_ids = tuple(self.model.getFrameId(f) for f in a1.FOOT_FRAMES)
         self.tau_max = np.array(self.model.effortLimit[6:], dtype=float)
-        self.mu = float(robot_cfg.nmpc.mu)
-        self.fz_max = float(robot_cfg.nmpc.fz_max_n)
+        self.cone = FrictionCone.from_config(robot_cfg.contact, "wbc")
+        self.mu, self.fz_max = self.cone.mu, self.cone.fz_max
         self.damping_kd = float(robot_cfg.safety.damping_kd)
         self.n_extra_ineq = int(n_extra_ineq)
         srb = a1.srb_params(robot_cfg)

@@ -90,6 +90,9 @@ class SafetyCfg(_Strict):
     stop_max_tilt_rad: Annotated[float, Field(gt=0.0, le=3.141592653589793)] = 1.0
 
 
+_MOVED_TO_CONTACT = {"mu": "mu", "fz_max_n": "fz_max_n", "friction": "nmpc_cone"}  # nmpc.X -> contact.Y
+
+
 class NmpcCfg(_Strict):
     horizon: Annotated[int, Field(ge=2, le=100)] = 10  # paper V-A: N = 10
     ts_s: Pos = 0.01  # paper V-A: Ts = 10 ms
@@ -101,11 +104,6 @@ class NmpcCfg(_Strict):
     r: Pos = 1.0  # paper V-A: R = I
     solver: Literal["ipopt", "sqp_hpipm"] = "sqp_hpipm"
     ipopt_max_iter: Annotated[int, Field(ge=1)] = 8  # paper V-A
-    mu: Pos = 0.6  # friction coefficient of the pyramid; paper: not given
-    fz_max_n: Pos = 250.0  # paper: not given
-    # the NMPC's friction rows (4 per stance leg): "box" |f_x|, |f_y| <= mu f_z (paper eq. 14's FC);
-    # "diamond" |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone and the WBC's rows, ours)
-    friction: Literal["box", "diamond"] = "box"
     cost_scale: Pos = 1.0e4  # exact rescaling: the solvers see J / cost_scale (same minimiser); paper: none
     ipopt_mu_init: Pos = 1.0e-1  # IPOPT's initial barrier (its default); paper: not given
     # sqp_hpipm (not in the paper): HPIPM's mode, iteration cap, initial barrier, residual bounds
@@ -119,6 +117,27 @@ class NmpcCfg(_Strict):
     # sqp_hpipm, HOCBF min form: one more SQP iteration when the solution's nearest neighbour/obstacle
     # differs from the linearisation point's at some stage (the min's kink; ~1.5% of steps)
     hpipm_min_resolve: bool = True
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved_to_contact(cls, data: Any) -> Any:
+        """The friction cone's fields live in ``contact`` (common/contact.py): say where."""
+        if isinstance(data, dict):
+            for old, new in _MOVED_TO_CONTACT.items():
+                if old in data:
+                    raise ValueError(f"nmpc.{old} moved to contact.{new}")
+        return data
+
+
+class ContactCfg(_Strict):
+    """The friction cone of paper eq. 14's FC (``common/contact.py``), read by the NMPC and the WBC."""
+
+    mu: Pos = 0.6  # friction coefficient of the cone; paper: not given
+    fz_max_n: Pos = 250.0  # normal force cap per foot; paper: not given
+    # the cone's shape per user: "box" |f_x|, |f_y| <= mu f_z (paper eq. 14's FC, linearised);
+    # "diamond" |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone, ours)
+    nmpc_cone: Literal["box", "diamond"] = "box"
+    wbc_cone: Literal["box", "diamond"] = "diamond"
 
 
 class GaitCfg(_Strict):
@@ -266,6 +285,7 @@ class RobotConfig(_Strict):
     stand: StandCfg = StandCfg()
     safety: SafetyCfg = SafetyCfg()
     nmpc: NmpcCfg = NmpcCfg()
+    contact: ContactCfg = ContactCfg()
     gait: GaitCfg = GaitCfg()
     hocbf: HocbfCfg = HocbfCfg()
     consensus: ConsensusCfg = ConsensusCfg()
