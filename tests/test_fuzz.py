@@ -238,7 +238,8 @@ def _status_host():
     import threading
 
     host = types.SimpleNamespace(_status_lock=threading.Lock(), agent_status={}, _final_status=set(),
-                                 rejected_status=0)
+                                 rejected_status=0, rejected_status_reasons={}, keys=K, shims={1: None, 2: None},
+                                 tick=1000, dt=1e-3)
     return host, lambda key, p: SimHost._on_status(host, key, p)
 
 
@@ -265,7 +266,10 @@ def agent(robot):
     sent = []
     InprocTransport(bus).subscribe(K.lowcmd(1), lambda k, b: sent.append(b))
     # one good neighbour plan, so "unchanged" is about a non-empty buffer
-    rt._on_plan(K.plan(2), msgs.encode(good("Plan", np.random.default_rng(3)), "Plan"))
+    p = good("Plan", np.random.default_rng(3))
+    p.step = 5  # within the start window of the agent's clock (no tick answered yet)
+    rt._on_plan(K.plan(2), msgs.encode(p, "Plan"))
+    assert 5 in rt.core.team._nb[2].plans
     rt.sent = sent
     yield rt
     rt.close()
@@ -364,9 +368,14 @@ def test_good_messages_are_still_taken(agent):
     """The oracle's other side: the same handlers act on good messages."""
     rng = np.random.default_rng(5)
     p = good("Plan", rng)
-    p.step = 10_000
+    p.step = 50
     agent._on_plan(K.plan(2), msgs.encode(p, "Plan"))
-    assert 10_000 in agent.core.team._nb[2].plans
+    assert 50 in agent.core.team._nb[2].plans
+    p.step = 10_000  # beyond the window of the agent's own clock: refused, counted by reason
+    before = agent.core.rejected_reasons.get("plan.tick_window", 0)
+    agent._on_plan(K.plan(2), msgs.encode(p, "Plan"))
+    assert 10_000 not in agent.core.team._nb[2].plans
+    assert agent.core.rejected_reasons["plan.tick_window"] == before + 1
     ob = good("Obstacles", rng)
     agent._on_obstacles(K.obstacles, msgs.encode(ob, "Obstacles"))
     np.testing.assert_array_equal(agent.core.obstacles, np.c_[ob.x, ob.y, ob.radius])

@@ -34,8 +34,10 @@ def setup_run(tmp_path: Path, team: str, duration_s: float = 1.0, **compose_over
     return comp, tmp_path / "runs"
 
 
-def start_up(comp: Path, runs: Path) -> ProcGroup:
-    return ProcGroup([QUADFLOCK, "up", str(comp), "--runs", str(runs), "--quiet"], cwd=comp.parent)
+def start_up(comp: Path, runs: Path, team: str | None = None) -> ProcGroup:
+    """``team``: the run joins exactly this team (the test watches it), not a fresh one."""
+    return ProcGroup([QUADFLOCK, "up", str(comp), "--runs", str(runs), "--quiet"], cwd=comp.parent,
+                     env={"QUADFLOCK_UP_TEAM": team} if team else None)
 
 
 def run_dir_of(runs: Path) -> Path:
@@ -234,7 +236,7 @@ def team_run_killing_agent_2(tmp_path: Path, scenario: str, tick: int, timeout_s
     comp = write_yaml(tmp_path / "compose.yaml", compose_dict(team, scn_path.name))
     runs = tmp_path / "runs"
     watch = ClockWatch(team)
-    p = start_up(comp, runs)
+    p = start_up(comp, runs, team)
     try:
         kill_agent_at(p, watch, tick, 2)
         rc = p.wait(timeout_s)
@@ -254,7 +256,7 @@ def test_killed_agent_is_named_and_its_robot_damped(tmp_path):
     n = int(duration * 1000)
     comp, runs = setup_run(tmp_path, team, duration_s=duration)
     watch = ClockWatch(team)
-    p = start_up(comp, runs)
+    p = start_up(comp, runs, team)
     try:
         victim, killed_at_tick = kill_agent_at(p, watch, 1000, 1)  # mid-run: 1 s of the 3 s simulated
         rc = p.wait(RUN_TIMEOUT_S)

@@ -93,7 +93,8 @@ def test_killed_recorder_restarts_and_loses_at_most_the_open_chunk(tmp_path):
 
     tx = ZenohTransport()
     pf = ProcessFaults([parse_process_fault("kill", f"recorder@{KILL_T}")], tx, Keys(team), pids)
-    p = ProcGroup([QUADFLOCK, "up", str(comp), "--runs", str(runs), "--quiet"], cwd=tmp_path)
+    p = ProcGroup([QUADFLOCK, "up", str(comp), "--runs", str(runs), "--quiet"], cwd=tmp_path,
+                  env={"QUADFLOCK_UP_TEAM": team})
     try:
         rc = p.wait(150)
     finally:

@@ -105,7 +105,8 @@ def test_demo_tls_runs_and_refuses_agent1_commanding_robot2(tmp_path):
     d.update(team=team, scenario=scn.name)
     comp = write_yaml(tmp_path / "compose.yaml", d)
     runs = tmp_path / "runs"
-    p = ProcGroup([QUADFLOCK, "up", str(comp), "--runs", str(runs), "--quiet"], cwd=tmp_path)
+    p = ProcGroup([QUADFLOCK, "up", str(comp), "--runs", str(runs), "--quiet"], cwd=tmp_path,
+                  env={"QUADFLOCK_UP_TEAM": team})
     try:
         deadline = time.monotonic() + 120
         state = None

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..common import msgs
+from ..common import plausibility as plaus
 from ..common.config import FaultsCfg, RobotConfig
 from ..common.faults import FaultyTransport
 from ..common.keys import Keys, parse_alive
@@ -37,6 +38,8 @@ STATUS_EVERY = 100  # ticks: agent/<i>/status at 10 Hz
 
 # What an agent receives, by topic: rejected_messages is counted per topic (AgentStatus.rejected_<topic>)
 RECEIVED_TOPICS = ("lowstate", "odom", "plan", "obstacles", "clock")
+OBSTACLES_MAX = 1000  # perceived obstacles one world/obstacles may carry (config.OBSTACLES_MAX)
+FINISH_GRACE_S = 1.0  # after the clock's "finished": exit once LowState has been silent this long
 
 
 def plan_consensus_cost(x: np.ndarray, neighbours, robot: RobotConfig) -> float:
@@ -81,6 +84,7 @@ class AgentCore:
         self.nmpc_timer = LoopTimer()
         self.deadline_misses = 0
         self.rejected: dict[str, int] = {}
+        self.rejected_reasons: dict[str, int] = {}  # "<topic>.<reason>" -> count
         self._LowCmd, self._Plan = msgs.cls("LowCmd"), msgs.cls("Plan")
         self.last_plan: Any = None
         self.placeholder_plan = False
@@ -90,9 +94,12 @@ class AgentCore:
         self._damp_kd = np.full(12, float(robot.safety.damping_kd))
         self._zeros12 = np.zeros(12)
 
-    def reject(self, topic: str) -> None:
-        """One received sample dropped, never acted on; ``topic`` one of RECEIVED_TOPICS."""
+    def reject(self, topic: str, reason: str = "malformed") -> None:
+        """One received sample dropped, never acted on; ``topic`` one of RECEIVED_TOPICS, ``reason``
+        plausibility.reason's (malformed, tick_window, bounds, id, ...)."""
         self.rejected[topic] = self.rejected.get(topic, 0) + 1
+        key = f"{topic}.{reason}"
+        self.rejected_reasons[key] = self.rejected_reasons.get(key, 0) + 1
 
     def is_plan_tick(self, tick: int) -> bool:
         return tick % self.ticks_per_step == 0
@@ -148,7 +155,8 @@ class AgentCore:
             **{f"rejected_{t}": self.rejected.get(t, 0) for t in RECEIVED_TOPICS},
             worst_plan_age_steps=self.worst_plan_age_steps,
             worst_plan_age_s=(self.worst_plan_age_steps + 1) * self.robot.nmpc.ts_s,
-            consensus_cost=self.consensus_cost)
+            consensus_cost=self.consensus_cost,
+            rejected_reasons=",".join(f"{k}={v}" for k, v in sorted(self.rejected_reasons.items())))
         return msgs.encode(st, "AgentStatus")
 
 
@@ -191,6 +199,9 @@ class AgentRuntime:
         self.exit_reason = ""
         self._simhost_seen = False
         self._last_t = 0.0
+        # the receiver's own clock (plausibility.TickClock): every stamp is checked against it
+        self.clock = plaus.TickClock(core.robot.wbc.rate_hz)
+        self._finish_pending: tuple[str, int, float] | None = None  # a clock's (state, tick, sim_time)
         self._threads: list[threading.Thread] = []
 
     # -- intake ---------------------------------------------------------------------------
@@ -217,11 +228,15 @@ class AgentRuntime:
         try:
             p = msgs.decode_checked(payload, "Plan")
             if key != self.keys.plan(int(p.agent_id)):
-                raise msgs.MessageError(f"Plan.agent_id: {p.agent_id} on {key}")
-        except (msgs.MessageError, ValueError):
-            self.core.reject("plan")
+                raise plaus.Implausible(f"id: Plan.agent_id {p.agent_id} on {key}")
+            # a step beyond the receiver's clock would evict the genuine plans (PlanBuffer keeps the newest)
+            self.clock.check(int(p.step) * self.core.ticks_per_step - self.core.ticks_per_step, "Plan.step")
+            x = p.x.reshape(int(p.horizon) + 1, 12)
+            plaus.check_plan_states(x)
+        except (msgs.MessageError, ValueError) as exc:
+            self.core.reject("plan", plaus.reason(exc))
             return
-        self.core.team.offer(int(p.agent_id), int(p.step), p.x.reshape(int(p.horizon) + 1, 12), float(p.ts))
+        self.core.team.offer(int(p.agent_id), int(p.step), x, float(p.ts))
 
     def _on_withheld(self, key: str, payload: bytes, _kind: str) -> None:
         """A plan the fault injector dropped or delays: lockstep does not wait for it."""
@@ -237,8 +252,9 @@ class AgentRuntime:
     def _on_obstacles(self, _key: str, payload: bytes) -> None:
         try:
             o = msgs.decode_checked(payload, "Obstacles")
-        except msgs.MessageError:
-            self.core.reject("obstacles")
+            plaus.check_obstacles(o, OBSTACLES_MAX)
+        except msgs.MessageError as exc:
+            self.core.reject("obstacles", plaus.reason(exc))
             return
         self.core.obstacles = np.c_[o.x, o.y, o.radius]
 
@@ -250,15 +266,37 @@ class AgentRuntime:
     def _on_clock(self, _key: str, payload: bytes) -> None:
         try:
             c = msgs.decode_checked(payload, "Clock")
-        except msgs.MessageError:
-            self.core.reject("clock")
+            self.clock.check(int(c.tick), "Clock.tick")
+            if c.state in ("finished", "aborted") and self.clock.latest is not None and int(c.tick) <= self.clock.latest:
+                raise plaus.Implausible(f"tick_window: Clock {c.state} at tick {c.tick}, "
+                                        f"not after the last tick answered ({self.clock.latest})")
+        except msgs.MessageError as exc:
+            self.core.reject("clock", plaus.reason(exc))
             return
-        if c.state in ("finished", "aborted") and not self.done.is_set():
-            self._finish(0, f"sim-host says {c.state}", float(c.sim_time))
+        if c.state in ("finished", "aborted") and not self.done.is_set() and self._finish_pending is None:
+            # Only the sim-host ends a run: a genuine end is followed by silence (no LowState at or after
+            # its tick) and the sim-host's exit; a forged one is contradicted by the next ticks. Until
+            # then the agent keeps answering; its final status goes out now (the sim-host waits for it).
+            self._finish_pending = (str(c.state), int(c.tick), float(c.sim_time))
+            try:
+                self._pub_status(self.core.status(float(c.sim_time), final=True))
+            except Exception:  # the session may already be closing
+                pass
+            if not self.threaded:  # in-process: one bus, no outsider; the run ends with the callback
+                self._finish(0, f"sim-host says {c.state}", float(c.sim_time))
+            else:  # the WBC loop now waits FINISH_GRACE_S, not idle_timeout_s
+                self._q.put(("wake", b""))
+
+    def _confirm_finish(self) -> None:
+        if self._finish_pending is not None and not self.done.is_set():
+            state, _tick, t = self._finish_pending
+            self._finish(0, f"sim-host says {state}", t)
 
     def _on_simhost(self, _key: str, alive: bool) -> None:
         if alive:
             self._simhost_seen = True
+        elif self._finish_pending is not None:
+            self._confirm_finish()
         elif self._simhost_seen and not self.done.is_set():
             self._finish(2, "the sim-host vanished", self._last_t)
 
@@ -278,12 +316,17 @@ class AgentRuntime:
         short = "LowState" if kind == "ls" else "Odom"
         try:
             m = msgs.decode_checked(payload, short)
-            if int(m.robot_id) != self.core.id:
-                raise msgs.MessageError(f"{short}.robot_id: {m.robot_id} on agent {self.core.id}'s topic")
-        except msgs.MessageError:
-            self.core.reject("lowstate" if kind == "ls" else "odom")
+            plaus.check_id(m.robot_id, self.core.id, f"{short}.robot_id")
+            self.clock.check(int(m.tick), f"{short}.tick")
+            (plaus.check_lowstate if kind == "ls" else plaus.check_odom)(m)
+        except msgs.MessageError as exc:
+            self.core.reject("lowstate" if kind == "ls" else "odom", plaus.reason(exc))
             return
         tick = int(m.tick)
+        if self._finish_pending is not None and tick >= self._finish_pending[1]:
+            # a tick at or after the clock's end: that end was not the sim-host's
+            self._finish_pending = None
+            self.core.reject("clock", "contradicted")
         if self._answered is not None and tick == self._answered[0]:
             if kind == "ls":  # a resend: answer the same
                 self._pub_cmd(self._answered[1])
@@ -303,6 +346,7 @@ class AgentRuntime:
         core = self.core
         tick = int(ls.tick)
         self._last_t = float(ls.sim_time)
+        self.clock.advance(tick)
         m = core.measure(ls, od)
         if core.is_plan_tick(tick) and self.lockstep and tick > 0 and core.neighbour_ids:
             # OSDCP in lockstep: the plans stamped t-1 of every live neighbour, by stamp
@@ -337,13 +381,19 @@ class AgentRuntime:
     def _wbc_loop(self) -> None:
         while not self.done.is_set():
             try:
-                kind, payload = self._q.get(timeout=self.idle_timeout_s)
+                kind, payload = self._q.get(timeout=self.idle_timeout_s if self._finish_pending is None
+                                            else FINISH_GRACE_S)
             except queue.Empty:
+                if self._finish_pending is not None:
+                    self._confirm_finish()
+                    return
                 if not self.done.is_set():
                     self._finish(3, f"no LowState for {self.idle_timeout_s:.0f} s", self._last_t)
                 return
             if kind == "stop":
                 return
+            if kind == "wake":
+                continue
             # Behind the clock (realtime): take everything that is waiting and answer only the
             # newest complete tick; answering a backlog in order would never catch up.
             backlog = []
@@ -359,7 +409,8 @@ class AgentRuntime:
             if any(k == "stop" for k, _ in backlog):
                 return
             for k, p in backlog:
-                self._intake(k, p, act=False)
+                if k != "wake":
+                    self._intake(k, p, act=False)
             both = sorted(set(self._ls) & set(self._od))
             if both:
                 tick = both[-1]

@@ -245,6 +245,10 @@ PAPER_FIELDS = {
 }
 
 
+WBC_RATE_MAX_HZ = 10_000.0
+OBSTACLES_MAX = 1000  # a scenario's obstacles, explicit and random (each is in every process's world)
+
+
 class RobotConfig(_Strict):
     name: str = "a1"
     paper: PaperCfg = PaperCfg()
@@ -271,6 +275,17 @@ class RobotConfig(_Strict):
                        and k not in differing)
         if stale:
             raise ValueError(f"deviations.{stale[0]}: listed, but the value equals the paper's")
+        return self
+
+    @model_validator(mode="after")
+    def _rates(self) -> "RobotConfig":
+        rate, ts = self.wbc.rate_hz, self.nmpc.ts_s
+        if rate > WBC_RATE_MAX_HZ:
+            raise ValueError(f"wbc.rate_hz: {rate:g} > {WBC_RATE_MAX_HZ:g}")
+        ticks = rate * ts
+        if round(ticks) < 1 or abs(ticks - round(ticks)) > 1e-6:
+            raise ValueError(f"wbc.rate_hz {rate:g} x nmpc.ts_s {ts:g} = {ticks:g}: an NMPC step must be a whole "
+                             f"number (>= 1) of WBC ticks")
         return self
 
     def paper_deviations(self) -> dict[str, tuple]:
@@ -362,7 +377,7 @@ class ScenarioConfig(_Strict):
     # section by section and validated as a robot config (deviations from the paper included)
     robot_overrides: dict[str, dict[str, Any]] = {}
     terrain: TerrainCfg = TerrainCfg()
-    obstacles: list[ObstacleCfg] = []
+    obstacles: Annotated[list[ObstacleCfg], Field(max_length=OBSTACLES_MAX)] = []
     random_obstacles: RandomObstaclesCfg | None = None
     obstacle_uncertainty_m: NonNeg = 0.0
     agents: Annotated[list[AgentCfg], Field(min_length=1)]
@@ -380,6 +395,9 @@ class ScenarioConfig(_Strict):
         ids = [a.id for a in self.agents]
         if len(set(ids)) != len(ids):
             raise ValueError(f"agent ids must be unique, got {ids}")
+        n_obs = len(self.obstacles) + (self.random_obstacles.count if self.random_obstacles is not None else 0)
+        if n_obs > OBSTACLES_MAX:
+            raise ValueError(f"obstacles + random_obstacles.count: {n_obs} > {OBSTACLES_MAX}")
         for d in self.disturbances:
             if d.agent not in ids:
                 raise ValueError(f"disturbance names agent {d.agent}, which is not in agents {ids}")

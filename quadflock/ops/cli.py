@@ -110,7 +110,9 @@ def _with_overrides(scn: ScenarioConfig, controller: Optional[str], seed: Option
 def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
         controller: Optional[str] = typer.Option(None, "--controller"),
         seed: Optional[int] = typer.Option(None, "--seed"),
-        out: Optional[Path] = typer.Option(None, "--out", help="run folder (default runs/<scenario>-<time>/)"),
+        out: Optional[Path] = typer.Option(None, "--out", help="run folder (default runs/<scenario>-<time>/); "
+                                                               "a non-empty one is refused unless --force"),
+        force: bool = typer.Option(False, "--force", help="with --out: empty a non-empty run folder first"),
         inprocess: bool = typer.Option(False, "--inprocess", help="one process, in-process transport"),
         mode: str = typer.Option("lockstep", "--mode", help="lockstep | realtime (multi-process only)"),
         quiet: bool = typer.Option(False, "--quiet", "-q")) -> None:
@@ -120,6 +122,8 @@ def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
     try:
         scn = _with_overrides(load_scenario(scenario), controller, seed, str(scenario))
         robot = robot_for(scn)
+        if out is not None:
+            _clear_out(out, force)
         scenario_text = scenario.read_text() if controller is None and seed is None else \
             yaml.safe_dump(scn.model_dump(), sort_keys=False)
         if inprocess:
@@ -142,6 +146,22 @@ def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
     except (ConfigError, LaunchError) as exc:
         _fail(str(exc))
     raise typer.Exit(code)
+
+
+def _clear_out(out: Path, force: bool) -> None:
+    """``run --out``: a run folder holds one run; a non-empty one is emptied with --force, else refused."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise ConfigError(f"--out {out}: not empty (a run folder holds one run); add --force to empty it")
+        import shutil
+
+        for child in out.iterdir():
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child)
+            else:
+                child.unlink()
 
 
 def generated_compose(scn: ScenarioConfig, mode: str):
@@ -188,7 +208,8 @@ def replay(log: Path = typer.Argument(..., help="a run's log.mcap"),
            t_from: Optional[float] = typer.Option(None, "--from", help="start at this sim time (s)"),
            t_to: Optional[float] = typer.Option(None, "--to", help="stop at this sim time (s)"),
            zenoh: bool = typer.Option(False, "--zenoh", help="re-publish the logged topics on Zenoh at the logged timing"),
-           team: Optional[str] = typer.Option(None, "--team", help="with --zenoh: publish under qf/<team>/"),
+           team: Optional[str] = typer.Option(None, "--team", help="with --zenoh: publish under qf/<team>/ "
+                                                                    "(default: a fresh team; a live one is refused)"),
            scenario: Optional[Path] = typer.Option(None, "--scenario",
                                                    help="the run's scenario (default: scenario.yaml beside the log)"),
            rate: float = typer.Option(25.0, "--rate", help="3D view rate (Hz)"),

@@ -32,11 +32,13 @@ import datetime as _dt
 import functools
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -53,6 +55,9 @@ from ..common.keys import Keys, parse_alive
 from ..common.transport import ZenohTransport
 
 PLAN_FILE = "plan.json"  # the planner service's output in the run folder, read by every agent
+TEAM_ENV = "QUADFLOCK_UP_TEAM"  # `quadflock up`: this team instead of a fresh one (joining a live team on purpose)
+_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")  # a service name is a file name in the run folder
+_TEAM = re.compile(r"^[A-Za-z0-9_-]+$")
 COLOURS = ("cyan", "magenta", "green", "yellow", "blue", "bright_red", "bright_cyan", "bright_magenta")
 console = Console(highlight=False, soft_wrap=True)
 
@@ -223,20 +228,45 @@ def _pump(stream: IO[bytes], proc: Proc, prefix_width: int) -> None:
             console.print(prefixed(proc.name, proc.colour, prefix_width, raw.decode(errors="replace").rstrip("\n")))
 
 
+def unique_team(prefix: str) -> str:
+    """A team of its own for one run (DESIGN.md: two runs on one machine never hear each other)."""
+    return f"{prefix}-{uuid.uuid4().hex[:6]}"
+
+
+def _stat_fields(path: str) -> list[bytes] | None:
+    try:
+        with open(path, "rb") as f:
+            stat = f.read()
+    except OSError:
+        return None
+    return stat[stat.rindex(b")") + 2:].split()  # after "pid (comm) ": state ppid pgrp ...
+
+
+def _live_task(pid: str) -> bool:
+    """Whether any thread of process ``pid`` is not a zombie: a thread-group leader that exited shows
+    ``Z`` while its other threads still run (then the process is alive, and the group with it)."""
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return False
+    for tid in tasks:
+        f = _stat_fields(f"/proc/{pid}/task/{tid}/stat")
+        if f is not None and f[0] not in (b"Z", b"X"):
+            return True
+    return False
+
+
 def group_members(pgid: int) -> list[int]:
-    """The live (not zombie) processes of a process group, from /proc; killpg(pgid, 0) would count a zombie
-    that its new parent has not reaped yet."""
+    """The live processes of a process group, by group id, from /proc: killpg(pgid, 0) would count a
+    zombie that its new parent has not reaped yet; a zombie leader whose other threads live counts."""
     out = []
     for entry in os.scandir("/proc"):
         if not entry.name.isdigit():
             continue
-        try:
-            with open(f"/proc/{entry.name}/stat", "rb") as f:
-                stat = f.read()
-        except OSError:
+        fields = _stat_fields(f"/proc/{entry.name}/stat")
+        if fields is None or int(fields[2]) != pgid:
             continue
-        fields = stat[stat.rindex(b")") + 2:].split()  # after "pid (comm) ": state ppid pgrp ...
-        if int(fields[2]) == pgid and fields[0] not in (b"Z", b"X"):
+        if fields[0] not in (b"Z", b"X") or _live_task(entry.name):
             out.append(int(entry.name))
     return out
 
@@ -267,6 +297,10 @@ class Launcher:
     def __init__(self, compose: ComposeConfig, scenario: ScenarioConfig, *, compose_text: str, scenario_text: str,
                  compose_source: str = "<generated>", runs_root: str | Path = "runs", out_dir: str | Path | None = None,
                  quiet: bool = False):
+        for n in compose.services:
+            if not _NAME.match(n):
+                raise LaunchError(f"services.{n!r}: a service name is a file name in the run folder: "
+                                  f"letters, digits, _ . - (not starting with .)")
         self.compose, self.scenario = compose, scenario
         self.compose_text, self.scenario_text, self.compose_source = compose_text, scenario_text, compose_source
         self.keys = Keys(compose.team)
@@ -288,6 +322,11 @@ class Launcher:
     def from_file(cls, compose_path: str | Path, **kw) -> "Launcher":
         compose_path = Path(compose_path)
         compose = load_compose(compose_path)
+        # every `up` its own team, the compose file's plus a suffix (TEAM_ENV names one instead)
+        team = os.environ.get(TEAM_ENV) or unique_team(compose.team)
+        if not _TEAM.match(team):
+            raise LaunchError(f"{TEAM_ENV}={team!r}: a team is letters, digits, _ and -")
+        compose = compose.model_copy(update={"team": team})
         scenario_path = resolve_scenario_path(compose_path, compose)
         scenario = load_scenario(scenario_path)  # fail before anything starts
         start_order(compose)  # a depends_on cycle too

@@ -26,17 +26,31 @@ def is_complete(path: str | Path) -> bool:
         return f.read() == MCAP_MAGIC
 
 
+class LogCorrupt(ValueError):
+    """A log with chunks that cannot be read (bit flips): what could be read was used; one line says how much."""
+
+
 def iter_samples(path: str | Path, suffix: str):
     """(topic, log_time_ns, payload) for every sample whose topic ends with ``suffix``; from a log
-    cut off by a killed process, every sample of its complete chunks (``iter_log``)."""
+    cut off by a killed process, every sample of its complete chunks (``iter_log``); from a log
+    with a corrupt chunk, every sample of the others (the indexed read goes on record by record)."""
     if not is_complete(path):
         yield from iter_log(path, None, (suffix,))
         return
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages():
-            if channel.topic.endswith(suffix):
-                yield channel.topic, message.log_time, message.data
+    done: dict[tuple[str, int], int] = defaultdict(int)  # yielded so far, should the indexed read fail
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            for _schema, channel, message in reader.iter_messages():
+                if channel.topic.endswith(suffix):
+                    done[(channel.topic, message.log_time)] += 1
+                    yield channel.topic, message.log_time, message.data
+    except Exception:  # noqa: BLE001 - any decompression or record error: read on, chunk by chunk
+        for topic, t, data in iter_log(path, None, (suffix,)):
+            if done.get((topic, t)):
+                done[(topic, t)] -= 1
+                continue
+            yield topic, t, data
 
 
 def run_logs(run_dir: str | Path) -> list[Path]:
@@ -115,6 +129,7 @@ class LogReadStats:
     last_ns: int | None = None
     complete: bool = False
     error: str | None = None
+    corrupt_chunks: int = 0  # chunks that could not be read (skipped; their messages lost)
     bytes_read: int = 0
     file_bytes: int = 0
 
@@ -125,6 +140,9 @@ class LogReadStats:
     def describe(self) -> str:
         span = (f"sim {self.first_ns / 1e9:.3f}-{self.last_ns / 1e9:.3f} s ({self.sim_seconds:.3f} s)"
                 if self.first_ns is not None else "no sim time")
+        if self.corrupt_chunks:
+            return (f"{self.corrupt_chunks} corrupt chunk(s) skipped ({self.error}): recovered {self.messages} "
+                    f"messages, {span}")
         if self.complete:
             return f"{self.messages} messages, {span}; log complete"
         return (f"log cut off after byte {self.bytes_read} of {self.file_bytes} ({self.error}): recovered "
@@ -137,16 +155,32 @@ def iter_log(path: str | Path, stats: LogReadStats | None = None, suffixes: tupl
     given) says how much was read and whether the file was complete. ``suffixes``: only topics
     ending with one of them (all if empty)."""
     from mcap.exceptions import McapError
-    from mcap.records import Channel, Footer, Message
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Chunk, Footer, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
 
     st = stats if stats is not None else LogReadStats()
     st.file_bytes = Path(path).stat().st_size
     topics: dict[int, str | None] = {}
     with open(path, "rb") as f:
-        reader = StreamReader(f, emit_chunks=False)
-        try:
+        reader = StreamReader(f, emit_chunks=True)
+
+        def records():
             for rec in reader.records:
+                if not isinstance(rec, Chunk):
+                    yield rec
+                    continue
+                try:  # a bit-flipped chunk: skipped, counted; the records after it are read on
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except Exception as exc:  # noqa: BLE001 - zstd, lz4, CRC and record errors alike
+                    st.corrupt_chunks += 1
+                    if st.error is None:
+                        st.error = (f"chunk ending at byte {f.tell()}: {type(exc).__name__}: {exc}"
+                                    .splitlines()[0][:160])
+                    continue
+                yield from inner
+
+        try:
+            for rec in records():
                 st.bytes_read = f.tell()  # the end of the last complete record read
                 if isinstance(rec, Message):
                     topic = topics.get(rec.channel_id, False)

@@ -3,18 +3,22 @@
 The log's samples go through the same ``simhost.dashboard.Dashboard.feed`` as the live
 view's, so a replay shows the same entities. ``--zenoh`` re-publishes every logged sample on
 its logged topic at the logged timing (``log_time`` is sim time, ns) scaled by ``--speed``,
-so a live dashboard or any other subscriber takes a replay for a run. A log cut off by a
+so a live dashboard or any other subscriber takes a replay for a run. It publishes under a
+fresh team (``replay-<hex>``) unless ``--team`` names one, and refuses a team with a live
+process (a liveliness token under ``qf/<team>/alive/``): a replay never drives a live run. A log cut off by a
 killed process is read as far as it is complete (``logs.iter_log``) and the replay says how
 much that was.
 """
 from __future__ import annotations
 
+import threading
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..common.config import ConfigError, RobotConfig, ScenarioConfig, load_robot, load_scenario, robot_for
-from .logs import LogReadStats, iter_log
+from .logs import LogCorrupt, LogReadStats, iter_log
 
 
 @dataclass
@@ -52,7 +56,7 @@ def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_
     """Replay ``log`` into the Rerun sink ``sink`` (``save:PATH`` | ``spawn`` | ``connect[:URL]``)
     and/or onto Zenoh. ``speed``: sim seconds per wall second (None: as fast as possible without
     Zenoh or a viewer, 1.0 with them); ``t_from``/``t_to``: sim-time window (s); ``team``: publish
-    under ``qf/<team>/`` instead of the logged team."""
+    under ``qf/<team>/`` (default: a fresh team, never the logged one; a live team is refused)."""
     if not log.exists():
         raise ConfigError(f"replay: {log}: no such file")
     if speed is not None and not speed > 0:
@@ -78,6 +82,19 @@ def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_
         from ..common.transport import ZenohTransport
 
         tx = ZenohTransport(zenoh_cfg)
+        if team is None:
+            team = f"replay-{uuid.uuid4().hex[:6]}"
+        try:
+            live = live_tokens(tx, team)
+        except BaseException:
+            tx.close()
+            raise
+        if live:
+            tx.close()
+            raise ConfigError(f"replay --zenoh: team {team!r} is live ({live[0]} and {len(live) - 1} more token(s)): "
+                              f"choose another --team")
+        if echo is not None:
+            echo(f"replay: publishing under qf/{team}/")
         time.sleep(0.5)  # let subscribers' routes reach us before the first sample
 
     stats = LogReadStats()
@@ -120,7 +137,26 @@ def replay(log: Path, *, sink: str | None = None, speed: float | None = None, t_
         res.wall_s = time.monotonic() - wall0
     if echo is not None:
         echo(res.describe())
+    if stats.corrupt_chunks:
+        raise LogCorrupt(f"replay: {log}: {stats.describe()}")
     return res
+
+
+def live_tokens(tx, team: str, wait_s: float = 0.3) -> list[str]:
+    """The liveliness tokens present under ``qf/<team>/alive/`` (a watcher with history, ``wait_s`` for them)."""
+    seen: list[str] = []
+    lock = threading.Lock()
+
+    def on(key: str, alive: bool) -> None:
+        with lock:
+            if alive and key not in seen:
+                seen.append(key)
+
+    h = tx.watch_alive(f"qf/{team}/alive/**", on)
+    time.sleep(wait_s)
+    h.close()
+    with lock:
+        return list(seen)
 
 
 def _retarget(topic: str, team: str) -> str:

@@ -288,4 +288,6 @@ def write_report(run_dir: Path, out: Path | None = None) -> Path:
         lines += [f"## {title}", "", f"![{title}]({name})", ""]
     page = out / "report.md"
     page.write_text("\n".join(lines))
+    if d.stats.corrupt_chunks:  # the page shows what could be read; the command still fails
+        raise logs.LogCorrupt(f"report: {run_dir / 'log.mcap'}: {d.stats.describe()}; report written to {page}")
     return page

@@ -67,8 +67,9 @@ class Recorder:
         self._closed = False
 
     # -- intake (any thread; the sim-host taps its own and every received sample) ----
-    def record(self, key: str, payload: bytes) -> None:
-        self._q.put((key, payload, self.sim_ns, time.time_ns()))
+    def record(self, key: str, payload: bytes, sim_ns: int | None = None) -> None:
+        """``sim_ns``: the log time (default: the sim loop's now), taken by a caller that validates first."""
+        self._q.put((key, payload, self.sim_ns if sim_ns is None else sim_ns, time.time_ns()))
 
     # -- writer thread -----------------------------------------------------------------
     def _channel(self, key: str) -> int | None:

@@ -17,6 +17,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..common import msgs
+from ..common.ratelimit import TickBudget
+
+LOWCMD_PER_TICK = 16  # LowCmd samples a robot's key may bring per tick (genuine: 1-3); the rest dropped undecoded
+
+
+def _lowcmd_size() -> int:
+    z = np.zeros(12)
+    return len(msgs.encode(msgs.cls("LowCmd")(tick=0, robot_id=0, tau=z, q_des=z, dq_des=z, kp=z, kd=z), "LowCmd"))
+
+
+LOWCMD_BYTES = _lowcmd_size()  # every LowCmd's CDR length (fixed-size fields only)
 
 
 @dataclass
@@ -51,14 +62,21 @@ class RobotShim:
     current_tick: int | None = None  # set by the sim loop; a command for a later tick is refused
     command_timeout_ticks: int = 50  # 50 ms at 1 kHz: an older command is not applied, the robot is damped
     stale_ticks: int = 0  # physics steps damped because the newest command was too old
+    budget: TickBudget = field(default_factory=lambda: TickBudget(LOWCMD_PER_TICK))
 
     def begin_tick(self, tick: int) -> None:
         with self.cond:
             self.current_tick = tick
 
-    def offer(self, payload: bytes) -> None:
-        """Validate a LowCmd payload; keep it if good, count it if not."""
+    def offer(self, payload: bytes) -> bool:
+        """Validate a LowCmd payload; keep it if good (True), count it if not (False). Over this tick's
+        budget or of the wrong length, it is refused before it is decoded."""
         try:
+            if not self.budget.take(self.current_tick):
+                raise msgs.MessageError(f"rate: over {LOWCMD_PER_TICK} LowCmd samples in tick {self.current_tick}")
+            if not isinstance(payload, (bytes, bytearray, memoryview)) or len(payload) != LOWCMD_BYTES:
+                raise msgs.MessageError(f"LowCmd: {len(payload) if hasattr(payload, '__len__') else '?'} bytes, "
+                                        f"not {LOWCMD_BYTES}")
             m = msgs.decode(payload, "LowCmd")
             if int(m.robot_id) != self.robot_id:
                 raise msgs.MessageError(f"LowCmd.robot_id: {m.robot_id} on robot {self.robot_id}'s topic")
@@ -72,13 +90,14 @@ class RobotShim:
                 self.rejected += 1
                 reason = str(exc).split(":", 1)[0]
                 self.reject_reasons[reason] = self.reject_reasons.get(reason, 0) + 1
-            return
+            return False
         cmd = Command(int(m.tick), m.tau, m.q_des, m.dq_des, m.kp, m.kd)
         with self.cond:
             if self.latest is None or cmd.tick >= self.latest.tick:
                 self.latest = cmd
             self.received += 1
             self.cond.notify_all()
+        return True
 
     def has_tick(self, tick: int) -> bool:
         return self.latest is not None and self.latest.tick == tick

@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 
 from ..common import msgs
+from ..common import plausibility as plaus
 from ..common.config import RobotConfig, ScenarioConfig, obstacle_list, perceived_obstacles
 from ..common.keys import Keys, parse_alive
 from ..common.timing import LoopTimer
@@ -92,6 +93,8 @@ class SimHost:
         self.agent_status: dict[int, Any] = {}
         self._final_status: set[int] = set()
         self.rejected_status = 0
+        self.rejected_status_reasons: dict[str, int] = {}
+        self.recorder_refused: dict[str, int] = {}  # remote samples not recorded (invalid), by topic
         self._status_lock = threading.Lock()
         self.recorder_gaps: list[dict[str, float | None]] = []  # the recorder service's, in sim time
         self._recorder_seen = False
@@ -173,26 +176,57 @@ class SimHost:
                 log.warning("the recorder is gone at t=%.3f s", t)
 
     def _on_remote(self, key: str, payload: bytes) -> None:
-        self.recorder.record(key, payload)
-        if self.sample_observer is not None:
-            self.sample_observer(key, payload)
+        """What other processes publish: validated first (the shim, the status handler, or the topic's
+        decode), then recorded, so junk never grows the log (``recorder_refused`` counts it by topic)."""
+        sim_ns = self.recorder.sim_ns  # its arrival, not when validation ends (the tick may move meanwhile)
         offer = self._cmd_route.get(key)
         if offer is not None:
-            offer(payload)
+            ok = offer(payload)
         elif key.endswith("/status"):
-            self._on_status(key, payload)
+            ok = self._on_status(key, payload)
+        else:
+            ok = self._valid_remote(key, payload)
+        if not ok:
+            kind = key.rsplit("/", 1)[-1] if self.keys.topic_type(key) is not None else "unknown"
+            with self._status_lock:
+                self.recorder_refused[kind] = self.recorder_refused.get(kind, 0) + 1
+            return
+        self.recorder.record(key, payload, sim_ns)
+        if self.sample_observer is not None:
+            self.sample_observer(key, payload)
 
-    def _on_status(self, key: str, payload: bytes) -> None:
+    def _valid_remote(self, key: str, payload: bytes) -> bool:
+        short = self.keys.topic_type(key)
+        if short is None:
+            return False
+        try:
+            msgs.decode_checked(payload, short)
+        except msgs.MessageError:
+            return False
+        return True
+
+    def _on_status(self, key: str, payload: bytes) -> bool:
         try:
             st = msgs.decode(payload, "AgentStatus")
-        except msgs.MessageError:
+            # the id is the key's (an agent may publish only under its own key, under the ACL too)
+            if key != self.keys.status(int(st.agent_id)) or int(st.agent_id) not in self.shims:
+                raise plaus.Implausible(f"id: AgentStatus.agent_id {st.agent_id} on {key}")
+            now = self.tick * self.dt
+            if not -self.dt <= float(st.sim_time) <= now + plaus.SLACK_TICKS * self.dt:
+                raise plaus.Implausible(f"tick_window: AgentStatus.sim_time {st.sim_time} at sim time {now}")
+        except msgs.MessageError as exc:
+            r = plaus.reason(exc)
             with self._status_lock:
                 self.rejected_status += 1
-            return
+                self.rejected_status_reasons[r] = self.rejected_status_reasons.get(r, 0) + 1
+            return False
         with self._status_lock:
             self.agent_status[int(st.agent_id)] = st
             if st.mode == "final":
                 self._final_status.add(int(st.agent_id))
+            else:  # a final status the agent took back (its clock's end was contradicted)
+                self._final_status.discard(int(st.agent_id))
+        return True
 
     # -- messages --------------------------------------------------------------------------
     def _publish_world(self, t: float) -> None:
@@ -357,6 +391,10 @@ class SimHost:
         summary["stop_reason"] = f"decided: {decided}" if decided is not None else \
             (None if completed else self.stop_reason)
         summary["rejected_messages"]["status"] = self.rejected_status
+        summary["rejected_reasons"] = self._rejected_reasons()
+        if self.recorder is not None:
+            with self._status_lock:
+                summary["recorder_refused"] = dict(sorted(self.recorder_refused.items()))
         if self._recorder_seen:
             with self._status_lock:
                 summary["recorder_gaps"] = [dict(g) for g in self.recorder_gaps]
@@ -366,6 +404,27 @@ class SimHost:
         if self.out_dir is not None:
             write_summary(self.out_dir / "summary.json", summary)
         return summary
+
+    def _rejected_reasons(self) -> dict[str, int]:
+        """Every rejection by "<topic>.<reason>": the shims' (lowcmd), this loop's (status), the agents' statuses'."""
+        out: dict[str, int] = {}
+
+        def add(k: str, n: int) -> None:
+            out[k] = out.get(k, 0) + n
+
+        for sh in self.shims.values():
+            with sh.cond:
+                for r, n in sh.reject_reasons.items():
+                    add(f"lowcmd.{r}", n)
+        with self._status_lock:
+            for r, n in self.rejected_status_reasons.items():
+                add(f"status.{r}", n)
+            for st in self.agent_status.values():
+                for item in filter(None, str(getattr(st, "rejected_reasons", "")).split(",")):
+                    k, _, n = item.partition("=")
+                    if n.isdigit():
+                        add(k, int(n))
+        return dict(sorted(out.items()))
 
     def _await_final_status(self) -> None:
         deadline = time.monotonic() + self.opt.final_status_timeout_s

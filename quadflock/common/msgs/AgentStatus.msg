@@ -17,3 +17,4 @@ uint32 rejected_clock
 uint32 worst_plan_age_steps    # the stalest live neighbour plan the NMPC used, steps beyond OSDCP's one
 float64 worst_plan_age_s       # that plan's age when used, stamp to use (s): (steps + 1) * ts
 float64 consensus_cost         # w sum_k<N U(x_k, p_hat_k), eq. 15's consensus term on the newest plan (0: none)
+string rejected_reasons         # rejected_messages by topic and reason: "<topic>.<reason>=<n>,..." (sorted)

@@ -1,0 +1,228 @@
+"""Plausibility at every intake (issue 15): well-formed messages whose stamps, ids or states cannot be
+genuine are dropped and counted by reason, never acted on and never "the latest".
+
+Handlers are called directly (no processes): the agent's LowState/Odom/Plan/Obstacles/Clock intake,
+the sim-host's status handler; tests/test_adversary.py throws the same over real Zenoh at a run.
+"""
+from __future__ import annotations
+
+import threading
+import time
+import types
+
+import numpy as np
+import pytest
+
+from conftest import scenario_dict
+from quadflock.common import msgs
+from quadflock.common import plausibility as plaus
+from quadflock.common.config import ScenarioConfig, parse
+from quadflock.common.keys import Keys
+from quadflock.common.transport import InprocBus, InprocTransport
+
+K = Keys("pl")
+
+
+def lowstate(tick: int, robot_id: int = 1, **over):
+    z = np.zeros(12)
+    f = dict(tick=tick, sim_time=tick * 1e-3, robot_id=robot_id, q=np.tile([0.0, 0.8, -1.6], 4), dq=z.copy(),
+             tau_est=z.copy(), imu_quaternion=np.array([1.0, 0, 0, 0]), imu_gyroscope=np.zeros(3),
+             imu_accelerometer=np.array([0, 0, 9.81]), foot_contact=np.ones(4, bool), foot_force=np.full(4, 30.0))
+    f.update(over)
+    return msgs.encode(msgs.cls("LowState")(**f), "LowState")
+
+
+def odom(tick: int, robot_id: int = 1, **over):
+    f = dict(tick=tick, sim_time=tick * 1e-3, robot_id=robot_id, position=np.array([0.0, 0.5, 0.28]),
+             orientation=np.array([1.0, 0, 0, 0]), linear_velocity=np.zeros(3), angular_velocity=np.zeros(3))
+    f.update(over)
+    return msgs.encode(msgs.cls("Odom")(**f), "Odom")
+
+
+def plan(step: int, agent_id: int = 2, x=None):
+    n = 10
+    x = np.zeros((n + 1) * 12) if x is None else x
+    return msgs.encode(msgs.cls("Plan")(step=step, sim_time=step * 0.01, agent_id=agent_id, horizon=n, ts=0.01, x=x,
+                                        u=np.zeros(n * 12), status=0, solver="rti", solve_ms=1.0), "Plan")
+
+
+def clock(tick: int, state: str = "running"):
+    return msgs.encode(msgs.cls("Clock")(tick=tick, sim_time=tick * 1e-3, mode="lockstep", state=state), "Clock")
+
+
+def make_agent(robot, threaded: bool = False):
+    from quadflock.agent.main import make_core
+    from quadflock.agent.runtime import AgentRuntime
+
+    scn = parse(scenario_dict(1.0), ScenarioConfig, "<plausibility>")
+    bus = InprocBus()
+    tx = InprocTransport(bus)
+    rt = AgentRuntime(make_core(1, scn, robot), tx, K, threaded=threaded, lockstep=True, idle_timeout_s=5.0)
+    sent: list[int] = []
+    InprocTransport(bus).subscribe(K.lowcmd(1), lambda k, b: sent.append(int(msgs.decode(b, "LowCmd").tick)))
+    rt.start()
+    rt.sent = sent
+    return rt, tx
+
+
+@pytest.fixture
+def agent(robot):
+    rt, tx = make_agent(robot)
+    yield rt
+    rt.close()
+    tx.close()
+
+
+def feed(rt, tick: int) -> None:
+    rt._intake("ls", lowstate(tick))
+    rt._intake("od", odom(tick))
+
+
+def test_tick_clock_window():
+    c = plaus.TickClock(1000.0)
+    c.check(plaus.START_TICKS, "t")  # before any tick: the start window
+    with pytest.raises(plaus.Implausible, match="^tick_window"):
+        c.check(plaus.START_TICKS + 1, "t")
+    c.advance(500)
+    c.check(500 + plaus.SLACK_TICKS, "t")
+    with pytest.raises(plaus.Implausible):
+        c.check(500 + 10**9, "t")
+    with pytest.raises(plaus.Implausible):
+        c.check(500 - plaus.PAST_TICKS - 1, "t")
+    time.sleep(0.05)  # the wall clock widens the lead (realtime: the sim-host runs on without us)
+    c.check(500 + plaus.SLACK_TICKS + 80, "t")
+
+
+def test_future_stamped_pair_does_not_freeze_the_agent(agent):
+    """Finding 1: one LowState + Odom at tick + 10^9 is refused; every genuine tick is still answered."""
+    for k in range(5):
+        feed(agent, k)
+    feed(agent, 4 + 10**9)
+    for k in range(5, 10):
+        feed(agent, k)
+    assert agent.sent == list(range(10))
+    assert agent.core.rejected_reasons == {"lowstate.tick_window": 1, "odom.tick_window": 1}
+    assert agent.clock.latest == 9
+
+
+def test_absurd_state_is_refused(agent):
+    """Finding 4: finite but absurd odom (1e300) and joint velocities never reach the controller."""
+    feed(agent, 0)
+    agent._intake("ls", lowstate(1))
+    agent._intake("od", odom(1, position=np.array([1e300, 0.0, 0.28])))
+    agent._intake("od", odom(1, linear_velocity=np.array([0.0, 1e6, 0.0])))
+    agent._intake("ls", lowstate(1, dq=np.full(12, 1e9)))
+    assert agent.sent == [0] and 1 not in agent._od
+    assert agent.core.rejected_reasons == {"odom.bounds": 2, "lowstate.bounds": 1}
+    agent._intake("od", odom(1))
+    assert agent.sent == [0, 1]
+
+
+def test_wrong_id_counted_as_id(agent):
+    agent._intake("ls", lowstate(0, robot_id=2))
+    agent._on_plan(K.plan(3), plan(0, agent_id=2))
+    assert agent.core.rejected_reasons == {"lowstate.id": 1, "plan.id": 1}
+
+
+def test_future_plans_cannot_evict_genuine_ones(agent):
+    """Finding 2: eight plans stamped far ahead of the receiver's clock are refused; the genuine ones stay."""
+    for k in range(0, 51):
+        feed(agent, k)
+    for s in range(1, 6):
+        agent._on_plan(K.plan(2), plan(s))
+    for j in range(8):
+        agent._on_plan(K.plan(2), plan(10**6 + j))
+    assert sorted(agent.core.team._nb[2].plans) == [1, 2, 3, 4, 5]
+    assert agent.core.rejected_reasons == {"plan.tick_window": 8}
+    est = agent.core.team.estimate(6)
+    assert est and est[0].age_steps == 0
+    bad = np.zeros(11 * 12)
+    bad[3] = 1e5  # a velocity no robot has
+    agent._on_plan(K.plan(2), plan(6, x=bad))
+    assert agent.core.rejected_reasons["plan.bounds"] == 1 and 6 not in agent.core.team._nb[2].plans
+
+
+def test_obstacles_capped_and_bounded(agent):
+    C = msgs.cls("Obstacles")
+    n = 1001
+    big = C(sim_time=0.0, x=np.zeros(n), y=np.zeros(n), radius=np.full(n, 0.1), uncertainty_m=0.0)
+    agent._on_obstacles(K.obstacles, msgs.encode(big, "Obstacles"))
+    far = C(sim_time=0.0, x=np.array([1e9]), y=np.zeros(1), radius=np.full(1, 0.1), uncertainty_m=0.0)
+    agent._on_obstacles(K.obstacles, msgs.encode(far, "Obstacles"))
+    assert agent.core.rejected_reasons == {"obstacles.bounds": 2}
+    assert agent.core.obstacles.shape == (1, 3)
+
+
+def test_clock_out_of_window_is_refused(agent):
+    feed(agent, 0)
+    agent._on_clock(K.clock, clock(10**9, "finished"))
+    agent._on_clock(K.clock, clock(0, "finished"))  # not after the last tick answered
+    assert not agent.done.is_set()
+    assert agent.core.rejected_reasons == {"clock.tick_window": 2}
+
+
+def test_forged_finish_is_contradicted_then_the_genuine_one_ends_the_run(robot):
+    """Finding 5 at the handler: a plausible 'finished' ends nothing while the ticks go on."""
+    from quadflock.agent import runtime
+
+    rt, tx = make_agent(robot, threaded=True)
+    try:
+        pub_ls, pub_od = tx.publisher(K.lowstate(1)), tx.publisher(K.odom(1))
+
+        def tick(k):
+            pub_ls(lowstate(k))
+            pub_od(odom(k))
+            deadline = time.monotonic() + 5.0
+            while (not rt.sent or rt.sent[-1] != k) and time.monotonic() < deadline:
+                time.sleep(0.001)
+            assert rt.sent[-1] == k
+
+        for k in range(5):
+            tick(k)
+        rt._on_clock(K.clock, clock(5, "finished"))  # forged: tick 5 comes next
+        tick(5)
+        tick(6)
+        assert not rt.done.is_set()
+        assert rt.core.rejected_reasons == {"clock.contradicted": 1}
+        rt._on_clock(K.clock, clock(7, "finished"))  # genuine: silence follows
+        assert rt.done.wait(runtime.FINISH_GRACE_S + 3.0)
+        assert rt.exit_code == 0 and "finished" in rt.exit_reason
+    finally:
+        rt.done.set()
+        rt._q.put(("stop", b""))
+        rt.close()
+        tx.close()
+
+
+def _status_host():
+    from quadflock.simhost.sim import SimHost
+
+    host = types.SimpleNamespace(_status_lock=threading.Lock(), agent_status={}, _final_status=set(),
+                                 rejected_status=0, rejected_status_reasons={}, keys=K, shims={1: None, 2: None},
+                                 tick=1000, dt=1e-3)
+    return host, lambda key, p: SimHost._on_status(host, key, p)
+
+
+def _status(agent_id: int, sim_time: float = 0.5, mode: str = "stand") -> bytes:
+    C = msgs.cls("AgentStatus")
+    base = {name: ("" if arg == ("string", 0) else 0.0 if arg[0] in ("float64", "float32") else
+                   False if arg[0] == "bool" else 0) for name, (node, arg) in
+            msgs.typestore().fielddefs[msgs.typename("AgentStatus")][1] if node == 1}
+    ts = msgs.cls("TimingStats")(**{n: 0.0 if a[0] == "float64" else 0 for n, (_, a) in
+                                    msgs.typestore().fielddefs[msgs.typename("TimingStats")][1]})
+    return msgs.encode(C(**{**base, "sim_time": sim_time, "agent_id": agent_id, "mode": mode, "controller": "stand",
+                            "nmpc_solve_ms": ts, "wbc_tick_ms": ts}), "AgentStatus")
+
+
+def test_simhost_status_tied_to_its_key():
+    """Finding 3: agent 1 publishing on its own key cannot replace agent 2's entry."""
+    host, on = _status_host()
+    on(K.status(2), _status(2))
+    on(K.status(1), _status(2, mode="final"))  # agent 1's key, agent 2's id
+    on(K.status(2), _status(2, sim_time=1e9))  # far ahead of the sim-host's clock
+    on(K.status(7), _status(7))  # no such robot
+    assert host.agent_status[2].mode == "stand" and 2 not in host._final_status
+    assert host.rejected_status_reasons == {"id": 2, "tick_window": 1}
+    on(K.status(2), _status(2, mode="final"))
+    on(K.status(2), _status(2))  # taken back (its end was contradicted)
+    assert host._final_status == set()
