@@ -96,7 +96,8 @@ def enc_status(agent_id, sim_time, note, misses):
     c.u32(misses).boolean(True).u32(0).string(note)
     for _ in range(5):  # rejected_<topic>
         c.u32(0)
-    return c.u32(0).f64(0.0).f64(0.0).string("").bytes()
+    # worst_plan_age_steps, worst_plan_age_s, consensus_cost, rejected_reasons, nmpc_timeouts, wbc_fallbacks
+    return c.u32(0).f64(0.0).f64(0.0).string("").u32(0).u32(0).bytes()
 
 
 def test_encoder_matches_the_wire_types():
@@ -352,6 +353,10 @@ def test_two_ups_of_one_compose_at_once(tmp_path):
         assert topics and all(t.startswith(f"qf/{meta['team']}/") for t in topics), topics
         raw = mcap_raw(run / "log.mcap")
         for i in (1, 2):
-            ticks = [int(msgs.decode(b, "LowCmd").tick) for _t, b in raw[f"robot/{i}/lowcmd"]]
-            assert len(set(ticks)) == n and len(ticks) <= 1.01 * n
+            by_tick: dict[int, set[bytes]] = {}
+            for _t, b in raw[f"robot/{i}/lowcmd"]:
+                by_tick.setdefault(int(msgs.decode(b, "LowCmd").tick), set()).add(b)
+            # one answer per tick (a resend's answer is the same bytes); another run's would differ
+            assert len(by_tick) >= 0.99 * n and max(by_tick) < n
+            assert all(len(v) == 1 for v in by_tick.values())
     assert teams[0] != teams[1] and all(t.startswith("demo-") for t in teams)

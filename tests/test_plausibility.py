@@ -226,3 +226,129 @@ def test_simhost_status_tied_to_its_key():
     on(K.status(2), _status(2, mode="final"))
     on(K.status(2), _status(2))  # taken back (its end was contradicted)
     assert host._final_status == set()
+
+
+def test_shim_refuses_wrong_length_undecoded_and_caps_each_tick():
+    from quadflock.simhost.shim import LOWCMD_BYTES, LOWCMD_PER_TICK, RobotShim
+
+    s = RobotShim(1, np.full(12, 33.5), 5.0)
+    s.begin_tick(5)
+    for n in (0, 1, LOWCMD_BYTES - 1, LOWCMD_BYTES + 1, 4096):
+        assert s.offer(bytes(n)) is False
+    z = np.zeros(12)
+    cmd = lambda tick, rid=1: msgs.encode(msgs.cls("LowCmd")(tick=tick, robot_id=rid, tau=z, q_des=z, dq_des=z,  # noqa: E731
+                                                               kp=z, kd=z), "LowCmd")
+    for _ in range(LOWCMD_PER_TICK - 5):
+        assert s.offer(cmd(5, rid=2)) is False  # right length, wrong robot: decoded, refused
+    assert s.offer(cmd(5)) is False  # over this tick's budget: refused undecoded, even a good one
+    assert s.reject_reasons == {"LowCmd": 5, "LowCmd.robot_id": LOWCMD_PER_TICK - 5, "rate": 1}
+    s.begin_tick(6)
+    assert s.offer(cmd(6)) is True and s.has_tick(6)
+
+
+def test_planner_child_call_is_bounded_and_its_late_answer_dropped():
+    """A child that does not answer within the bound: PlannerTimeout (counted); its late answer is not
+    taken for the next step's."""
+    import multiprocessing as mp
+
+    from quadflock.agent.nmpc_process import PlannerTimeout, RemotePlanner
+
+    parent, child = mp.Pipe()
+    rp = object.__new__(RemotePlanner)
+    rp._conn, rp.timeout_s, rp.timeouts, rp._stale = parent, 0.2, 0, 0
+
+    def serve():
+        while True:
+            m = child.recv()
+            if m is None:
+                return
+            if m[0] == "slow":
+                time.sleep(0.5)
+            child.send(("plan for", m[0]))
+
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    t0 = time.monotonic()
+    with pytest.raises(PlannerTimeout):
+        rp.plan("slow")
+    assert time.monotonic() - t0 < 0.4 and rp.timeouts == 1
+    time.sleep(0.4)  # the child answers the slow request late
+    assert rp.plan("fast") == ("plan for", "fast")  # not ("plan for", "slow")
+    assert rp.timeouts == 1 and rp._stale == 0
+    parent.send(None)
+    t.join(2)
+
+
+N_WELLFORMED = 10_000
+
+
+def _wild(rng, n):
+    """Finite values across the float range: sign * 10^U(-3, 300), some zeros."""
+    v = np.sign(rng.normal(size=n)) * 10.0 ** rng.uniform(-3, 300, n)
+    v[rng.random(n) < 0.1] = 0.0
+    return v
+
+
+def test_fuzz_wellformed_random_fields(robot):
+    """Issue 15's fuzz: N_WELLFORMED well-formed messages per topic with random stamps, ids and values across
+    their ranges. Nothing outside the window, the id or the bounds is ever acted on; no crash, no stall."""
+    rt, tx = make_agent(robot)
+    try:
+        rng = np.random.default_rng(15)
+        used = []
+        measure = rt.core.measure
+        rt.core.measure = lambda ls, od: (used.append((ls, od)), measure(ls, od))[1]
+        feed(rt, 0)
+        horizon = 0
+        t0 = time.monotonic()
+        for k in range(N_WELLFORMED):
+            near = rng.random() < 0.5
+            tick = int(rt.clock.latest + rng.integers(-3, 30)) if near else int(rng.integers(0, 2**63))
+            rid = 1 if rng.random() < 0.7 else int(rng.integers(0, 256))
+            pos = _wild(rng, 3) if rng.random() < 0.5 else np.array([0.0, 0.5, 0.28])
+            vel = _wild(rng, 3) if rng.random() < 0.5 else np.zeros(3)
+            dq = _wild(rng, 12) if rng.random() < 0.5 else np.zeros(12)
+            horizon = max(horizon, rt.clock.horizon())  # the widest window any stored sample arrived in
+            latest, n_sent = rt.clock.latest, len(rt.sent)
+            try:
+                ls_b = lowstate(max(tick, 0), robot_id=rid, dq=dq)
+                od_b = odom(max(tick, 0), robot_id=rid, position=pos, linear_velocity=vel)
+            except msgs.MessageError:
+                continue
+            rt._intake("ls", ls_b)
+            rt._intake("od", od_b)
+            if len(rt.sent) > n_sent:  # acted on: what the controller measured passed every check
+                ls, od = used[-1]
+                assert int(ls.robot_id) == int(od.robot_id) == 1 and int(ls.tick) == int(od.tick)
+                assert latest - plaus.PAST_TICKS <= int(ls.tick) <= horizon, (k, int(ls.tick))
+                assert np.abs(od.position[:2]).max() <= plaus.WORLD_HALF_EXTENT_M
+                assert np.abs(od.linear_velocity).max() <= plaus.LINEAR_VELOCITY_MAX
+                assert np.abs(ls.dq).max() <= plaus.ANGULAR_VELOCITY_MAX
+            assert rt.clock.latest <= max(latest, horizon)  # never adopted beyond the window
+            # plans: random step, id and states
+            step = int(rt.clock.latest // 10 + rng.integers(-5, 5)) if near else int(rng.integers(0, 2**63))
+            x = _wild(rng, 132) if rng.random() < 0.5 else np.zeros(132)
+            pid = 2 if rng.random() < 0.7 else int(rng.integers(0, 256))
+            before = set(rt.core.team._nb.get(2).plans) if 2 in rt.core.team._nb else set()
+            try:
+                rt._on_plan(K.plan(2), plan(max(step, 0), agent_id=pid, x=x))
+            except msgs.MessageError:
+                pass
+            after = set(rt.core.team._nb.get(2).plans) if 2 in rt.core.team._nb else set()
+            if after - before:
+                (s,) = after - before
+                assert pid == 2 and (s - 1) * 10 <= rt.clock.horizon() and np.abs(x).max() <= plaus.WORLD_HALF_EXTENT_M
+            # clocks: random tick and state
+            c_tick = int(rt.clock.latest + rng.integers(-2, 3)) if near else int(rng.integers(0, 2**63))
+            latest = rt.clock.latest
+            rt._on_clock(K.clock, clock(max(c_tick, 0), ("running", "finished", "aborted", "waiting")[k % 4]))
+            if rt.done.is_set():  # in-process: a plausible end ends it; reopen for the next round
+                assert c_tick > latest
+                rt.done.clear()
+                rt._finish_pending = None
+        assert time.monotonic() - t0 < 600
+        counted = sum(rt.core.rejected.values())
+        assert counted > 0 and set(rt.core.rejected) <= {"lowstate", "odom", "plan", "clock"}
+    finally:
+        rt.close()
+        tx.close()

@@ -11,10 +11,17 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import signal
+import time
 from typing import Any
 
 from ..common.config import AgentCfg, RobotConfig, ScenarioConfig
 from .state import Measurement
+
+PLAN_TIMEOUT_S = 2.0  # one plan from the child (solves take 2-15 ms): beyond this the step falls back
+
+
+class PlannerTimeout(RuntimeError):
+    """The child did not answer within its bound: this NMPC step publishes no plan (the previous one stays)."""
 
 
 def _serve(conn, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig, n_neighbours: int,
@@ -47,7 +54,11 @@ class RemotePlanner:
     """``LocomotionPlanner``'s interface, served by a child process."""
 
     def __init__(self, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig, n_neighbours: int = 0,
-                 n_obstacles: int = 0, plan_path: str | None = None, start_timeout_s: float = 60.0):
+                 n_obstacles: int = 0, plan_path: str | None = None, start_timeout_s: float = 60.0,
+                 timeout_s: float = PLAN_TIMEOUT_S):
+        self.timeout_s = timeout_s
+        self.timeouts = 0  # plans not answered within timeout_s (each a fallback)
+        self._stale = 0  # answers still owed for those: discarded when they come
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_serve, args=(child, robot, agent, scenario, n_neighbours, n_obstacles, plan_path), name=f"nmpc-{agent.id}",
@@ -59,8 +70,20 @@ class RemotePlanner:
             raise RuntimeError(f"NMPC child for agent {agent.id} did not start within {start_timeout_s:.0f} s")
 
     def plan(self, m: Measurement, ctx: Any = None) -> Any:
+        """The child's plan for ``m``, within ``timeout_s`` (else PlannerTimeout; its late answer is dropped)."""
+        deadline = time.monotonic() + self.timeout_s
         self._conn.send((m, ctx))
-        out = self._conn.recv()
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not self._conn.poll(left):
+                self._stale += 1
+                self.timeouts += 1
+                raise PlannerTimeout(f"NMPC child: no plan within {self.timeout_s:g} s")
+            out = self._conn.recv()
+            if self._stale:  # an answer to a request that timed out
+                self._stale -= 1
+                continue
+            break
         if isinstance(out, Exception):
             raise out
         return out

@@ -28,6 +28,7 @@ from ..common.timing import LoopTimer
 from ..common.transport import Transport
 from .consensus import consensus_potential
 from .controller import Controller, PlanContext
+from .nmpc_process import PlannerTimeout
 from .osdcp import PlanBuffer
 from .safety import SafetyChecker
 from .state import Measurement, measure
@@ -156,7 +157,9 @@ class AgentCore:
             worst_plan_age_steps=self.worst_plan_age_steps,
             worst_plan_age_s=(self.worst_plan_age_steps + 1) * self.robot.nmpc.ts_s,
             consensus_cost=self.consensus_cost,
-            rejected_reasons=",".join(f"{k}={v}" for k, v in sorted(self.rejected_reasons.items())))
+            rejected_reasons=",".join(f"{k}={v}" for k, v in sorted(self.rejected_reasons.items())),
+            nmpc_timeouts=int(getattr(getattr(self.controller, "planner", None), "timeouts", 0)),
+            wbc_fallbacks=int(getattr(self.controller, "wbc_failures", 0)))
         return msgs.encode(st, "AgentStatus")
 
 
@@ -201,6 +204,7 @@ class AgentRuntime:
         self._last_t = 0.0
         # the receiver's own clock (plausibility.TickClock): every stamp is checked against it
         self.clock = plaus.TickClock(core.robot.wbc.rate_hz)
+        self._sizes = {"ls": msgs.fixed_size("LowState"), "od": msgs.fixed_size("Odom")}
         self._finish_pending: tuple[str, int, float] | None = None  # a clock's (state, tick, sim_time)
         self._threads: list[threading.Thread] = []
 
@@ -315,6 +319,9 @@ class AgentRuntime:
         (``act=False``: only store it; the WBC loop answers the newest tick of a backlog)."""
         short = "LowState" if kind == "ls" else "Odom"
         try:
+            if not isinstance(payload, (bytes, bytearray, memoryview)) or len(payload) != self._sizes[kind]:
+                # fixed-size types: junk of another length costs no decode
+                raise msgs.MessageError(f"{short}: not {self._sizes[kind]} bytes")
             m = msgs.decode_checked(payload, short)
             plaus.check_id(m.robot_id, self.core.id, f"{short}.robot_id")
             self.clock.check(int(m.tick), f"{short}.tick")
@@ -431,6 +438,8 @@ class AgentRuntime:
                     item, self._nmpc_pending = self._nmpc_pending, None
             try:
                 self._pub_plan(self.core.plan(item))
+            except PlannerTimeout as exc:  # bounded: counted (AgentStatus.nmpc_timeouts), the last plan stays
+                log.warning("agent %d: %s", self.core.id, exc)
             except Exception:
                 log.exception("agent %d: NMPC step failed", self.core.id)
             finally:

@@ -164,6 +164,8 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "rejected_messages": _agent_rejected(st),
             "worst_neighbour_plan_age_steps": int(st.worst_plan_age_steps) if st is not None else None,
             "worst_neighbour_plan_age_s": _num(st.worst_plan_age_s) if st is not None else None,
+            "nmpc_timeouts": int(st.nmpc_timeouts) if st is not None else None,
+            "wbc_fallbacks": int(st.wbc_fallbacks) if st is not None else None,
         }
     collided = any(c["kind"] in ("robot-robot", "robot-obstacle") for c in m.collisions)
     goals_ok = all(tr.reached for tr in m.tracks.values() if tr.goal is not None)

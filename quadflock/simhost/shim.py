@@ -21,13 +21,7 @@ from ..common.ratelimit import TickBudget
 
 LOWCMD_PER_TICK = 16  # LowCmd samples a robot's key may bring per tick (genuine: 1-3); the rest dropped undecoded
 
-
-def _lowcmd_size() -> int:
-    z = np.zeros(12)
-    return len(msgs.encode(msgs.cls("LowCmd")(tick=0, robot_id=0, tau=z, q_des=z, dq_des=z, kp=z, kd=z), "LowCmd"))
-
-
-LOWCMD_BYTES = _lowcmd_size()  # every LowCmd's CDR length (fixed-size fields only)
+LOWCMD_BYTES = msgs.fixed_size("LowCmd")  # every LowCmd's CDR length
 
 
 @dataclass
@@ -72,7 +66,7 @@ class RobotShim:
         """Validate a LowCmd payload; keep it if good (True), count it if not (False). Over this tick's
         budget or of the wrong length, it is refused before it is decoded."""
         try:
-            if not self.budget.take(self.current_tick):
+            if self.current_tick is not None and not self.budget.take(self.current_tick):
                 raise msgs.MessageError(f"rate: over {LOWCMD_PER_TICK} LowCmd samples in tick {self.current_tick}")
             if not isinstance(payload, (bytes, bytearray, memoryview)) or len(payload) != LOWCMD_BYTES:
                 raise msgs.MessageError(f"LowCmd: {len(payload) if hasattr(payload, '__len__') else '?'} bytes, "

@@ -18,3 +18,5 @@ uint32 worst_plan_age_steps    # the stalest live neighbour plan the NMPC used, 
 float64 worst_plan_age_s       # that plan's age when used, stamp to use (s): (steps + 1) * ts
 float64 consensus_cost         # w sum_k<N U(x_k, p_hat_k), eq. 15's consensus term on the newest plan (0: none)
 string rejected_reasons         # rejected_messages by topic and reason: "<topic>.<reason>=<n>,..." (sorted)
+uint32 nmpc_timeouts            # NMPC steps the planner child did not answer within its time bound (no plan published)
+uint32 wbc_fallbacks            # WBC ticks whose QP (and its relaxed form) did not solve within its iteration cap

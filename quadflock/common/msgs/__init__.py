@@ -108,6 +108,21 @@ def _check_finite(msg: Any, short: str) -> None:
             _check_finite(v, kind[2:])
 
 
+@lru_cache(maxsize=None)
+def fixed_size(short: str) -> int:
+    """The CDR length of every message of a type with fixed-size fields only (LowState, Odom, LowCmd)."""
+    store = typestore()
+    kw = {}
+    for name, (node, arg) in store.fielddefs[typename(short)][1]:
+        if node == 1:
+            kw[name] = 0.0 if arg[0] in _FLOATS else False if arg[0] == "bool" else 0
+        elif node == 3:  # fixed array
+            kw[name] = np.zeros(arg[1], bool if arg[0][1][0] == "bool" else float)
+        else:
+            raise TypeError(f"{short}.{name}: not a fixed-size field")
+    return len(encode(cls(short)(**kw), short))
+
+
 def decode(payload: bytes | bytearray | memoryview, short: str) -> Any:
     """Deserialise and validate; raise MessageError on anything not to be acted on."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
