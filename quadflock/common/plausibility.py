@@ -31,9 +31,6 @@ WORLD_Z_M = (-1.0e3, 1.0e3)
 LINEAR_VELOCITY_MAX = 100.0   # m/s
 ANGULAR_VELOCITY_MAX = 1.0e3  # rad/s (trunk, and joints)
 JOINT_POSITION_MAX = 50.0     # rad (the A1's joints turn less than one revolution; wrapped encoders aside)
-TORQUE_MAX = 1.0e4            # N m
-ACCELERATION_MAX = 1.0e6      # m/s^2 (contact impacts)
-FORCE_MAX = 1.0e7             # N
 OBSTACLE_RADIUS_MAX_M = 1.0e3
 
 
@@ -80,17 +77,19 @@ class TickClock:
 
 
 def _max_abs(v) -> float:
-    return float(np.abs(v).max()) if np.size(v) else 0.0
+    return max(map(abs, v.tolist()), default=0.0)
 
 
 def _within(v, bound: float, what: str) -> None:
-    if _max_abs(v) > bound:
-        raise Implausible(f"bounds: {what} |value| {_max_abs(v):.3g} > {bound:g}")
+    m = _max_abs(v)
+    if m > bound:
+        raise Implausible(f"bounds: {what} |value| {m:.3g} > {bound:g}")
 
 
 def check_position(p, what: str) -> None:
-    if max(abs(float(p[0])), abs(float(p[1]))) > WORLD_HALF_EXTENT_M or not WORLD_Z_M[0] <= float(p[2]) <= WORLD_Z_M[1]:
-        raise Implausible(f"bounds: {what} {np.asarray(p).tolist()} outside the world")
+    x, y, z = p.tolist()
+    if abs(x) > WORLD_HALF_EXTENT_M or abs(y) > WORLD_HALF_EXTENT_M or not WORLD_Z_M[0] <= z <= WORLD_Z_M[1]:
+        raise Implausible(f"bounds: {what} {[x, y, z]} outside the world")
 
 
 def check_odom(m) -> None:
@@ -100,28 +99,28 @@ def check_odom(m) -> None:
 
 
 def check_lowstate(m) -> None:
+    """The fields the controller acts on (agent/state.py measure: q, dq; the IMU and forces are logged only)."""
     _within(m.q, JOINT_POSITION_MAX, "LowState.q")
     _within(m.dq, ANGULAR_VELOCITY_MAX, "LowState.dq")
-    _within(m.tau_est, TORQUE_MAX, "LowState.tau_est")
-    _within(m.imu_gyroscope, ANGULAR_VELOCITY_MAX, "LowState.imu_gyroscope")
-    _within(m.imu_accelerometer, ACCELERATION_MAX, "LowState.imu_accelerometer")
-    _within(m.foot_force, FORCE_MAX, "LowState.foot_force")
 
 
 def check_plan_states(x: np.ndarray) -> None:
     """A plan's predicted states (N+1, 12): positions in the world, velocities within limits."""
     if np.abs(x[:, 0:2]).max() > WORLD_HALF_EXTENT_M:
         raise Implausible("bounds: Plan.x position outside the world")
-    _within(x[:, 3:6], LINEAR_VELOCITY_MAX, "Plan.x velocity")
-    _within(x[:, 9:12], ANGULAR_VELOCITY_MAX, "Plan.x angular velocity")
+    if np.abs(x[:, 3:6]).max() > LINEAR_VELOCITY_MAX:
+        raise Implausible(f"bounds: Plan.x velocity > {LINEAR_VELOCITY_MAX:g}")
+    if np.abs(x[:, 9:12]).max() > ANGULAR_VELOCITY_MAX:
+        raise Implausible(f"bounds: Plan.x angular velocity > {ANGULAR_VELOCITY_MAX:g}")
 
 
 def check_obstacles(m, max_count: int) -> None:
     if m.x.size > max_count:
         raise Implausible(f"bounds: Obstacles: {m.x.size} obstacles > {max_count}")
-    _within(m.x, WORLD_HALF_EXTENT_M, "Obstacles.x")
-    _within(m.y, WORLD_HALF_EXTENT_M, "Obstacles.y")
-    _within(m.radius, OBSTACLE_RADIUS_MAX_M, "Obstacles.radius")
+    for v, bound, what in ((m.x, WORLD_HALF_EXTENT_M, "x"), (m.y, WORLD_HALF_EXTENT_M, "y"),
+                           (m.radius, OBSTACLE_RADIUS_MAX_M, "radius")):
+        if v.size and np.abs(v).max() > bound:
+            raise Implausible(f"bounds: Obstacles.{what} > {bound:g}")
 
 
 def check_id(got: int, expected: int, what: str) -> None:
