@@ -182,3 +182,34 @@ def test_replay_and_report_of_a_corrupt_log_exit_non_zero_with_one_line(tmp_path
     assert r.exit_code != 0 and "Traceback" not in r.output, r.output
     assert "corrupt chunk(s) skipped" in r.output.strip().splitlines()[-1]
     assert (tmp_path / "rep" / "report.md").exists()  # what could be read is reported
+
+
+def test_recorder_service_refuses_junk_and_caps_a_flood(tmp_path):
+    """Finding 7: the recorder stored before validation, so junk grew the log without bound."""
+    import numpy as np
+
+    from conftest import mcap_raw
+    from quadflock.common import msgs
+    from quadflock.common.keys import Keys
+    from quadflock.common.transport import InprocBus, InprocTransport
+    from quadflock.simhost.recorder_main import RECORD_PER_TICK, RecorderService
+
+    k = Keys("rec")
+    bus = InprocBus()
+    svc = RecorderService(InprocTransport(bus), k, tmp_path)
+    pub = InprocTransport(bus)
+    z = np.zeros(12)
+    rng = np.random.default_rng(0)
+    for tick in range(20):
+        c = msgs.cls("Clock")(tick=tick, sim_time=tick * 1e-3, mode="lockstep", state="running")
+        pub.put(k.clock, msgs.encode(c, "Clock"))
+        good = msgs.cls("LowCmd")(tick=tick, robot_id=1, tau=z, q_des=z, dq_des=z, kp=z, kd=z)
+        pub.put(k.lowcmd(1), msgs.encode(good, "LowCmd"))
+        for _ in range(50):  # junk of random length, and of the right length beyond the per-tick cap
+            pub.put(k.lowcmd(1), rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes())
+            pub.put(k.lowcmd(1), rng.integers(0, 256, msgs.fixed_size("LowCmd"), dtype=np.uint8).tobytes())
+        pub.put(f"{k.root}/not/a/topic", b"x")
+    svc.close()
+    raw = mcap_raw(svc.path)
+    assert len(raw["robot/1/lowcmd"]) == 20 * RECORD_PER_TICK  # the good one first, then the cap
+    assert svc.refused["LowCmd"] == 20 * (100 + 1 - RECORD_PER_TICK) and svc.refused["unknown"] == 20

@@ -23,8 +23,10 @@ from pathlib import Path
 
 import typer
 
+from ..common import msgs
 from ..common.config import ConfigError, process_config
 from ..common.keys import Keys, parse_alive
+from ..common.ratelimit import TickBudget
 from ..common.transport import ZenohTransport
 from .recorder import Recorder, next_log_path
 
@@ -36,6 +38,8 @@ CHUNK_S = 0.05  # sim seconds: the time bound (2 robots: at most 100 LowStates l
 _STAMPED = ("/lowstate", "/odom", "/clock")
 _SIM_TIME = struct.Struct("<d")
 EARLY_MAX = 10_000  # samples held until the first timeline sample stamps them (a restart mid-run)
+RECORD_PER_TICK = 16  # samples one key may add to the log per sim tick (genuine: 1-3); the rest refused
+_FIXED = {"LowState", "Odom", "LowCmd"}  # fixed-size types: another length is junk, refused unwritten
 
 
 def _sim_time(payload: bytes, offset: int) -> float | None:
@@ -56,6 +60,9 @@ class RecorderService:
         self.reason = ""
         self._simhost_seen = False
         self._stamped = False  # a timeline sample seen; until then samples wait in _early
+        self._budget: dict[str, TickBudget] = {}
+        self._sizes = {t: msgs.fixed_size(t) for t in _FIXED}
+        self.refused: dict[str, int] = {}  # samples not written, by topic kind (junk floods stay bounded)
         self._early: list[tuple[str, bytes]] = []
         self._early_lock = threading.Lock()
         self._sub = tx.subscribe(keys.all, self._on_sample)
@@ -63,8 +70,22 @@ class RecorderService:
         # declared after the subscriber: whoever sees the token up knows its samples are recorded
         self._token = tx.declare_token(keys.alive("recorder", 0))
 
+    def _refuse(self, key: str, kind: str | None) -> None:
+        k = kind or "unknown"
+        self.refused[k] = self.refused.get(k, 0) + 1
+
     def _on_sample(self, key: str, payload: bytes) -> None:
         rec = self.recorder
+        kind = self.keys.topic_type(key)
+        if kind is None or (kind in self._sizes and len(payload) != self._sizes[kind]):
+            self._refuse(key, kind)
+            return
+        budget = self._budget.get(key)
+        if budget is None:
+            budget = self._budget[key] = TickBudget(RECORD_PER_TICK)
+        if not budget.take(rec.sim_ns):
+            self._refuse(key, kind)
+            return
         t = _sim_time(payload, 12) if key.endswith(_STAMPED) else None
         if t is not None:
             rec.sim_ns = int(round(t * 1e9))
@@ -159,8 +180,8 @@ def cli(
         svc.close()
         tx.close()
     counts = svc.recorder.counts
-    log.info("finished (%s): %d messages on %d topics in %s", svc.reason, sum(counts.values()), len(counts),
-             svc.path.name)
+    log.info("finished (%s): %d messages on %d topics in %s; refused (junk, floods) %s", svc.reason,
+             sum(counts.values()), len(counts), svc.path.name, svc.refused or "none")
     raise typer.Exit(0)
 
 
