@@ -12,10 +12,8 @@ ROOT = Path(__file__).resolve().parents[1] / "quadflock"
 # what each package may import of the project, besides itself
 ALLOWED = {"common": set(), "agent": {"common"}, "simhost": {"common"}, "planner": {"common"},
            "viz": {"common"}}
-# the agent's benchmarks move to their own package (issue 14, item 7); until that merge lands,
-# agent/*bench*.py may import simhost. The integrator removes this exemption after the merge.
-EXEMPT = {p.relative_to(ROOT.parent).with_suffix("").as_posix().replace("/", ".")
-          for p in ROOT.glob("agent/*bench*.py")}
+# nothing is exempt (the agent's benchmarks live in quadflock/bench, a wiring package like ops)
+EXEMPT: set[str] = set()
 
 
 def _module_name(path: Path) -> str:

@@ -76,7 +76,7 @@ def run_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | P
         sim_tx.close()
     if plan is not None:
         from ..common.config import obstacle_list
-        from .worlds import reference_interaction
+        from .interaction import reference_interaction
 
         true_xy = [[o.x, o.y] for o in obstacle_list(scenario)]
         summary["reference_interaction"] = reference_interaction(plan, true_xy, robot.hocbf.d_th)

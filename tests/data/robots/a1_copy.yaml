@@ -36,7 +36,7 @@ deviations:
     only with 8 cm (RTI) / 30 cm (IPOPT) height RMS; 1e6 oscillated from 2 m and 3e5
     began to (0.06 m/s lateral velocity RMS) and overshot from 0.62 m. 1e5 brings two agents
     from 1 m to 0.954 m within 0.5 s and from 1.4 m within 2 s, both solvers, with the
-    tracking of the consensus-off run (nmpc_bench.run_consensus); stable from 0.62 to 3 m.
+    tracking of the consensus-off run (bench/nmpc.py run_consensus); stable from 0.62 to 3 m.
 model:
   urdf_package: example-robot-data
   name: a1_copy
@@ -70,9 +70,6 @@ nmpc:
   solver: sqp_hpipm        # paper V-A: IPOPT (solver: ipopt, 8 iterations); deviation: one SQP-RTI step with HPIPM fits 100 Hz here
                            # (ipopt = paper V-A; sqp_hpipm = one SQP real-time iteration, HPIPM)
   ipopt_max_iter: 8        # paper V-A: IPOPT, 8 iterations, warm start
-  mu: 0.6                  # paper: not given
-  fz_max_n: 250.0          # paper: not given
-  friction: box            # paper eq. 14 FC: |f_x|, |f_y| <= mu f_z; diamond = |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone, the WBC's rows)
   cost_scale: 1.0e4        # paper: none. Exact rescaling: solvers see J / cost_scale (same minimiser)
   ipopt_mu_init: 0.1       # paper: not given; IPOPT's default initial barrier
   hpipm_mode: speed_abs    # sqp_hpipm only (paper: IPOPT); HPIPM stops on complementarity only
@@ -82,6 +79,11 @@ nmpc:
   hpipm_warm_start: true   # primal warm start from the shifted previous solution
   hpipm_inf: 1.0e4         # finite stand-in for infinite bounds (CasADi's 1e8 stalls HPIPM)
   hpipm_min_resolve: true  # min-form HOCBF: re-linearise once when the nearest branch switched (psi_2 to -1.8e-3 without, -2e-5 with)
+contact:                   # the friction cone of paper eq. 14's FC, read by the NMPC and the WBC (common/contact.py)
+  mu: 0.6                  # paper: not given
+  fz_max_n: 250.0          # paper: not given
+  nmpc_cone: box           # paper eq. 14 FC: |f_x|, |f_y| <= mu f_z; diamond = |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone)
+  wbc_cone: diamond        # ours: the shape of MuJoCo's pyramidal cone (the box slid a braking foot: docs/notes/contact.md)
 gait:
   step_time_s: 0.18        # paper V-A: trot, 180 ms steps
   swing_apex_m: 0.08       # paper: not given
