@@ -86,6 +86,9 @@ def test_numpy_and_casadi_agree(p, q, wts, rho_lin):
     p, q = np.array(p), np.array(q)
     if np.min(np.linalg.norm(q - p, axis=1)) < 0.3:
         return  # (the raw LJ explodes near 0; not a case the HOCBF lets happen)
+    if rho_lin is not None and np.min(np.abs(np.linalg.norm(q - p, axis=1) - rho_lin)) < 1e-9:
+        return  # exactly at the clip's kink CasADi's fmax splits its derivative (half each side):
+        # the symbolic gradient there is half the one-sided one (noted in docs/notes/nmpc.md)
     w = np.array(wts[:len(q)])
     P, Q, W = ca.SX.sym("p", 2), ca.SX.sym("q", 2 * len(q)), ca.SX.sym("w", len(q))
     U = lj.consensus_potential(P, Q, EPS, SIGMA, W, rho_lin)

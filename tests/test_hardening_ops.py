@@ -108,8 +108,13 @@ def test_replay_onto_a_live_team_is_refused(tmp_path):
     from quadflock.common.transport import ZenohTransport
     from quadflock.ops.replay import replay
 
+    from mcap.writer import Writer
+
     log = tmp_path / "log.mcap"
-    log.write_bytes(b"")
+    with open(log, "wb") as f:  # an empty but valid log: replay checks the MCAP magic first
+        w = Writer(f)
+        w.start()
+        w.finish()
     team = new_team()
     tx = ZenohTransport()
     tok = tx.declare_token(f"qf/{team}/alive/simhost/0")

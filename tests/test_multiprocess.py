@@ -121,7 +121,7 @@ def test_up_exits_zero_with_four_processes(demo_up):
     # (the launcher's own helpers aside: git rev-parse / status for run.json's git_revision)
     children = {pid: " ".join(argv) for pid, argv in p.direct_children().items() if argv[:1] != ["git"]}
     assert set(children) == set(pids.values()), children  # the launcher started these three and nothing else
-    assert "-m quadflock.simhost" in children[pids["simhost"]]
+    assert "-m quadflock.ops.simhost_main" in children[pids["simhost"]]
     assert "-m quadflock.agent --id 1" in children[pids["agent1"]]
     assert "-m quadflock.agent --id 2" in children[pids["agent2"]]
 

@@ -280,7 +280,7 @@ def ros2_dds(typ: str) -> str:
 
 def test_cli_rejects_a_bad_ros2_domain_in_one_line(tmp_path):
     scn = write_yaml(tmp_path / "scenario.yaml", scenario_dict(duration_s=0.1))
-    out = subprocess.run([sys.executable, "-m", "quadflock.simhost", "--scenario", str(scn), "--ros2",
+    out = subprocess.run([sys.executable, "-m", "quadflock.ops.simhost_main", "--scenario", str(scn), "--ros2",
                           "--ros2-domain", "500"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == ["quadflock-simhost: --ros2-domain: Input should be less than or equal "

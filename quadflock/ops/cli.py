@@ -56,7 +56,7 @@ def up(compose: Optional[Path] = typer.Argument(None, help="compose file (defaul
     compose = DEFAULT_COMPOSE if demo else compose
     try:
         if rerun:
-            from ..simhost.dashboard import parse_sink
+            from ..viz.dashboard import parse_sink
 
             try:
                 parse_sink(rerun)

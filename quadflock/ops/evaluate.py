@@ -209,7 +209,7 @@ def _run_zenoh(scn, out: Path, record: bool) -> dict[str, Any]:
     from ..common.config import parse
     from .compose import ComposeConfig
     from .compose import generated_compose
-    from .launcher import Launcher
+    from .launcher import PLAN_FILE, Launcher
 
     data = generated_compose(scn, "lockstep").model_dump()
     # lockstep waits for every answer: a loaded machine (two stacks per two cores) may answer a tick
@@ -228,7 +228,16 @@ def _run_zenoh(scn, out: Path, record: bool) -> dict[str, Any]:
     launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump(), sort_keys=False),
                         scenario_text=yaml.safe_dump(scn.model_dump(), sort_keys=False), out_dir=out, quiet=True)
     launcher.up()
-    return json.loads((out / "summary.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
+    plan_path = out / PLAN_FILE
+    if plan_path.exists():  # the planner service's plan: the same check as an in-process run's
+        from ..common.config import obstacle_list, robot_for
+        from ..common.planfile import load_plan
+        from .interaction import reference_interaction
+
+        summary["reference_interaction"] = reference_interaction(
+            load_plan(plan_path), [[o.x, o.y] for o in obstacle_list(scn)], robot_for(scn).hocbf.d_th)
+    return summary
 
 
 def run_episode(seed: int, controller: str, spec: EvalSpec, out_dir: str | None) -> dict[str, Any]:

@@ -67,6 +67,16 @@ def _draw_obstacles(rng: np.random.Generator, n: int, region, points: np.ndarray
     return out
 
 
+def check_world_args(distance: float, agents: int, obstacles: int) -> None:
+    """A world family's common arguments, each refused in one line."""
+    if not (distance > 0 and math.isfinite(distance)):
+        raise ValueError(f"distance: must be a finite number > 0, got {distance!r}")
+    if agents < 1:
+        raise ValueError(f"agents: must be >= 1, got {agents}")
+    if obstacles < 0:
+        raise ValueError(f"obstacles: must be >= 0, got {obstacles}")
+
+
 def random_scenario(seed: int, agents: int = 2, obstacles: int = 20, terrain: Literal["flat", "blocks", "heightfield"] = "blocks",
                     max_height: float = 0.05, distance: float = 10.0, controller: str = "hocbf_dnmpc", *,
                     width: float = CORRIDOR_WIDTH_M, radius: float = OBSTACLE_RADIUS_M, uncertainty: float = 0.0,
@@ -77,12 +87,7 @@ def random_scenario(seed: int, agents: int = 2, obstacles: int = 20, terrain: Li
     from ..common.planfile import PlanningError
     from .inprocess import PLAN_MARGIN_M, plan_for
 
-    if not (distance > 0 and math.isfinite(distance)):
-        raise ValueError(f"distance: must be a finite number > 0, got {distance!r}")
-    if agents < 1:
-        raise ValueError(f"agents: must be >= 1, got {agents}")
-    if obstacles < 0:
-        raise ValueError(f"obstacles: must be >= 0, got {obstacles}")
+    check_world_args(distance, agents, obstacles)
     lines = agent_lines(agents, distance)
     points = np.array([a["start"][:2] for a in lines] + [a["goal"] for a in lines], float)
     base = {

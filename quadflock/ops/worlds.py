@@ -54,7 +54,7 @@ def team_scenario(seed: int, agents: int = 2, obstacles: int = 20, terrain: str 
     from ..common.planfile import PlanningError
     from .inprocess import PLAN_MARGIN_M, plan_for
 
-    _check_args(distance, agents, obstacles)
+    sg.check_world_args(distance, agents, obstacles)
     last = ""
     for attempt in range(sg.MAX_ATTEMPTS):
         rng = np.random.default_rng([int(seed), 1000 + attempt])  # streams apart from the corridor family's
@@ -86,15 +86,6 @@ def team_scenario(seed: int, agents: int = 2, obstacles: int = 20, terrain: str 
         return parse({**data, "duration_s": sg.episode_duration(longest), "controller": controller},
                      ScenarioConfig, f"team_scenario(seed={seed})")
     raise sg.GenerationError(f"seed {seed}: no reachable team world in {sg.MAX_ATTEMPTS} draws (last: {last})")
-
-
-def _check_args(distance: float, agents: int, obstacles: int) -> None:
-    if not (distance > 0 and math.isfinite(distance)):
-        raise ValueError(f"distance: must be a finite number > 0, got {distance!r}")
-    if agents < 1:
-        raise ValueError(f"agents: must be >= 1, got {agents}")
-    if obstacles < 0:
-        raise ValueError(f"obstacles: must be >= 0, got {obstacles}")
 
 
 def _team_base(seed: int, rng: np.random.Generator, agents: int, terrain: str, max_height: float, distance: float,
