@@ -161,3 +161,29 @@ def test_walk_over_zenoh_multiprocess(tmp_path):
     assert s["deadline_misses"] == 0 and s["nmpc_solve_ms"]["median"] > 0
     d = odom_tracks(out / "log.mcap")[1]
     assert d["pos"][-1, 0] > 1.4 and np.abs(d["rpy"][:, :2]).max() < 0.15
+
+
+def test_an_absurd_state_is_one_bounded_counted_wbc_fallback():
+    """A finite but absurd base position (1e300) costs one bounded WBC tick (wbc.qp_max_iter_in,
+    wbc.qp_time_budget_ms), counted in the controller's wbc_failures and the agent's status
+    (AgentStatus.wbc_fallbacks); the next tick is solved again."""
+    import time
+
+    from quadflock.agent.runtime import AgentCore
+    from quadflock.common import msgs
+
+    srb = a1.srb_params(ROBOT)
+    ctl = LocomotionController(ROBOT, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    core = AgentCore(1, ROBOT, ctl, srb.com_offset_body, ticks_per_step=10)
+    ctl.plan(_measurement(None))
+    ctl.command(_measurement(None))
+    assert ctl.wbc_failures == 0
+    bad = _measurement(None)
+    bad.base_pos[0] = 1e300
+    t0 = time.perf_counter()
+    cmd = ctl.command(bad)
+    assert time.perf_counter() - t0 < 1.0  # 0.13 s measured; 2.0 s before the bound
+    assert np.isfinite(cmd.tau).all() and ctl.wbc_failures == 1
+    ctl.command(_measurement(None))
+    assert ctl.wbc_failures == 1 and ctl.wbc.last.ok
+    assert msgs.decode(core.status(0.01), "AgentStatus").wbc_fallbacks == 1

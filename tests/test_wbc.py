@@ -448,3 +448,35 @@ def test_bench_reports_tick_times(rc):
     assert 0 < ms["median"] <= ms["p95"] <= ms["p99"] <= ms["max"]
     assert ms["median"] < 1.0  # generous: the 0.15 ms target is a benchmark figure, not a test
     assert not r["fell"] and r["qp_failures"] == 0
+
+
+def test_an_absurd_state_costs_one_bounded_tick_and_the_next_is_solved(rc):
+    """A finite but absurd state (a base at x = 1e300) once took ~2 s a tick (100 outer x 1500 inner ProxSuite
+    iterations, three solves) and left a NaN warm start that failed every tick after. Now: the inner
+    iterations are capped (wbc.qp_max_iter_in), a full QP that failed past wbc.qp_time_budget_ms gets no
+    relaxed retry (status qp_timeout, a fallback the controller counts), and a NaN result is not kept."""
+    import time
+
+    assert rc.wbc.qp_max_iter_in == 200 and rc.wbc.qp_time_budget_ms == 20.0
+    wbc = Wbc(rc)
+    q = a1.stand_q(rc)
+    ref = stand_reference(wbc, q)
+    assert wbc.step(q, np.zeros(18), ref).ok
+    qp = wbc.qp_for(ref.contact)
+    assert qp.qp.settings.max_iter_in == 200 and qp.qp.settings.max_iter == rc.wbc.qp_max_iter
+    for where in ("q", "v"):
+        q2, v2 = q.copy(), np.zeros(18)
+        if where == "q":
+            q2[0] = 1e300
+        else:
+            v2[1] = 1e300
+        t0 = time.perf_counter()
+        out = wbc.step(q2, v2, ref)
+        dt = time.perf_counter() - t0
+        assert not out.ok and out.status.split(":")[0] in ("qp_timeout", "qp_failed"), out.status
+        assert np.isfinite(out.tau).all() and (np.abs(out.tau) <= wbc.tau_max).all()
+        assert dt < 1.0, dt  # 0.13 s measured (2 cores, loaded); 2.0 s before the bound
+        t0 = time.perf_counter()
+        back = wbc.step(q, np.zeros(18), ref)
+        assert back.ok and back.status == "solved", back.status  # before: qp_failed, 2 s, every tick after
+        assert time.perf_counter() - t0 < 0.1

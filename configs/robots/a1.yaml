@@ -137,6 +137,8 @@ wbc:
   w_contact_relaxed: 1.0e3 # paper: not given; stance feet as a task when the full QP is infeasible
   qp_eps_abs: 1.0e-4       # ProxSuite absolute tolerance (N, m/s^2): one iteration per tick when warm
   qp_max_iter: 100
+  qp_max_iter_in: 200      # ours: inner iterations per outer one (normal ticks take <= 18 in all); bounds a tick
+  qp_time_budget_ms: 20.0  # ours: a full QP that failed after this long gets no relaxed retry (counted fallback)
 # The paper's V-C comparison baselines (quadflock run --controller euclid_lip | wbc_cbf). The
 # paper gives none of their parameters (nor does it say how Basit_ASME's LIP DNMPC was weighted):
 # every value below is ours, chosen for good tracking on the flat 10 m walk, not to make them fail.

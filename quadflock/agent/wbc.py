@@ -300,6 +300,7 @@ class _StanceQp:
         s.eps_abs = cfg.qp_eps_abs
         s.eps_rel = 0.0
         s.max_iter = cfg.qp_max_iter
+        s.max_iter_in = cfg.qp_max_iter_in  # with max_iter: at most max_iter * (max_iter_in + 1) iterations a solve
         s.verbose = False
         s.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         return qp
@@ -322,11 +323,12 @@ class _StanceQp:
         self.qp.solve()
         return self.qp
 
-    def solve_relaxed(self, cfg) -> proxqp.dense.QP:
+    def solve_relaxed(self, cfg, t0: float | None = None) -> proxqp.dense.QP:
         """The same QP with ``Jc dv + Jdot_c v = 0`` moved into the cost (weight
         ``wbc.w_contact_relaxed``): only the floating-base rows stay equalities, so it is always
         feasible (f = 0, tau = 0, dv = -M^-1 h satisfies every row). A warm start that fails is
-        retried once from a fresh init (docs/notes/wbc.md, "The relaxed QP's retry")."""
+        retried once from a fresh init (docs/notes/wbc.md, "The relaxed QP's retry"), unless the tick that
+        began at ``t0`` (perf_counter) is past ``wbc.qp_time_budget_ms`` already."""
         np.copyto(self.H2, self.H)
         np.copyto(self.g2, self.g)
         if self.nc:
@@ -343,23 +345,35 @@ class _StanceQp:
             self.qp_relaxed.init(self.H2, self.g2, self.fb.A, self.fb.b, self.C, self.l, self.u)
             self.relaxed_initialized = True
         self.qp_relaxed.solve()
-        if warm and self.qp_relaxed.results.info.status not in _SOLVED:
+        if warm and self.qp_relaxed.results.info.status not in _SOLVED and \
+                (t0 is None or (time.perf_counter() - t0) * 1e3 <= cfg.qp_time_budget_ms):
             self.qp_relaxed.init(self.H2, self.g2, self.fb.A, self.fb.b, self.C, self.l, self.u)
             self.qp_relaxed.solve()
         return self.qp_relaxed
 
-    def solve_with_fallback(self, cfg):
+    def solve_with_fallback(self, cfg, t0: float | None = None):
         """The full QP, or when it fails its relaxed twin: (results, ``"solved"`` |
         ``"relaxed:<why the full QP failed>"``), or (None, ``"qp_failed:<why>"``). A failed QP
-        starts afresh at its next use."""
+        starts afresh at its next use; one whose result is not finite is rebuilt (ProxSuite warm
+        starts even a fresh init from the previous result, and a NaN one would fail every tick after).
+
+        The tick's work is bounded: each solve by ``wbc.qp_max_iter`` outer and ``wbc.qp_max_iter_in``
+        inner iterations, and a full QP that failed later than ``wbc.qp_time_budget_ms`` after ``t0``
+        (perf_counter) gets no relaxed retry: (None, ``"qp_timeout:<why>"``)."""
         res = self.solve().results
         if res.info.status in _SOLVED:
             return res, "solved"
         self.initialized = False
         first = res.info.status.name
-        res = self.solve_relaxed(cfg).results
+        if not np.isfinite(res.x).all():
+            self.qp = self._new_qp(self.n, self.n_eq, self.n_in, cfg)
+        if t0 is not None and (time.perf_counter() - t0) * 1e3 > cfg.qp_time_budget_ms:
+            return None, f"qp_timeout:{first}"
+        res = self.solve_relaxed(cfg, t0).results
         if res.info.status not in _SOLVED:
             self.relaxed_initialized = False
+            if not np.isfinite(res.x).all():
+                self.qp_relaxed = None  # rebuilt at its next use
             return None, f"qp_failed:{first}"
         return res, f"relaxed:{first}"
 
@@ -454,7 +468,7 @@ class Wbc:
         qp.refill_cost(extra_cost)
         self._refill_constraints(qp, extra)
         t_build = time.perf_counter()
-        res, status = qp.solve_with_fallback(self.cfg)
+        res, status = qp.solve_with_fallback(self.cfg, t0)
         if res is None:
             return self._fallback(t0, v, contact, status)
         return self._output(qp, res, status, v, contact, (t0, t_model, t_build))
