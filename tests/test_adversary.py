@@ -360,3 +360,22 @@ def test_two_ups_of_one_compose_at_once(tmp_path):
             assert len(by_tick) >= 0.99 * n and max(by_tick) < n
             assert all(len(v) == 1 for v in by_tick.values())
     assert teams[0] != teams[1] and all(t.startswith("demo-") for t in teams)
+
+
+def test_wellformed_flood_on_one_key(tmp_path, robot, baseline):
+    """Issue 15, flood isolation in the agent: 5000 well-formed, plausible LowStates (a recent tick, robot 1's
+    id) on robot 1's key as fast as one session sends them. Past the key's intake budget they are dropped
+    before decoding and counted as lowstate.rate; the ones within it are stale and answered by nothing."""
+    def attack(a):
+        payload = enc_lowstate(a.tick - 5, 1)
+        for _ in range(5000):
+            a.put("robot/1/lowstate", payload)
+
+    s = run_team(tmp_path, robot, attack)
+    report("lowstate_flood", s)
+    assert_unchanged(s, baseline)
+    assert set(s["rejected_reasons"]) == {"lowstate.rate"}, s["rejected_reasons"]
+    got = s["rejected_reasons"]["lowstate.rate"]
+    assert 0 < got <= 5000 and s["agents"]["1"]["rejected_messages"]["lowstate"] == got
+    assert s["agents"]["2"]["agent_rejected_messages"] == 0
+    assert s["_wall_s"] < 3 * baseline["_wall_s"] + 10

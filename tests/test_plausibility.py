@@ -352,3 +352,52 @@ def test_fuzz_wellformed_random_fields(robot):
     finally:
         rt.close()
         tx.close()
+
+
+def test_intake_budget_bursts_then_refills_by_tick_and_by_wall_time():
+    from quadflock.common.ratelimit import IntakeBudget
+
+    b = IntakeBudget(3.0, 10, 1000.0)
+    assert all(b.take(None, 0.0) for _ in range(10)) and not b.take(None, 0.0) and b.dropped == 1
+    assert [b.take(1, 0.0) for _ in range(4)] == [True, True, True, False]  # a tick further: 3 more
+    assert [b.take(1, 0.002) for _ in range(7)] == [True] * 6 + [False]  # 2 ms of wall time: 6 more
+    assert sum(b.take(10**6, 0.002) for _ in range(20)) == 10  # never more than the burst saved
+    with pytest.raises(ValueError, match="IntakeBudget"):
+        IntakeBudget(0.0, 10, 1000.0)
+
+
+def test_a_flood_on_one_key_is_dropped_undecoded_and_counted_as_rate(agent, monkeypatch):
+    """Well-formed, plausible and excess: 5000 copies of the current LowState on the agent's key and 500 plans
+    on one neighbour's key in one tick. Beyond the key's budget (INTAKE_BUDGET) nothing is decoded; the
+    excess is counted as <topic>.rate, the genuine ticks are answered, and other keys keep their budget."""
+    from quadflock.agent import runtime as rt_mod
+
+    decoded = []
+    real = msgs.decode_checked
+    monkeypatch.setattr(rt_mod.msgs, "decode_checked", lambda b, t: (decoded.append(t), real(b, t))[1])
+    pub_ls, pub_plan2, pub_plan3 = (InprocTransport(agent.tx.bus).publisher(k)
+                                    for k in (K.lowstate(1), K.plan(2), K.plan(3)))
+    for k in range(3):
+        feed(agent, k)
+    ls3, p0 = lowstate(3), plan(0)
+    decoded.clear()
+    t0 = time.monotonic()
+    for _ in range(5000):
+        pub_ls(ls3)
+    t1 = time.monotonic()
+    for _ in range(500):
+        pub_plan2(p0)
+    t2 = time.monotonic()
+    pub_plan3(plan(0, agent_id=3))  # another neighbour's key: its own budget
+    ls_burst, plan_burst = rt_mod.INTAKE_BUDGET["lowstate"][1], rt_mod.INTAKE_BUDGET["plan"][1]
+    r = agent.core.rejected_reasons
+    # what the wall clock refilled meanwhile (per_tick a ms) got through besides the burst
+    ls_refill, plan_refill = 3 * (t1 - t0) * 1e3 + 3, 1 * (t2 - t1) * 1e3 + 1
+    assert r["lowstate.rate"] >= 5000 - ls_burst - ls_refill and r["plan.rate"] >= 500 - plan_burst - plan_refill, r
+    assert set(r) == {"lowstate.rate", "plan.rate"}
+    assert decoded.count("LowState") == 5000 - r["lowstate.rate"] and decoded.count("Plan") == 501 - r["plan.rate"]
+    assert 3 in agent.core.team._nb and 0 in agent.core.team._nb[3].plans
+    agent._intake("od", odom(3))
+    for k in range(4, 8):
+        feed(agent, k)
+    assert agent.sent == list(range(8))

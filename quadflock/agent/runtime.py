@@ -24,6 +24,7 @@ from ..common import plausibility as plaus
 from ..common.config import FaultsCfg, RobotConfig
 from ..common.faults import FaultyTransport
 from ..common.keys import Keys, parse_alive
+from ..common.ratelimit import IntakeBudget
 from ..common.timing import LoopTimer
 from ..common.transport import Transport
 from . import slots
@@ -42,6 +43,13 @@ STATUS_EVERY = 100  # ticks: agent/<i>/status at 10 Hz
 RECEIVED_TOPICS = ("lowstate", "odom", "plan", "obstacles", "clock")
 OBSTACLES_MAX = 1000  # perceived obstacles one world/obstacles may carry (config.OBSTACLES_MAX)
 FINISH_GRACE_S = 1.0  # after the clock's "finished": exit once LowState has been silent this long
+# What one key may bring in (ratelimit.IntakeBudget: samples per tick of the agent's clock, a burst saved),
+# far above the genuine streams: LowState/Odom one a tick plus a resend, a plan every ticks_per_step ticks
+# per neighbour, the clock every few ticks (every 20 ms at the end), obstacles now and then. Beyond it a
+# sample is dropped before it is decoded, counted as <topic>.rate.
+INTAKE_BUDGET = {"lowstate": (3.0, 1000), "odom": (3.0, 1000), "plan": (1.0, 100), "clock": (1.0, 100),
+                 "obstacles": (1.0, 100)}
+PLAN_KEYS_MAX = 256  # plan budgets kept per key (agent ids are u8); more keys share one
 
 
 def plan_consensus_cost(x: np.ndarray, neighbours, robot: RobotConfig) -> float:
@@ -84,6 +92,7 @@ class AgentCore:
         self.deadline_misses = 0
         self.rejected: dict[str, int] = {}
         self.rejected_reasons: dict[str, int] = {}  # "<topic>.<reason>" -> count
+        self._reject_lock = threading.Lock()  # rejections come from the transport's threads and the WBC's
         self._LowCmd, self._Plan = msgs.cls("LowCmd"), msgs.cls("Plan")
         self.last_plan: Any = None
         self.placeholder_plan = False
@@ -96,9 +105,10 @@ class AgentCore:
     def reject(self, topic: str, reason: str = "malformed") -> None:
         """One received sample dropped, never acted on; ``topic`` one of RECEIVED_TOPICS, ``reason``
         plausibility.reason's (malformed, tick_window, bounds, id, ...)."""
-        self.rejected[topic] = self.rejected.get(topic, 0) + 1
         key = f"{topic}.{reason}"
-        self.rejected_reasons[key] = self.rejected_reasons.get(key, 0) + 1
+        with self._reject_lock:
+            self.rejected[topic] = self.rejected.get(topic, 0) + 1
+            self.rejected_reasons[key] = self.rejected_reasons.get(key, 0) + 1
 
     def is_plan_tick(self, tick: int) -> bool:
         return tick % self.ticks_per_step == 0
@@ -146,16 +156,18 @@ class AgentCore:
         mode = "final" if final else ("safety_stop" if stopped else self.controller.mode)
         note = stopped or ("NMPC placeholder: the plan repeats the measured state" if self.placeholder_plan
                            else self.team_note)
+        with self._reject_lock:
+            rejected, reasons = dict(self.rejected), sorted(self.rejected_reasons.items())
         st = msgs.cls("AgentStatus")(
             sim_time=sim_time, agent_id=self.id, mode=mode, controller=self.controller.name,
             nmpc_solve_ms=self.nmpc_timer.to_msg(), wbc_tick_ms=self.wbc_timer.to_msg(),
             deadline_misses=self.deadline_misses, feasible=True,
-            rejected_messages=sum(self.rejected.values()), note=note,
-            **{f"rejected_{t}": self.rejected.get(t, 0) for t in RECEIVED_TOPICS},
+            rejected_messages=sum(rejected.values()), note=note,
+            **{f"rejected_{t}": rejected.get(t, 0) for t in RECEIVED_TOPICS},
             worst_plan_age_steps=self.worst_plan_age_steps,
             worst_plan_age_s=(self.worst_plan_age_steps + 1) * self.robot.nmpc.ts_s,
             consensus_cost=self.consensus_cost,
-            rejected_reasons=",".join(f"{k}={v}" for k, v in sorted(self.rejected_reasons.items())),
+            rejected_reasons=",".join(f"{k}={v}" for k, v in reasons),
             nmpc_timeouts=int(getattr(getattr(self.controller, "planner", None), "timeouts", 0)),
             wbc_fallbacks=int(getattr(self.controller, "wbc_failures", 0)))
         return msgs.encode(st, "AgentStatus")
@@ -203,6 +215,9 @@ class AgentRuntime:
         # the receiver's own clock (plausibility.TickClock): every stamp is checked against it
         self.clock = plaus.TickClock(core.robot.wbc.rate_hz)
         self._sizes = {"ls": msgs.fixed_size("LowState"), "od": msgs.fixed_size("Odom")}
+        rate = core.robot.wbc.rate_hz
+        self.budgets = {t: IntakeBudget(n, b, rate) for t, (n, b) in INTAKE_BUDGET.items()}
+        self._plan_budgets: dict[str, IntakeBudget] = {}  # per neighbour key
         self._finish_pending: tuple[str, int, float] | None = None  # a clock's (state, tick, sim_time)
         self._threads: list[threading.Thread] = []
 
@@ -210,15 +225,12 @@ class AgentRuntime:
     def start(self) -> None:
         k, i = self.keys, self.core.id
         if self.threaded:
-            self.tx.subscribe(k.lowstate(i), lambda _k, b: self._q.put(("ls", b)))
-            self.tx.subscribe(k.odom(i), lambda _k, b: self._q.put(("od", b)))
             self._threads = [threading.Thread(target=self._wbc_loop, name=f"wbc-{i}", daemon=True),
                              threading.Thread(target=self._nmpc_loop, name=f"nmpc-{i}", daemon=True)]
             for t in self._threads:
                 t.start()
-        else:
-            self.tx.subscribe(k.lowstate(i), lambda _k, b: self._intake("ls", b))
-            self.tx.subscribe(k.odom(i), lambda _k, b: self._intake("od", b))
+        self.tx.subscribe(k.lowstate(i), lambda _k, b: self._on_state("ls", b))
+        self.tx.subscribe(k.odom(i), lambda _k, b: self._on_state("od", b))
         self.tx.subscribe(k.clock, self._on_clock)
         self.tx.subscribe(k.plan("*"), self._on_plan)
         self.tx.subscribe(k.obstacles, self._on_obstacles)
@@ -226,7 +238,35 @@ class AgentRuntime:
         self.tx.watch_alive(k.alive("simhost", "*"), self._on_simhost)
         self._token = self.tx.declare_token(k.alive("agent", i))
 
+    def _on_state(self, kind: str, payload: bytes) -> None:
+        """LowState (``ls``) or Odom (``od``) off the transport: within its key's budget, to the WBC
+        thread's queue (threaded) or straight into the intake."""
+        if not self._within("lowstate" if kind == "ls" else "odom"):
+            return
+        if self.threaded:
+            self._q.put((kind, payload))
+        else:
+            self._intake(kind, payload)
+
+    def _within(self, topic: str, budget: IntakeBudget | None = None) -> bool:
+        """The key's intake budget (INTAKE_BUDGET) allows one more sample; else it is counted as ``rate``."""
+        if (budget or self.budgets[topic]).take(self.clock.latest, time.monotonic()):
+            return True
+        self.core.reject(topic, "rate")
+        return False
+
+    def _plan_budget(self, key: str) -> IntakeBudget:
+        b = self._plan_budgets.get(key)
+        if b is None:
+            if len(self._plan_budgets) >= PLAN_KEYS_MAX:
+                return self.budgets["plan"]
+            n, burst = INTAKE_BUDGET["plan"]
+            b = self._plan_budgets[key] = IntakeBudget(n, burst, self.clock.rate_hz)
+        return b
+
     def _on_plan(self, key: str, payload: bytes) -> None:
+        if not self._within("plan", self._plan_budget(key)):
+            return
         try:
             p = msgs.decode_checked(payload, "Plan")
             if key != self.keys.plan(int(p.agent_id)):
@@ -252,6 +292,8 @@ class AgentRuntime:
             self.core.team.withhold(int(p.agent_id), int(p.step))
 
     def _on_obstacles(self, _key: str, payload: bytes) -> None:
+        if not self._within("obstacles"):
+            return
         try:
             o = msgs.decode_checked(payload, "Obstacles")
             plaus.check_obstacles(o, OBSTACLES_MAX)
@@ -266,6 +308,8 @@ class AgentRuntime:
             self.core.team.set_alive(int(parsed[1]), alive)
 
     def _on_clock(self, _key: str, payload: bytes) -> None:
+        if not self._within("clock"):
+            return
         try:
             c = msgs.decode_checked(payload, "Clock")
             self.clock.check(int(c.tick), "Clock.tick")

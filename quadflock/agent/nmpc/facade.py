@@ -112,7 +112,15 @@ class Nmpc:
         """One NMPC step (see the class doc for the arguments); never raises on non-finite data.
         ``neighbour_margins`` (M,), one per neighbour given (m, >= 0): added to d_th for that
         neighbour; ``consensus_gain`` in [0, 1] scales the LJ term's w for this step (the planner
-        fades it near the agent's goal: ``consensus.goal_fade_m``)."""
+        fades it near the agent's goal: ``consensus.goal_fade_m``).
+
+        Bounded work (issue 15): in process (the agent's NMPC thread) the bound is an iteration count,
+        not a wall time -- ``sqp_hpipm`` runs one SQP iteration (a second only when the min-form HOCBF's
+        nearest branch switched, ``nmpc.hpipm_min_resolve``), each QP at most ``nmpc.hpipm_iter_max``
+        HPIPM iterations; ``ipopt`` at most ``nmpc.ipopt_max_iter`` IPOPT iterations. A limit hit is
+        status MAX_ITER (kept if its GRFs are admissible, else the fallback plan). A call cannot be
+        interrupted mid-solve; the wall-time bound is the planner child's (``nmpc_process.RemotePlanner``:
+        ``PlannerTimeout``, counted as AgentStatus.nmpc_timeouts)."""
         t0 = time.perf_counter()
         args, why = self._check_inputs(x0, x_ref, contacts, feet, neighbours, obstacles, neighbour_margins,
                                        consensus_gain)
