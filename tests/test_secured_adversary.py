@@ -8,7 +8,8 @@ tool identity (it may subscribe to everything) watches what the router forwards.
 
 Asserted: the outcome equals an unattacked lockstep run of the same scenario (success; nearest approaches
 within 1 cm), agent 2's entry is agent 2's own, what passes the ACL is counted by reason, what the ACL
-drops never arrives anywhere, and no stall (lockstep misses <= 1 % of ticks).
+drops never arrives anywhere, the run's log holds none of the forgeries, and no stall (lockstep misses
+<= 1 % of ticks).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ import pytest
 import yaml
 import zenoh
 
-from conftest import QUADFLOCK, ProcGroup, new_team, scenario_dict, write_yaml
+from conftest import QUADFLOCK, ProcGroup, mcap_raw, new_team, scenario_dict, write_yaml
 from test_adversary import enc_clock, enc_plan, enc_status
 
 pytestmark = [pytest.mark.zenoh,
@@ -160,7 +161,7 @@ def secured_run(tmp_path: Path, identity: str) -> dict:
     assert rc == 0, p.output[-3000:]
     summary = json.loads((run / "summary.json").read_text())
     meta = json.loads((run / "run.json").read_text())
-    return {"summary": summary, "meta": meta, "sent": sent, "watcher": watcher, "scenario": scn}
+    return {"summary": summary, "meta": meta, "sent": sent, "watcher": watcher, "run": run}
 
 
 @pytest.fixture(scope="module")
@@ -204,6 +205,11 @@ def test_compromised_agent_identity(tmp_path, identity, unattacked):
     # (b), (c) and (a) on the keys agent 1 may not publish: the router dropped every one, nobody saw it
     for key in ("agent/2/status", "agent/2/plan", "world/clock"):
         assert sent[key] and not any(w.seen(f"qf/{r['meta']['team']}/{key}", b) for b in sent[key]), key
+    # the log holds none of it: the sim-host's recorder refused the 3 statuses and the 16 plans that passed the ACL
+    assert s["recorder_refused"] == {"status": 3, "plan": 16}, s["recorder_refused"]
+    forged = {b for v in sent.values() for b in v}
+    raw = mcap_raw(r["run"] / "log.mcap")
+    assert raw["agent/1/plan"] and not forged & {b for v in raw.values() for _t, b in v}
     # (c) no agent lost its neighbour's plans: the plans used were as fresh as in the unattacked run
     for i, a in s["agents"].items():
         assert a["worst_neighbour_plan_age_steps"] == unattacked["agents"][i]["worst_neighbour_plan_age_steps"], i

@@ -80,6 +80,7 @@ class SimHost:
         self.model = self.world.model
         self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)
+        self._plan_ticks = max(1, round(robot.nmpc.ts_s / self.dt))  # sim ticks per NMPC step (a plan's stamp)
         self.ids = [a.id for a in scenario.agents]
         self.n_ticks = int(round(scenario.duration_s / self.dt))
         self.tick = 0
@@ -224,9 +225,14 @@ class SimHost:
         if short is None:  # a standard ROS 2 topic under qf/<team>/ros/ (an agent's planned path)
             return ros2.log_channel(self.keys.root, key) is not None and len(payload) <= _MAX_STD_BYTES
         try:
-            msgs.decode_checked(payload, short)
+            m = msgs.decode_checked(payload, short)
         except msgs.MessageError:
             return False
+        if short == "Plan":  # an agent's own id on its own key, stamped within this clock's window
+            if key != self.keys.plan(int(m.agent_id)) or int(m.agent_id) not in self.shims:
+                return False
+            t = int(m.step) * self._plan_ticks
+            return self.tick - plaus.PAST_TICKS <= t <= self.tick + plaus.SLACK_TICKS + self._plan_ticks
         return True
 
     def _on_status(self, key: str, payload: bytes) -> bool:
