@@ -172,9 +172,12 @@ def test_an_absurd_state_is_one_bounded_counted_wbc_fallback():
     from quadflock.agent.runtime import AgentCore
     from quadflock.common import msgs
 
-    srb = a1.srb_params(ROBOT)
-    ctl = LocomotionController(ROBOT, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
-    core = AgentCore(1, ROBOT, ctl, srb.com_offset_body, ticks_per_step=10)
+    # the bounds a realtime deployment sets (the defaults, 1500 inner iterations and no time budget, keep
+    # lockstep runs exact; tests/test_wbc.py)
+    robot = ROBOT.model_copy(update={"wbc": ROBOT.wbc.model_copy(update={"qp_max_iter_in": 200, "qp_time_budget_ms": 20.0})})
+    srb = a1.srb_params(robot)
+    ctl = LocomotionController(robot, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    core = AgentCore(1, robot, ctl, srb.com_offset_body, ticks_per_step=10)
     ctl.plan(_measurement(None))
     ctl.command(_measurement(None))
     assert ctl.wbc_failures == 0

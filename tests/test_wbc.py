@@ -457,7 +457,8 @@ def test_an_absurd_state_costs_one_bounded_tick_and_the_next_is_solved(rc):
     relaxed retry (status qp_timeout, a fallback the controller counts), and a NaN result is not kept."""
     import time
 
-    assert rc.wbc.qp_max_iter_in == 200 and rc.wbc.qp_time_budget_ms == 20.0
+    assert rc.wbc.qp_max_iter_in == 1500 and rc.wbc.qp_time_budget_ms is None  # the defaults keep lockstep exact
+    rc = rc.model_copy(update={"wbc": rc.wbc.model_copy(update={"qp_max_iter_in": 200, "qp_time_budget_ms": 20.0})})
     wbc = Wbc(rc)
     q = a1.stand_q(rc)
     ref = stand_reference(wbc, q)

@@ -137,8 +137,12 @@ wbc:
   w_contact_relaxed: 1.0e3 # paper: not given; stance feet as a task when the full QP is infeasible
   qp_eps_abs: 1.0e-4       # ProxSuite absolute tolerance (N, m/s^2): one iteration per tick when warm
   qp_max_iter: 100
-  qp_max_iter_in: 200      # ours: inner iterations per outer one (normal ticks take <= 18 in all); bounds a tick
-  qp_time_budget_ms: 20.0  # ours: a full QP that failed after this long gets no relaxed retry (counted fallback)
+  qp_max_iter_in: 1500     # ours: inner iterations per outer one, ProxSuite's default made explicit (normal ticks
+                           # take <= 20 in all; 200 bounds an absurd tick to ~0.1 s but binds while a robot falls,
+                           # which moves those episodes' last steps: lower it where that is wanted)
+  qp_time_budget_ms: null  # ours: off. A full QP that failed after this long gets no relaxed retry (counted
+                           # fallback): for realtime deployments; in lockstep a wall-clock decision would make the
+                           # run depend on the machine's load (wbc_cbf seed 5 fell 0.2 s earlier under load with 20)
 # The paper's V-C comparison baselines (quadflock run --controller euclid_lip | wbc_cbf). The
 # paper gives none of their parameters (nor does it say how Basit_ASME's LIP DNMPC was weighted):
 # every value below is ours, chosen for good tracking on the flat 10 m walk, not to make them fail.

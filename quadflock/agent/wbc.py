@@ -346,7 +346,7 @@ class _StanceQp:
             self.relaxed_initialized = True
         self.qp_relaxed.solve()
         if warm and self.qp_relaxed.results.info.status not in _SOLVED and \
-                (t0 is None or (time.perf_counter() - t0) * 1e3 <= cfg.qp_time_budget_ms):
+                (t0 is None or cfg.qp_time_budget_ms is None or (time.perf_counter() - t0) * 1e3 <= cfg.qp_time_budget_ms):
             self.qp_relaxed.init(self.H2, self.g2, self.fb.A, self.fb.b, self.C, self.l, self.u)
             self.qp_relaxed.solve()
         return self.qp_relaxed
@@ -358,8 +358,9 @@ class _StanceQp:
         starts even a fresh init from the previous result, and a NaN one would fail every tick after).
 
         The tick's work is bounded: each solve by ``wbc.qp_max_iter`` outer and ``wbc.qp_max_iter_in``
-        inner iterations, and a full QP that failed later than ``wbc.qp_time_budget_ms`` after ``t0``
-        (perf_counter) gets no relaxed retry: (None, ``"qp_timeout:<why>"``)."""
+        inner iterations, and, where ``wbc.qp_time_budget_ms`` is set (realtime deployments; a
+        wall-clock decision would make a lockstep run depend on the machine's load), a full QP that
+        failed later than that after ``t0`` (perf_counter) gets no relaxed retry: (None, ``"qp_timeout:<why>"``)."""
         res = self.solve().results
         if res.info.status in _SOLVED:
             return res, "solved"
@@ -367,7 +368,7 @@ class _StanceQp:
         first = res.info.status.name
         if not np.isfinite(res.x).all():
             self.qp = self._new_qp(self.n, self.n_eq, self.n_in, cfg)
-        if t0 is not None and (time.perf_counter() - t0) * 1e3 > cfg.qp_time_budget_ms:
+        if t0 is not None and cfg.qp_time_budget_ms is not None and (time.perf_counter() - t0) * 1e3 > cfg.qp_time_budget_ms:
             return None, f"qp_timeout:{first}"
         res = self.solve_relaxed(cfg, t0).results
         if res.info.status not in _SOLVED:

@@ -214,8 +214,9 @@ class WbcCfg(_Strict):
     qp_eps_abs: Pos = 1e-4  # ProxSuite absolute tolerance (N, m/s^2 residuals)
     qp_max_iter: Annotated[int, Field(ge=1)] = 100  # ProxSuite iterations per tick
     # bounds on one tick's QP work (never reached in normal runs: at most 18 inner iterations a solve, measured)
-    qp_max_iter_in: Annotated[int, Field(ge=1, le=100_000)] = 200  # ProxSuite inner iterations per outer one
-    qp_time_budget_ms: Annotated[float, Field(gt=0.0)] = 20.0  # a failed QP past this: no relaxed retry
+    qp_max_iter_in: Annotated[int, Field(ge=1, le=100_000)] = 1500  # ProxSuite inner iterations per outer one
+    # a failed QP past this: no relaxed retry (None: off; a wall-clock decision breaks lockstep reproducibility)
+    qp_time_budget_ms: Annotated[float, Field(gt=0.0)] | None = None
 
 
 class EuclidLipCfg(_Strict):
