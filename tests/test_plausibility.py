@@ -6,6 +6,7 @@ the sim-host's status handler; tests/test_adversary.py throws the same over real
 """
 from __future__ import annotations
 
+import copy
 import threading
 import time
 import types
@@ -308,7 +309,7 @@ def test_fuzz_wellformed_random_fields(robot):
             pos = _wild(rng, 3) if rng.random() < 0.5 else np.array([0.0, 0.5, 0.28])
             vel = _wild(rng, 3) if rng.random() < 0.5 else np.zeros(3)
             dq = _wild(rng, 12) if rng.random() < 0.5 else np.zeros(12)
-            horizon = max(horizon, rt.clock.horizon())  # the widest window any stored sample arrived in
+            snap = copy.copy(rt.clock)  # the clock as this round's samples find it
             latest, n_sent = rt.clock.latest, len(rt.sent)
             try:
                 ls_b = lowstate(max(tick, 0), robot_id=rid, dq=dq)
@@ -317,6 +318,9 @@ def test_fuzz_wellformed_random_fields(robot):
                 continue
             rt._intake("ls", ls_b)
             rt._intake("od", od_b)
+            # the widest window any stored sample arrived in: the window grows with wall time, so it is
+            # read after the intake, from the clock as it was before it
+            horizon = max(horizon, snap.horizon())
             if len(rt.sent) > n_sent:  # acted on: what the controller measured passed every check
                 ls, od = used[-1]
                 assert int(ls.robot_id) == int(od.robot_id) == 1 and int(ls.tick) == int(od.tick)
