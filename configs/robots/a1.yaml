@@ -90,6 +90,9 @@ gait:
                            # edges slipped and tipped the trunk on random block worlds
   foot_edge_search_m: 0.08 # ours: how far from the nominal foothold a level point is searched (0: off)
   foot_edge_step_m: 0.005  # ours: height change that counts as a step
+perception:
+  terrain: map             # paper: blind (proprioception only). blind | map; map hands the agent the scenario's exact
+                           # height map for footholds (blind locomotion is being built: #17)
 hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s

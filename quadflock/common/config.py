@@ -150,6 +150,14 @@ class GaitCfg(_Strict):
     foot_edge_step_m: NonNeg = 0.005  # ... a height change above this is a step
 
 
+class PerceptionCfg(_Strict):
+    """What the agent knows of the ground. ``blind`` (the paper's robots: proprioception only):
+    footholds and the body height from the ground the stance feet stand on, touch-down found by
+    contact. ``map``: the scenario's exact height map for footholds (to compare)."""
+
+    terrain: Literal["blind", "map"] = "map"
+
+
 class HocbfCfg(_Strict):
     d_th: Pos = 0.6  # paper V-A
     alpha1: Annotated[float, Field(gt=0, le=1)] = 0.1  # paper V-A
@@ -295,6 +303,7 @@ class RobotConfig(_Strict):
     nmpc: NmpcCfg = NmpcCfg()
     contact: ContactCfg = ContactCfg()
     gait: GaitCfg = GaitCfg()
+    perception: PerceptionCfg = PerceptionCfg()
     hocbf: HocbfCfg = HocbfCfg()
     consensus: ConsensusCfg = ConsensusCfg()
     deadlock: DeadlockCfg = DeadlockCfg()
