@@ -72,6 +72,15 @@ def test_short_eval_writes_results_summary_and_figure(short_eval):
     assert summary["session"]["episodes"] == 4 and summary["session"]["episodes_per_hour"] > 0
     assert (out / E.FIGURE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "hocbf_dnmpc: " in proc.stdout
+    # the distance rule beside the contact rule: each row's clear_of_d_th from its own distances
+    for r in rows:
+        assert r["d_th_m"] == 0.6
+        assert r["clear_of_d_th"] == (min(r["min_robot_robot_distance_m"], r["min_robot_obstacle_distance_m"]) >= 0.6)
+    rule = s["distance_rule"]
+    assert rule["episodes"] == 4 and rule["successes"] == sum(r["success"] and r["clear_of_d_th"] for r in rows)
+    assert rule["below_d_th"] == sum(not r["clear_of_d_th"] for r in rows)
+    digest = (out / E.DIGEST).read_text()
+    assert f"| hocbf_dnmpc | {k} / 4 |" in digest and "distance rule" in digest
 
 
 def test_resume_runs_only_the_missing_episode(short_eval, tmp_path):

@@ -48,6 +48,7 @@ THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THRE
 FAILURES = ("robot-robot collision", "robot-obstacle collision", "fall", "timeout", "error")
 LOCKSTEP_TIMEOUT_MS = 10_000.0  # --zenoh episodes (DESIGN.md "Time": results must not depend on the machine's speed)
 RESULTS, SUMMARY, FIGURE, PARAMS = "results.jsonl", "summary.json", "success_vs_distance.png", "eval.json"
+DIGEST = "SUMMARY.md"  # generated beside summary.json: the figures a reader wants first, in prose and a table
 # fields of a row that measure the machine, not the episode (equal rows for equal seeds: all but these)
 TIMING_FIELDS = ("nmpc_solve_ms", "wbc_tick_ms", "wall_time_s", "worker")
 
@@ -181,6 +182,7 @@ def row_from_summary(seed: int, controller: str, spec: EvalSpec, summary: dict[s
         "min_robot_robot_distance_m": summary.get("min_robot_robot_distance_m"),
         "min_robot_obstacle_distance_m": summary.get("min_robot_obstacle_distance_m"),
         "min_h": summary.get("min_h"),
+        "d_th_m": summary.get("d_th_m"), "clear_of_d_th": summary.get("clear_of_d_th"),
         "family": spec.family,
         "interaction": {**(summary.get("reference_interaction") or {}), **(summary.get("interaction") or {})} or None,
         "body_ground_contacts": sum(1 for c in summary.get("collisions", []) if c["kind"] == "body-ground"),
@@ -198,6 +200,7 @@ def error_row(seed: int, controller: str, spec: EvalSpec, detail: str, wall_s: f
             "transport": "zenoh" if spec.zenoh else "inprocess", "distance_traveled_m": {},
             "min_distance_traveled_m": None, "progress_m": {}, "min_progress_m": None, "reached": {},
             "min_robot_robot_distance_m": None, "min_robot_obstacle_distance_m": None, "min_h": None,
+            "d_th_m": None, "clear_of_d_th": None,
             "body_ground_contacts": None, "deadline_misses": None, "stop_reason": None, "sim_time_s": None,
             "nmpc_solve_ms": None, "wbc_tick_ms": None, "wall_time_s": round(wall_s, 3), "worker": os.getpid()}
 
@@ -379,6 +382,7 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
             "mean_episode_wall_s": round(sum(walls) / len(walls), 2) if walls else None,
             "episodes_per_worker_hour": round(3600 * len(walls) / sum(walls), 1) if walls else None,
             "interaction": interaction_summary(rs),
+            "distance_rule": distance_rule(rs),
         }
     out = {"world": spec.world(), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
            "episodes": len(rows)}
@@ -388,6 +392,17 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
                           "episodes_per_hour": round(3600 * session_episodes / session_wall_s, 1),
                           "cpus": os.cpu_count(), "load_average_1_5_15": [round(v, 2) for v in os.getloadavg()]}
     return out
+
+
+def distance_rule(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The paper's distance rule beside ours (physical contact): episodes that succeeded and kept
+    every COM distance >= d_th (rows' ``clear_of_d_th``), and those whose distances dipped below
+    d_th, whatever the contact rule said. Rows from before the field are left out."""
+    rs = [r for r in rows if r.get("clear_of_d_th") is not None]
+    k = sum(1 for r in rs if r["success"] and r["clear_of_d_th"])
+    lo, hi = wilson(k, len(rs))
+    return {"episodes": len(rs), "successes": k, "success_rate": round(k / len(rs), 4) if rs else None,
+            "ci95": [round(lo, 4), round(hi, 4)], "below_d_th": sum(1 for r in rs if not r["clear_of_d_th"])}
 
 
 def _median(values: list[float]) -> float | None:
@@ -461,7 +476,46 @@ def write_outputs(out: Path, rows: list[dict[str, Any]], spec: EvalSpec, **sessi
     tmp.write_text(json.dumps(summary, indent=2) + "\n")
     tmp.replace(out / SUMMARY)
     plot(rows, spec, out / FIGURE)
+    (out / DIGEST).write_text(digest(summary))
     return summary
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
+def _m(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f}"
+
+
+def digest(summary: dict[str, Any]) -> str:
+    """SUMMARY.md: per controller, success (Wilson 95 %), failures, the distance rule, and how
+    hard the worlds were (the interaction figures), from summary.json alone."""
+    w = summary["world"]
+    lines = [f"# Evaluation: {w.get('family', 'corridor')} family, {w['agents']} agents, {w['obstacles']} obstacles, "
+             f"{w['terrain']} terrain", "",
+             f"{summary['episodes']} episodes from seed {summary['seed']}; robot overrides: "
+             f"{w.get('robot_overrides') or 'none'}. Generated from summary.json.", "",
+             "| controller | success | Wilson 95 % | failures | distance rule (>= d_th) | references alone "
+             "violate d_th | together (< 1.5 m) | median team distance (m) | mean abs(d - LJ eq) (m) | "
+             "HOCBF near-active |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for c, s in summary["controllers"].items():
+        inter = s.get("interaction") or {}
+        fails = ", ".join(f"{n} {f}" for f, n in s["failures"].items() if n) or "-"
+        rule = s.get("distance_rule") or {}
+        rule_txt = "-" if not rule.get("episodes") else f"{rule['successes']} / {rule['episodes']}"
+        lines.append(f"| {c} | {s['successes']} / {s['episodes']} | {_pct(s['ci95'][0])} - {_pct(s['ci95'][1])} | "
+                     f"{fails} | {rule_txt} | {_pct(inter.get('reference_violates_d_th_fraction'))} | "
+                     f"{_pct(inter.get('median_together_fraction'))} | {_m(inter.get('median_team_distance_m'))} | "
+                     f"{_m(inter.get('median_lj_deviation_m'))} | {_pct(inter.get('median_near_active_fraction'))} |")
+    lines += ["", "Interaction columns are medians over episodes (references: the fraction of worlds). "
+              "Success is the contact rule (no robot-robot or robot-obstacle contact, no fall, every goal "
+              "reached); the distance rule also needs every COM distance >= d_th."]
+    if summary.get("session"):
+        ses = summary["session"]
+        lines += ["", f"This session: {ses['episodes']} episodes in {ses['wall_s']} s "
+                  f"({ses['episodes_per_hour']} per hour), {ses['cpus']} CPUs, load {ses['load_average_1_5_15']}."]
+    return "\n".join(lines) + "\n"
 
 
 # --------------------------------------------------------------------------- backends

@@ -244,6 +244,10 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
         "min_robot_obstacle_distance_m": _num(m.min_ro),
         "collisions": m.collisions,
         "min_h": _num(m.min_h) if m.min_h is not None else None,
+        # the paper's distance rule beside the contact rule: every COM distance (robot-robot, robot to
+        # an obstacle's centre, paper eq. 7's h) stayed >= d_th; null without a pair to measure
+        "d_th_m": _num(m.robot.hocbf.d_th),
+        "clear_of_d_th": None if m.min_h is None else bool(m.min_h >= 0.0),
         "interaction": m.interaction.summary(),
         "nmpc_solve_ms": _worst([a["nmpc_solve_ms"] for a in agents.values()]),
         "wbc_tick_ms": _worst([a["wbc_tick_ms"] for a in agents.values()]),
