@@ -135,3 +135,31 @@ def test_a_folder_binds_its_family(tmp_path):
     E._check_params(old, E.EvalSpec(family="corridor"))
     with pytest.raises(E.EvalError, match="family='corridor'"):
         E._check_params(old, E.EvalSpec(family="team"))
+
+
+def test_interaction_fields_recomputed_from_a_logged_run(tmp_path):
+    """A recorded episode's summary.json interaction figures equal those recomputed from its log
+    (ops/interaction.logged_interaction), to the COM offset: two robots walking 1 m apart to goals
+    2 m ahead, an obstacle beside their lane."""
+    import yaml
+
+    from conftest import scenario_dict
+    from quadflock.common.config import ScenarioConfig, parse
+    from quadflock.ops.inprocess import run_inprocess
+    from quadflock.ops.interaction import logged_interaction
+
+    data = scenario_dict(duration_s=7.0, name="pair_walk", controller="hocbf_dnmpc",
+                         obstacles=[{"x": 1.0, "y": 1.45, "radius": 0.2}],
+                         agents=[{"id": 1, "start": [0.0, 0.5, 0.0], "goal": [2.0, 0.5], "velocity_reference": [0.4, 0.0]},
+                                 {"id": 2, "start": [0.0, -0.5, 0.0], "goal": [2.0, -0.5], "velocity_reference": [0.4, 0.0]}])
+    (tmp_path / "scenario.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    scn = parse(data, ScenarioConfig, "test")
+    summary = run_inprocess(scn, robot_for(scn), tmp_path)
+    live, logged = summary["interaction"], logged_interaction(tmp_path / "log.mcap")
+    assert live["walking_ticks"] > 2000 and logged is not None
+    assert logged["walking_ticks"] == pytest.approx(live["walking_ticks"], rel=0.02)
+    for k in ("together_fraction", "near_active_fraction"):
+        assert logged[k] == pytest.approx(live[k], abs=0.02), k
+    for k in ("median_team_distance_m", "mean_lj_deviation_m"):
+        assert logged[k] == pytest.approx(live[k], abs=0.02), k
+    assert live["together_fraction"] == 1.0 and 0.8 < live["median_team_distance_m"] < 1.1

@@ -1,8 +1,10 @@
-"""How much a world's plan makes the team interact, from the planner's output alone (no sim):
-the references' nearest time-aligned approach between agents and to an obstacle, against d_th."""
+"""How much a world makes the team interact: from the planner's output alone (no sim), the
+references' nearest time-aligned approach between agents and to an obstacle against d_th; and
+from a run's log, the sim-host's interaction figures recomputed."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -41,3 +43,29 @@ def reference_interaction(plan: Any, obstacles_xy: np.ndarray, d_th: float) -> d
 
 def _finite(x: float) -> float | None:
     return None if not math.isfinite(x) else round(x, 6)
+
+
+def logged_interaction(log: Path) -> dict[str, Any] | None:
+    """The sim-host's interaction figures (simhost/metrics.py Interaction) recomputed from a run's
+    log: each tick's logged odometry through the same EpisodeMetrics, so the walking gate (every
+    goal reached ends it) is the run's. The log has base positions where the sim-host measured
+    the trunk's COM: distances agree to the COM offset (about a centimetre). None: no scenario
+    beside the log, or no odometry."""
+    from ..common.config import obstacle_list
+    from ..simhost.metrics import EpisodeMetrics
+    from .logs import odom_tracks
+    from .replay import find_scenario
+
+    scn, robot = find_scenario(Path(log))
+    odom = odom_tracks(log)
+    if scn is None or not odom:
+        return None
+    ids = [a.id for a in scn.agents]
+    n = min(len(odom[i]["t"]) for i in ids)
+    obstacles = np.array([[o.x, o.y] for o in obstacle_list(scn)], float).reshape(-1, 2)
+    m = EpisodeMetrics(scn, robot, obstacles)
+    z, tilt = np.full(len(ids), 0.3), np.zeros(len(ids))
+    for k in range(n):
+        xy = np.array([odom[i]["pos"][k, :2] for i in ids])
+        m.update(float(odom[ids[0]]["t"][k]), ids, xy, z, tilt, [])
+    return m.interaction.summary()
