@@ -2,9 +2,9 @@
 
 The reference is anchored in time, not re-integrated from the measured state every step:
 the robot is pulled back onto the commanded line after a push or a slip instead of
-forgetting the error. It never leads the robot by more than ``max_lead_m`` (nor by more
-than ``max_lead_yaw`` in yaw), so a robot that falls behind is not yanked, and it stops at
-the agent's goal (if any), where the gait comes to a stand.
+forgetting the error. It never leads the robot by more than ``max_lead_m`` (``reference.max_lead_m``;
+None: no limit, the paper's) nor by more than ``max_lead_yaw`` in yaw, so a robot that falls
+behind is not yanked, and it stops at the agent's goal (if any), where the gait comes to a stand.
 """
 from __future__ import annotations
 
@@ -73,7 +73,7 @@ class CommandReference:
     height: float  # COM reference height above the ground (m)
     goal: np.ndarray | None = None  # (2,) stop there
     accel: float = 0.5  # m/s^2 and rad/s^2: start and stop ramps
-    max_lead_m: float = 0.25
+    max_lead_m: float | None = 0.25  # reference.max_lead_m (ours); None: the anchor is never slid back
     max_lead_yaw: float = 0.35
     _anchor_xy: np.ndarray | None = field(default=None, repr=False)
     _anchor_yaw: float = 0.0
@@ -82,11 +82,11 @@ class CommandReference:
     _away: bool = False
 
     @classmethod
-    def from_agent(cls, agent: AgentCfg, height: float) -> "CommandReference":
+    def from_agent(cls, agent: AgentCfg, height: float, max_lead_m: float | None = 0.25) -> "CommandReference":
         v = np.asarray(agent.velocity_reference or (0.0, 0.0), float)
         wz = float(agent.yaw_rate_reference or 0.0)
         goal = np.asarray(agent.goal, float) if agent.goal is not None else None
-        return cls(v, wz, float(agent.command_start_s), height, goal)
+        return cls(v, wz, float(agent.command_start_s), height, goal, max_lead_m=max_lead_m)
 
     @property
     def moving(self) -> bool:
@@ -140,7 +140,7 @@ class CommandReference:
         # manoeuvre, a push) stays an error the NMPC pulls back from, so the line is kept
         xy, yaw, _, _ = self._pose_at(t)
         speed = float(np.hypot(*self.v_world))
-        if speed > 0.0:
+        if speed > 0.0 and self.max_lead_m is not None:
             u = self.v_world / speed
             along = float((xy - x0[:2]) @ u)
             if along > self.max_lead_m:
@@ -169,15 +169,15 @@ class PlannedReference:
 
     The plan's clock is held back while the robot lags more than ``max_lead_m`` behind it
     along the path (an NMPC that yields to a neighbour or an obstacle is not dragged along a
-    reference that has run away); past the plan's end the goal is held and the gait comes to
-    a stand.
+    reference that has run away; ``reference.max_lead_m``, ours: None never holds it, the
+    paper's x_ref(t)); past the plan's end the goal is held and the gait comes to a stand.
     """
 
     plan: object  # common.planfile.Plan
     agent_id: int
     height: float  # COM reference height above the ground (m)
     com_dz: float  # COM minus base height: the plan's height is the trunk's nominal one
-    max_lead_m: float = 0.25
+    max_lead_m: float | None = 0.25  # reference.max_lead_m; None: the clock is never held
     _tau: float | None = None  # the plan's clock
     _last_t: float | None = None
     _away: bool = False
@@ -215,7 +215,7 @@ class PlannedReference:
             self._tau, self._last_t = t, t
         step = max(t - self._last_t, 0.0)
         self._last_t = t
-        if step == 0.0 or self.lead(self._tau + step, x0) <= self.max_lead_m:
+        if step == 0.0 or self.max_lead_m is None or self.lead(self._tau + step, x0) <= self.max_lead_m:
             self._tau += step  # the plan's clock runs while the robot keeps up
         ref = self.plan.reference(self.agent_id, self._tau, n + 1, dt)
         ref[:, 2] = ground + self.height

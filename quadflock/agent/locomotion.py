@@ -92,9 +92,10 @@ class LocomotionPlanner:
             if plan is None:
                 raise ValueError(f"agent {agent.id}: has a goal and no velocity_reference, but no plan was given "
                                  "(quadflock plan SCENARIO -o FILE; quadflock-agent --plan FILE)")
-            self.command_ref = PlannedReference(plan, agent.id, com_height, float(srb.com_offset_body[2]))
+            self.command_ref = PlannedReference(plan, agent.id, com_height, float(srb.com_offset_body[2]),
+                                                max_lead_m=robot.reference.max_lead_m)
         else:
-            self.command_ref = CommandReference.from_agent(agent, com_height)
+            self.command_ref = CommandReference.from_agent(agent, com_height, robot.reference.max_lead_m)
         self.deadlock = robot.deadlock
         self.offset = ReferenceOffset(robot.deadlock.speed_mps, robot.deadlock.return_mps, robot.deadlock.max_offset_m)
         self._bias = np.zeros(2)

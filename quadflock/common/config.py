@@ -67,7 +67,10 @@ class ModelCfg(_Strict):
     foot_frame_format: str = "{leg}_foot"
     root_link: str = "base"  # the free flyer's link
     trunk_link: str = "trunk"
-    paper_mass_kg: Pos = 12.45  # paper V-A; the URDF's total (13.74 kg) is what we use
+    paper_mass_kg: Pos = 12.45  # paper V-A; the URDF's total (13.74 kg) is what ``srb_mass: urdf`` uses
+    # the SRB model's mass (common/robot_model.py srb_params): "urdf" the URDF's total, "paper"
+    # ``paper_mass_kg``. The locked inertia is the URDF's either way: the paper gives none
+    srb_mass: Literal["urdf", "paper"] = "urdf"
     foot_friction: Pos = 0.8
     foot_radius_m: Pos = 0.02
 
@@ -171,6 +174,10 @@ class HocbfCfg(_Strict):
     neighbour_range_m: Pos = 10.0
     max_obstacles: Annotated[int, Field(ge=0, le=64)] = 8
     max_neighbours: Annotated[int, Field(ge=0, le=16)] = 3
+    # ours: h^{i,l} = ||g(x^i) - o^l|| - d_th - r_l (the obstacle's radius widens its threshold);
+    # False: the paper's point obstacles, h^{i,l} = ||g(x^i) - o^l|| - d_th (eq. 6). The SRB NMPC's
+    # HOCBF only; the range cut measures to the surface either way
+    obstacle_radius: bool = True
 
 
 class DeadlockCfg(_Strict):
@@ -204,6 +211,22 @@ class ConsensusCfg(_Strict):
     # ours: a robot told to stand (no active command) and standing on four feet carries the LJ term
     # only if this is true (the paper's DNMPC always does): it cannot step toward the LJ well, only lean
     while_standing: bool = False
+
+
+class ReferenceCfg(_Strict):
+    """How the NMPC's reference follows the command (agent/command.py; ours, the paper has none)."""
+
+    # the plan's clock (a planned reference) or the command's anchor (a velocity reference) is
+    # held while the reference leads the robot by more than this along its path; None: never held
+    max_lead_m: Pos | None = 0.25
+
+
+class SimulatorCfg(_Strict):
+    """The physics engine the sim-host runs (simhost/). The paper's simulations ran RaiSim; only
+    MuJoCo is available here: a mechanism that cannot be switched, named so its difference
+    from the paper is declared like any other (``NOT_RUNNABLE``)."""
+
+    engine: Literal["mujoco", "raisim"] = "mujoco"
 
 
 class WbcCfg(_Strict):
@@ -256,37 +279,57 @@ class BaselinesCfg(_Strict):
     wbc_cbf: WbcCbfCfg = WbcCbfCfg()
 
 
-class PaperCfg(_Strict):
-    """The paper's Section V-A values, verbatim; what the robot uses lives in the sections
-    above, and every difference must be named in ``deviations`` with its reason."""
-
-    q_p: Vec3 = [1e5, 1e5, 8e6]
-    q_pdot: Vec3 = [5e5, 5e5, 8e6]
-    q_theta: Vec3 = [1e4, 1e4, 1e4]
-    q_omega: Vec3 = [1e4, 1e4, 1e4]
-    p_scale: Pos = 100.0
-    r: Pos = 1.0
-    horizon: int = 10
-    ts_s: Pos = 0.01
-    ipopt_max_iter: int = 8
-    d_th: Pos = 0.6
-    alpha1: Pos = 0.1
-    alpha2: Pos = 0.05
-    eps: Pos = 50.0
-    sigma: Pos = 0.85
-    w: NonNeg = 1e9
-    step_time_s: Pos = 0.18
-
-
-# paper field -> (section, field) of the value in use
-PAPER_FIELDS = {
-    "q_p": ("nmpc", "q_p"), "q_pdot": ("nmpc", "q_pdot"), "q_theta": ("nmpc", "q_theta"),
-    "q_omega": ("nmpc", "q_omega"), "p_scale": ("nmpc", "p_scale"), "r": ("nmpc", "r"),
-    "horizon": ("nmpc", "horizon"), "ts_s": ("nmpc", "ts_s"), "ipopt_max_iter": ("nmpc", "ipopt_max_iter"),
-    "d_th": ("hocbf", "d_th"), "alpha1": ("hocbf", "alpha1"), "alpha2": ("hocbf", "alpha2"),
-    "eps": ("consensus", "eps"), "sigma": ("consensus", "sigma"), "w": ("consensus", "w"),
-    "step_time_s": ("gait", "step_time_s"),
+# "section.field" -> why the paper's value cannot run here: the preset keeps ours and says so
+NOT_RUNNABLE = {
+    "simulator.engine": "the sim-host runs MuJoCo; RaiSim is not available",
+    "perception.terrain": "blind locomotion not yet landed: the agent is handed the height map whatever this says",
 }
+_ENGINES_HERE = ("mujoco",)  # simulator.engine values the sim-host can run
+# RobotConfig fields that are no section of the robot (the paper's values cannot name them)
+_NOT_SECTIONS = ("name", "paper", "deviations")
+
+
+def _paper_values(robot: "RobotConfig") -> dict[str, Any]:
+    """``paper:`` as "section.field" -> the paper's value, each validated by its section's schema
+    (a section or field the robot config does not have is a ValueError naming it)."""
+    out: dict[str, Any] = {}
+    for sec, fields in robot.paper.items():
+        if sec in _NOT_SECTIONS or sec not in type(robot).model_fields:
+            raise ValueError(f"paper.{sec}: no such robot config section")
+        if not isinstance(fields, dict):
+            raise ValueError(f"paper.{sec}: expected a mapping of field: the paper's value")
+        cur = getattr(robot, sec)
+        for f in fields:
+            if f not in type(cur).model_fields:
+                raise ValueError(f"paper.{sec}.{f}: no such field in {sec}")
+        try:
+            checked = type(cur).model_validate({**cur.model_dump(), **fields})
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            raise ValueError(f"paper.{sec}.{_loc(err['loc'])}: {err['msg']}") from None
+        out.update({f"{sec}.{f}": getattr(checked, f) for f in fields})
+    return out
+
+
+def _in_use(robot: "RobotConfig", key: str) -> Any:
+    sec, f = key.split(".", 1)
+    return getattr(getattr(robot, sec), f)
+
+
+def _check_deviations(robot: "RobotConfig") -> None:
+    """Every field of ``paper:`` whose value in use differs is named in ``deviations`` (paper V-A
+    and the mechanisms); every deviation names a paper field that differs. ValueError, one line."""
+    paper = _paper_values(robot)
+    for key in robot.deviations:
+        if key not in paper:
+            raise ValueError(f"deviations.{key}: names no field of paper: (add the paper's value there)")
+    for key, value in paper.items():
+        used = _in_use(robot, key)
+        if used != value and key not in robot.deviations:
+            raise ValueError(f"{key} = {used!r} differs from the paper's {value!r}: name it in deviations "
+                             f"with the reason")
+        if used == value and key in robot.deviations:
+            raise ValueError(f"deviations.{key}: listed, but the value equals the paper's")
 
 
 WBC_RATE_MAX_HZ = 10_000.0
@@ -295,7 +338,9 @@ OBSTACLES_MAX = 1000  # a scenario's obstacles, explicit and random (each is in 
 
 class RobotConfig(_Strict):
     name: str = "a1"
-    paper: PaperCfg = PaperCfg()
+    # the paper's value of every field it gives, by section as below ({nmpc: {horizon: 10}, ...});
+    # the values in use are the sections, and each that differs is named in deviations
+    paper: dict[str, dict[str, Any]] = {}
     deviations: dict[str, str] = {}  # "section.field": why the value in use differs from the paper's
     model: ModelCfg = ModelCfg()
     stand: StandCfg = StandCfg()
@@ -307,20 +352,17 @@ class RobotConfig(_Strict):
     hocbf: HocbfCfg = HocbfCfg()
     consensus: ConsensusCfg = ConsensusCfg()
     deadlock: DeadlockCfg = DeadlockCfg()
+    reference: ReferenceCfg = ReferenceCfg()
     wbc: WbcCfg = WbcCfg()
+    simulator: SimulatorCfg = SimulatorCfg()
     baselines: BaselinesCfg = BaselinesCfg()  # the comparison's baseline controllers (paper V-C)
 
     @model_validator(mode="after")
     def _deviations_documented(self) -> "RobotConfig":
-        differing = {f"{sec}.{f}" for p, (sec, f) in PAPER_FIELDS.items()
-                     if getattr(getattr(self, sec), f) != getattr(self.paper, p)}
-        undocumented = sorted(differing - set(self.deviations))
-        if undocumented:
-            raise ValueError(f"{undocumented[0]} differs from the paper's value: name it in deviations with the reason")
-        stale = sorted(k for k in self.deviations if k in {f"{a}.{b}" for a, b in PAPER_FIELDS.values()}
-                       and k not in differing)
-        if stale:
-            raise ValueError(f"deviations.{stale[0]}: listed, but the value equals the paper's")
+        _check_deviations(self)
+        if self.simulator.engine not in _ENGINES_HERE:
+            raise ValueError(f"simulator.engine: {self.simulator.engine} cannot run here "
+                             f"({NOT_RUNNABLE['simulator.engine']})")
         return self
 
     @model_validator(mode="after")
@@ -334,14 +376,13 @@ class RobotConfig(_Strict):
                              f"number (>= 1) of WBC ticks")
         return self
 
+    def paper_values(self) -> dict[str, Any]:
+        """``paper:`` as "section.field" -> the paper's value."""
+        return _paper_values(self)
+
     def paper_deviations(self) -> dict[str, tuple]:
-        """``section.field`` -> (paper value, value in use) for every documented deviation."""
-        out = {}
-        for p, (sec, f) in PAPER_FIELDS.items():
-            used, paper = getattr(getattr(self, sec), f), getattr(self.paper, p)
-            if used != paper:
-                out[f"{sec}.{f}"] = (paper, used)
-        return out
+        """``section.field`` -> (paper value, value in use) for every deviation in force."""
+        return {k: (v, _in_use(self, k)) for k, v in _paper_values(self).items() if _in_use(self, k) != v}
 
 
 # --------------------------------------------------------------------------- scenario
@@ -545,18 +586,19 @@ def load_robot(name_or_path: str | Path = "a1") -> RobotConfig:
 
 def parse_override(text: str, where: str = "--set") -> tuple[str, str, Any]:
     """``SECTION.FIELD=VALUE`` (a robot config field; VALUE read as YAML: ``none`` is the string,
-    ``0.3`` a float, ``true`` a bool) -> (section, field, value), for a scenario's
-    ``robot_overrides``. A malformed one is a one-line ConfigError naming ``where``."""
+    ``null`` None, ``0.3`` a float, ``true`` a bool) -> (section, field, value), for a scenario's
+    ``robot_overrides``; ``deviations.SECTION.FIELD=REASON`` declares a deviation for the run. A
+    malformed one is a one-line ConfigError naming ``where``."""
     key, eq, raw = text.partition("=")
     section, dot, field = key.strip().partition(".")
-    if not (eq and dot and section and field) or "." in field:
+    if not (eq and dot and section and field) or ("." in field) != (section == "deviations"):
         raise ConfigError(f"{where} {text!r}: expected SECTION.FIELD=VALUE, e.g. deadlock.rule=none")
+    if not raw.strip():
+        raise ConfigError(f"{where} {text!r}: no VALUE")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
+        value = yaml.load(raw, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass (1.0e5 a float)
     except yaml.YAMLError:
         raise ConfigError(f"{where} {text!r}: VALUE is not YAML") from None
-    if value is None:
-        raise ConfigError(f"{where} {text!r}: no VALUE")
     return section, field, value
 
 
@@ -567,15 +609,59 @@ def robot_for(scenario: ScenarioConfig, name_or_path: str | Path | None = None) 
 
 
 def apply_robot_overrides(robot: RobotConfig, overrides: dict[str, dict[str, Any]], where: str) -> RobotConfig:
-    """``robot`` with ``{section: {field: value}}`` replaced, validated; a bad one is a ConfigError naming ``where``."""
+    """``robot`` with ``{section: {field: value}}`` replaced, validated; a bad one is a ConfigError
+    naming ``where``. A field set back to the paper's value drops its deviation for this config
+    (``paper_deviations`` then lists the deviations in force)."""
     if not overrides:
         return robot
     data = robot.model_dump()
     for section, fields in overrides.items():
-        if section not in data or not isinstance(data[section], dict):
+        if section == "paper" or section not in data or not isinstance(data[section], dict) \
+                or not isinstance(fields, dict):
             raise ConfigError(f"{where}.{section}: no such robot config section")
         data[section] = {**data[section], **fields}
+    try:
+        paper = _paper_values(robot)
+    except ValueError:
+        paper = {}
+    for section, fields in overrides.items():
+        for f in fields if section != "deviations" else ():
+            key = f"{section}.{f}"
+            if key in paper and fields[f] == paper[key]:
+                data["deviations"].pop(key, None)
     return parse(data, RobotConfig, where)
+
+
+PRESETS = ("paper",)
+
+
+def preset_overrides(robot: RobotConfig, preset: str) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """``--preset paper``: robot_overrides setting every field of ``paper:`` to the paper's value
+    (w = 1e9 and IPOPT-8 included: used as written, never substituted), and the fields kept as
+    ours because the paper's value cannot run here ("section.field" -> why, ``NOT_RUNNABLE``)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"--preset: unknown {preset!r} (known: {', '.join(PRESETS)})")
+    out: dict[str, dict[str, Any]] = {}
+    kept: dict[str, str] = {}
+    for key, value in robot.paper_values().items():
+        if key in NOT_RUNNABLE:
+            kept[key] = NOT_RUNNABLE[key]
+            continue
+        sec, f = key.split(".", 1)
+        out.setdefault(sec, {})[f] = value
+    return out, kept
+
+
+def with_preset(scenario: ScenarioConfig, preset: str | None) -> ScenarioConfig:
+    """``scenario`` with the preset's robot overrides merged over its own ``robot_overrides``
+    (the preset's values win: ``intersect``'s w = 0 becomes the paper's 1e9); None: unchanged."""
+    if preset is None:
+        return scenario
+    overrides, _ = preset_overrides(load_robot(scenario.robot), preset)
+    merged = {k: dict(v) for k, v in scenario.robot_overrides.items()}
+    for section, fields in overrides.items():
+        merged[section] = {**merged.get(section, {}), **fields}
+    return scenario.model_copy(update={"robot_overrides": merged})
 
 
 def load_scenario(path: str | Path) -> ScenarioConfig:

@@ -45,8 +45,8 @@ class JointLimits:
 class SrbParams:
     """Single-rigid-body parameters of the paper's SRB model (Sec. III, eq. 11), from the URDF.
 
-    ``mass``: total mass (kg), the URDF's sum (the A1: 13.74 kg; the paper's 12.45 kg stays in
-    the config as ``model.paper_mass_kg``). ``inertia_body``: 3x3 rotational inertia about the
+    ``mass``: total mass (kg), the URDF's sum (the A1: 13.74 kg), or with ``model.srb_mass:
+    paper`` the paper's ``model.paper_mass_kg`` (12.45 kg). ``inertia_body``: 3x3 rotational inertia about the
     COM, in the trunk frame, of the whole robot locked at the nominal stance (composite
     rigid-body inertia). ``com_offset_body``: the COM in the base frame at that stance.
     """
@@ -184,14 +184,17 @@ class RobotModel:
 
     # ----------------------------------------------------------------------- SRB
     def srb_params(self, robot_cfg: RobotConfig) -> SrbParams:
-        """SRB mass, locked inertia and COM offset at ``stand_q`` (Pinocchio ccrba)."""
+        """SRB mass, locked inertia and COM offset at ``stand_q`` (Pinocchio ccrba); the mass is
+        ``model.paper_mass_kg`` where ``model.srb_mass`` is "paper" (the inertia stays the URDF's:
+        the paper gives none)."""
         model = self.load_pinocchio()
         data = model.createData()
         q = self.stand_q(robot_cfg)  # base orientation identity: world axes = trunk axes
         pin.ccrba(model, data, q, np.zeros(model.nv))
         pin.centerOfMass(model, data, q)
+        mc = robot_cfg.model
         return SrbParams(
-            mass=float(data.Ig.mass),
+            mass=float(mc.paper_mass_kg) if mc.srb_mass == "paper" else float(data.Ig.mass),
             inertia_body=_frozen(data.Ig.inertia),
             com_offset_body=_frozen(data.com[0] - q[:3]),
         )

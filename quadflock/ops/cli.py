@@ -184,6 +184,23 @@ def _with_overrides(scn: ScenarioConfig, controller: Optional[str], seed: Option
     return parse(data, ScenarioConfig, source)
 
 
+def _preset(scn: ScenarioConfig, preset: Optional[str], quiet: bool) -> ScenarioConfig:
+    """``run --preset``: the preset's robot overrides merged over the scenario's (they travel to
+    every process in the run folder's scenario.yaml); says on stderr what cannot run as written."""
+    if preset is None:
+        return scn
+    from ..common.config import preset_overrides, with_preset
+
+    out = with_preset(scn, preset)
+    if not quiet:
+        kept = preset_overrides(load_robot(scn.robot), preset)[1]
+        for key, why in kept.items():
+            typer.echo(f"--preset {preset}: {key} cannot run as written ({why}): ours kept", err=True)
+        typer.echo(f"--preset {preset}: deviations in force: {', '.join(robot_for(out).paper_deviations()) or 'none'}",
+                   err=True)
+    return out
+
+
 @app.command()
 def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
         controller: Optional[str] = typer.Option(None, "--controller", help=f"one of {_CONTROLLERS}"),
@@ -193,16 +210,20 @@ def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
         force: bool = typer.Option(False, "--force", help="with --out: empty a non-empty run folder first"),
         inprocess: bool = typer.Option(False, "--inprocess", help="one process, in-process transport"),
         mode: str = typer.Option("lockstep", "--mode", help="lockstep | realtime (multi-process only)"),
+        preset: Optional[str] = typer.Option(None, "--preset", help="paper: every field of the robot config's "
+                                             "paper: section at the paper's value (those that cannot run here kept, "
+                                             "and named)"),
         quiet: bool = typer.Option(False, "--quiet", "-q")) -> None:
     """Run one episode of a scenario; writes log.mcap and summary.json."""
     from .launcher import LaunchError, Launcher, new_run_dir
 
     try:
         scn = _with_overrides(load_scenario(scenario), controller, seed, str(scenario))
+        scn = _preset(scn, preset, quiet)
         robot = robot_for(scn)
         if out is not None:
             _clear_out(out, force)
-        scenario_text = scenario.read_text() if controller is None and seed is None else \
+        scenario_text = scenario.read_text() if controller is None and seed is None and preset is None else \
             yaml.safe_dump(scn.model_dump(), sort_keys=False)
         if inprocess:
             from .inprocess import run_inprocess
@@ -340,6 +361,8 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
                                                  "SECTION.FIELD=VALUE, e.g. deadlock.rule=none (repeatable)"),
              family: str = typer.Option("team", "--family", help="world family: team (the team must pass one gate "
                                         "together) | corridor (the first 3 x 200 sweep's worlds)"),
+             preset: Optional[str] = typer.Option(None, "--preset", help="paper: every field of a1.yaml's paper: "
+                                                  "section at the paper's value, every controller (--set on top)"),
              quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar")) -> None:
     """Monte-Carlo comparison on random worlds (the paper's Fig. 7): results.jsonl, summary.json, success_vs_distance.png."""
     from ..common.config import parse_override
@@ -351,7 +374,8 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
         _fail(str(exc))
     spec = EvalSpec(controllers=tuple(c.strip() for c in controllers.split(",") if c.strip()), episodes=episodes,
                     agents=agents, obstacles=obstacles, seed=seed, distance=distance, terrain=terrain,
-                    max_height=max_height, zenoh=zenoh, record=record, robot_overrides=sets, family=family)
+                    max_height=max_height, zenoh=zenoh, record=record, robot_overrides=sets, family=family,
+                    preset=preset)
     try:
         summary = evaluate(spec, out, workers=workers, backend=backend, address=address, progress=not quiet)
     except EvalError as exc:

@@ -12,12 +12,16 @@ Outputs, in ``out_dir``:
   there are skipped on a rerun, so an interrupted eval continues where it stopped.
 * ``summary.json``: per controller, success rate with a 95 % Wilson interval, failure reasons.
 * ``success_vs_distance.png``: the paper's Fig. 7.
-* ``eval.json``: the world parameters and robot config overrides; a rerun with other ones is
-  refused (one line).
+* ``eval.json``: the world parameters, the preset and the robot config overrides, and the
+  deviations from the paper in force (``RobotConfig.paper_deviations``); a rerun with other
+  ones is refused (one line).
 
 ``robot_overrides`` (``--set SECTION.FIELD=VALUE``) change the robot config of every episode,
 as a scenario's ``robot_overrides`` do: e.g. ``--set deadlock.rule=none`` measures the
-controllers without the right-hand rule. They are part of what the folder holds.
+controllers without the right-hand rule. ``preset`` ``paper`` (``--preset paper``) first sets
+every field of a1.yaml's ``paper:`` to the paper's value, for every controller (the baselines'
+own ``baselines:`` values stay ours), except those that cannot run here (``NOT_RUNNABLE``: kept,
+and recorded); ``--set`` applies on top. Both are part of what the folder holds.
 
 Success, as the paper's: every agent reaches its goal (``distance`` away) without a robot-robot
 or robot-obstacle collision and without losing gait stability. A fall is the sim-host's:
@@ -80,6 +84,7 @@ class EvalSpec:
     record: bool = False
     robot_overrides: tuple[tuple[str, str, Any], ...] = ()  # (section, field, value): --set
     family: str = "team"  # ops/worlds.FAMILIES; folders from before families resume as "corridor"
+    preset: str | None = None  # --preset (common/config.PRESETS): "paper"; None: a1.yaml as it is
 
     def overrides(self) -> dict[str, dict[str, Any]]:
         """``robot_overrides`` as a scenario's ``robot_overrides`` ({section: {field: value}})."""
@@ -91,7 +96,27 @@ class EvalSpec:
     def world(self) -> dict[str, Any]:
         return {"agents": self.agents, "obstacles": self.obstacles, "distance": self.distance,
                 "terrain": self.terrain, "max_height": self.max_height, "zenoh": self.zenoh,
-                "robot_overrides": self.overrides(), "family": self.family}
+                "robot_overrides": self.overrides(), "family": self.family, "preset": self.preset}
+
+    def robot(self):
+        """The robot config of every episode: a1, the preset's overrides, then ``--set``'s; a bad
+        one is a ConfigError naming ``--preset`` or ``--set``."""
+        from ..common.config import apply_robot_overrides, load_robot, preset_overrides
+
+        robot = load_robot("a1")
+        if self.preset is not None:
+            robot = apply_robot_overrides(robot, preset_overrides(robot, self.preset)[0], f"--preset {self.preset}")
+        return apply_robot_overrides(robot, self.overrides(), "--set")
+
+    def record(self) -> dict[str, Any]:
+        """What eval.json keeps of the robot config: the deviations from the paper in force
+        ("section.field": [paper, in use]) and the preset's fields that cannot run as written."""
+        from ..common.config import preset_overrides
+
+        robot = self.robot()
+        kept = preset_overrides(robot, self.preset)[1] if self.preset is not None else {}
+        return json.loads(json.dumps({"deviations": {k: list(v) for k, v in robot.paper_deviations().items()},
+                                      "preset_not_runnable": kept}))
 
     def validate(self) -> None:
         known = controller_names()
@@ -120,11 +145,11 @@ class EvalSpec:
             raise EvalError(f"--terrain: expected flat, blocks or heightfield, got {self.terrain!r}")
         if not 0 <= self.max_height <= 0.2:
             raise EvalError(f"--max-height: must be in [0, 0.2] m, got {self.max_height}")
-        if self.robot_overrides:
-            from ..common.config import ConfigError, apply_robot_overrides, load_robot
+        if self.robot_overrides or self.preset is not None:
+            from ..common.config import ConfigError
 
             try:
-                apply_robot_overrides(load_robot("a1"), self.overrides(), "--set")
+                self.robot()
             except ConfigError as exc:
                 raise EvalError(str(exc).splitlines()[0]) from None
 
@@ -292,11 +317,13 @@ def _episode(seed: int, controller: str, spec: EvalSpec, ep: Path, keep: bool, t
 
 def episode_scenario(seed: int, controller: str, spec: EvalSpec):
     """The ScenarioConfig of episode (seed, controller): the seed's world, the controller, and
-    the eval's robot config overrides."""
+    the eval's preset and robot config overrides."""
+    from ..common.config import with_preset
     from .worlds import world
 
     scn = world(spec.family, seed, agents=spec.agents, obstacles=spec.obstacles, terrain=spec.terrain,
                 max_height=spec.max_height, distance=spec.distance, controller=controller)
+    scn = with_preset(scn, spec.preset)
     if not spec.robot_overrides:
         return scn
     merged = {k: dict(v) for k, v in scn.robot_overrides.items()}
@@ -333,21 +360,29 @@ def load_rows(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
-_PARAM_DEFAULTS = {"robot_overrides": {}, "family": "corridor"}
+_PARAM_DEFAULTS = {"robot_overrides": {}, "family": "corridor", "preset": None}
 
 
 def _check_params(out: Path, spec: EvalSpec) -> None:
     p = out / PARAMS
     world = spec.world()
+    record = spec.record()
     if p.exists():
         old = json.loads(p.read_text())
         for k, v in world.items():
-            # folders from before --set hold no overrides; from before families, the corridor family
+            # folders from before --set hold no overrides; from before families, the corridor family;
+            # from before --preset, none
             have = old.get(k, _PARAM_DEFAULTS.get(k))
             if have != v:
                 raise EvalError(f"{out}: holds an eval with {k}={have!r}, not {v!r}: use another --out")
+        # from before the record, nothing to compare; else the deviations in force must be the same
+        if "deviations" in old and old["deviations"] != record["deviations"]:
+            o, n = old["deviations"], record["deviations"]
+            key = min(k for k in o.keys() | n.keys() if o.get(k) != n.get(k))
+            raise EvalError(f"{out}: holds an eval with other deviations from the paper in force ({key}: "
+                            f"{o.get(key)!r}, not {n.get(key)!r}): the robot config changed; use another --out")
     else:
-        p.write_text(json.dumps(world, indent=2) + "\n")
+        p.write_text(json.dumps({**world, **record}, indent=2) + "\n")
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -384,7 +419,7 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
             "interaction": interaction_summary(rs),
             "distance_rule": distance_rule(rs),
         }
-    out = {"world": spec.world(), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
+    out = {"world": spec.world(), **spec.record(), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
            "episodes": len(rows)}
     if session_wall_s:
         # the machine's load says how far episodes/hour is this eval's alone (others' work slows it)

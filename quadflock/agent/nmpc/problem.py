@@ -59,6 +59,7 @@ class SrbOcp:
         if self.formulation not in FORMULATIONS:
             raise ValueError(f"nmpc: formulation {self.formulation!r} is not one of {FORMULATIONS} (hocbf.formulation)")
         self.obstacle_range_m, self.neighbour_range_m = hc.obstacle_range_m, hc.neighbour_range_m
+        self.obstacle_radius = hc.obstacle_radius  # r_l in h^{i,l} (ours) or point obstacles (paper eq. 6)
         # barriers: one (min) or one per slot (per_pair)
         self.n_h = 0 if not self.hocbf else (1 if self.formulation == "min" else self.n_neighbours + self.n_obstacles)
         self.w, self.eps, self.sigma, self.rho_lin = cc.w, cc.eps, cc.sigma, cc.rho_lin_m
@@ -210,6 +211,8 @@ class SrbOcp:
         o = slots.as_obstacles(o)
         pk = slots.pick(slots.surface_distance(o, p0, hypot=False), self.obstacle_range_m, L, sort_all=False)
         obs[:, :pk.used] = o[pk.idx].T
+        if not self.obstacle_radius:
+            obs[2, :pk.used] = 0.0  # hocbf.obstacle_radius false: eq. 6's point obstacles (the range cut keeps r)
         act[J:J + pk.used] = 1.0
         return obs, pk.used, pk.dropped
 

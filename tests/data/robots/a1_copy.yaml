@@ -4,30 +4,63 @@
 # ours, with its reason. The model itself (masses, inertias, limits) comes from the
 # example-robot-data URDF, never from here.
 name: a1
-# The paper's Section V-A, verbatim. The values in use are in the sections below; each one
-# that differs is named under deviations with its reason (loading refuses an undocumented one).
+# The paper's values, by section as below: Section V-A verbatim, and the mechanisms it states
+# (eq. 6's point obstacles, the LJ term of eq. 16 as written, RaiSim, blind robots...). The
+# values in use are in the sections below; each one that differs is named under deviations with
+# its reason (loading compares every field here and refuses an undocumented difference);
+# `--preset paper` runs these values (quadflock run / eval).
 paper:
-  q_p: [1.0e5, 1.0e5, 8.0e6]
-  q_pdot: [5.0e5, 5.0e5, 8.0e6]
-  q_theta: [1.0e4, 1.0e4, 1.0e4]
-  q_omega: [1.0e4, 1.0e4, 1.0e4]
-  p_scale: 100.0
-  r: 1.0
-  horizon: 10
-  ts_s: 0.01
-  ipopt_max_iter: 8
-  d_th: 0.6
-  alpha1: 0.1
-  alpha2: 0.05
-  eps: 50.0
-  sigma: 0.85
-  w: 1.0e9
-  step_time_s: 0.18
+  nmpc:
+    q_p: [1.0e5, 1.0e5, 8.0e6]
+    q_pdot: [5.0e5, 5.0e5, 8.0e6]
+    q_theta: [1.0e4, 1.0e4, 1.0e4]
+    q_omega: [1.0e4, 1.0e4, 1.0e4]
+    p_scale: 100.0
+    r: 1.0
+    horizon: 10
+    ts_s: 0.01
+    solver: ipopt            # "CasADi ... along with IPOPT solver with 8 iterations"
+    ipopt_max_iter: 8
+  hocbf:
+    d_th: 0.6
+    alpha1: 0.1
+    alpha2: 0.05
+    formulation: min         # eq. 17: h = min(min_j h_ij, min_l h_il)
+    obstacle_radius: false   # eq. 6: h^{i,l} = ||g(x^i) - o^l|| - d_th, obstacles as centre points o^l
+  consensus:
+    eps: 50.0
+    sigma: 0.85
+    w: 1.0e9
+    rho_lin_m: null          # eq. 16's LJ potential, unclipped
+    goal_fade_m: 0.0         # w in eq. 15 throughout
+    while_standing: true     # the LJ term in every local NMPC's cost
+  deadlock:
+    rule: none               # the paper's DNMPC alone
+  reference:
+    max_lead_m: null         # the planner's x_ref(t) as planned (its clock never held)
+  gait:
+    step_time_s: 0.18
+    foot_edge_search_m: 0.0  # no foothold levelling
+  perception:
+    terrain: blind           # proprioception only
+  model:
+    paper_mass_kg: 12.45
+    srb_mass: paper          # the SRB model's mass is the A1's 12.45 kg (the paper gives no inertia)
+  wbc:
+    rate_hz: 1000.0          # the WBCs at 1 kHz
+  simulator:
+    engine: raisim           # "Numerical simulations are conducted in the RaiSim physics engine"
 deviations:
   nmpc.q_theta: >-
     With the paper's 1e4 the trunk pitched nose-down to 0.23 rad over a 10 m MuJoCo walk
     (the SRB omits the legs' inertia and the NMPC trades the pitch error for GRF effort);
     1e6 holds |pitch| < 0.02 rad at 0.5 m/s.
+  nmpc.solver: >-
+    One SQP real-time iteration with HPIPM (sqp_hpipm) fits the 100 Hz step here; IPOPT with 8
+    iterations (the paper's) is kept as nmpc.solver: ipopt to compare.
+  hocbf.obstacle_radius: >-
+    The scenarios' obstacles are cylinders of radius r_l, not points: the obstacle's radius widens
+    d_th in h^{i,l} (||g(x^i) - o^l|| - d_th - r_l) so that d_th is kept to its surface.
   consensus.w: >-
     With the paper's 1e9 the LJ term outweighs tracking by ~1e6 (its radial stiffness
     w U''(2^(1/6) sigma) = 4e12 per stage against P_p = 1e7) and the OSDCP neighbours
@@ -37,12 +70,47 @@ deviations:
     began to (0.06 m/s lateral velocity RMS) and overshot from 0.62 m. 1e5 brings two agents
     from 1 m to 0.954 m within 0.5 s and from 1.4 m within 2 s, both solvers, with the
     tracking of the consensus-off run (bench/nmpc.py run_consensus); stable from 0.62 to 3 m.
+  consensus.rho_lin_m: >-
+    Below sigma the LJ potential continues along its tangent (repulsion clipped to 24 eps/sigma):
+    unclipped, two agents starting 0.62 m apart overshot to 1.10 m with 15 mm height RMS
+    (clipped: 0.97 m, 2 mm).
+  consensus.goal_fade_m: >-
+    The LJ weight fades linearly to 0 over the reference's last 1 m to the goal: in four_agents
+    (goals 1.2 m apart, LJ equilibrium 0.95 m) the term outweighed tracking near the goals and drew
+    the arrived robots into a cluster (agent 4 ended 1.85 m off its goal).
+  consensus.while_standing: >-
+    A robot told to stand and standing on four feet cannot step toward the LJ well, only lean: a
+    row of four standing 1.2 m apart leaned 15 cm into the pull over 1.5 s, tipped over its feet's
+    edge and all four fell by 2.5 s.
+  deadlock.rule: >-
+    The CBFs say how near, never which way round: in intersect both robots pressed sideways into
+    each other at 0.6 m and fell (7.4 s); the right-hand rule bends the reference round a
+    neighbour or an obstacle (agent/deadlock.py).
+  reference.max_lead_m: >-
+    The plan's clock (the command's anchor) is held while the reference leads the robot by more
+    than 0.25 m along its path: an NMPC that yields to a neighbour or an obstacle is not dragged
+    along a reference that has run away (docs/notes/reference.md).
+  gait.foot_edge_search_m: >-
+    Footholds with a step within 4 cm move to the nearest level point (searched 8 cm round the
+    nominal one): feet landing on 5 cm block edges slipped and tipped the trunk on random block
+    worlds.
+  perception.terrain: >-
+    Blind locomotion not yet landed: the agent is handed the scenario's exact height map for its
+    footholds (the paper's robots are blind; #17 item 3).
+  model.srb_mass: >-
+    The URDF (example-robot-data) sums to 13.74 kg, the paper's A1 to 12.45 kg; the SRB model uses
+    the URDF's mass, the one MuJoCo simulates, with the URDF's locked inertia (the paper gives none).
+  simulator.engine: >-
+    Cannot run as written: the sim-host runs MuJoCo; RaiSim is not available here (contact, friction
+    and actuator models differ from the paper's simulations).
 model:
-  urdf_package: example-robot-data
   name: a1_copy
+  urdf_package: example-robot-data
   urdf_relpath: robots/a1_description/urdf/a1.urdf
   urdf_file: a1_copy.urdf  # beside this file: tests/test_robot_model.py puts the A1 URDF there
-  paper_mass_kg: 12.45    # paper V-A. Deviation: the URDF sums to 13.74 kg; SRB mass is computed from the URDF
+  paper_mass_kg: 12.45    # paper V-A: the A1's mass
+  srb_mass: urdf          # the SRB model's mass: urdf (13.74 kg, the URDF's sum) | paper (paper_mass_kg). Deviation:
+                          # MuJoCo simulates the URDF's 13.74 kg; the inertia is the URDF's either way (paper: none)
   foot_friction: 0.8      # paper: not given; rubber feet on wood/concrete
   foot_radius_m: 0.02     # the URDF's collision sphere
 stand:
@@ -67,7 +135,7 @@ nmpc:
   q_omega: [1.0e4, 1.0e4, 1.0e4]   # paper V-A: Q_omega
   p_scale: 100.0           # paper V-A: P = 100 Q
   r: 1.0                   # paper V-A: R = I
-  solver: sqp_hpipm        # paper V-A: IPOPT (solver: ipopt, 8 iterations); deviation: one SQP-RTI step with HPIPM fits 100 Hz here
+  solver: sqp_hpipm        # paper V-A: IPOPT (solver: ipopt, 8 iterations). Deviation: one SQP-RTI step with HPIPM fits 100 Hz here
                            # (ipopt = paper V-A; sqp_hpipm = one SQP real-time iteration, HPIPM)
   ipopt_max_iter: 8        # paper V-A: IPOPT, 8 iterations, warm start
   cost_scale: 1.0e4        # paper: none. Exact rescaling: solvers see J / cost_scale (same minimiser)
@@ -94,6 +162,9 @@ gait:
                            # edges slipped and tipped the trunk on random block worlds
   foot_edge_search_m: 0.08 # ours: how far from the nominal foothold a level point is searched (0: off)
   foot_edge_step_m: 0.005  # ours: height change that counts as a step
+perception:
+  terrain: map             # paper: blind (proprioception only). blind | map; map hands the agent the scenario's exact
+                           # height map for footholds (blind locomotion is being built: #17)
 hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
@@ -103,6 +174,7 @@ hocbf:
   neighbour_range_m: 10.0  # paper: not given; neighbours never predicted nearer are left out (HOCBF and LJ)
   max_obstacles: 8         # paper: not given; obstacle slots (Nmpc n_obstacles), the nearest in range fill them
   max_neighbours: 3        # paper: not given; neighbour slots for the paper's largest team (4 agents)
+  obstacle_radius: true    # paper eq. 6: point obstacles (false). Deviation: h^{i,l} = ||g - o^l|| - d_th - r_l (cylinders)
 consensus:
   w: 1.0e5                 # paper V-A: w = 1e9. Deviation (see deviations): 1e9 diverges on the SRB loop
   eps: 50.0                # paper V-A
@@ -126,6 +198,9 @@ deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how n
   return_mps: 0.15         # ours: once clear, the offset returns at most this fast
   max_offset_m: 1.5
   obstacles: true
+reference:                 # how the NMPC's reference follows the command (agent/command.py)
+  max_lead_m: 0.25         # paper: none (null: never held). Deviation: the plan's clock / the command's anchor is held
+                           # while the reference leads the robot by more than this along its path
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
   kp_pos: [100.0, 100.0, 150.0]   # paper: not given
@@ -141,6 +216,14 @@ wbc:
   w_contact_relaxed: 1.0e3 # paper: not given; stance feet as a task when the full QP is infeasible
   qp_eps_abs: 1.0e-4       # ProxSuite absolute tolerance (N, m/s^2): one iteration per tick when warm
   qp_max_iter: 100
+  qp_max_iter_in: 1500     # ours: inner iterations per outer one, ProxSuite's default made explicit (normal ticks
+                           # take <= 20 in all; 200 bounds an absurd tick to ~0.1 s but binds while a robot falls,
+                           # which moves those episodes' last steps: lower it where that is wanted)
+  qp_time_budget_ms: null  # ours: off. A full QP that failed after this long gets no relaxed retry (counted
+                           # fallback): for realtime deployments; in lockstep a wall-clock decision would make the
+                           # run depend on the machine's load (wbc_cbf seed 5 fell 0.2 s earlier under load with 20)
+simulator:
+  engine: mujoco           # paper: RaiSim. Deviation that cannot be switched: the sim-host runs MuJoCo only
 # The paper's V-C comparison baselines (quadflock run --controller euclid_lip | wbc_cbf). The
 # paper gives none of their parameters (nor does it say how Basit_ASME's LIP DNMPC was weighted):
 # every value below is ours, chosen for good tracking on the flat 10 m walk, not to make them fail.
