@@ -18,10 +18,11 @@ def straight_plan():
     return plan_scenario(scn, ROBOT, speed=0.5, params=PlannerParams(resolution_m=0.1))
 
 
-def _follow(plan, offset_xy, pace: float, t_end: float = 8.0, dt: float = 0.01) -> tuple[float, float]:
+def _follow(plan, offset_xy, pace: float, t_end: float = 8.0, dt: float = 0.01,
+            max_lead_m: float | None = 0.25) -> tuple[float, float]:
     """A robot that walks the plan at ``pace`` × its speed, displaced by ``offset_xy``; returns
     (t, the plan's clock) at ``t_end``."""
-    ref = PlannedReference(plan, 1, 0.3, 0.0)
+    ref = PlannedReference(plan, 1, 0.3, 0.0, max_lead_m=max_lead_m)
     x0 = np.zeros(12)
     for k in range(int(t_end / dt) + 1):
         t = k * dt
@@ -47,6 +48,31 @@ def test_clock_holds_for_a_robot_that_falls_behind(straight_plan):
     x0[:2] = straight_plan.reference(1, 0.5 * t, 1)[0, :2]
     lead = ref.lead(tau, x0)
     assert lead <= ref.max_lead_m + 0.5 * 0.01 + 1e-9
+
+
+def test_no_hold_without_max_lead(straight_plan):
+    """reference.max_lead_m None (the paper's x_ref(t)): at half pace the plan's clock runs on
+    with the wall clock; the config's value reaches the reference the locomotion builds."""
+    t, tau = _follow(straight_plan, (0.0, 0.0), pace=0.5, max_lead_m=None)
+    assert tau == pytest.approx(t, abs=1e-9)
+    assert RobotConfig().reference.max_lead_m == 0.25
+
+
+def test_command_reference_anchor_slides_only_with_max_lead():
+    """A velocity command (CommandReference): a robot standing still while commanded at 0.4 m/s
+    is led by at most max_lead_m along the line; with None the reference runs away from it."""
+    from quadflock.agent.command import CommandReference
+    from quadflock.common.config import AgentCfg
+
+    agent = AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.4, 0.0], command_start_s=0.0)
+    leads = {}
+    for lead in (0.25, None):
+        c = CommandReference.from_agent(agent, 0.3, lead)
+        for k in range(500):
+            ref = c.horizon(k * 0.01, np.zeros(12), 10, 0.01)
+        leads[lead] = float(ref[0, 0])
+    assert leads[0.25] == pytest.approx(0.25, abs=1e-6)
+    assert leads[None] > 1.0
 
 
 def test_lead_is_along_the_tangent(straight_plan):

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from conftest import QUADFLOCK, REPO, compose_dict, scenario_dict, write_yaml
-from quadflock.common.config import (CONFIG_DIR, PAPER_FIELDS, ConfigError, RobotConfig, ScenarioConfig, load_robot,
+from quadflock.common.config import (CONFIG_DIR, ConfigError, RobotConfig, ScenarioConfig, load_robot,
                                      load_scenario, parse)
 from quadflock.ops.compose import ComposeConfig, load_compose, resolve_scenario_path
 
@@ -69,19 +69,24 @@ def test_a1_yaml_has_the_papers_values():
     """Paper Sec. V-A. Read from the YAML itself too, so a default in config.py cannot mask a missing entry."""
     raw = _floats(yaml.safe_load((CONFIG_DIR / "robots" / "a1.yaml").read_text()))
     r = load_robot("a1")
-    paper = {"q_p": [1e5, 1e5, 8e6], "q_pdot": [5e5, 5e5, 8e6], "q_theta": [1e4, 1e4, 1e4],
-             "q_omega": [1e4, 1e4, 1e4], "p_scale": 100.0, "r": 1.0, "horizon": 10, "ts_s": 0.01,
-             "ipopt_max_iter": 8, "d_th": 0.6, "alpha1": 0.1, "alpha2": 0.05, "eps": 50.0, "sigma": 0.85,
-             "w": 1e9, "step_time_s": 0.18}
+    v_a = {"nmpc": {"q_p": [1e5, 1e5, 8e6], "q_pdot": [5e5, 5e5, 8e6], "q_theta": [1e4, 1e4, 1e4],
+                    "q_omega": [1e4, 1e4, 1e4], "p_scale": 100.0, "r": 1.0, "horizon": 10, "ts_s": 0.01,
+                    "solver": "ipopt", "ipopt_max_iter": 8},
+           "hocbf": {"d_th": 0.6, "alpha1": 0.1, "alpha2": 0.05},
+           "consensus": {"eps": 50.0, "sigma": 0.85, "w": 1e9}, "gait": {"step_time_s": 0.18},
+           "model": {"paper_mass_kg": 12.45}, "wbc": {"rate_hz": 1000.0}}
     for src in (raw, r.model_dump()):
-        assert src["paper"] == paper  # the paper's values, verbatim and visible
+        for sec, fields in v_a.items():
+            for f, v in fields.items():
+                assert src["paper"][sec][f] == v, f"{sec}.{f}"  # the paper's values, verbatim and visible
         # every value in use equals the paper's unless it is a documented deviation
-        for name, (sec, field) in PAPER_FIELDS.items():
-            key = f"{sec}.{field}"
-            if key in src["deviations"]:
-                assert src[sec][field] != paper[name] and len(src["deviations"][key]) > 20, key
-            else:
-                assert src[sec][field] == paper[name], key
+        for sec, fields in src["paper"].items():
+            for f, v in fields.items():
+                key = f"{sec}.{f}"
+                if key in src["deviations"]:
+                    assert src[sec][f] != v and len(src["deviations"][key]) > 20, key
+                else:
+                    assert src[sec][f] == v, key
 
 
 def test_an_undocumented_deviation_is_refused(tmp_path):

@@ -108,7 +108,7 @@ class EvalSpec:
             robot = apply_robot_overrides(robot, preset_overrides(robot, self.preset)[0], f"--preset {self.preset}")
         return apply_robot_overrides(robot, self.overrides(), "--set")
 
-    def record(self) -> dict[str, Any]:
+    def robot_record(self) -> dict[str, Any]:
         """What eval.json keeps of the robot config: the deviations from the paper in force
         ("section.field": [paper, in use]) and the preset's fields that cannot run as written."""
         from ..common.config import preset_overrides
@@ -366,7 +366,7 @@ _PARAM_DEFAULTS = {"robot_overrides": {}, "family": "corridor", "preset": None}
 def _check_params(out: Path, spec: EvalSpec) -> None:
     p = out / PARAMS
     world = spec.world()
-    record = spec.record()
+    record = spec.robot_record()
     if p.exists():
         old = json.loads(p.read_text())
         for k, v in world.items():
@@ -419,7 +419,7 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
             "interaction": interaction_summary(rs),
             "distance_rule": distance_rule(rs),
         }
-    out = {"world": spec.world(), **spec.record(), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
+    out = {"world": spec.world(), **spec.robot_record(), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
            "episodes": len(rows)}
     if session_wall_s:
         # the machine's load says how far episodes/hour is this eval's alone (others' work slows it)
