@@ -127,6 +127,8 @@ def test_other_world_parameters_are_refused(short_eval):
     (["--set", "deadlock.rule=bogus"], "deadlock.rule"),
     (["--set", "deadlock"], "SECTION.FIELD=VALUE"),
     (["--set", "nosuch.field=1"], "no such robot config section"),
+    (["--preset", "bogus"], "--preset: unknown"),
+    (["--set", "hocbf.d_th=0.5"], "hocbf.d_th"),
 ])
 def test_bad_arguments_one_line(tmp_path, args, what):
     res = CliRunner().invoke(app, ["eval", *args, "--out", str(tmp_path / "x")])

@@ -620,10 +620,7 @@ def apply_robot_overrides(robot: RobotConfig, overrides: dict[str, dict[str, Any
                 or not isinstance(fields, dict):
             raise ConfigError(f"{where}.{section}: no such robot config section")
         data[section] = {**data[section], **fields}
-    try:
-        paper = _paper_values(robot)
-    except ValueError:
-        paper = {}
+    paper = _paper_values(robot)  # robot is valid: its paper: validates
     for section, fields in overrides.items():
         for f in fields if section != "deviations" else ():
             key = f"{section}.{f}"
