@@ -203,6 +203,8 @@ def test_eval_json_binds_the_preset_and_records_the_deviations(tmp_path):
     saved = json.loads((tmp_path / E.PARAMS).read_text())
     assert saved["preset"] == "paper" and set(saved["deviations"]) == set(NOT_RUNNABLE)
     assert saved["preset_not_runnable"] == {k: NOT_RUNNABLE[k] for k in sorted(NOT_RUNNABLE)}
+    page = E.digest(E.summarise([], paper))  # SUMMARY.md says it too
+    assert "preset: paper (cannot run as written, ours kept: " in page and "simulator.engine" in page
     with pytest.raises(E.EvalError, match="preset"):
         E._check_params(tmp_path, plain)
     E._check_params(tmp_path, paper)  # the same preset resumes

@@ -523,6 +523,11 @@ def _m(x: float | None) -> str:
     return "-" if x is None else f"{x:.3f}"
 
 
+def _kept(summary: dict[str, Any]) -> str:
+    kept = summary.get("preset_not_runnable") or {}
+    return f" (cannot run as written, ours kept: {', '.join(kept)})" if kept else ""
+
+
 def digest(summary: dict[str, Any]) -> str:
     """SUMMARY.md: per controller, success (Wilson 95 %), failures, the distance rule, and how
     hard the worlds were (the interaction figures), from summary.json alone."""
@@ -530,7 +535,9 @@ def digest(summary: dict[str, Any]) -> str:
     lines = [f"# Evaluation: {w.get('family', 'corridor')} family, {w['agents']} agents, {w['obstacles']} obstacles, "
              f"{w['terrain']} terrain", "",
              f"{summary['episodes']} episodes from seed {summary['seed']}; robot overrides: "
-             f"{w.get('robot_overrides') or 'none'}. Generated from summary.json.", "",
+             f"{w.get('robot_overrides') or 'none'}; preset: {w.get('preset') or 'none'}"
+             f"{_kept(summary)}. Deviations from the paper in force: "
+             f"{', '.join(summary.get('deviations') or {}) or 'none'}. Generated from summary.json.", "",
              "| controller | success | Wilson 95 % | failures | distance rule (>= d_th) | references alone "
              "violate d_th | together (< 1.5 m) | median team distance (m) | mean abs(d - LJ eq) (m) | "
              "HOCBF near-active |", "|---|---|---|---|---|---|---|---|---|---|"]
