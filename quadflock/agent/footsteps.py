@@ -14,7 +14,9 @@ turned by the yaw rate. ``v dt`` holds Raibert's ``v T_stance/2`` (the foot unde
 mid-stance). The result is clipped to ``reach`` around the hip at touch-down, moved off step
 edges (``level_foothold``: to the nearest point of a fixed candidate set, within ``reach`` of
 that hip, whose neighbourhood of radius ``edge_margin`` holds no step), and its z is the known
-terrain height there plus the foot radius (the foot frame is the sphere's centre).
+terrain height there plus the foot radius (the foot frame is the sphere's centre). Blind
+(``perception.terrain: blind``): the terrain is ``GroundLevel``, one height everywhere (the
+mean height of the feet on the ground, agent/locomotion.py), and nothing is levelled.
 
 Everything is in the world frame, xy; ``v``, ``v_des``: horizontal base (or COM) velocity
 and its reference; ``z``: the COM height above the ground. Pure functions on numpy arrays.
@@ -36,6 +38,18 @@ Terrain = Callable[[float, float], float]
 def flat(_x: float, _y: float) -> float:
     """The default terrain: z = 0 everywhere."""
     return 0.0
+
+
+@dataclass(frozen=True)
+class GroundLevel:
+    """Blind footholds' terrain: the height ``z`` everywhere (no map). ``kind = "flat"``:
+    ``level_foothold`` levels nothing on it."""
+
+    z: float
+    kind: str = "flat"
+
+    def __call__(self, _x: float, _y: float) -> float:
+        return self.z
 
 
 @dataclass(frozen=True)

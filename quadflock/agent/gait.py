@@ -126,3 +126,74 @@ class GaitScheduler:
 
     def schedule(self, t0: float, n: int, dt: float) -> np.ndarray:
         return np.array([self.contact(t0 + k * dt) for k in range(n)])
+
+
+# --------------------------------------------------------------------------- blind: touch-down by contact
+# ours (the paper's robots are blind; it gives no numbers): a swing foot pressed by more than
+# TOUCHDOWN_FORCE_N after EARLY_TOUCHDOWN_FRAC of its swing has landed early; a stance foot
+# that has not yet pressed that hard is late. (No config field yet: #17 item 3.)
+TOUCHDOWN_FORCE_N = 5.0
+EARLY_TOUCHDOWN_FRAC = 0.5
+
+
+def touching(foot_contact, foot_force=None, threshold_n: float = TOUCHDOWN_FORCE_N) -> np.ndarray:
+    """(4,) bool: the feet pressed by more than ``threshold_n`` (LowState.foot_force), or, with
+    no force given, LowState.foot_contact (the sim's > 1 N)."""
+    if foot_force is None:
+        return np.asarray(foot_contact, dtype=bool).copy()
+    return np.asarray(foot_force, dtype=float) > threshold_n
+
+
+def touchdown_step(down, stance, progress, touch, early_frac: float = EARLY_TOUCHDOWN_FRAC) -> np.ndarray:
+    """The legs on the ground by contact (4,) bool, one update (blind locomotion). A scheduled
+    swing leg before ``early_frac`` of its swing is up (lift-off by the schedule); after it, it
+    is down once it touches (an early touch-down) and stays down; a scheduled stance leg is down
+    once it touches (a late one waits for contact) and stays down until its swing."""
+    down = np.asarray(down, dtype=bool)
+    stance = np.asarray(stance, dtype=bool)
+    latch = down | np.asarray(touch, dtype=bool)
+    return np.where(stance, latch, (np.asarray(progress, float) >= early_frac) & latch)
+
+
+class TouchDown:
+    """Each leg's touch-down by contact (blind): ``down`` (4,) bool, all four at the start
+    (a robot starts standing), and ``since`` (4,) the time its scheduled stance began (for a
+    late foot's extension)."""
+
+    def __init__(self, early_frac: float = EARLY_TOUCHDOWN_FRAC):
+        self.early_frac = float(early_frac)
+        self.down = np.ones(4, dtype=bool)
+        self.since = np.zeros(4)
+        self._stance = np.ones(4, dtype=bool)
+
+    def update(self, t: float, stance, progress, touch) -> np.ndarray:
+        """``down`` after this tick's schedule (``GaitScheduler.leg_phase``) and contact."""
+        stance = np.asarray(stance, dtype=bool)
+        self.since[stance & ~self._stance] = t
+        self._stance[:] = stance
+        self.down[:] = touchdown_step(self.down, stance, progress, touch, self.early_frac)
+        return self.down
+
+    def late(self) -> np.ndarray:
+        """(4,) bool: scheduled stance, not yet touched down."""
+        return self._stance & ~self.down
+
+    def support(self) -> np.ndarray:
+        """The WBC's stance set: the legs down; the schedule's when none is (never an empty set)."""
+        return self.down.copy() if self.down.any() else self._stance.copy()
+
+
+def measured_schedule(contacts, stance_now, down) -> tuple[np.ndarray, np.ndarray]:
+    """The NMPC's contact schedule (N, 4) following the measured contact (blind), as two
+    schedules: ``feet`` (where each leg stands over the horizon: an early leg is in contact
+    from knot 0 on, where it stands, until and through its scheduled stance) and ``force``
+    (which legs may push: ``feet``, and a late leg, scheduled stance but not down, carries no
+    force at knot 0)."""
+    c = np.array(contacts, dtype=bool)
+    stance_now, down = np.asarray(stance_now, bool), np.asarray(down, bool)
+    for leg in np.flatnonzero(down & ~stance_now):
+        k = int(np.argmax(c[:, leg])) if c[:, leg].any() else len(c)
+        c[:k, leg] = True
+    force = c.copy()
+    force[0, stance_now & ~down] = False
+    return c, force

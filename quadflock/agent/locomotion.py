@@ -3,12 +3,19 @@
 
 ``LocomotionPlanner.plan`` (every 10 ms, paper Sec. III): the gait's contact schedule over
 the horizon, the feet where they are (stance) or will land (Raibert + capture point, on the
-known terrain), the reference from the command above the ground the stance feet stand on,
-then the NMPC of eq. 14; it returns a ``PlanPacket``, plain data, so the planner can run in
+known terrain, or blind on the ground the feet stand on), the reference from the command
+above the ground the stance feet stand on, then the NMPC of eq. 14; it returns a ``PlanPacket``, plain data, so the planner can run in
 the agent's NMPC thread or in a child process (``nmpc_process``). ``LocomotionController``
 holds the command half (every 1 ms, paper Sec. IV): the newest packet interpolated at this
 tick, swing-foot trajectories to the footholds, then the WBC QP. In lockstep the plan of a
 step boundary is accepted before that tick's command, so a run is reproducible.
+
+``perception.terrain``: ``map`` hands the planner the scenario's height map (``terrain``);
+``blind`` (the paper's robots) uses none: the ground is the mean height of the feet that are
+down by contact (``gait.TouchDown``), low-passed, and the footholds stand on it
+(``footsteps.GroundLevel``, no levelling); a swing foot that touches after half its swing is a
+stance foot at once (WBC contact set, NMPC schedule); a stance foot not yet down carries no
+force (WBC: it keeps descending, ``swing.late_extension``; NMPC: none at knot 0).
 
 The scenario's ``controller`` names a registered ``ControllerSpec`` (``common/controllers.py``;
 the built-ins in ``agent/controllers/``), which picks the plan half's NMPC, what the NMPC is
@@ -34,7 +41,7 @@ from . import slots
 from .command import ARRIVE_M, CommandReference, PlannedReference, approach
 from .controller import JointCommand, PlanContext, PlanResult
 from .deadlock import ReferenceOffset, right_hand_bias
-from .gait import GaitScheduler
+from .gait import GaitScheduler, TouchDown, measured_schedule, touching
 from . import wbc_tasks as T
 from .nmpc import FALLBACK, MAX_ITER, Nmpc
 from .state import Measurement, quat_to_rot
@@ -43,6 +50,16 @@ from .wbc import Wbc, WbcReference, reference_from_plan, wire_to_pin
 
 GROUND_FILTER = 0.2  # per NMPC step: the ground estimate settles over ~50 ms
 _STATUS = {"OK": "STATUS_OPTIMAL", MAX_ITER: "STATUS_ACCEPTABLE", FALLBACK: "STATUS_FALLBACK"}
+
+
+def known_terrain(scenario, robot: RobotConfig):
+    """What the agent is told of the ground: the scenario's height map (``perception.terrain:
+    map``), or nothing (``blind``, the paper's robots: flat, never read by the planner)."""
+    if robot.perception.terrain == "blind":
+        return fs.flat
+    from ..common import terrain
+
+    return terrain.height_map(scenario)
 
 
 @dataclass
@@ -104,7 +121,10 @@ class LocomotionPlanner:
         self.lj_while_standing = robot.consensus.while_standing
         self.consensus_gain = 1.0  # this step's LJ weight factor (consensus.goal_fade_m)
         self._off_away = False
-        self.terrain = terrain
+        # blind: no height map anywhere (self.terrain None: a call would fail)
+        self.blind = robot.perception.terrain == "blind"
+        self.terrain = None if self.blind else terrain
+        self.touch = TouchDown() if self.blind else None
         self.foot_radius = robot.model.foot_radius_m
         self.fh_params = fs.FootholdParams.from_gait(robot.gait, self.foot_radius)
         rm = robot_model(robot)
@@ -127,11 +147,9 @@ class LocomotionPlanner:
         t, x0 = m.t, m.x
         cmd = self.command_ref
         feet_now = self._feet_now(m)
-        stance_now, _, t_left = self.gait.leg_phase(t)
-        if stance_now.any() and np.isfinite(feet_now).all():
-            # the ground under the robot: where its stance feet stand (low-passed)
-            g = float(feet_now[stance_now, 2].mean()) - self.foot_radius
-            self._ground = g if self._ground is None else self._ground + GROUND_FILTER * (g - self._ground)
+        if not self.blind:
+            stance_now, _, t_left = self.gait.leg_phase(t)
+            self._ground_update(feet_now, stance_now)
         x_ref, gain_xy = self._reference(t, x0, ctx)
         approach(x_ref, x0, self.ts, self.approach_speed)
         trotting = self.gait.active is self.gait.trot
@@ -145,22 +163,35 @@ class LocomotionPlanner:
             self.mode = "stand"
         self.gait.update(t)
         contacts = self.gait.schedule(t, self.N, self.ts)
-        stance_now, _, t_left = self.gait.leg_phase(t)
+        stance_now, progress, t_left = self.gait.leg_phase(t)
+        on_ground, force, terrain = stance_now, contacts, self.terrain
+        if self.blind:  # the schedule follows the measured contact; the ground the down feet's
+            on_ground = self.touch.update(t, stance_now, progress, touching(m.foot_contact, m.foot_force))
+            contacts, force = measured_schedule(contacts, stance_now, on_ground)
+            self._ground_update(feet_now, on_ground)
+            terrain = fs.GroundLevel(self._ground or 0.0)
         t_left = np.minimum(t_left, self.gait.trot.period_s)  # standing: inf
         holds = fs.footholds(m.base_pos[:2], float(x0[8]), x0[3:5], cmd.velocity_world(t) + self._bias, cmd.yaw_rate(t),
                              self.hip_xy, np.where(stance_now, t_left + self.gait.trot.swing_s, t_left),
-                             self.t_stance, max(float(x0[2]) - self.terrain(float(x0[0]), float(x0[1])), 0.05),
-                             self.fh_params, self.terrain)
-        feet = self._horizon_feet(contacts, stance_now, feet_now, holds)
+                             self.t_stance, max(float(x0[2]) - terrain(float(x0[0]), float(x0[1])), 0.05),
+                             self.fh_params, terrain)
+        feet = self._horizon_feet(contacts, stance_now | on_ground, feet_now, holds)
         team = self._team_args(ctx)
         if team and getattr(self.nmpc, "consensus", False):
             team["consensus_gain"] = self.consensus_gain
-        res = self.nmpc.solve(x0, x_ref, contacts, feet, **team)
+        res = self.nmpc.solve(x0, x_ref, force, feet, **team)
         if not np.isfinite(holds).all():  # a non-finite state: keep the feet where they are
             holds = np.where(np.isfinite(feet_now), feet_now, 0.0)
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
                           res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.cbf_rows else None,
                           self.consensus_gain)
+
+    def _ground_update(self, feet_now: np.ndarray, legs: np.ndarray) -> None:
+        """The ground under the robot (``_ground``): the mean height of ``legs``' feet (the
+        scheduled stance feet, or blind the feet down by contact), low-passed (GROUND_FILTER)."""
+        if legs.any() and np.isfinite(feet_now).all():
+            g = float(feet_now[legs, 2].mean()) - self.foot_radius
+            self._ground = g if self._ground is None else self._ground + GROUND_FILTER * (g - self._ground)
 
     def _reference(self, t: float, x0: np.ndarray, ctx: PlanContext | None) -> tuple[np.ndarray, np.ndarray]:
         """x_ref over the horizon: the command's (or plan's), bent by the right-hand rule
@@ -311,6 +342,7 @@ class LocomotionController:
         self.cbf_lookahead_s = robot.baselines.wbc_cbf.lookahead_s
         self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
         self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)
+        self.touch = TouchDown() if robot.perception.terrain == "blind" else None  # the WBC's, at 1 kHz
         self._lock = threading.Lock()
         self._packet: PlanPacket | None = None
         self._ref = WbcReference()
@@ -344,6 +376,12 @@ class LocomotionController:
         ref.contact = stance
         feet_now = self.wbc.foot_positions(q)
         pos, vel, acc = self.swing.update(stance, progress, feet_now, pk.footholds)
+        if self.touch is not None:  # blind: the stance set by contact, late feet descending
+            self.touch.update(m.t, stance, progress, touching(m.foot_contact, m.foot_force))
+            ref.contact = self.touch.support()
+            late = self.touch.late()
+            if late.any():
+                self.swing.extend_late(late, m.t - self.touch.since)
         ref.foot_pos, ref.foot_vel, ref.foot_acc = pos, vel, acc
         extra = ()
         if self._cbf is not None and pk.cbf is not None:

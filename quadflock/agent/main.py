@@ -15,7 +15,6 @@ from ..common.keys import Keys
 from ..common.robot_model import robot_model
 from ..common.ros2 import Ros2Cfg, ros2_config
 from ..common.ros2_node import Ros2Node
-from ..common.terrain import height_map
 from ..common.transport import Transport, ZenohTransport
 from .runtime import AgentCore, AgentRuntime
 from .stand import StandController
@@ -38,7 +37,7 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_
     if spec.planner is None:
         controller = StandController(robot, srb.mass)
     else:
-        from .locomotion import LocomotionController
+        from .locomotion import LocomotionController, known_terrain
 
         # the plan half's fixed slots (the nearest in range fill them): never more than the scenario has
         n_nb, n_ob = spec.slots.sizes(robot, len(ids), len(obstacles))
@@ -51,7 +50,7 @@ def make_core(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, nmpc_
             from ..common.planfile import load_plan
 
             plan = load_plan(plan_path)
-        controller = LocomotionController(robot, srb, agent, name=scenario.controller, terrain=height_map(scenario),
+        controller = LocomotionController(robot, srb, agent, name=scenario.controller, terrain=known_terrain(scenario, robot),
                                           planner=planner, n_neighbours=n_nb, n_obstacles=n_ob, plan=plan)
     ticks_per_step = int(round(robot.nmpc.ts_s * robot.wbc.rate_hz))
     return AgentCore(agent_id, robot, controller, srb.com_offset_body, ticks_per_step,

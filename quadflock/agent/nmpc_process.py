@@ -28,13 +28,12 @@ def _serve(conn, robot: RobotConfig, agent: AgentCfg, scenario: ScenarioConfig, 
            n_obstacles: int, plan_path: str | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent owns the lifecycle
     from ..common import a1
-    from ..common.terrain import height_map
-    from .locomotion import LocomotionPlanner
+    from .locomotion import LocomotionPlanner, known_terrain
 
     from ..common.planfile import load_plan
 
     plan = load_plan(plan_path) if plan_path else None
-    planner = LocomotionPlanner(robot, a1.srb_params(robot), agent, height_map(scenario), n_neighbours=n_neighbours,
+    planner = LocomotionPlanner(robot, a1.srb_params(robot), agent, known_terrain(scenario, robot), n_neighbours=n_neighbours,
                                 n_obstacles=n_obstacles, plan=plan, controller=scenario.controller)
     conn.send("ready")
     while True:

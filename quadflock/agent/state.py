@@ -34,15 +34,17 @@ def srb_state(position: np.ndarray, quat: np.ndarray, lin_vel_world: np.ndarray,
 class Measurement:
     """What the controllers see each tick: LowState k and Odom k, and the SRB state ``x``
     (p COM, p_dot, Theta ZYX, omega body), computed on first use (the 1 kHz path of a
-    controller that never asks for it does not pay for it)."""
+    controller that never asks for it does not pay for it). ``foot_contact`` (4,) bool and
+    ``foot_force`` (4,) N (None where not given): LowState's touch sensors."""
 
     __slots__ = ("tick", "t", "q", "dq", "foot_contact", "base_pos", "base_quat", "base_vel", "base_omega",
-                 "com_offset", "_x")
+                 "com_offset", "_x", "foot_force")
 
     def __init__(self, tick: int, t: float, q, dq, foot_contact, base_pos, base_quat, base_vel, base_omega,
-                 x: np.ndarray | None = None, com_offset: np.ndarray | None = None):
+                 x: np.ndarray | None = None, com_offset: np.ndarray | None = None, foot_force=None):
         self.tick, self.t = tick, t
         self.q, self.dq, self.foot_contact = q, dq, foot_contact
+        self.foot_force = foot_force
         self.base_pos, self.base_quat, self.base_vel, self.base_omega = base_pos, base_quat, base_vel, base_omega
         self.com_offset = np.zeros(3) if com_offset is None else com_offset
         self._x = x
@@ -63,4 +65,5 @@ class Measurement:
 
 def measure(ls, od, com_offset_body: np.ndarray) -> Measurement:
     return Measurement(int(ls.tick), float(ls.sim_time), ls.q, ls.dq, ls.foot_contact, od.position,
-                       od.orientation, od.linear_velocity, od.angular_velocity, com_offset=com_offset_body)
+                       od.orientation, od.linear_velocity, od.angular_velocity, com_offset=com_offset_body,
+                       foot_force=getattr(ls, "foot_force", None))

@@ -12,7 +12,11 @@ Position, velocity and acceleration come per second (d/dt = (1/duration) d/ds). 
 foothold may move during the swing (it is recomputed each tick); the trajectory is then
 re-evaluated with the same ``p0`` and the new ``p1``.
 
-``SwingLegs`` is the only state: it remembers each leg's lift-off point.
+``SwingLegs`` is the only state: it remembers each leg's lift-off point and its last target.
+
+Blind locomotion (``perception.terrain: blind``): a foot still in the air at its scheduled
+touch-down keeps descending from its last target (``late_extension``: down at a bounded speed,
+at most a bounded depth below it) until it touches (``gait.TouchDown``).
 """
 from __future__ import annotations
 
@@ -53,6 +57,28 @@ def swing_point(p0, p1, apex_height: float, duration: float, s: float) -> tuple[
     return pos, vel, acc
 
 
+# ours (blind; paper: none): a late foot descends at up to LATE_SPEED_MPS, reached over LATE_RAMP_S,
+# to at most LATE_DEPTH_M below its planned touch-down (the eval's blocks step by up to 5 cm)
+LATE_SPEED_MPS = 0.4
+LATE_RAMP_S = 0.02
+LATE_DEPTH_M = 0.07
+
+
+def late_extension(tau: float, speed: float = LATE_SPEED_MPS, depth: float = LATE_DEPTH_M,
+                   ramp_s: float = LATE_RAMP_S) -> tuple[float, float, float]:
+    """(depth, downward speed, downward acceleration) ``tau`` seconds after a missed touch-down:
+    accelerating at speed / ramp_s for ramp_s, then at ``speed``, held at rest at ``depth``."""
+    tau = max(float(tau), 0.0)
+    a = speed / ramp_s if ramp_s > 0.0 else 0.0
+    if tau < ramp_s:
+        d, v, acc = 0.5 * a * tau * tau, a * tau, a
+    else:
+        d, v, acc = 0.5 * speed * ramp_s + speed * (tau - ramp_s), speed, 0.0
+    if d >= depth:
+        return depth, 0.0, 0.0
+    return d, v, acc
+
+
 class SwingLegs:
     """Foot references (4, 3) for the four legs from a contact schedule and footholds.
 
@@ -67,6 +93,7 @@ class SwingLegs:
         self.apex = float(apex_height)
         self.swing_s = float(swing_s)
         self.lift_off = np.zeros((4, 3))
+        self.target = np.zeros((4, 3))  # each leg's foothold at its last swing tick
         self._was_stance = np.ones(4, dtype=bool)
         self.pos = np.zeros((4, 3))
         self.vel = np.zeros((4, 3))
@@ -85,7 +112,18 @@ class SwingLegs:
             else:
                 if self._was_stance[i]:
                     self.lift_off[i] = feet_now[i]
+                self.target[i] = footholds[i]
                 self.pos[i], self.vel[i], self.acc[i] = swing_point(
                     self.lift_off[i], footholds[i], self.apex, self.swing_s, progress[i])
             self._was_stance[i] = bool(in_stance[i])
         return self.pos, self.vel, self.acc
+
+    def extend_late(self, late, tau) -> None:
+        """Blind: each ``late`` leg's (4,) bool reference, in place, ``tau`` (4,) s after its
+        scheduled touch-down: its last target, ``late_extension`` lower (call after ``update``)."""
+        for i in np.flatnonzero(late):
+            d, v, a = late_extension(tau[i])
+            self.pos[i] = self.target[i]
+            self.pos[i, 2] -= d
+            self.vel[i] = (0.0, 0.0, -v)
+            self.acc[i] = (0.0, 0.0, -a)

@@ -1,0 +1,210 @@
+"""Blind locomotion (``perception.terrain: blind``, issue 17 item 3): touch-down by contact,
+footholds on the ground the feet stand on, no height map anywhere in the agent."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from quadflock.agent import footsteps as fs
+from quadflock.agent.gait import TouchDown, measured_schedule, touchdown_step, touching, trot
+from quadflock.agent.locomotion import LocomotionController, known_terrain
+from quadflock.agent.state import Measurement, measure
+from quadflock.agent.swing import LATE_DEPTH_M, LATE_SPEED_MPS, SwingLegs, late_extension
+from quadflock.common import a1
+from quadflock.common.config import CONFIG_DIR, AgentCfg, load_robot, load_scenario
+
+ROBOT = load_robot("a1")
+BLIND = ROBOT.model_copy(update={"perception": ROBOT.perception.model_copy(update={"terrain": "blind"})})
+F = np.array([False, False, False, False])
+
+
+# ------------------------------------------------------------------ touch-down by contact
+def test_early_touchdown_only_after_half_the_swing_and_latched():
+    swing = F.copy()
+    touch = np.array([True, False, False, False])
+    assert not touchdown_step(F, swing, np.full(4, 0.3), touch)[0]  # brushing early in the swing: still up
+    down = touchdown_step(F, swing, np.full(4, 0.6), touch)
+    assert down[0] and not down[1:].any()
+    assert touchdown_step(down, swing, np.full(4, 0.7), F)[0]  # latched without contact
+    assert not touchdown_step(np.ones(4, bool), swing, np.zeros(4), np.ones(4, bool)).any()  # lift-off
+
+
+def test_late_touchdown_waits_for_contact_then_stays():
+    stance = np.ones(4, bool)
+    down = touchdown_step(F, stance, np.full(4, 0.2), F)
+    assert not down.any()
+    down = touchdown_step(down, stance, np.full(4, 0.3), np.array([False, True, False, False]))
+    assert down.tolist() == [False, True, False, False]
+    assert touchdown_step(down, stance, np.full(4, 0.4), F).tolist() == [False, True, False, False]
+
+
+def test_touching_uses_the_force_threshold_or_the_contact_flag():
+    assert touching([True, False, True, False]).tolist() == [True, False, True, False]
+    assert touching([True] * 4, [0.5, 4.9, 5.1, 60.0]).tolist() == [False, False, True, True]
+
+
+def test_touchdown_state_records_the_scheduled_touchdown_and_never_empties_the_support():
+    td = TouchDown()
+    assert td.down.all() and not td.late().any()  # a robot starts standing
+    stance = np.array([False, True, True, False])
+    td.update(0.0, stance, np.zeros(4), np.ones(4, bool))
+    assert td.down.tolist() == stance.tolist()
+    td.update(0.18, ~stance, np.zeros(4), F)  # FL, RR scheduled down, no contact yet: late
+    assert td.late().tolist() == [True, False, False, True]
+    assert td.since[0] == td.since[3] == 0.18
+    assert td.support().tolist() == [True, False, False, True]  # nothing down: the schedule's set
+    td.update(0.19, ~stance, np.full(4, 0.05), np.array([True, False, False, False]))
+    assert td.support().tolist() == [True, False, False, False]
+
+
+def test_measured_schedule_early_leg_in_contact_until_its_stance_late_leg_no_force_at_knot_0():
+    g = trot(0.18)
+    contacts = g.schedule(0.28, 10, 0.01)  # FL, RR swing (phase 0.78), FR, RL stance
+    stance = contacts[0]
+    same_feet, same_force = measured_schedule(contacts, stance, stance)
+    assert (same_feet == contacts).all() and (same_force == contacts).all()  # down == schedule: unchanged
+    down = stance.copy()
+    down[0] = True  # FL touched early
+    down[1] = False  # FR scheduled stance, not down
+    feet, force = measured_schedule(contacts, stance, down)
+    k = int(np.argmax(contacts[:, 0]))
+    assert k > 0 and feet[:k + 1, 0].all() and (feet[:, 3] == contacts[:, 3]).all()
+    assert (feet[:, 1] == contacts[:, 1]).all()  # where FR stands: unchanged
+    assert not force[0, 1] and (force[1:, 1] == contacts[1:, 1]).all() and (force[:, [0, 2, 3]] == feet[:, [0, 2, 3]]).all()
+
+
+# ------------------------------------------------------------------ late feet keep descending
+def test_late_extension_bounded_depth_and_speed_continuous():
+    assert late_extension(0.0) == (0.0, 0.0, pytest.approx(LATE_SPEED_MPS / 0.02))
+    taus = np.linspace(0.0, 0.5, 5001)
+    d = np.array([late_extension(t)[0] for t in taus])
+    v = np.array([late_extension(t)[1] for t in taus])
+    assert d.max() == pytest.approx(LATE_DEPTH_M) and (np.diff(d) >= 0).all()
+    assert v.max() <= LATE_SPEED_MPS + 1e-12 and np.abs(np.diff(d)).max() <= LATE_SPEED_MPS * 1e-4 + 1e-12
+    np.testing.assert_allclose(np.gradient(d, taus)[50:1000], v[50:1000], atol=0.02)
+    assert late_extension(1.0) == (LATE_DEPTH_M, 0.0, 0.0)
+
+
+def test_swing_extends_a_late_foot_down_from_its_last_target():
+    sw = SwingLegs(0.08, 0.18)
+    feet = np.array([[0.2, 0.1, 0.02], [0.2, -0.1, 0.02], [-0.2, 0.1, 0.02], [-0.2, -0.1, 0.02]])
+    holds = feet + [0.05, 0.0, 0.0]
+    swing = np.array([True, False, False, True])  # FL, RR in stance; FR, RL swing
+    sw.update(swing, np.zeros(4), feet, holds)
+    sw.update(swing, np.full(4, 0.99), feet, holds)
+    sw.update(np.ones(4, bool), np.zeros(4), feet + [0, 0, 0.03], holds + 1.0)  # now stance: holds are the next ones
+    late = np.array([False, True, False, False])
+    sw.extend_late(late, np.full(4, 0.1))
+    d, v, _ = late_extension(0.1)
+    np.testing.assert_allclose(sw.pos[1], holds[1] - [0, 0, d])
+    np.testing.assert_allclose(sw.vel[1], [0, 0, -v])
+    np.testing.assert_allclose(sw.pos[2], feet[2] + [0, 0, 0.03])  # not late: the measured foot
+
+
+# ------------------------------------------------------------------ footholds without a map
+def test_footholds_on_the_ground_level_are_not_levelled():
+    params = fs.FootholdParams(edge_search_m=0.08)
+    hips = np.array([[0.18, 0.13], [0.18, -0.13], [-0.18, 0.13], [-0.18, -0.13]])
+    args = (np.zeros(2), 0.0, np.array([0.5, 0.0]), np.array([0.4, 0.0]), 0.0, hips, np.full(4, 0.05), 0.18, 0.3)
+    flat = fs.footholds(*args, params=params, terrain=fs.flat)
+    up = fs.footholds(*args, params=params, terrain=fs.GroundLevel(0.037))
+    np.testing.assert_allclose(up[:, :2], flat[:, :2])
+    np.testing.assert_allclose(up[:, 2], 0.037 + params.foot_radius)
+
+
+def test_blind_agent_never_reads_the_height_map(monkeypatch):
+    from quadflock.agent import main
+    from quadflock.common import terrain
+
+    def no_map(*_a, **_k):
+        raise AssertionError("blind: the agent read the scenario's height map")
+
+    monkeypatch.setattr(terrain, "height_map", no_map)
+    scn = load_scenario(CONFIG_DIR / "scenarios" / "walk_rough.yaml")
+    assert known_terrain(scn, BLIND) is fs.flat
+    with pytest.raises(AssertionError):
+        known_terrain(scn, ROBOT)  # map: it does
+    core = main.make_core(1, scn, BLIND)
+    ctl = core.controller
+    assert ctl.planner.terrain is None and ctl.planner.blind
+    for k in range(30):  # the plan and command halves walk on without it
+        m = _measurement(0.01 * (k + 1), np.full(4, 40.0))
+        ctl.plan(m)
+        assert np.isfinite(ctl.command(m).tau).all()
+
+
+# ------------------------------------------------------------------ the WBC's stance set follows contact
+def _measurement(t: float, force) -> Measurement:
+    q = a1.stand_q(ROBOT)
+    return Measurement(tick=int(round(t * 1e3)), t=t, q=q[7:].copy(), dq=np.zeros(12),
+                       foot_contact=np.asarray(force) > 1.0, base_pos=q[:3].copy(),
+                       base_quat=np.array([1.0, 0, 0, 0]), base_vel=np.zeros(3), base_omega=np.zeros(3),
+                       x=np.r_[q[:3], np.zeros(9)], foot_force=np.asarray(force, float))
+
+
+def _tick(ctl, k: int, force) -> None:
+    """Tick k (1 ms) as the runtime runs it: the plan on a 10 ms boundary first, then the command."""
+    m = _measurement(k * 1e-3, force)
+    if k % 10 == 0:
+        ctl.plan(m)
+    assert np.isfinite(ctl.command(m).tau).all()
+
+
+def test_blind_wbc_early_foot_is_stance_late_foot_is_not_and_descends():
+    srb = a1.srb_params(BLIND)
+    ctl = LocomotionController(BLIND, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    load = np.array([40.0, 40.0, 40.0, 40.0])
+    k = 0
+    while ctl.gait.active is not ctl.gait.trot:  # standing until the command starts the trot
+        k += 1
+        _tick(ctl, k, load)
+        assert k < 2000
+    swing = ~ctl.gait.leg_phase(k * 1e-3)[0]
+    assert swing.tolist() == [True, False, False, True]  # FL, RR lift first
+    while ctl.gait.leg_phase(k * 1e-3)[1][0] < 0.45:  # the first half of the swing: FL, RR unloaded
+        k += 1
+        _tick(ctl, k, np.where(swing, 0.0, 40.0))
+        assert ctl.wbc.last.contact.tolist() == [False, True, True, False]
+    brush = np.where(swing, 0.0, 40.0)
+    brush[0] = 20.0
+    _tick(ctl, k + 1, brush)  # FL presses before half its swing: still a swing foot
+    assert ctl.wbc.last.contact.tolist() == [False, True, True, False]
+    k += 1
+    while ctl.gait.leg_phase(k * 1e-3)[1][0] < 0.6:
+        k += 1
+        _tick(ctl, k, np.where(swing, 0.0, 40.0))
+    _tick(ctl, k, brush)  # after 60 % of its swing: an early touch-down
+    assert ctl.wbc.last.contact.tolist() == [True, True, True, False]
+    k += 1
+    _tick(ctl, k, np.where(swing, 0.0, 40.0))  # it stays down
+    assert ctl.wbc.last.contact.tolist() == [True, True, True, False]
+    while not ctl.gait.leg_phase(k * 1e-3)[0][3]:  # to RR's scheduled touch-down
+        k += 1
+        _tick(ctl, k, [40.0, 0.0, 0.0, 0.0])
+    t_td = k * 1e-3
+    for _ in range(30):  # RR scheduled stance, no contact: late, no support, below its target
+        k += 1
+        _tick(ctl, k, [40.0, 40.0, 40.0, 0.0])
+        assert ctl.wbc.last.contact.tolist() == [True, False, False, False] or ctl.gait.leg_phase(k * 1e-3)[0][1]
+    assert ctl.wbc.last.contact.tolist() == [True, False, False, False]  # FR, RL in swing now
+    d, v, _ = late_extension(k * 1e-3 - t_td)
+    assert d > 0.005
+    np.testing.assert_allclose(ctl._ref.foot_pos[3], ctl.swing.target[3] - [0, 0, d], atol=1e-9)
+    assert ctl._ref.foot_vel[3, 2] == pytest.approx(-v)
+    k += 1
+    _tick(ctl, k, [40.0, 0.0, 0.0, 30.0])  # RR lands
+    assert ctl.wbc.last.contact.tolist() == [True, False, False, True]
+
+
+def test_measure_carries_the_foot_forces():
+    from types import SimpleNamespace as NS
+
+    ls = NS(tick=3, sim_time=0.003, q=np.zeros(12), dq=np.zeros(12), foot_contact=np.ones(4, bool),
+            foot_force=np.array([1.0, 2.0, 3.0, 4.0]))
+    od = NS(position=np.zeros(3), orientation=np.array([1.0, 0, 0, 0]), linear_velocity=np.zeros(3),
+            angular_velocity=np.zeros(3))
+    m = measure(ls, od, np.zeros(3))
+    assert m.foot_force.tolist() == [1.0, 2.0, 3.0, 4.0]
+    import pickle
+
+    assert pickle.loads(pickle.dumps(m)).foot_force.tolist() == [1.0, 2.0, 3.0, 4.0]
