@@ -208,3 +208,15 @@ def test_measure_carries_the_foot_forces():
     import pickle
 
     assert pickle.loads(pickle.dumps(m)).foot_force.tolist() == [1.0, 2.0, 3.0, 4.0]
+
+
+def test_a_late_foot_held_above_its_reference_counts_as_down():
+    from quadflock.agent.gait import BLOCKED_M, blocked
+
+    late = np.array([True, True, False, False])
+    feet = np.array([0.03, 0.03, 0.05, 0.05])
+    ref = np.array([0.03 - BLOCKED_M - 1e-3, 0.03 - BLOCKED_M + 1e-3, 0.0, 0.0])
+    assert blocked(late, feet, ref).tolist() == [True, False, False, False]  # not late: never
+    f3, r3 = np.zeros((4, 3)), np.zeros((4, 3))
+    f3[:, 2], r3[:, 2] = feet, ref
+    assert blocked(late, f3, r3).tolist() == [True, False, False, False]

@@ -144,6 +144,22 @@ def touching(foot_contact, foot_force=None, threshold_n: float = TOUCHDOWN_FORCE
     return np.asarray(foot_force, dtype=float) > threshold_n
 
 
+# ours (blind): a late foot this far above its descending reference is held up by something
+# (a block's edge under its calf, which no foot sensor feels): it is down. Measured on
+# walk_rough blind: a foot stalled 1 cm under its planned touch-down, 4 cm above the ground.
+BLOCKED_M = 0.01
+
+
+def blocked(late, feet_z, ref_z, margin_m: float = BLOCKED_M) -> np.ndarray:
+    """(4,) bool: the ``late`` legs whose foot (``feet_z`` (4, 3) or (4,)) stands more than
+    ``margin_m`` above its reference of the last tick (``ref_z``, same shape): a proprioceptive
+    touch-down (the leg cannot extend further)."""
+    fz, rz = np.asarray(feet_z, float), np.asarray(ref_z, float)
+    if fz.ndim == 2:
+        fz, rz = fz[:, 2], rz[:, 2]
+    return np.asarray(late, dtype=bool) & (fz - rz > margin_m)
+
+
 def touchdown_step(down, stance, progress, touch, early_frac: float = EARLY_TOUCHDOWN_FRAC) -> np.ndarray:
     """The legs on the ground by contact (4,) bool, one update (blind locomotion). A scheduled
     swing leg before ``early_frac`` of its swing is up (lift-off by the schedule); after it, it

@@ -41,7 +41,7 @@ from . import slots
 from .command import ARRIVE_M, CommandReference, PlannedReference, approach
 from .controller import JointCommand, PlanContext, PlanResult
 from .deadlock import ReferenceOffset, right_hand_bias
-from .gait import GaitScheduler, TouchDown, measured_schedule, touching
+from .gait import GaitScheduler, TouchDown, blocked, measured_schedule, touching
 from . import wbc_tasks as T
 from .nmpc import FALLBACK, MAX_ITER, Nmpc
 from .state import Measurement, quat_to_rot
@@ -376,8 +376,9 @@ class LocomotionController:
         ref.contact = stance
         feet_now = self.wbc.foot_positions(q)
         pos, vel, acc = self.swing.update(stance, progress, feet_now, pk.footholds)
-        if self.touch is not None:  # blind: the stance set by contact, late feet descending
-            self.touch.update(m.t, stance, progress, touching(m.foot_contact, m.foot_force))
+        if self.touch is not None:  # blind: the stance set by contact (or a blocked late foot), late feet descending
+            touch = touching(m.foot_contact, m.foot_force) | blocked(self.touch.late(), feet_now, ref.foot_pos)
+            self.touch.update(m.t, stance, progress, touch)
             ref.contact = self.touch.support()
             late = self.touch.late()
             if late.any():
