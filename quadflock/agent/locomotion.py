@@ -4,8 +4,9 @@
 ``LocomotionPlanner.plan`` (every 10 ms, paper Sec. III): the gait's contact schedule over
 the horizon, the feet where they are (stance) or will land (Raibert + capture point, on the
 known terrain, or blind on the ground the feet stand on), the reference from the command
-above the ground the stance feet stand on, then the NMPC of eq. 14; it returns a ``PlanPacket``, plain data, so the planner can run in
-the agent's NMPC thread or in a child process (``nmpc_process``). ``LocomotionController``
+above the ground the stance feet stand on, then the NMPC of eq. 14; it returns a
+``PlanPacket``, plain data, so the planner can run in the agent's NMPC thread or in a child
+process (``nmpc_process``). ``LocomotionController``
 holds the command half (every 1 ms, paper Sec. IV): the newest packet interpolated at this
 tick, swing-foot trajectories to the footholds, then the WBC QP. In lockstep the plan of a
 step boundary is accepted before that tick's command, so a run is reproducible.
@@ -15,7 +16,8 @@ step boundary is accepted before that tick's command, so a run is reproducible.
 down by contact (``gait.TouchDown``), low-passed, and the footholds stand on it
 (``footsteps.GroundLevel``, no levelling); a swing foot that touches after half its swing is a
 stance foot at once (WBC contact set, NMPC schedule); a stance foot not yet down carries no
-force (WBC: it keeps descending, ``swing.late_extension``; NMPC: none at knot 0).
+force (WBC: it keeps descending, ``swing.late_extension``, and is down once it touches or
+stalls over 1 cm above that reference, ``gait.blocked``; NMPC: no force at knot 0).
 
 The scenario's ``controller`` names a registered ``ControllerSpec`` (``common/controllers.py``;
 the built-ins in ``agent/controllers/``), which picks the plan half's NMPC, what the NMPC is
