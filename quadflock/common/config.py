@@ -282,7 +282,6 @@ class BaselinesCfg(_Strict):
 # "section.field" -> why the paper's value cannot run here: the preset keeps ours and says so
 NOT_RUNNABLE = {
     "simulator.engine": "the sim-host runs MuJoCo; RaiSim is not available",
-    "perception.terrain": "blind locomotion not yet landed: the agent is handed the height map whatever this says",
 }
 _ENGINES_HERE = ("mujoco",)  # simulator.engine values the sim-host can run
 # RobotConfig fields that are no section of the robot (the paper's values cannot name them)

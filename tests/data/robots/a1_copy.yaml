@@ -95,8 +95,11 @@ deviations:
     nominal one): feet landing on 5 cm block edges slipped and tipped the trunk on random block
     worlds.
   perception.terrain: >-
-    Blind locomotion not yet landed: the agent is handed the scenario's exact height map for its
-    footholds (the paper's robots are blind; #17 item 3).
+    Blind (the paper's: footholds on the ground the feet found, touch-down by contact) walks
+    walk_rough but is marginal on 5 cm blocks: in intersect a swing foot jammed against a block's
+    side read as an early touch-down and the robot fell (8.35 s), and 2 of 3 team worlds succeeded
+    (seed 2 fell); `map` hands the agent the scenario's exact height map for its footholds until
+    blind is measured as good (perception.terrain=blind to run it).
   model.srb_mass: >-
     The URDF (example-robot-data) sums to 13.74 kg, the paper's A1 to 12.45 kg; the SRB model uses
     the URDF's mass, the one MuJoCo simulates, with the URDF's locked inertia (the paper gives none).
@@ -164,7 +167,7 @@ gait:
   foot_edge_step_m: 0.005  # ours: height change that counts as a step
 perception:
   terrain: map             # paper: blind (proprioception only). blind | map; map hands the agent the scenario's exact
-                           # height map for footholds (blind locomotion is being built: #17)
+                           # height map for footholds (see deviations: blind is marginal on 5 cm blocks yet)
 hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
