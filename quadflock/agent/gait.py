@@ -160,6 +160,26 @@ def blocked(late, feet_z, ref_z, margin_m: float = BLOCKED_M) -> np.ndarray:
     return np.asarray(late, dtype=bool) & (fz - rz > margin_m)
 
 
+# ours (blind): a pressed swing foot this far from its reference horizontally, or this far below
+# it, is stubbed against a step's side, not landed (intersect blind: FL jammed at 4 cm, its
+# reference 12 cm, 310 N, read as an early touch-down, and the trunk pitched over). The planner,
+# without the swing reference, measures to the foothold with STUB_FOOTHOLD_M (the blind swing
+# is within ~1.5 cm of it horizontally once past half its swing, swing.blind_swing_point)
+STUB_XY_M = 0.03
+STUB_Z_M = 0.03
+STUB_FOOTHOLD_M = 0.05
+
+
+def stubbed(swing, touch, feet, ref, xy_m: float = STUB_XY_M, z_m: float = STUB_Z_M) -> np.ndarray:
+    """(4,) bool: the ``swing`` legs ``touch``ing while their foot (``feet`` (4, 3)) is more than
+    ``xy_m`` from ``ref`` (4, 3) horizontally or more than ``z_m`` below it: held by a step's
+    side (blind; not a touch-down, the swing retracts)."""
+    f, r = np.asarray(feet, float), np.asarray(ref, float)
+    gap_xy = np.hypot(f[:, 0] - r[:, 0], f[:, 1] - r[:, 1])
+    off = (gap_xy > xy_m) | (r[:, 2] - f[:, 2] > z_m)
+    return np.asarray(swing, dtype=bool) & np.asarray(touch, dtype=bool) & off
+
+
 def touchdown_step(down, stance, progress, touch, early_frac: float = EARLY_TOUCHDOWN_FRAC) -> np.ndarray:
     """The legs on the ground by contact (4,) bool, one update (blind locomotion). A scheduled
     swing leg before ``early_frac`` of its swing is up (lift-off by the schedule); after it, it

@@ -43,7 +43,7 @@ from . import slots
 from .command import ARRIVE_M, CommandReference, PlannedReference, approach
 from .controller import JointCommand, PlanContext, PlanResult
 from .deadlock import ReferenceOffset, right_hand_bias
-from .gait import GaitScheduler, TouchDown, blocked, measured_schedule, touching
+from .gait import STUB_FOOTHOLD_M, GaitScheduler, TouchDown, blocked, measured_schedule, stubbed, touching
 from . import wbc_tasks as T
 from .nmpc import FALLBACK, MAX_ITER, Nmpc
 from .state import Measurement, quat_to_rot
@@ -128,6 +128,7 @@ class LocomotionPlanner:
         self.blind = robot.perception.terrain == "blind"
         self.terrain = None if self.blind else terrain
         self.touch = TouchDown() if self.blind else None
+        self._holds = None  # blind: the last plan's footholds (gait.stubbed)
         self.foot_radius = robot.model.foot_radius_m
         self.fh_params = fs.FootholdParams.from_gait(robot.gait, self.foot_radius)
         rm = robot_model(robot)
@@ -169,7 +170,10 @@ class LocomotionPlanner:
         stance_now, progress, t_left = self.gait.leg_phase(t)
         on_ground, force, terrain = stance_now, contacts, self.terrain
         if self.blind:  # the schedule follows the measured contact; the ground the down feet's
-            on_ground = self.touch.update(t, stance_now, progress, touching(m.foot_contact, m.foot_force))
+            touch = touching(m.foot_contact, m.foot_force)
+            if self._holds is not None:  # a swing foot pressed far from its foothold is stubbed
+                touch &= ~stubbed(~stance_now & ~self.touch.down, touch, feet_now, self._holds, STUB_FOOTHOLD_M, np.inf)
+            on_ground = self.touch.update(t, stance_now, progress, touch)
             contacts, force = measured_schedule(contacts, stance_now, on_ground)
             self._ground_update(feet_now, on_ground)
             terrain = fs.GroundLevel(self._ground or 0.0)
@@ -185,6 +189,8 @@ class LocomotionPlanner:
         res = self.nmpc.solve(x0, x_ref, force, feet, **team)
         if not np.isfinite(holds).all():  # a non-finite state: keep the feet where they are
             holds = np.where(np.isfinite(feet_now), feet_now, 0.0)
+        if self.blind:
+            self._holds = holds
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
                           res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.cbf_rows else None,
                           self.consensus_gain)
@@ -344,7 +350,8 @@ class LocomotionController:
         self.cbf_gamma = robot.baselines.wbc_cbf.gamma
         self.cbf_lookahead_s = robot.baselines.wbc_cbf.lookahead_s
         self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
-        self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)
+        self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s,
+                               blind=robot.perception.terrain == "blind")
         self.touch = TouchDown() if robot.perception.terrain == "blind" else None  # the WBC's, at 1 kHz
         self._lock = threading.Lock()
         self._packet: PlanPacket | None = None
@@ -380,7 +387,10 @@ class LocomotionController:
         feet_now = self.wbc.foot_positions(q)
         pos, vel, acc = self.swing.update(stance, progress, feet_now, pk.footholds)
         if self.touch is not None:  # blind: the stance set by contact (or a blocked late foot), late feet descending
-            touch = touching(m.foot_contact, m.foot_force) | blocked(self.touch.late(), feet_now, ref.foot_pos)
+            touch = touching(m.foot_contact, m.foot_force)
+            stub = stubbed(~stance & ~self.touch.down, touch, feet_now, ref.foot_pos)  # pressed far off its last reference
+            self.swing.retract(stub)
+            touch = (touch & ~stub) | blocked(self.touch.late(), feet_now, ref.foot_pos)
             self.touch.update(m.t, stance, progress, touch)
             ref.contact = self.touch.support()
             late = self.touch.late()
