@@ -264,7 +264,7 @@ def test_blind_swing_velocity_is_the_derivative_of_position():
 def test_stubbed_is_a_pressed_swing_foot_off_its_reference():
     ref = np.array([[0.1, 0.0, 0.12], [0.1, 0.0, 0.05], [0.1, 0.0, 0.05], [0.1, 0.0, 0.05]])
     feet = np.array([[0.1, 0.0, 0.04],   # jammed low under its reference (intersect: 4 cm vs 12 cm)
-                     [0.06, 0.0, 0.05],  # 4 cm short horizontally
+                     [0.05, 0.0, 0.05],  # 5 cm short horizontally
                      [0.11, 0.0, 0.04],  # pressed at its reference: a touch-down
                      [0.1, 0.0, 0.04]])  # stance: never a stub
     swing = np.array([True, True, True, False])

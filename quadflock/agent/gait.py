@@ -164,9 +164,11 @@ def blocked(late, feet_z, ref_z, margin_m: float = BLOCKED_M) -> np.ndarray:
 # it, is stubbed against a step's side, not landed (intersect blind: FL jammed at 4 cm, its
 # reference 12 cm, 310 N, read as an early touch-down, and the trunk pitched over). The planner,
 # without the swing reference, measures to the foothold with STUB_FOOTHOLD_M (the blind swing
-# is within ~1.5 cm of it horizontally once past half its swing, swing.blind_swing_point)
-STUB_XY_M = 0.03
-STUB_Z_M = 0.03
+# is within ~1.5 cm of it horizontally once past half its swing, swing.blind_swing_point).
+# 3 cm each was too tight: on intersect blind a foot lagging the blind swing's fast rise while still
+# loaded read as a stub, retracted to 16 cm, and robot 1 fell at 4.86 s
+STUB_XY_M = 0.04
+STUB_Z_M = 0.05
 STUB_FOOTHOLD_M = 0.05
 
 
