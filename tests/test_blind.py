@@ -9,8 +9,7 @@ from quadflock.agent import footsteps as fs
 from quadflock.agent.gait import TouchDown, measured_schedule, stubbed, touchdown_step, touching, trot
 from quadflock.agent.locomotion import LocomotionController, known_terrain
 from quadflock.agent.state import Measurement, measure
-from quadflock.agent.swing import (LATE_DEPTH_M, LATE_SPEED_MPS, STUB_LIFT_M, SwingLegs, blind_swing_point,
-                                   late_extension, swing_point)
+from quadflock.agent.swing import LATE_DEPTH_M, LATE_SPEED_MPS, STUB_LIFT_M, SwingLegs, late_extension
 from quadflock.common import a1
 from quadflock.common.config import CONFIG_DIR, AgentCfg, load_robot, load_scenario
 
@@ -236,31 +235,7 @@ def test_a_late_foot_held_above_its_reference_counts_as_down():
     assert blocked(late, f3, r3).tolist() == [True, False, False, False]
 
 
-# ------------------------------------------------------------------ blind swing: lift first, land vertically
-def test_blind_swing_lifts_before_it_moves_and_lands_vertically():
-    p0, p1, apex, T = np.array([0.0, 0.0, 0.02]), np.array([0.17, 0.0, 0.02]), 0.08, 0.18
-    for s in (0.0, 1.0):  # the same ends as the map's swing, at rest
-        for a, b in zip(blind_swing_point(p0, p1, apex, T, s), swing_point(p0, p1, apex, T, s)):
-            np.testing.assert_allclose(a, b, atol=1e-12)
-    pos, _, _ = blind_swing_point(p0, p1, apex, T, 0.5)
-    assert pos[2] == pytest.approx(p0[2] + apex)  # the apex is held through mid-swing
-    for s in np.linspace(0.0, 1.0, 201):
-        pos, _, _ = blind_swing_point(p0, p1, apex, T, s)
-        if pos[2] - p0[2] < 0.05:  # below a 5 cm step: within 1 cm of lift-off or 1 mm over its foothold
-            assert pos[0] < 0.01 or pos[0] > p1[0] - 0.001, s
-    old = swing_point(p0, p1, apex, T, 0.8)[0]
-    assert old[2] - p0[2] < 0.05 and old[0] < p1[0] - 0.005  # the map's swing sweeps low short of it
-
-
-def test_blind_swing_velocity_is_the_derivative_of_position():
-    p0, p1, T, h = np.array([0.0, 0.0, 0.0]), np.array([0.15, 0.05, 0.05]), 0.18, 1e-6
-    for s in (0.05, 0.2, 0.4, 0.65, 0.9):
-        pos, vel, acc = blind_swing_point(p0, p1, 0.08, T, s)
-        pa, va, _ = blind_swing_point(p0, p1, 0.08, T, s + h / T)
-        np.testing.assert_allclose((pa - pos) / h, vel, rtol=1e-3, atol=1e-4)
-        np.testing.assert_allclose((va - vel) / h, acc, rtol=1e-3, atol=1e-1)
-
-
+# ------------------------------------------------------------------ stubbed swing feet
 def test_stubbed_is_a_pressed_swing_foot_off_its_reference():
     ref = np.array([[0.1, 0.0, 0.12], [0.1, 0.0, 0.05], [0.1, 0.0, 0.05], [0.1, 0.0, 0.05]])
     feet = np.array([[0.1, 0.0, 0.04],   # jammed low under its reference (intersect: 4 cm vs 12 cm)
@@ -273,12 +248,12 @@ def test_stubbed_is_a_pressed_swing_foot_off_its_reference():
 
 
 def test_retract_raises_this_swings_apex_only():
-    sw = SwingLegs(0.08, 0.18, blind=True)
+    sw = SwingLegs(0.08, 0.18)
     feet = np.zeros((4, 3))
     holds = np.tile([0.15, 0.0, 0.0], (4, 1))
     swing = np.array([True, False, False, False])
-    z = sw.update(~swing, np.full(4, 0.4), feet, holds)[0][0, 2]
+    z = sw.update(~swing, np.full(4, 0.5), feet, holds)[0][0, 2]  # mid-swing: at the apex
     sw.retract(swing)
-    assert sw.update(~swing, np.full(4, 0.4), feet, holds)[0][0, 2] == pytest.approx(z + STUB_LIFT_M)
+    assert sw.update(~swing, np.full(4, 0.5), feet, holds)[0][0, 2] == pytest.approx(z + STUB_LIFT_M)
     sw.update(np.ones(4, bool), np.zeros(4), feet, holds)  # touch-down, then a new swing
-    assert sw.update(~swing, np.full(4, 0.4), feet, holds)[0][0, 2] == pytest.approx(z)
+    assert sw.update(~swing, np.full(4, 0.5), feet, holds)[0][0, 2] == pytest.approx(z)

@@ -163,8 +163,8 @@ def blocked(late, feet_z, ref_z, margin_m: float = BLOCKED_M) -> np.ndarray:
 # ours (blind): a pressed swing foot this far from its reference horizontally, or this far below
 # it, is stubbed against a step's side, not landed (intersect blind: FL jammed at 4 cm, its
 # reference 12 cm, 310 N, read as an early touch-down, and the trunk pitched over). The planner,
-# without the swing reference, measures to the foothold with STUB_FOOTHOLD_M (the blind swing
-# is within ~1.5 cm of it horizontally once past half its swing, swing.blind_swing_point).
+# without the swing reference, measures to the foothold with STUB_FOOTHOLD_M (a press more than
+# 5 cm short of it, e.g. before ~60% of a 17 cm swing, is not yet a touch-down for the NMPC).
 # 3 cm each was too tight: on intersect blind a foot lagging the blind swing's fast rise while still
 # loaded read as a stub, retracted to 16 cm, and robot 1 fell at 4.86 s
 STUB_XY_M = 0.04

@@ -350,8 +350,7 @@ class LocomotionController:
         self.cbf_gamma = robot.baselines.wbc_cbf.gamma
         self.cbf_lookahead_s = robot.baselines.wbc_cbf.lookahead_s
         self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
-        self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s,
-                               blind=robot.perception.terrain == "blind")
+        self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)
         self.touch = TouchDown() if robot.perception.terrain == "blind" else None  # the WBC's, at 1 kHz
         self._lock = threading.Lock()
         self._packet: PlanPacket | None = None

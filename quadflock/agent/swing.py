@@ -16,10 +16,11 @@ re-evaluated with the same ``p0`` and the new ``p1``.
 
 Blind locomotion (``perception.terrain: blind``): a foot still in the air at its scheduled
 touch-down keeps descending from its last target (``late_extension``: down at a bounded speed,
-at most a bounded depth below it) until it touches (``gait.TouchDown``). Blind swings follow
-``blind_swing_point`` (lift first, move at the apex, land vertically: the ground ahead is
-unknown, so the toe must not sweep low into a step's side), and a stubbed foot (``gait.stubbed``)
-is retracted: its swing's apex is raised by ``STUB_LIFT_M`` (``SwingLegs.retract``).
+at most a bounded depth below it) until it touches (``gait.TouchDown``), and a stubbed foot
+(``gait.stubbed``) is retracted: its swing's apex is raised by ``STUB_LIFT_M``
+(``SwingLegs.retract``). (A lift-first, land-vertically blind profile was measured and dropped:
+walk_rough blind fell at 12.2 s with it, a calf on a block edge next to a vertically landed foot;
+it reached without it.)
 """
 from __future__ import annotations
 
@@ -60,45 +61,6 @@ def swing_point(p0, p1, apex_height: float, duration: float, s: float) -> tuple[
     return pos, vel, acc
 
 
-# ours (blind; paper: none): the blind swing's phases. z rises to the apex over [0, BLIND_RISE_END],
-# holds it, and descends over [BLIND_DESCENT_START, 1]; xy moves over [BLIND_XY_START, BLIND_XY_END],
-# so the foot is ~1 cm up before it moves and at its foothold's xy before it drops below the apex
-# minus ~3 cm (intersect blind: a toe sweeping low jammed against a 5 cm block's side)
-BLIND_RISE_END = 0.35
-BLIND_DESCENT_START = 0.6
-BLIND_XY_START = 0.1
-BLIND_XY_END = 0.75
-
-
-def _piece(s: float, a: float, b: float) -> tuple[float, float, float]:
-    """min_jerk of s mapped from [a, b] onto [0, 1], its derivatives in s (0 outside)."""
-    w = b - a
-    m, dm, ddm = min_jerk((s - a) / w)
-    inside = a <= s <= b
-    return m, (dm / w if inside else 0.0), (ddm / (w * w) if inside else 0.0)
-
-
-def blind_swing_point(p0, p1, apex_height: float, duration: float, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """As ``swing_point`` (same apex, same ends at rest), lift first and land vertically (blind):
-    z rises over [0, BLIND_RISE_END], holds, descends over [BLIND_DESCENT_START, 1]; xy moves over
-    [BLIND_XY_START, BLIND_XY_END] (minimum-jerk pieces)."""
-    p0 = np.asarray(p0, dtype=float)
-    p1 = np.asarray(p1, dtype=float)
-    s = min(max(float(s), 0.0), 1.0)
-    inv_t = 1.0 / duration
-    m, dm, ddm = _piece(s, BLIND_XY_START, BLIND_XY_END)
-    d = p1 - p0
-    pos, vel, acc = p0 + m * d, (dm * inv_t) * d, (ddm * inv_t * inv_t) * d
-    apex = max(p0[2], p1[2]) + apex_height
-    if s <= BLIND_RISE_END:
-        za, zb, (mz, dmz, ddmz) = p0[2], apex, _piece(s, 0.0, BLIND_RISE_END)
-    else:
-        za, zb, (mz, dmz, ddmz) = apex, p1[2], _piece(s, BLIND_DESCENT_START, 1.0)
-    dz = zb - za
-    pos[2], vel[2], acc[2] = za + mz * dz, dmz * inv_t * dz, ddmz * inv_t * inv_t * dz
-    return pos, vel, acc
-
-
 # ours (blind): a stubbed swing foot's apex is raised this much for the rest of its swing (the
 # eval's blocks step by up to 5 cm; the apex is 8 cm above the higher end)
 STUB_LIFT_M = 0.06
@@ -136,12 +98,10 @@ class SwingLegs:
     measured position at rest (the WBC holds stance feet by constraint, not by this).
     """
 
-    def __init__(self, apex_height: float, swing_s: float, blind: bool = False):
+    def __init__(self, apex_height: float, swing_s: float):
         self.apex = float(apex_height)
         self.swing_s = float(swing_s)
-        self.blind = bool(blind)  # blind_swing_point, and retract() raises the apex
-        self._point = blind_swing_point if blind else swing_point
-        self.extra = np.zeros(4)  # blind: each leg's apex raise this swing (retract)
+        self.extra = np.zeros(4)  # blind: each leg's apex raise this swing (retract); 0 on map
         self.lift_off = np.zeros((4, 3))
         self.target = np.zeros((4, 3))  # each leg's foothold at its last swing tick
         self._was_stance = np.ones(4, dtype=bool)
@@ -164,7 +124,7 @@ class SwingLegs:
                     self.lift_off[i] = feet_now[i]
                     self.extra[i] = 0.0
                 self.target[i] = footholds[i]
-                self.pos[i], self.vel[i], self.acc[i] = self._point(
+                self.pos[i], self.vel[i], self.acc[i] = swing_point(
                     self.lift_off[i], footholds[i], self.apex + self.extra[i], self.swing_s, progress[i])
             self._was_stance[i] = bool(in_stance[i])
         return self.pos, self.vel, self.acc
