@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from quadflock.agent import footsteps as fs
-from quadflock.agent.gait import TouchDown, measured_schedule, touchdown_step, touching, trot
+from quadflock.agent.gait import TouchDown, measured_schedule, stubbed, touchdown_step, touching, trot
 from quadflock.agent.locomotion import LocomotionController, known_terrain
 from quadflock.agent.state import Measurement, measure
-from quadflock.agent.swing import LATE_DEPTH_M, LATE_SPEED_MPS, SwingLegs, late_extension
+from quadflock.agent.swing import LATE_DEPTH_M, LATE_SPEED_MPS, STUB_LIFT_M, SwingLegs, late_extension
 from quadflock.common import a1
 from quadflock.common.config import CONFIG_DIR, AgentCfg, load_robot, load_scenario
 
@@ -173,7 +173,20 @@ def test_blind_wbc_early_foot_is_stance_late_foot_is_not_and_descends():
     while ctl.gait.leg_phase(k * 1e-3)[1][0] < 0.6:
         k += 1
         _tick(ctl, k, np.where(swing, 0.0, 40.0))
-    _tick(ctl, k, brush)  # after 60 % of its swing: an early touch-down
+    _tick(ctl, k, brush)  # after 60 %, pressed where it lifted off, far short of its reference: a stub
+    assert ctl.wbc.last.contact.tolist() == [False, True, True, False]
+    assert ctl.swing.extra[0] == STUB_LIFT_M and ctl.swing.extra[3] == 0.0  # retracted: its apex raised
+    measured = ctl.wbc.foot_positions
+
+    def at_reference(q):  # FL where its reference is (it followed it)
+        feet = measured(q)
+        feet[0] = ctl.swing.pos[0]
+        return feet
+
+    ctl.wbc.foot_positions = at_reference
+    k += 1
+    _tick(ctl, k, brush)  # pressed at its reference: an early touch-down
+    ctl.wbc.foot_positions = measured
     assert ctl.wbc.last.contact.tolist() == [True, True, True, False]
     k += 1
     _tick(ctl, k, np.where(swing, 0.0, 40.0))  # it stays down
@@ -220,3 +233,27 @@ def test_a_late_foot_held_above_its_reference_counts_as_down():
     f3, r3 = np.zeros((4, 3)), np.zeros((4, 3))
     f3[:, 2], r3[:, 2] = feet, ref
     assert blocked(late, f3, r3).tolist() == [True, False, False, False]
+
+
+# ------------------------------------------------------------------ stubbed swing feet
+def test_stubbed_is_a_pressed_swing_foot_off_its_reference():
+    ref = np.array([[0.1, 0.0, 0.12], [0.1, 0.0, 0.05], [0.1, 0.0, 0.05], [0.1, 0.0, 0.05]])
+    feet = np.array([[0.1, 0.0, 0.04],   # jammed low under its reference (intersect: 4 cm vs 12 cm)
+                     [0.05, 0.0, 0.05],  # 5 cm short horizontally
+                     [0.11, 0.0, 0.04],  # pressed at its reference: a touch-down
+                     [0.1, 0.0, 0.04]])  # stance: never a stub
+    swing = np.array([True, True, True, False])
+    assert stubbed(swing, np.ones(4, bool), feet, ref).tolist() == [True, True, False, False]
+    assert not stubbed(swing, F, feet, ref).any()  # not pressed: nothing
+
+
+def test_retract_raises_this_swings_apex_only():
+    sw = SwingLegs(0.08, 0.18)
+    feet = np.zeros((4, 3))
+    holds = np.tile([0.15, 0.0, 0.0], (4, 1))
+    swing = np.array([True, False, False, False])
+    z = sw.update(~swing, np.full(4, 0.5), feet, holds)[0][0, 2]  # mid-swing: at the apex
+    sw.retract(swing)
+    assert sw.update(~swing, np.full(4, 0.5), feet, holds)[0][0, 2] == pytest.approx(z + STUB_LIFT_M)
+    sw.update(np.ones(4, bool), np.zeros(4), feet, holds)  # touch-down, then a new swing
+    assert sw.update(~swing, np.full(4, 0.5), feet, holds)[0][0, 2] == pytest.approx(z)

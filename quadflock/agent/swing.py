@@ -16,7 +16,11 @@ re-evaluated with the same ``p0`` and the new ``p1``.
 
 Blind locomotion (``perception.terrain: blind``): a foot still in the air at its scheduled
 touch-down keeps descending from its last target (``late_extension``: down at a bounded speed,
-at most a bounded depth below it) until it touches (``gait.TouchDown``).
+at most a bounded depth below it) until it touches (``gait.TouchDown``), and a stubbed foot
+(``gait.stubbed``) is retracted: its swing's apex is raised by ``STUB_LIFT_M``
+(``SwingLegs.retract``). (A lift-first, land-vertically blind profile was measured and dropped:
+walk_rough blind fell at 12.2 s with it, a calf on a block edge next to a vertically landed foot;
+it reached without it.)
 """
 from __future__ import annotations
 
@@ -57,6 +61,11 @@ def swing_point(p0, p1, apex_height: float, duration: float, s: float) -> tuple[
     return pos, vel, acc
 
 
+# ours (blind): a stubbed swing foot's apex is raised this much for the rest of its swing (the
+# eval's blocks step by up to 5 cm; the apex is 8 cm above the higher end)
+STUB_LIFT_M = 0.06
+
+
 # ours (blind; paper: none): a late foot descends at up to LATE_SPEED_MPS, reached over LATE_RAMP_S,
 # to at most LATE_DEPTH_M below its planned touch-down (the eval's blocks step by up to 5 cm)
 LATE_SPEED_MPS = 0.4
@@ -92,6 +101,7 @@ class SwingLegs:
     def __init__(self, apex_height: float, swing_s: float):
         self.apex = float(apex_height)
         self.swing_s = float(swing_s)
+        self.extra = np.zeros(4)  # blind: each leg's apex raise this swing (retract); 0 on map
         self.lift_off = np.zeros((4, 3))
         self.target = np.zeros((4, 3))  # each leg's foothold at its last swing tick
         self._was_stance = np.ones(4, dtype=bool)
@@ -112,11 +122,17 @@ class SwingLegs:
             else:
                 if self._was_stance[i]:
                     self.lift_off[i] = feet_now[i]
+                    self.extra[i] = 0.0
                 self.target[i] = footholds[i]
                 self.pos[i], self.vel[i], self.acc[i] = swing_point(
-                    self.lift_off[i], footholds[i], self.apex, self.swing_s, progress[i])
+                    self.lift_off[i], footholds[i], self.apex + self.extra[i], self.swing_s, progress[i])
             self._was_stance[i] = bool(in_stance[i])
         return self.pos, self.vel, self.acc
+
+    def retract(self, stub, lift_m: float = STUB_LIFT_M) -> None:
+        """Blind: each ``stub`` leg's (4,) bool apex raised by ``lift_m`` for the rest of its
+        swing (from the next ``update``; once per swing)."""
+        self.extra[np.asarray(stub, dtype=bool)] = lift_m
 
     def extend_late(self, late, tau) -> None:
         """Blind: each ``late`` leg's (4,) bool reference, in place, ``tau`` (4,) s after its
