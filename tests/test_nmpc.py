@@ -419,3 +419,34 @@ def test_named_constraints_are_reported_by_name(formulation, robot, srb):
     assert max(res.violations[f"friction_cone/{leg}"] for leg in ("FL", "FR", "RL", "RR")) <= TOL_N
     if formulation == "per_pair":
         assert res.violations["hocbf/obstacle_0"] == 0.0  # 7 m away: never binding
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_trunk_frame_acceleration_bound_binds_by_name(solver, robot, srb):
+    """nmpc.accel_lon/lat_max_mps2 (ours; off by default): a reference that asks a standing trunk,
+    yawed 0.8 rad, for 1 m/s sideways plans more lateral acceleration than 2 m/s^2 unbounded; with
+    the bounds every stage's sum f_xy / m, in the trunk frame of x0's yaw, stays within them,
+    reported as accel/lon and accel/lat; the default builds no such rows."""
+    n, dt, h = robot.nmpc.horizon, robot.nmpc.ts_s, robot.stand.nominal_height_m
+    x0 = np.zeros(12)
+    x0[2], x0[8] = h, 0.8
+    _, _, contacts, feet = _problem(robot, srb, t=0.05, x0=x0)
+    x_ref = reference.from_velocity(x0, (0.3, 1.0, 0.0), n, dt, h)
+    bounded = robot.model_copy(update={"nmpc": robot.nmpc.model_copy(
+        update={"accel_lon_max_mps2": 1.5, "accel_lat_max_mps2": 2.0})})
+    acc = {}
+    for name, cfg in (("free", robot), ("bounded", bounded)):
+        m = Nmpc(cfg, srb, solver=solver)
+        for _ in range(5):
+            res = m.solve(x0, x_ref, contacts, feet)
+        assert res.status in (OK, MAX_ITER), res.message
+        acc[name] = m.problem.accel_values(res.u, x0[8])
+        if name == "free":
+            assert not any(k.startswith("accel/") for k in m.problem.constraints)
+        else:
+            assert [k for k in m.problem.constraints if k.startswith("accel/")] == ["accel/lon", "accel/lat"]
+            assert res.violations["accel/lon"] <= 1e-4 and res.violations["accel/lat"] <= 1e-4, res.violations
+    assert np.abs(acc["free"]["lat"]).max() > 2.5, acc["free"]
+    assert np.abs(acc["bounded"]["lat"]).max() <= 2.0 + 1e-4
+    assert np.abs(acc["bounded"]["lon"]).max() <= 1.5 + 1e-4
+    assert np.abs(acc["bounded"]["lat"]).max() > 1.9  # the bound binds: the plan still pushes up to it

@@ -75,6 +75,9 @@ nmpc:
   hpipm_warm_start: true   # primal warm start from the shifted previous solution
   hpipm_inf: 1.0e4         # finite stand-in for infinite bounds (CasADi's 1e8 stalls HPIPM)
   hpipm_min_resolve: true  # min-form HOCBF: re-linearise once when the nearest branch switched (psi_2 to -1.8e-3 without, -2e-5 with)
+  accel_lon_max_mps2: null # ours (paper: no bound): |sum f_x| / m in the trunk frame of x0's yaw, every stage (accel/lon)
+  accel_lat_max_mps2: null # ours (paper: no bound): |sum f_y| / m likewise (accel/lat); off: the falls it was built
+                           # for were the min-form HOCBF's kink, not accelerations (docs/notes/lateral.md)
 contact:                   # the friction cone of paper eq. 14's FC, read by the NMPC and the WBC (common/contact.py)
   mu: 0.6                  # paper: not given
   fz_max_n: 250.0          # paper: not given

@@ -117,6 +117,11 @@ class NmpcCfg(_Strict):
     # sqp_hpipm, HOCBF min form: one more SQP iteration when the solution's nearest neighbour/obstacle
     # differs from the linearisation point's at some stage (the min's kink; ~1.5% of steps)
     hpipm_min_resolve: bool = True
+    # ours (paper: no bound): the SRB's horizontal acceleration sum_l f_xy,l / m at every stage, in the
+    # trunk frame of x0's yaw (longitudinal, lateral), bounded to what a trot carries (None: no row);
+    # named constraints accel/lon and accel/lat, both solvers (docs/notes/lateral.md)
+    accel_lon_max_mps2: Pos | None = None
+    accel_lat_max_mps2: Pos | None = None
 
     @model_validator(mode="before")
     @classmethod

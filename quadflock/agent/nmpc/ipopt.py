@@ -15,7 +15,8 @@ from .problem import SrbOcp
 
 class IpoptSolver:
     """IPOPT on ``SrbOcp``, built once. Rows per stage k: dynamics (12), friction cone (4 per
-    leg); then the HOCBF's psi_2 rows, k = 0 .. N-2 (n_h each)."""
+    leg), the bounded trunk-frame accelerations (``accel_max``, 0-2); then the HOCBF's psi_2
+    rows, k = 0 .. N-2 (n_h each)."""
 
     name = "ipopt"
 
@@ -54,14 +55,21 @@ class IpoptSolver:
         """The constraint rows and their bounds: per stage dynamics then friction cone, then the
         HOCBF (paper eq. 14: psi_2(h_k, h_k+1, h_k+2) >= 0, k = 0 .. N-2, n_h rows each)."""
         pb, N = self.problem, self.problem.N
+        n_cone, n_acc = ROWS_PER_LEG * N_LEGS, len(pb.accel_max)
         g = []
         for k in range(N):
             g.append(pb.dynamics(xs[k], us[k], FEET[12 * k:12 * (k + 1)]) - xs[k + 1])
             g.append(pb.cone.rows(us[k]))
-        self.ng_stage = ng_stage = NX + ROWS_PER_LEG * N_LEGS
+            if n_acc:
+                acc, lb_a, ub_a = pb.accel_rows(us[k], xs[0])
+                g.append(acc)
+        self.ng_stage = ng_stage = NX + n_cone + n_acc
         lbg = np.zeros((N, ng_stage))
-        lbg[:, NX:] = -np.inf
-        lbg, ubg = list(lbg.ravel()), [0.0] * (N * ng_stage)
+        ubg = np.zeros((N, ng_stage))
+        lbg[:, NX:NX + n_cone] = -np.inf
+        if n_acc:
+            lbg[:, NX + n_cone:], ubg[:, NX + n_cone:] = lb_a, ub_a
+        lbg, ubg = list(lbg.ravel()), list(ubg.ravel())
         self.n_cbf_rows = 0
         if pb.hocbf:
             hs = [pb.barriers(xs[k], NB, OBS, ACT, k) for k in range(N + 1)]

@@ -7,6 +7,8 @@ build their programs from it, the per-agent ``NmpcData`` carries what changes be
          u_k in FC (common/contact.py)                          ("friction_cone", per leg)
          psi_2(h_k, h_k+1, h_k+2) >= 0, k = 0 .. N-2            ("hocbf": eqs. 8 and 13, h of eq. 6
                                                                  or its min, eq. 17)
+         |R(yaw_0)^T sum_l f_xy,l / m| <= (a_lon, a_lat)        ("accel/lon", "accel/lat": ours, the paper
+                                                                 has none; nmpc.accel_*_max_mps2, off: None)
 
 (U: eq. 16). The objective reaches the solvers divided by ``nmpc.cost_scale`` (exact).
 Parameters per solve: x0, x_ref (N+1, 12), contacts (N, 4), feet (N, 4, 3) and the team's
@@ -70,6 +72,8 @@ class SrbOcp:
         self.cost_scale = cfg.cost_scale
         self._pts = np.empty((self.N + 1, self.n_neighbours + self.n_obstacles, 2))  # scratch (numpy h)
         self._off = np.full(self.n_neighbours + self.n_obstacles, self.d_th)
+        self.accel_max = {k: v for k, v in (("lon", cfg.accel_lon_max_mps2), ("lat", cfg.accel_lat_max_mps2))
+                          if v is not None}  # the bounded axes of the trunk-frame acceleration rows
         self.constraints = self._register()
         self._leg_names = [f"friction_cone/{leg}" for leg in LEGS]
         self._hocbf_names = [n for n in self.constraints if n.startswith("hocbf/")]
@@ -79,6 +83,7 @@ class SrbOcp:
         solvers build and what ``violations`` reports."""
         named = {"dynamics": NX}
         named.update({f"friction_cone/{leg}": ROWS_PER_LEG for leg in LEGS})
+        named.update({f"accel/{a}": 1 for a in self.accel_max})
         if self.hocbf:
             named.update({"hocbf/min": 1} if self.formulation == "min" else
                          {f"hocbf/{s}": 1 for s in self.slot_names()})
@@ -103,6 +108,24 @@ class SrbOcp:
             # 1: a real slot, 0: parked (J neighbours, L obstacles), then the LJ weights of the J neighbours
             "act": ca.SX.sym("active", 2 * J + L),
         }
+
+    def accel_rows(self, u_k, x0):
+        """The SRB's horizontal acceleration sum_l f_xy,l / m of stage k in the trunk frame of x0's
+        yaw, one row per bounded axis (``accel_max``: lon, lat), and their bounds (lb, ub): linear in
+        u_k (x0 is a parameter), 0 at zero tangential force, so never infeasible."""
+        fx = sum(u_k[3 * i] for i in range(N_LEGS)) / self.model.mass
+        fy = sum(u_k[3 * i + 1] for i in range(N_LEGS)) / self.model.mass
+        c, s = ca.cos(x0[8]), ca.sin(x0[8])
+        axis = {"lon": c * fx + s * fy, "lat": -s * fx + c * fy}
+        rows = [axis[a] for a in self.accel_max]
+        bound = np.array(list(self.accel_max.values()), dtype=float)
+        return ca.vertcat(*rows), -bound, bound
+
+    def accel_values(self, u: np.ndarray, yaw0: float) -> dict[str, np.ndarray]:
+        """The trunk-frame horizontal acceleration (lon, lat) (n,) of a GRF plan u (n, 12), numpy."""
+        f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3)[..., :2].sum(axis=1) / self.model.mass
+        c, s = np.cos(yaw0), np.sin(yaw0)
+        return {"lon": c * f[:, 0] + s * f[:, 1], "lat": -s * f[:, 0] + c * f[:, 1]}
 
     def dynamics(self, x_k, u_k, feet_k):
         """x_{k+1} of eq. 11 discretised by Euler (``srb.srb_step``)."""
@@ -265,7 +288,8 @@ class SrbOcp:
     def violations(self, x, u, contacts, defect: float, team) -> dict[str, float]:
         """Worst violation (>= 0) of a plan per named constraint (``constraints``' names, the
         cone's box and swing rows as ``fz_bounds`` and ``swing``): "dynamics" the nonlinear
-        defect, "friction_cone/<leg>" the tangential excess (N), "hocbf/<slot|min>" max(0, -psi_2) (m)."""
+        defect, "friction_cone/<leg>" the tangential excess (N), "accel/<lon|lat>" the excess
+        (m/s^2), "hocbf/<slot|min>" max(0, -psi_2) (m)."""
         f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3)
         c = np.asarray(contacts, dtype=bool)[:f.shape[0]]
         fz = f[..., 2]
@@ -275,6 +299,9 @@ class SrbOcp:
         out = {"dynamics": float(defect)}
         out.update(zip(self._leg_names, legs.tolist()))
         out["fz_bounds"], out["swing"] = max(float(bnd), 0.0), max(float(swing), 0.0)
+        if self.accel_max:
+            acc = self.accel_values(u, float(np.asarray(x)[0, 8]))
+            out.update({f"accel/{a}": max(float(np.abs(acc[a]).max() - b), 0.0) for a, b in self.accel_max.items()})
         if self.hocbf:
             p2 = self.psi2_values(x, *team)
             worst = np.maximum(-p2.reshape(len(p2), -1).min(axis=0), 0.0)

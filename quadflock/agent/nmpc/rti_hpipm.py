@@ -73,7 +73,8 @@ class RtiHpipmSolver:
         ubg.append(ca.inf * ca.DM.ones(nh))
 
     def _rows(self, W, sym):
-        """Per stage: the augmented dynamics gap, the cone rows, the HOCBF row of stage k (k >= 2);
+        """Per stage: the augmented dynamics gap, the cone rows, the acceleration rows (if bounded),
+        the HOCBF row of stage k (k >= 2);
         the defect function; returns (G, ng per stage)."""
         pb, N, nh, nxa = self.problem, self.problem.N, self.problem.n_h, self.nxa
         FEET, NB, OBS, ACT = sym["feet"], sym["nb"], sym["obs"], sym["act"]
@@ -94,6 +95,12 @@ class RtiHpipmSolver:
             lbg.append(-ca.inf * ca.DM.ones(ROWS_PER_LEG * N_LEGS))
             ubg.append(ca.DM.zeros(ROWS_PER_LEG * N_LEGS))
             ng.append(ROWS_PER_LEG * N_LEGS)
+            if pb.accel_max:  # stage k's trunk-frame acceleration rows (linear in u_k; x0 a parameter)
+                acc, lb_a, ub_a = pb.accel_rows(us[k], sym["x0"])
+                rows.append(acc)
+                lbg.append(ca.DM(lb_a))
+                ubg.append(ca.DM(ub_a))
+                ng[-1] += len(pb.accel_max)
             if pb.hocbf and k >= 2:  # the paper's constraint k-2 (k-2 = 0 .. N-2)
                 self._cbf_row(k, zs, hs, sym, rows, lbg, ubg)
                 ng[-1] += nh
