@@ -450,3 +450,33 @@ def test_trunk_frame_acceleration_bound_binds_by_name(solver, robot, srb):
     assert np.abs(acc["bounded"]["lat"]).max() <= 2.0 + 1e-4
     assert np.abs(acc["bounded"]["lon"]).max() <= 1.5 + 1e-4
     assert np.abs(acc["bounded"]["lat"]).max() > 1.9  # the bound binds: the plan still pushes up to it
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_min_form_kink_forces_a_violent_plan_where_per_pair_does_not(solver, robot, srb):
+    """The falls of docs/notes/lateral.md in one solve: a neighbour receding at 1.5 m/s (h rising
+    1.5 cm per step) and an obstacle 0.65 m beside (h nearly flat) hand eq. 17's min over to the
+    obstacle mid-horizon; psi_2 of the min then sees Delta^2 h ~ -1.5 cm per step^2 at the kink (the
+    allowed -alpha_2 psi_1 is ~ -3.5 mm), though neither pair's own psi_2 is near binding. The min
+    form plans > 10 m/s^2 sideways and a foot at >= 200 N (an A1 cannot carry that); per_pair,
+    each pair its own psi_2 >= 0, plans a normal step (< 7 m/s^2, < 150 N) and satisfies every row."""
+    n, dt, h = robot.nmpc.horizon, robot.nmpc.ts_s, robot.stand.nominal_height_m
+    x0 = np.zeros(12)
+    x0[2], x0[3] = h, 0.3
+    _, _, contacts, feet = _problem(robot, srb, t=0.05, x0=x0)
+    x_ref = reference.from_velocity(x0, (0.3, 0.0, 0.0), n, dt, h)
+    k = np.arange(n + 1)
+    nb = np.column_stack([0.3 * dt * k, -(1.2 + 1.5 * dt * k)])[:, None, :]  # h = 0.6 at k = 0, receding
+    obs = np.array([[0.0, 1.35, 0.1]])  # h = 0.65 beside the robot
+    plans = {}
+    for form in FORMULATIONS:
+        m = Nmpc(robot, srb, solver=solver, n_neighbours=1, n_obstacles=1, formulation=form)
+        for _ in range(3):
+            res = m.solve(x0, x_ref, contacts, feet, neighbours=nb, obstacles=obs)
+        assert res.status in (OK, MAX_ITER), res.message
+        hp = m.barrier_pairs(res.x, nb, obs)
+        assert hp[0, 0] < hp[0, 1] and hp[-1, 0] > hp[-1, 1]  # the nearest switches within the horizon
+        plans[form] = (np.abs(m.problem.accel_values(res.u, 0.0)["lat"]).max(), res.u.reshape(-1, 4, 3)[..., 2].max(),
+                       res.psi2_violation)
+    assert plans["min"][0] > 10.0 and plans["min"][1] >= 200.0, plans
+    assert plans["per_pair"][0] < 7.0 and plans["per_pair"][1] < 150.0 and plans["per_pair"][2] <= 1e-6, plans
