@@ -458,6 +458,31 @@ def bench_wbc(seconds: float = typer.Option(5.0, "--seconds"),
     print_report("WBC tick", report, out)
 
 
+@bench_app.command("lateral")
+def bench_lateral(speeds: str = typer.Option("0.3,0.6,0.9", "--speeds", help="sideways commands (m/s), comma-separated"),
+                  terrains: str = typer.Option("flat,blocks", "--terrains", help="flat and/or blocks (5 cm)"),
+                  seconds: float = typer.Option(3.0, "--seconds", help="commanded seconds per run"),
+                  overrides: list[str] = typer.Option([], "--set", help="robot config override SECTION.FIELD=VALUE "
+                                                      "(repeatable)"),
+                  out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
+    """The A1's sideways trot in MuJoCo: one robot commanded (0, vy) as a step, per speed and terrain
+    whether it stays up (one in-process episode each)."""
+    from ..bench import lateral as lateral_bench
+    from ..common.config import parse_override
+    from .bench import print_report
+
+    try:
+        vs = tuple(float(v) for v in speeds.split(",") if v.strip())
+        ts = tuple(t.strip() for t in terrains.split(",") if t.strip())
+        ov: dict = {}
+        for section, field, value in (parse_override(o) for o in overrides):
+            ov.setdefault(section, {})[field] = value
+        report = lateral_bench.run(vs, ts, seconds, ov or None)
+    except (ConfigError, ValueError) as exc:
+        _fail(str(exc))
+    print_report("Sideways trot", report, out)
+
+
 @bench_app.command("loop")
 def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulated seconds"),
                record: bool = typer.Option(True, "--record/--no-record"),
