@@ -24,7 +24,8 @@ def scenario(vy: float, terrain: str, seconds: float, max_height: float = 0.05, 
         "type": "blocks", "max_height_m": max_height, "seed": seed,
         "area_m": [-1.0, -reach if vy < 0 else -1.0, 1.0, reach if vy >= 0 else 1.0]}
     return ScenarioConfig.model_validate({
-        "name": f"lateral-{terrain}-{abs(vy):.2f}" + ("-neg" if vy < 0 else ""), "seed": seed, "duration_s": STAND_S + seconds, "terrain": ter,
+        "name": f"lateral-{terrain}-{abs(vy):.2f}" + ("-neg" if vy < 0 else ""), "seed": seed,
+        "duration_s": STAND_S + seconds, "terrain": ter,
         "agents": [{"id": 1, "start": [0.0, 0.0, 0.0], "velocity_reference": [0.0, float(vy)],
                     "command_start_s": STAND_S}],
         "controller": "srb_nmpc"})
