@@ -100,7 +100,11 @@ hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
   alpha2: 0.05             # paper V-A: alpha_2(s) = 0.05 s
-  formulation: min         # paper V-A: h = min(min_j h_ij, min_l h_il); per_pair: one psi_2 >= 0 per slot (to compare)
+  formulation: per_pair    # paper V-A (eq. 17): min, h = min(min_j h_ij, min_l h_il). Deviation (ours): one psi_2 >= 0
+                           # per slot. psi_2 of the min binds where the nearest pair switches inside the horizon (the
+                           # kink), though each pair's own psi_2 is positive: the plans went to the box corner at
+                           # fz_max and every corridor-sweep fall of ours came from it (docs/notes/lateral.md);
+                           # per_pair walked seeds 72, 166, 172 (min: falls), solve CPU +0-7 % median (bench nmpc)
   obstacle_range_m: 3.0    # paper: not given; obstacles whose surface is farther are left out of the NMPC
   neighbour_range_m: 10.0  # paper: not given; neighbours never predicted nearer are left out (HOCBF and LJ)
   max_obstacles: 8         # paper: not given; obstacle slots (Nmpc n_obstacles), the nearest in range fill them
