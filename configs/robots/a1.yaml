@@ -76,8 +76,9 @@ nmpc:
   hpipm_inf: 1.0e4         # finite stand-in for infinite bounds (CasADi's 1e8 stalls HPIPM)
   hpipm_min_resolve: true  # min-form HOCBF: re-linearise once when the nearest branch switched (psi_2 to -1.8e-3 without, -2e-5 with)
   accel_lon_max_mps2: null # ours (paper: no bound): |sum f_x| / m in the trunk frame of x0's yaw, every stage (accel/lon)
-  accel_lat_max_mps2: null # ours (paper: no bound): |sum f_y| / m likewise (accel/lat); off: the falls it was built
-                           # for were the min-form HOCBF's kink, not accelerations (docs/notes/lateral.md)
+  accel_lat_max_mps2: null # ours (paper: no bound): |sum f_y| / m likewise (accel/lat). Off: the corridor falls were
+                           # the min-form HOCBF's kink; 6 / 6 let four agents (seed 5) survive a real squeeze for
+                           # 10 s, stumbling (docs/notes/lateral.md): not yet measured enough to be on
 contact:                   # the friction cone of paper eq. 14's FC, read by the NMPC and the WBC (common/contact.py)
   mu: 0.6                  # paper: not given
   fz_max_n: 250.0          # paper: not given
@@ -104,7 +105,8 @@ hocbf:
                            # per slot. psi_2 of the min binds where the nearest pair switches inside the horizon (the
                            # kink), though each pair's own psi_2 is positive: the plans went to the box corner at
                            # fz_max and every corridor-sweep fall of ours came from it (docs/notes/lateral.md);
-                           # per_pair walked seeds 72, 166, 172 (min: falls), solve CPU +0-7 % median (bench nmpc)
+                           # per_pair walked all five (72, 166, 172, 189, 192) and seeds 0-2 still walk; solve CPU
+                           # +0-7 % median, +26 % p95 with 4 agents (bench nmpc --agents 2,4 --obstacles 20)
   obstacle_range_m: 3.0    # paper: not given; obstacles whose surface is farther are left out of the NMPC
   neighbour_range_m: 10.0  # paper: not given; neighbours never predicted nearer are left out (HOCBF and LJ)
   max_obstacles: 8         # paper: not given; obstacle slots (Nmpc n_obstacles), the nearest in range fill them
