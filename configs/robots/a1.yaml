@@ -19,6 +19,8 @@ paper:
     ts_s: 0.01
     solver: ipopt            # "CasADi ... along with IPOPT solver with 8 iterations"
     ipopt_max_iter: 8
+    accel_lon_max_mps2: null # the paper bounds no acceleration
+    accel_lat_max_mps2: null
   hocbf:
     d_th: 0.6
     alpha1: 0.1
@@ -172,12 +174,12 @@ hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
   alpha2: 0.05             # paper V-A: alpha_2(s) = 0.05 s
-  formulation: per_pair    # paper V-A (eq. 17): min, h = min(min_j h_ij, min_l h_il). Deviation (ours): one psi_2 >= 0
-                           # per slot. psi_2 of the min binds where the nearest pair switches inside the horizon (the
-                           # kink), though each pair's own psi_2 is positive: the plans went to the box corner at
-                           # fz_max and every corridor-sweep fall of ours came from it (docs/notes/lateral.md);
-                           # per_pair walked all five (72, 166, 172, 189, 192) and seeds 0-2 still walk; solve CPU
-                           # +0-7 % median, +26 % p95 with 4 agents (bench nmpc --agents 2,4 --obstacles 20)
+  formulation: min         # paper V-A (eq. 17): h = min(min_j h_ij, min_l h_il). per_pair (ours): one psi_2 >= 0 per
+                           # slot. psi_2 of the min binds where the nearest pair switches inside the horizon (the kink)
+                           # though each pair's own psi_2 is positive: every corridor-sweep fall of ours came from it
+                           # and per_pair walked all five (72, 166, 172, 189, 192; seeds 0-2 still walk;
+                           # docs/notes/lateral.md). It becomes the default once seeds 0-49 of the sweep are rerun
+                           # with it (issue 19's regression check); until then the paper's form is in use
   obstacle_range_m: 3.0    # paper: not given; obstacles whose surface is farther are left out of the NMPC
   neighbour_range_m: 10.0  # paper: not given; neighbours never predicted nearer are left out (HOCBF and LJ)
   max_obstacles: 8         # paper: not given; obstacle slots (Nmpc n_obstacles), the nearest in range fill them

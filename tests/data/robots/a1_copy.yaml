@@ -21,6 +21,8 @@ paper:
     ts_s: 0.01
     solver: ipopt            # "CasADi ... along with IPOPT solver with 8 iterations"
     ipopt_max_iter: 8
+    accel_lon_max_mps2: null # the paper bounds no acceleration
+    accel_lat_max_mps2: null
   hocbf:
     d_th: 0.6
     alpha1: 0.1
@@ -150,6 +152,10 @@ nmpc:
   hpipm_warm_start: true   # primal warm start from the shifted previous solution
   hpipm_inf: 1.0e4         # finite stand-in for infinite bounds (CasADi's 1e8 stalls HPIPM)
   hpipm_min_resolve: true  # min-form HOCBF: re-linearise once when the nearest branch switched (psi_2 to -1.8e-3 without, -2e-5 with)
+  accel_lon_max_mps2: null # ours (paper: no bound): |sum f_x| / m in the trunk frame of x0's yaw, every stage (accel/lon)
+  accel_lat_max_mps2: null # ours (paper: no bound): |sum f_y| / m likewise (accel/lat). Off: the corridor falls were
+                           # the min-form HOCBF's kink; 6 / 6 let four agents (seed 5) survive a real squeeze for
+                           # 10 s, stumbling (docs/notes/lateral.md): not yet measured enough to be on
 contact:                   # the friction cone of paper eq. 14's FC, read by the NMPC and the WBC (common/contact.py)
   mu: 0.6                  # paper: not given
   fz_max_n: 250.0          # paper: not given
@@ -172,7 +178,12 @@ hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
   alpha2: 0.05             # paper V-A: alpha_2(s) = 0.05 s
-  formulation: min         # paper V-A: h = min(min_j h_ij, min_l h_il); per_pair: one psi_2 >= 0 per slot (to compare)
+  formulation: min         # paper V-A (eq. 17): h = min(min_j h_ij, min_l h_il). per_pair (ours): one psi_2 >= 0 per
+                           # slot. psi_2 of the min binds where the nearest pair switches inside the horizon (the kink)
+                           # though each pair's own psi_2 is positive: every corridor-sweep fall of ours came from it
+                           # and per_pair walked all five (72, 166, 172, 189, 192; seeds 0-2 still walk;
+                           # docs/notes/lateral.md). It becomes the default once seeds 0-49 of the sweep are rerun
+                           # with it (issue 19's regression check); until then the paper's form is in use
   obstacle_range_m: 3.0    # paper: not given; obstacles whose surface is farther are left out of the NMPC
   neighbour_range_m: 10.0  # paper: not given; neighbours never predicted nearer are left out (HOCBF and LJ)
   max_obstacles: 8         # paper: not given; obstacle slots (Nmpc n_obstacles), the nearest in range fill them
