@@ -49,6 +49,14 @@ def _problem(robot, srb, t=0.0, x0=None):
     return x0, x_ref, contacts, feet
 
 
+def _settled(m, x0, x_ref, contacts, feet, steps=5):
+    """``m``'s solution after ``steps`` warm-started solves of one problem; it must be usable."""
+    for _ in range(steps):
+        res = m.solve(x0, x_ref, contacts, feet)
+    assert res.status in (OK, MAX_ITER), res.message
+    return res
+
+
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_solve_builds_nothing(solver, nmpcs, robot, srb, monkeypatch):
     m = nmpcs[solver]
@@ -102,10 +110,7 @@ def test_diamond_friction_keeps_the_diagonal_force_inside_mujocos_pyramid(solver
     x_ref = reference.from_velocity(x0, (1.5, 1.5, 0.0), n, dt, h)
     worst = {}
     for name, cfg in (("box", robot), ("diamond", diamond)):
-        m = Nmpc(cfg, srb, solver=solver)
-        for _ in range(5):
-            res = m.solve(x0, x_ref, contacts, feet)
-        assert res.status in (OK, MAX_ITER), res.message
+        res = _settled(Nmpc(cfg, srb, solver=solver), x0, x_ref, contacts, feet)
         worst[name] = force_violation(res.u, contacts, robot.contact.mu, robot.contact.fz_max_n, "diamond")["pyramid"]
         assert max(force_violation(res.u, contacts, robot.contact.mu, robot.contact.fz_max_n).values()) <= TOL_N
     assert worst["box"] > 1.0, worst  # newtons beyond the diamond
@@ -437,9 +442,7 @@ def test_trunk_frame_acceleration_bound_binds_by_name(solver, robot, srb):
     acc = {}
     for name, cfg in (("free", robot), ("bounded", bounded)):
         m = Nmpc(cfg, srb, solver=solver)
-        for _ in range(5):
-            res = m.solve(x0, x_ref, contacts, feet)
-        assert res.status in (OK, MAX_ITER), res.message
+        res = _settled(m, x0, x_ref, contacts, feet)
         acc[name] = m.problem.accel_values(res.u, x0[8])
         if name == "free":
             assert not any(k.startswith("accel/") for k in m.problem.constraints)
