@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_wbc_rate_that_is_no_whole_tick_count_is_refused():
     d = load_robot("a1").model_dump()
+    d["deviations"]["wbc.rate_hz"] = "a rate the paper does not give (its WBC runs at 1 kHz)"
     d["wbc"]["rate_hz"] = 40.0  # 0.4 WBC ticks per NMPC step: was a ZeroDivisionError at run time
     with pytest.raises(ConfigError, match=r"wbc\.rate_hz 40 x nmpc\.ts_s 0\.01"):
         parse(d, RobotConfig, "a1.yaml")

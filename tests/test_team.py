@@ -72,12 +72,11 @@ def test_consensus_keeps_the_pair_nearer_the_lj_equilibrium(tmp_path):
 
 
 def _standing_row(agents: int, seconds: float, spacing: float, while_standing: bool, out):
-    from quadflock.common.config import RobotConfig, load_robot
+    from quadflock.common.config import apply_robot_overrides, load_robot
     from quadflock.ops.soak import soak_scenario
 
-    d = load_robot().model_dump()
-    d["consensus"]["while_standing"] = while_standing
-    robot = RobotConfig.model_validate(d)
+    # True is the paper's value: the override drops the deviation consensus.while_standing
+    robot = apply_robot_overrides(load_robot(), {"consensus": {"while_standing": while_standing}}, "test")
     scn = soak_scenario(agents, seconds, spacing_m=spacing, drop_plan=0.0, delay_ms=0.0, fault_every_s=1e9)
     s = run_inprocess(scn, robot, out)
     tr = odom_tracks(out / "log.mcap")
