@@ -406,6 +406,9 @@ def test_baseline_uncertain_obstacles(controller, tmp_path):
         assert a["reached"] and not a["fell"], (i, a)
 
 
+# slow (45 s each): the baselines' closed loops run in the default suite in-process; the
+# multi-process stack over Zenoh is the default suite's for hocbf_dnmpc (test_determinism, test_multiprocess)
+@pytest.mark.slow
 @pytest.mark.zenoh
 @pytest.mark.parametrize("controller", ["euclid_lip", "wbc_cbf"])
 def test_baseline_over_zenoh_multiprocess(controller, tmp_path):

@@ -226,6 +226,9 @@ def _stop_ray_head(temp_dir: str) -> None:
     psutil.wait_procs(alive, timeout=5)
 
 
+# slow (100 s: a Ray head's start and an eval on it): the local backend's rows are the contract the
+# default suite checks; the cluster extra's run is `pytest -m slow tests/test_eval.py -k ray`
+@pytest.mark.slow
 def test_ray_backend_on_a_local_ray_head_gives_the_local_rows(short_eval, tmp_path):
     """``quadflock eval --backend ray --address`` joins a Ray head started for the test (``ray start --head``):
     the same seeds as Ray tasks give the local backend's rows. .ci/run installs the cluster extra: there
@@ -263,6 +266,9 @@ def test_ray_backend_on_a_local_ray_head_gives_the_local_rows(short_eval, tmp_pa
         same_episode(local[key], r)
 
 
+# slow (55 s): the default suite's Zenoh-equals-in-process check is tests/test_determinism.py's
+# team (the same LowCmds byte for byte); this one is the eval's --zenoh path on top of it
+@pytest.mark.slow
 @pytest.mark.zenoh
 def test_zenoh_episode_gives_the_inprocess_row(short_eval, tmp_path, monkeypatch):
     """One episode as the full multi-process stack over Zenoh (planner, sim-host, agents): the

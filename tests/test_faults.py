@@ -200,6 +200,8 @@ def _intersect_chaos(tmp_path, duration_s=None):
     return scn, run_chaos_inprocess(scn, robot_for(scn), tmp_path)
 
 
+# slow (50 s: the network faults in the agent processes are the default suite's (test_network_faults_apply_in_the_agent_processes_over_the_stack); this is the long intersect under them)
+@pytest.mark.slow
 def test_intersect_crossing_with_dropped_and_delayed_plans(tmp_path):
     """The first 9 s of intersect (the references cross at ~7 s) with 30% of plans dropped and
     50 ms added: no contact, d_th kept (within the stated 5 cm), the faults in the log."""

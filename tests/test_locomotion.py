@@ -59,6 +59,8 @@ def _check_gait(d, scn, t_from=0.0):
     assert np.abs(d["rpy"][:, 0]).max() < 0.15 and np.abs(d["rpy"][:, 1]).max() < 0.15, "tilt"
 
 
+# slow (70 s: flat walking is the default suite's in test_velocity_tracking_steady_state and test_determinism's walk_flat; the 10 m walk is the long form)
+@pytest.mark.slow
 def test_walk_flat_10m(tmp_path):
     scn = _scenario("walk_flat")
     s, tracks = _run(scn, tmp_path)

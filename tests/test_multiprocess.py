@@ -164,6 +164,8 @@ def test_up_on_explicit_endpoints(tmp_path):
 
 
 # --------------------------------------------------------------------------- (c) determinism
+# slow (25 s: tests/test_determinism.py's two-agent team over Zenoh is the default suite's byte-for-byte check)
+@pytest.mark.slow
 def test_lockstep_is_bit_for_bit_over_zenoh_and_in_process(tmp_path):
     from quadflock.ops.inprocess import run_inprocess
 
@@ -297,6 +299,8 @@ def test_killed_agent_is_named_and_its_robot_damped(tmp_path):
         np.testing.assert_allclose(states[k].tau_est, np.clip(-kd * states[k - 1].dq, -lim, lim), atol=1e-9)
 
 
+# slow (120 s: the default suite's kill test is test_killed_agent_is_named_and_its_robot_damped)
+@pytest.mark.slow
 @pytest.mark.zenoh
 def test_killed_agent_in_a_team_keeps_the_other_clear(tmp_path):
     """Team safety (OSDCP): agent 2 is SIGKILLed mid-walk; agent 1 keeps d_th from its robot's

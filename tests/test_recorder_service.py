@@ -147,6 +147,8 @@ def test_killed_recorder_restarts_and_loses_at_most_the_open_chunk(tmp_path):
     assert lost <= chunk, (lost, chunk)
 
 
+# slow (30 s: the default suite's recorder kill is test_killed_recorder_restarts_and_loses_at_most_the_open_chunk)
+@pytest.mark.slow
 @pytest.mark.zenoh
 def test_chaos_kill_recorder(tmp_path):
     """``quadflock chaos SCENARIO --kill recorder@T``: the stack runs with a recorder service, the kill hits its

@@ -44,6 +44,8 @@ def test_world_is_valid(seed, agents, distance):
     assert scn.terrain.type == "blocks" and scn.terrain.max_height_m == 0.05
 
 
+# slow (23 s: tests/test_worlds.py checks the default family's reproducibility per controller)
+@pytest.mark.slow
 @settings(max_examples=4, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1))
 def test_same_seed_same_world_for_every_controller(seed):

@@ -32,6 +32,8 @@ def _check_safe_and_arrived(scn, robot, s):
     assert s["success"]
 
 
+# slow (150 s: push_pair's two-robot walk; the default suite's team safety is test_cbf's and test_consensus's closed loops and test_determinism's team over Zenoh)
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["push_pair"])
 def test_team_scenario_is_safe_and_arrives(name, tmp_path):
     scn, robot, s = _run(name, tmp_path)
