@@ -119,6 +119,17 @@ def test_absurd_state_is_refused(agent):
     assert agent.sent == [0, 1]
 
 
+def test_absurd_foot_force_is_refused(agent):
+    """A well-formed LowState whose touch sensors lie (1e7 N: blind touch-down reads them) is
+    refused as bounds, and the genuine one after it is taken."""
+    feed(agent, 0)
+    agent._intake("ls", lowstate(1, foot_force=np.array([30.0, 30.0, 1e7, 30.0])))
+    agent._intake("od", odom(1))
+    assert agent.sent == [0] and agent.core.rejected_reasons == {"lowstate.bounds": 1}
+    agent._intake("ls", lowstate(1))
+    assert agent.sent == [0, 1]
+
+
 def test_wrong_id_counted_as_id(agent):
     agent._intake("ls", lowstate(0, robot_id=2))
     agent._on_plan(K.plan(3), plan(0, agent_id=2))

@@ -32,6 +32,7 @@ LINEAR_VELOCITY_MAX = 100.0   # m/s
 ANGULAR_VELOCITY_MAX = 1.0e3  # rad/s (trunk, and joints)
 JOINT_POSITION_MAX = 50.0     # rad (the A1's joints turn less than one revolution; wrapped encoders aside)
 OBSTACLE_RADIUS_MAX_M = 1.0e3
+FOOT_FORCE_MAX_N = 1.0e4      # N: a touch sensor's normal force (an A1 weighs ~135 N; a hard landing is < 1e3)
 
 
 class Implausible(MessageError):
@@ -99,9 +100,11 @@ def check_odom(m) -> None:
 
 
 def check_lowstate(m) -> None:
-    """The fields the controller acts on (agent/state.py measure: q, dq; the IMU and forces are logged only)."""
+    """The fields the controller acts on (agent/state.py measure: q, dq; foot_force, which blind
+    locomotion's touch-down reads, gait.touching); the IMU is logged only."""
     _within(m.q, JOINT_POSITION_MAX, "LowState.q")
     _within(m.dq, ANGULAR_VELOCITY_MAX, "LowState.dq")
+    _within(m.foot_force, FOOT_FORCE_MAX_N, "LowState.foot_force")
 
 
 def check_plan_states(x: np.ndarray) -> None:
