@@ -15,6 +15,7 @@ Conventions (the wire contract, DESIGN.md "Two joint orders"):
 """
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import re
 import xml.etree.ElementTree as ET
@@ -215,7 +216,10 @@ def _model_of(cfg: ModelCfg) -> RobotModel:
                       root_link=cfg.root_link, trunk_link=cfg.trunk_link, nq=7 + len(joints), nv=6 + len(joints))
 
 
+@functools.lru_cache(maxsize=32)
 def _package_file(package: str, relpath: str) -> Path:
+    """The installed file ``relpath`` of ``package``, looked up once a process (a package's file
+    list is read from its RECORD: 0.04 s a call for example-robot-data's 1 800 files)."""
     try:
         files = importlib.metadata.files(package)
     except importlib.metadata.PackageNotFoundError:
