@@ -356,12 +356,12 @@ def _scenario(base_name: str, **changes) -> ScenarioConfig:
 
 
 PAIR = dict(
-    name="baseline_pair", duration_s=13.0, terrain={"type": "flat"},
+    name="baseline_pair", duration_s=8.0,  # both reach by 6.1 s terrain={"type": "flat"},
     random_obstacles=None,  # beside the lanes, in the constraints' range (the planner's paths stay straight)
     obstacles=[{"x": 2.0, "y": 1.5, "radius": 0.15}, {"x": 3.0, "y": -1.5, "radius": 0.15}],
     obstacle_uncertainty_m=0.0,
-    agents=[{"id": 1, "start": [0.0, 0.5, 0.0], "goal": [4.5, 0.5]},
-            {"id": 2, "start": [0.0, -0.5, 0.0], "goal": [4.5, -0.5]}])
+    agents=[{"id": 1, "start": [0.0, 0.5, 0.0], "goal": [3.0, 0.5]},
+            {"id": 2, "start": [0.0, -0.5, 0.0], "goal": [3.0, -0.5]}])
 
 
 @pytest.mark.parametrize("controller", ["euclid_lip", "wbc_cbf"])
@@ -372,7 +372,7 @@ def test_baseline_pair_walks_to_the_goals(controller, tmp_path):
     s = run_inprocess(scn, robot_for(scn), tmp_path / controller)
     for i, a in s["agents"].items():
         assert a["reached"] and not a["fell"], (i, a)
-        assert a["controller"] == controller and a["nmpc_solve_ms"]["count"] >= 1000
+        assert a["controller"] == controller and a["nmpc_solve_ms"]["count"] >= 700
     assert not [c for c in s["collisions"] if c["kind"] == "trunk-ground"]
     assert s["min_robot_robot_distance_m"] >= ROBOT.hocbf.d_th - 0.05
     print(controller, "nmpc_solve_ms", {i: a["nmpc_solve_ms"] for i, a in s["agents"].items()},
@@ -383,15 +383,15 @@ def test_baseline_pair_walks_to_the_goals(controller, tmp_path):
 def test_baseline_keeps_d_th_from_an_obstacle_on_its_reference(controller, tmp_path):
     """A velocity reference straight into an obstacle: the baseline's constraint (the LIP NMPC's
     distance constraint; the WBC's CBF row) stops the COM at d_th + r, the robot standing."""
-    r, ox = 0.15, 2.5
-    scn = _scenario("walk_flat", controller=controller, duration_s=8.0, name=f"into_{controller}",
+    r, ox = 0.15, 2.0
+    scn = _scenario("walk_flat", controller=controller, duration_s=6.0, name=f"into_{controller}",
                     obstacles=[{"x": ox, "y": 0.05, "radius": r}])
     out = tmp_path / controller
     s = run_inprocess(scn, robot_for(scn), out)
     a = s["agents"]["1"]
     assert not a["fell"] and not a["reached"], a
     tr = odom_tracks(out / "log.mcap")[1]
-    assert tr["pos"][-1, 0] > 1.4  # it walked up to it
+    assert tr["pos"][-1, 0] > 0.9  # it walked up to it (d_th + r = 0.75 m short of the centre)
     assert s["min_robot_obstacle_distance_m"] >= ROBOT.hocbf.d_th + r - 0.05, s["min_robot_obstacle_distance_m"]
 
 

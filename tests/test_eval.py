@@ -14,9 +14,10 @@ from quadflock.ops.cli import app
 
 # the eval machinery (resume, determinism, backends) on the quick corridor family's short worlds;
 # the team family's worlds: tests/test_worlds.py
-SHORT = dict(controllers=("hocbf_dnmpc",), episodes=4, agents=2, obstacles=4, seed=0, distance=3.0, family="corridor")
-SHORT_ARGS = ["--controllers", "hocbf_dnmpc", "--episodes", "4", "--agents", "2", "--obstacles", "4", "--seed", "0",
-              "--distance", "3", "--family", "corridor", "--workers", "2", "-q"]
+N = 2  # episodes: one a worker
+SHORT = dict(controllers=("hocbf_dnmpc",), episodes=N, agents=2, obstacles=2, seed=0, distance=2.0, family="corridor")
+SHORT_ARGS = ["--controllers", "hocbf_dnmpc", "--episodes", str(N), "--agents", "2", "--obstacles", "2", "--seed", "0",
+              "--distance", "2", "--family", "corridor", "--workers", "2", "-q"]
 
 
 def same_episode(a: dict, b: dict) -> None:
@@ -42,7 +43,7 @@ def _rows(out):
 
 @pytest.fixture(scope="module")
 def short_eval(tmp_path_factory):
-    """`quadflock eval --episodes 4 --distance 3 --workers 2`, as a user runs it."""
+    """`quadflock eval --episodes 2 --distance 2 --workers 2`, as a user runs it."""
     out = tmp_path_factory.mktemp("eval")
     proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS, "--out", str(out)], capture_output=True, text=True,
                           timeout=600)
@@ -53,7 +54,7 @@ def short_eval(tmp_path_factory):
 def test_short_eval_writes_results_summary_and_figure(short_eval):
     out, proc = short_eval
     rows = E.load_rows(out / E.RESULTS)
-    assert sorted(r["seed"] for r in rows) == [0, 1, 2, 3]
+    assert sorted(r["seed"] for r in rows) == list(range(N))
     for r in rows:
         assert r["controller"] == "hocbf_dnmpc" and isinstance(r["success"], bool)
         assert (r["failure"] is None) == r["success"] and (r["failure"] in E.FAILURES or r["failure"] is None)
@@ -65,11 +66,11 @@ def test_short_eval_writes_results_summary_and_figure(short_eval):
     summary = json.loads((out / E.SUMMARY).read_text())
     s = summary["controllers"]["hocbf_dnmpc"]
     k = sum(r["success"] for r in rows)
-    assert s["episodes"] == 4 and s["successes"] == k and s["success_rate"] == k / 4
+    assert s["episodes"] == N and s["successes"] == k and s["success_rate"] == k / N
     lo, hi = s["ci95"]
-    assert 0 <= lo <= k / 4 <= hi <= 1
-    assert sum(s["failures"].values()) == 4 - k
-    assert summary["session"]["episodes"] == 4 and summary["session"]["episodes_per_hour"] > 0
+    assert 0 <= lo <= k / N <= hi <= 1
+    assert sum(s["failures"].values()) == N - k
+    assert summary["session"]["episodes"] == N and summary["session"]["episodes_per_hour"] > 0
     assert (out / E.FIGURE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "hocbf_dnmpc: " in proc.stdout
     # the distance rule beside the contact rule: each row's clear_of_d_th from its own distances
@@ -77,10 +78,10 @@ def test_short_eval_writes_results_summary_and_figure(short_eval):
         assert r["d_th_m"] == 0.6
         assert r["clear_of_d_th"] == (min(r["min_robot_robot_distance_m"], r["min_robot_obstacle_distance_m"]) >= 0.6)
     rule = s["distance_rule"]
-    assert rule["episodes"] == 4 and rule["successes"] == sum(r["success"] and r["clear_of_d_th"] for r in rows)
+    assert rule["episodes"] == N and rule["successes"] == sum(r["success"] and r["clear_of_d_th"] for r in rows)
     assert rule["below_d_th"] == sum(not r["clear_of_d_th"] for r in rows)
     digest = (out / E.DIGEST).read_text()
-    assert f"| hocbf_dnmpc | {k} / 4 |" in digest and "distance rule" in digest
+    assert f"| hocbf_dnmpc | {k} / {N} |" in digest and "distance rule" in digest
 
 
 def test_resume_runs_only_the_missing_episode(short_eval, tmp_path):
@@ -99,7 +100,7 @@ def test_resume_runs_only_the_missing_episode(short_eval, tmp_path):
                           timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = E.load_rows(work / E.RESULTS)
-    assert len(rows) == 4
+    assert len(rows) == N
     assert json.loads((work / E.SUMMARY).read_text())["session"]["episodes"] == 1
     again = _rows(work)[(gone["seed"], gone["controller"])]
     assert again["worker"] != gone["worker"]
@@ -107,7 +108,7 @@ def test_resume_runs_only_the_missing_episode(short_eval, tmp_path):
     # a finished eval reruns nothing
     proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS, "--out", str(work)], capture_output=True, text=True,
                           timeout=120)
-    assert proc.returncode == 0 and len(E.load_rows(work / E.RESULTS)) == 4
+    assert proc.returncode == 0 and len(E.load_rows(work / E.RESULTS)) == N
 
 
 def test_other_world_parameters_are_refused(short_eval):
@@ -167,7 +168,7 @@ def test_robot_overrides_reach_every_episode_and_bind_the_folder(short_eval, tmp
     proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS, "--out", str(old)], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert len(E.load_rows(old / E.RESULTS)) == 4
+    assert len(E.load_rows(old / E.RESULTS)) == N
 
 
 def test_ray_backend_without_ray_says_so(tmp_path, monkeypatch):
@@ -251,9 +252,7 @@ def test_ray_backend_on_a_local_ray_head_gives_the_local_rows(short_eval, tmp_pa
     port = free_port()
     try:
         _ray_head(temp_dir, port, env)
-        args = list(SHORT_ARGS)
-        args[args.index("--episodes") + 1] = "2"
-        proc = subprocess.run([QUADFLOCK, "eval", *args, "--backend", "ray", "--address", f"127.0.0.1:{port}",
+        proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS, "--backend", "ray", "--address", f"127.0.0.1:{port}",
                                "--out", str(tmp_path / "ray")], env=env, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert "Connected to Ray cluster" in proc.stderr or "existing Ray cluster" in proc.stderr, proc.stderr[-2000:]

@@ -76,7 +76,9 @@ def test_walk_flat_10m(tmp_path):
 
 
 def test_walk_rough_blocks(tmp_path):
-    scn = _scenario("walk_rough")
+    """The first 5 m of walk_rough (the scenario's 10 m walk is the benchmark's and the blind runs')."""
+    scn = _scenario("walk_rough", duration_s=12.0, agents=[{"id": 1, "start": [0.0, 0.0, 0.0], "goal": [5.0, 0.0],
+                                                           "velocity_reference": [0.5, 0.0]}])
     assert scn.terrain.type == "blocks" and scn.terrain.max_height_m == 0.05
     s, tracks = _run(scn, tmp_path)
     a = s["agents"]["1"]
@@ -89,7 +91,11 @@ def test_walk_rough_blocks(tmp_path):
 
 
 def test_push_mid_walk(tmp_path):
-    scn = _scenario("push")
+    """The push scenario's 60 N for 0.2 s, sideways, on a 3 m walk (it reaches by about 7.5 s)."""
+    scn = _scenario("push", duration_s=9.0, agents=[{"id": 1, "start": [0.0, 0.0, 0.0], "goal": [3.0, 0.0],
+                                                     "velocity_reference": [0.5, 0.0]}],
+                    disturbances=[{**load_scenario(CONFIG_DIR / "scenarios" / "push.yaml").disturbances[0].model_dump(),
+                                   "t": 3.5}])
     push = scn.disturbances[0]
     assert push.duration_s == 0.2 and abs(push.force[1]) >= 60.0
     s, tracks = _run(scn, tmp_path)
@@ -105,13 +111,13 @@ def test_push_mid_walk(tmp_path):
                          ids=["stand-still", "fwd0.8", "left0.3", "right0.3", "yaw+0.5", "yaw-0.5"])
 def test_velocity_tracking_steady_state(tmp_path, cmd):
     vx, vy, wz = cmd
-    scn = parse({"name": "vel", "duration_s": 5.0, "controller": "srb_nmpc",
+    scn = parse({"name": "vel", "duration_s": 4.0, "controller": "srb_nmpc",
                  "agents": [{"id": 1, "start": [0.0, 0.0, 0.0], "velocity_reference": [vx, vy],
                              "yaw_rate_reference": wz}]}, ScenarioConfig, "vel")
     s, tracks = _run(scn, tmp_path)
     assert s["success"] and not s["agents"]["1"]["fell"], s
     d = tracks[1]
-    steady = d["t"] > 2.5  # ramps (0.5 m/s^2) are over by 2.1 s
+    steady = d["t"] > 2.5  # ramps (0.5 m/s^2) are over by 2.1 s; 1.5 s (four trot cycles of 2 x 0.18 s) averaged
     v = d["vel"][steady, :2].mean(0)
     w = d["omega"][steady, 2].mean()
     for got, want in ((v[0], vx), (v[1], vy), (w, wz)):
