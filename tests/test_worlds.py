@@ -140,7 +140,7 @@ def test_a_folder_binds_its_family(tmp_path):
 def test_interaction_fields_recomputed_from_a_logged_run(tmp_path):
     """A recorded episode's summary.json interaction figures equal those recomputed from its log
     (ops/interaction.logged_interaction), to the COM offset: two robots walking 1 m apart to goals
-    2 m ahead, an obstacle beside their lane."""
+    1.2 m ahead, an obstacle beside their lane."""
     import yaml
 
     from conftest import scenario_dict
@@ -148,10 +148,10 @@ def test_interaction_fields_recomputed_from_a_logged_run(tmp_path):
     from quadflock.ops.inprocess import run_inprocess
     from quadflock.ops.interaction import logged_interaction
 
-    data = scenario_dict(duration_s=7.0, name="pair_walk", controller="hocbf_dnmpc",
+    data = scenario_dict(duration_s=5.0, name="pair_walk", controller="hocbf_dnmpc",
                          obstacles=[{"x": 1.0, "y": 1.45, "radius": 0.2}],
-                         agents=[{"id": 1, "start": [0.0, 0.5, 0.0], "goal": [2.0, 0.5], "velocity_reference": [0.4, 0.0]},
-                                 {"id": 2, "start": [0.0, -0.5, 0.0], "goal": [2.0, -0.5], "velocity_reference": [0.4, 0.0]}])
+                         agents=[{"id": 1, "start": [0.0, 0.5, 0.0], "goal": [1.2, 0.5], "velocity_reference": [0.4, 0.0]},
+                                 {"id": 2, "start": [0.0, -0.5, 0.0], "goal": [1.2, -0.5], "velocity_reference": [0.4, 0.0]}])
     (tmp_path / "scenario.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
     scn = parse(data, ScenarioConfig, "test")
     summary = run_inprocess(scn, robot_for(scn), tmp_path)
