@@ -75,6 +75,25 @@ def test_command_reference_anchor_slides_only_with_max_lead():
     assert leads[None] > 1.0
 
 
+def test_command_reference_yaw_anchor_turns_back_only_with_max_lead_yaw():
+    """A yaw-rate command (0.5 rad/s) to a robot that does not turn: its reference yaw leads by at
+    most reference.max_lead_yaw_rad; with None it runs on (2.5 rad after 5 s)."""
+    from quadflock.agent.command import CommandReference
+    from quadflock.common.config import AgentCfg
+
+    agent = AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.0, 0.0], yaw_rate_reference=0.5,
+                     command_start_s=0.0)
+    assert RobotConfig().reference.max_lead_yaw_rad == 0.35
+    yaws = {}
+    for lead in (0.35, None):
+        c = CommandReference.from_agent(agent, 0.3, 0.25, lead)
+        for k in range(500):
+            ref = c.horizon(k * 0.01, np.zeros(12), 10, 0.01)
+        yaws[lead] = float(ref[0, 8])
+    assert yaws[0.35] == pytest.approx(0.35, abs=1e-6)
+    assert yaws[None] == pytest.approx(0.5 * 4.99 - 0.25, abs=0.02)  # the 1 s ramp at 0.5 rad/s^2 costs 0.25 rad
+
+
 def test_lead_is_along_the_tangent(straight_plan):
     ref = PlannedReference(straight_plan, 1, 0.3, 0.0)
     tau = 4.0

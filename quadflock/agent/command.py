@@ -3,7 +3,8 @@
 The reference is anchored in time, not re-integrated from the measured state every step:
 the robot is pulled back onto the commanded line after a push or a slip instead of
 forgetting the error. It never leads the robot by more than ``max_lead_m`` (``reference.max_lead_m``;
-None: no limit, the paper's) nor by more than ``max_lead_yaw`` in yaw, so a robot that falls
+None: no limit, the paper's) nor by more than ``max_lead_yaw`` in yaw (``reference.max_lead_yaw_rad``;
+None: no limit), so a robot that falls
 behind is not yanked, and it stops at the agent's goal (if any), where the gait comes to a stand.
 """
 from __future__ import annotations
@@ -74,7 +75,7 @@ class CommandReference:
     goal: np.ndarray | None = None  # (2,) stop there
     accel: float = 0.5  # m/s^2 and rad/s^2: start and stop ramps
     max_lead_m: float | None = 0.25  # reference.max_lead_m (ours); None: the anchor is never slid back
-    max_lead_yaw: float = 0.35
+    max_lead_yaw: float | None = 0.35  # reference.max_lead_yaw_rad (ours); None: the yaw anchor is never turned back
     _anchor_xy: np.ndarray | None = field(default=None, repr=False)
     _anchor_yaw: float = 0.0
     _anchor_t: float = 0.0
@@ -82,11 +83,12 @@ class CommandReference:
     _away: bool = False
 
     @classmethod
-    def from_agent(cls, agent: AgentCfg, height: float, max_lead_m: float | None = 0.25) -> "CommandReference":
+    def from_agent(cls, agent: AgentCfg, height: float, max_lead_m: float | None = 0.25,
+                   max_lead_yaw: float | None = 0.35) -> "CommandReference":
         v = np.asarray(agent.velocity_reference or (0.0, 0.0), float)
         wz = float(agent.yaw_rate_reference or 0.0)
         goal = np.asarray(agent.goal, float) if agent.goal is not None else None
-        return cls(v, wz, float(agent.command_start_s), height, goal, max_lead_m=max_lead_m)
+        return cls(v, wz, float(agent.command_start_s), height, goal, max_lead_m=max_lead_m, max_lead_yaw=max_lead_yaw)
 
     @property
     def moving(self) -> bool:
@@ -146,7 +148,7 @@ class CommandReference:
             if along > self.max_lead_m:
                 self._anchor_xy -= u * (along - self.max_lead_m)
         dyaw = math.remainder(yaw - float(x0[_YAW]), 2.0 * math.pi)
-        if abs(dyaw) > self.max_lead_yaw:
+        if self.max_lead_yaw is not None and abs(dyaw) > self.max_lead_yaw:
             self._anchor_yaw -= dyaw - math.copysign(self.max_lead_yaw, dyaw)
         ref = np.zeros((n + 1, NX))
         for k in range(n + 1):

@@ -114,7 +114,8 @@ class LocomotionPlanner:
             self.command_ref = PlannedReference(plan, agent.id, com_height, float(srb.com_offset_body[2]),
                                                 max_lead_m=robot.reference.max_lead_m)
         else:
-            self.command_ref = CommandReference.from_agent(agent, com_height, robot.reference.max_lead_m)
+            self.command_ref = CommandReference.from_agent(agent, com_height, robot.reference.max_lead_m,
+                                                           robot.reference.max_lead_yaw_rad)
         self.deadlock = robot.deadlock
         self.offset = ReferenceOffset(robot.deadlock.speed_mps, robot.deadlock.return_mps, robot.deadlock.max_offset_m)
         self._bias = np.zeros(2)

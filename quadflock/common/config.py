@@ -224,6 +224,9 @@ class ReferenceCfg(_Strict):
     # the plan's clock (a planned reference) or the command's anchor (a velocity reference) is
     # held while the reference leads the robot by more than this along its path; None: never held
     max_lead_m: Pos | None = 0.25
+    # a velocity command's anchor is turned back while its yaw leads the robot's by more than
+    # this (rad); None: never turned back
+    max_lead_yaw_rad: Pos | None = 0.35
 
 
 class SimulatorCfg(_Strict):

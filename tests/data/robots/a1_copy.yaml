@@ -40,6 +40,7 @@ paper:
     rule: none               # the paper's DNMPC alone
   reference:
     max_lead_m: null         # the planner's x_ref(t) as planned (its clock never held)
+    max_lead_yaw_rad: null   # (the paper's robots follow the planner; a velocity command's yaw is never held either)
   gait:
     step_time_s: 0.18
     foot_edge_search_m: 0.0  # no foothold levelling
@@ -92,6 +93,10 @@ deviations:
     The plan's clock (the command's anchor) is held while the reference leads the robot by more
     than 0.25 m along its path: an NMPC that yields to a neighbour or an obstacle is not dragged
     along a reference that has run away (docs/notes/reference.md).
+  reference.max_lead_yaw_rad: >-
+    A velocity command's yaw anchor is turned back while it leads the robot's yaw by more than
+    0.35 rad, so a robot that turns slower than commanded (a stumble, a push) is not yanked round;
+    the planner's references carry no yaw command, so this acts on velocity-command scenarios only.
   gait.foot_edge_search_m: >-
     Footholds with a step within 4 cm move to the nearest level point (searched 8 cm round the
     nominal one): feet landing on 5 cm block edges slipped and tipped the trunk on random block
@@ -215,6 +220,7 @@ deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how n
 reference:                 # how the NMPC's reference follows the command (agent/command.py)
   max_lead_m: 0.25         # paper: none (null: never held). Deviation: the plan's clock / the command's anchor is held
                            # while the reference leads the robot by more than this along its path
+  max_lead_yaw_rad: 0.35   # paper: none. Deviation: a velocity command's yaw anchor turned back beyond this lead
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
   kp_pos: [100.0, 100.0, 150.0]   # paper: not given
