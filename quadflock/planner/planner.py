@@ -50,7 +50,8 @@ class PathPlanner:
         return self._grid
 
     @property
-    def graph(self):
+    def graph(self) -> A.GridGraph:
+        """The grid's 8-connected graph with its ``length`` and ``weight`` edge costs (built once)."""
         if self._graph is None:
             self._graph = A.grid_graph(self.grid, self.params.buffer_m, self.params.buffer_cost)
         return self._graph
