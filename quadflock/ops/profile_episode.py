@@ -39,7 +39,7 @@ _RULES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("wbc", ("proxsuite", "pinocchio", "agent/wbc", "agent/locomotion", "agent/gait", "agent/swing",
              "agent/footsteps", "agent/state", "agent/stand", "agent/controller", "agent/runtime")),
     ("transport", ("common/transport", "common/msgs", "common/keys", "common/faults", "rosbags")),
-    ("planner", ("/planner/", "networkx")),
+    ("planner", ("/planner/",)),
 )
 
 
