@@ -332,6 +332,24 @@ def test_baseline_controller_halves(controller):
 
 
 @pytest.mark.parametrize("controller", ["euclid_lip", "wbc_cbf"])
+def test_baselines_read_hocbf_obstacle_radius(controller):
+    """hocbf.obstacle_radius false (the paper's point obstacles, as under --preset paper): the
+    baseline's obstacle threshold is d_th to the centre, not d_th + r."""
+    robot = ROBOT.model_copy(update={"hocbf": ROBOT.hocbf.model_copy(update={"obstacle_radius": False})})
+    agent = AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0])
+    ctl = LocomotionController(robot, a1.srb_params(robot), agent, name=controller, n_neighbours=1, n_obstacles=2)
+    ctl.plan(_measurement(), _context())
+    if controller == "wbc_cbf":
+        np.testing.assert_allclose(ctl._packet.cbf[2], [0.6, 0.6, 0.6])
+    else:
+        obs = ctl.planner.nmpc._slots(np.zeros(12), None, _context().obstacles, None)[2]
+        np.testing.assert_allclose(obs[0], [0.0, 1.0, 0.6])  # the near obstacle: d_th, its radius left out
+        default = LocomotionController(ROBOT, a1.srb_params(ROBOT), agent, name=controller, n_neighbours=1,
+                                       n_obstacles=2).planner.nmpc._slots(np.zeros(12), None, _context().obstacles, None)[2]
+        np.testing.assert_allclose(default[0], [0.0, 1.0, 0.75])
+
+
+@pytest.mark.parametrize("controller", ["euclid_lip", "wbc_cbf"])
 def test_baseline_plan_half_in_the_nmpc_child_process(controller, tmp_path):
     """The multi-process agent's path (nmpc_process.RemotePlanner): the child builds the baseline's
     planner from the scenario's controller and answers with its packet."""

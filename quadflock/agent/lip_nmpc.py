@@ -24,7 +24,7 @@ Problem (N = ``baselines.euclid_lip.horizon`` stages of ``nmpc.ts_s``)::
          + sum_{k=0}^{N-1} r_acc ||a_k||^2 + r_lambda ||lambda_k||^2
     s.t. LIP dynamics, COP in the stance support, friction,
          ||p_k - p_hat_j,k|| >= d_th + margin_j     k = 1..N, every neighbour slot (OSDCP predictions)
-         ||p_k - o_l|| >= d_th + r_l                k = 1..N, every obstacle slot
+         ||p_k - o_l|| >= d_th + r_l                k = 1..N, every obstacle slot (r_l = 0: hocbf.obstacle_radius false)
 
 (squared, so smooth). The range cut and fixed nearest-first slots of ``slots.py`` (same
 ``hocbf`` ranges and slot counts as the SRB NMPC): the problem is built once, every changing quantity is a
@@ -205,6 +205,7 @@ class LipNmpc:
         self.w2 = G0 / self.height
         self.mu = robot_cfg.contact.mu
         self.d_th = robot_cfg.hocbf.d_th
+        self.obstacle_radius = robot_cfg.hocbf.obstacle_radius  # d_th + r_l, or d_th to the centre
         self.neighbour_range_m, self.obstacle_range_m = robot_cfg.hocbf.neighbour_range_m, \
             robot_cfg.hocbf.obstacle_range_m
         self.n_neighbours, self.n_obstacles = int(n_neighbours), int(n_obstacles)
@@ -294,6 +295,8 @@ class LipNmpc:
                                               self.n_obstacles, self.N, self.neighbour_range_m,
                                               self.obstacle_range_m)
         obs = obs.copy()
+        if not self.obstacle_radius:  # hocbf.obstacle_radius false: the paper's point obstacles (the range cut keeps r)
+            obs[:, 2] = 0.0
         obs[:, 2] += self.d_th
         return nb, mrg + self.d_th, obs, act, sel
 

@@ -99,6 +99,7 @@ class LocomotionPlanner:
         self.cbf_rows = "com_distance_cbf" in spec.wbc_extras  # the packet carries the WBC's CBF points
         self.consensus_only = spec.slots.nmpc_team == "consensus"
         self.d_th = robot.hocbf.d_th
+        self.obstacle_radius = robot.hocbf.obstacle_radius  # wbc_cbf rows: d_th + r_l, or d_th to the centre
         self.cbf_range_m = robot.baselines.wbc_cbf.obstacle_range_m
         self.nmpc = spec.planner(robot, srb, n_neighbours, n_obstacles)
         self.N = self.nmpc.N
@@ -267,7 +268,8 @@ class LocomotionPlanner:
         n_neighbours neighbours at t0, no range cut, then the nearest n_obstacles obstacles within
         ``cbf_range_m`` of the surface): positions at t0 (a
         neighbour's from OSDCP, its estimate at t0), velocities (a neighbour's from its first
-        predicted step, a held one's 0), thresholds d_th + margin (neighbour) or + radius, mask."""
+        predicted step, a held one's 0), thresholds d_th + margin (neighbour) or + radius
+        (obstacle, where ``hocbf.obstacle_radius``), mask."""
         J, L = self.n_neighbours, self.n_obstacles
         pts, vel = np.zeros((J + L, 2)), np.zeros((J + L, 2))
         thr, act = np.full(J + L, self.d_th), np.zeros(J + L)
@@ -287,7 +289,8 @@ class LocomotionPlanner:
         if L and len(obs):
             pk = slots.pick(slots.surface_distance(obs, p0), self.cbf_range_m, L)
             pts[J:J + pk.used] = obs[pk.idx, :2]
-            thr[J:J + pk.used] += obs[pk.idx, 2]
+            if self.obstacle_radius:  # hocbf.obstacle_radius false: the paper's point obstacles
+                thr[J:J + pk.used] += obs[pk.idx, 2]
             act[J:J + pk.used] = 1.0
         return pts, vel, thr, act
 

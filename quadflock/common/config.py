@@ -180,8 +180,9 @@ class HocbfCfg(_Strict):
     max_obstacles: Annotated[int, Field(ge=0, le=64)] = 8
     max_neighbours: Annotated[int, Field(ge=0, le=16)] = 3
     # ours: h^{i,l} = ||g(x^i) - o^l|| - d_th - r_l (the obstacle's radius widens its threshold);
-    # False: the paper's point obstacles, h^{i,l} = ||g(x^i) - o^l|| - d_th (eq. 6). The SRB NMPC's
-    # HOCBF only; the range cut measures to the surface either way
+    # False: the paper's point obstacles, h^{i,l} = ||g(x^i) - o^l|| - d_th (eq. 6). Every
+    # controller's obstacle distance reads it (the SRB NMPC's HOCBF, euclid_lip's distance
+    # constraint, wbc_cbf's CBF rows); the range cut measures to the surface either way
     obstacle_radius: bool = True
 
 

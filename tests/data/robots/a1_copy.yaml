@@ -63,7 +63,8 @@ deviations:
     iterations (the paper's) is kept as nmpc.solver: ipopt to compare.
   hocbf.obstacle_radius: >-
     The scenarios' obstacles are cylinders of radius r_l, not points: the obstacle's radius widens
-    d_th in h^{i,l} (||g(x^i) - o^l|| - d_th - r_l) so that d_th is kept to its surface.
+    d_th in h^{i,l} (||g(x^i) - o^l|| - d_th - r_l) so that d_th is kept to its surface. The
+    baselines' obstacle distances (euclid_lip's constraint, wbc_cbf's CBF rows) read the same switch.
   consensus.w: >-
     With the paper's 1e9 the LJ term outweighs tracking by ~1e6 (its radial stiffness
     w U''(2^(1/6) sigma) = 4e12 per stage against P_p = 1e7) and the OSDCP neighbours
