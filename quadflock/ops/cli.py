@@ -507,6 +507,29 @@ def bench_lateral(speeds: str = typer.Option("0.3,0.6,0.9", "--speeds", help="si
     print_report("Sideways trot", report, out)
 
 
+@bench_app.command("stress")
+def bench_stress(scenarios: str = typer.Option("swap_circle,cross_square,squeeze_wall", "--scenarios",
+                                               help="shipped scenarios (configs/scenarios), comma-separated"),
+                 overrides: list[str] = typer.Option([], "--set", help="robot config override SECTION.FIELD=VALUE "
+                                                     "(repeatable)"),
+                 out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
+    """Teams pressed sideways (issue 19): each stress scenario in-process, whether every robot
+    reached without a fall or a contact and kept d_th - 0.05 m."""
+    from ..bench import stress as stress_bench
+    from ..common.config import parse_override
+    from .bench import print_report
+
+    try:
+        names = tuple(n.strip() for n in scenarios.split(",") if n.strip())
+        ov: dict = {}
+        for section, field, value in (parse_override(o) for o in overrides):
+            ov.setdefault(section, {})[field] = value
+        report = stress_bench.run(names, ov or None)
+    except (ConfigError, ValueError) as exc:
+        _fail(str(exc))
+    print_report("Stress scenarios", report, out)
+
+
 @bench_app.command("loop")
 def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulated seconds"),
                record: bool = typer.Option(True, "--record/--no-record"),

@@ -1,0 +1,50 @@
+"""Issue 19's stress scenarios (quadflock/bench/stress.py): the verdict from a summary, and, in
+the slow suite, each shipped scenario walked by the default config."""
+from __future__ import annotations
+
+import pytest
+
+from quadflock.bench import stress
+from quadflock.common.config import CONFIG_DIR, load_scenario
+
+
+def _summary(rr=0.7, ro=0.9, fell=False, reached=True, collisions=()):
+    return {"agents": {"1": {"reached": reached, "fell": fell}, "2": {"reached": True, "fell": False}},
+            "min_robot_robot_distance_m": rr, "min_robot_obstacle_distance_m": ro,
+            "collisions": [{"kind": k} for k in collisions], "sim_time_s": 12.0}
+
+
+def test_verdict_passes_only_a_clean_arrival_that_kept_d_th():
+    assert stress.verdict(_summary(), 0.6, 0.12)["passed"]
+    assert stress.verdict(_summary(rr=0.551), 0.6, 0.12)["passed"]  # d_th - 0.05 is kept
+    for bad, why in ((_summary(rr=0.54), "rr_kept"), (_summary(ro=0.66), "obstacle_kept"),
+                     (_summary(fell=True), "fell"), (_summary(reached=False), "reached"),
+                     (_summary(collisions=("robot-robot",)), "contacts")):
+        row = stress.verdict(bad, 0.6, 0.12)
+        assert not row["passed"], why
+    # a shin on a block is walking, not a contact; point obstacles measure to the centre
+    assert stress.verdict(_summary(collisions=("body-ground",)), 0.6, 0.12)["passed"]
+    assert stress.verdict(_summary(ro=0.66), 0.6, 0.0)["passed"]
+
+
+@pytest.mark.parametrize("name", stress.SCENARIOS)
+def test_stress_scenarios_are_shipped_and_crowded(name):
+    """Each is a team of at least two whose straight lines meet: some pair of start-goal segments
+    comes within d_th of each other (the references alone would not keep the team apart)."""
+    import numpy as np
+
+    scn = load_scenario(CONFIG_DIR / "scenarios" / f"{name}.yaml")
+    assert len(scn.agents) >= 2 and scn.controller == "hocbf_dnmpc"
+    s = np.linspace(0.0, 1.0, 201)[:, None]
+    lines = [np.asarray(a.start[:2]) + s * (np.asarray(a.goal) - np.asarray(a.start[:2])) for a in scn.agents]
+    nearest = min(float(np.min(np.hypot(*(lines[i] - lines[j]).T)))
+                  for i in range(len(lines)) for j in range(i + 1, len(lines)))
+    assert nearest < 0.6
+
+
+# slow: each is a whole team episode (22-40 simulated seconds of two to four robots)
+@pytest.mark.slow
+@pytest.mark.parametrize("name", stress.SCENARIOS)
+def test_stress_scenario_every_robot_reaches_clear_of_d_th(name):
+    row = stress.run_one(name)
+    assert row["passed"], row
