@@ -23,6 +23,7 @@ from rich.table import Table
 
 from ..agent.consensus import lj_equilibrium
 from ..common.config import ScenarioConfig, load_robot, parse
+from .procs import stack_processes
 
 console = Console()
 
@@ -66,7 +67,7 @@ class ProcTrack:
 
 
 class Sampler(threading.Thread):
-    """Samples the run's processes (run.json's pids and their children) until stopped."""
+    """Samples the run's processes (``procs.stack_processes``: the services and their children) until stopped."""
 
     def __init__(self, run_dir: Path, period_s: float):
         super().__init__(name="soak-sampler", daemon=True)
@@ -75,27 +76,9 @@ class Sampler(threading.Thread):
         self.stop = threading.Event()
         self.t0 = time.monotonic()
 
-    def _procs(self) -> list[tuple[str, psutil.Process]]:
-        try:
-            run = json.loads((self.run_dir / "run.json").read_text())
-        except (OSError, ValueError):
-            return []
-        out = []
-        for name, svc in run.get("services", {}).items():
-            pid = svc.get("pid")
-            if not pid:
-                continue
-            try:
-                p = psutil.Process(pid)
-                out.append((name, p))
-                out += [(f"{name}/{c.name()}:{c.pid}", c) for c in p.children(recursive=True)]
-            except psutil.Error:
-                continue
-        return out
-
     def sample(self) -> None:
         now = time.monotonic() - self.t0
-        for name, p in self._procs():
+        for name, p in stack_processes(self.run_dir):
             try:
                 with p.oneshot():
                     row = (now, p.memory_info().rss / 2**20, p.num_threads(), p.num_fds())
