@@ -19,6 +19,7 @@ from ..common import msgs
 from ..common.config import CONFIG_DIR
 from ..common.keys import Keys
 from ..common.transport import InprocBus, InprocTransport, Transport, ZenohTransport
+from .procs import CpuSampler
 
 console = Console()
 
@@ -237,7 +238,10 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
     ``rerun``: the sim-host's live dashboard sink (``save:PATH`` etc.; empty: off). ``security``:
     ``none`` (peers), or the compose ``security.identity`` (``usrpwd``: user/password, ``tls``:
     mutual TLS), both with the team's ACL on the sim-host as router (loopback, a free port).
-    ``std_topics``: the sim-host's ROS 2 standard messages (simhost/ros2_publisher.py) on or off."""
+    ``std_topics``: the sim-host's ROS 2 standard messages (simhost/ros2_publisher.py) on or off.
+    The CPU budget (docs/notes/cpu_budget.md): CPU s per simulated s per process and per kind of process
+    (``cpu_by_process``, ``cpu_by_kind``; procs.CpuSampler's samples, 5 a second), beside each agent's
+    WBC tick and NMPC solve times (``agent_timing``) and the rusage total (``cpu_s_per_sim_s``)."""
     import yaml
 
     from ..common.config import load_scenario, parse
@@ -270,7 +274,12 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
         # the bar's peer joins only a security-less team (under the ACL it would need an identity)
         with ZenohClockProgress("bench loop", duration_s, compose.team, enabled=progress and security == "none"):
             cpu0 = _cpu_s()
-            code = launcher.up()
+            sampler = CpuSampler(Path(tmp) / "run", {n: s.role for n, s in compose.services.items()})
+            sampler.start()
+            try:
+                code = launcher.up()
+            finally:
+                sampler.stop()
             cpu_s = _cpu_s() - cpu0
         summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
     ticks = summary["sim_time_s"] * 1000.0
@@ -298,8 +307,70 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
                   "-" if res["worst_neighbour_plan_age_steps"] is None
                   else f"{res['worst_neighbour_plan_age_steps']} / {res['worst_neighbour_plan_age_s']:.3f}")
     console.print(table)
+    if summary["sim_time_s"]:
+        res.update(_cpu_budget(sampler.by_process(), cpu_s, summary["sim_time_s"]))
+        res["agent_timing"] = _agent_timing(summary, compose)
+        console.print(_budget_table(res))
     console.print(json.dumps(res))
     return res
+
+
+KIND_ORDER = ("simhost", "agent", "nmpc", "planner", "recorder", "other")
+KIND_LABEL = {"simhost": "sim-host", "agent": "agent", "nmpc": "NMPC child", "planner": "planner",
+              "recorder": "recorder", "other": "launcher / other"}
+
+
+def _cpu_budget(by_process: dict[str, tuple[str, float]], cpu_s: float, sim_s: float) -> dict:
+    """CPU s per simulated s per process (``CpuSampler.by_process``) and summed per kind, their sum, and
+    the remainder of the rusage total ``cpu_s`` that the samples missed (processes' last interval)."""
+    procs = {n: {"kind": k, "cpu_s_per_sim_s": c / sim_s} for n, (k, c) in sorted(by_process.items())}
+    kinds: dict[str, float] = {}
+    for p in procs.values():
+        kinds[p["kind"]] = kinds.get(p["kind"], 0.0) + p["cpu_s_per_sim_s"]
+    attributed = sum(kinds.values())
+    return {"cpu_by_kind": {k: kinds[k] for k in sorted(kinds, key=KIND_ORDER.index)}, "cpu_by_process": procs,
+            "cpu_attributed_s_per_sim_s": attributed, "cpu_unattributed_s_per_sim_s": cpu_s / sim_s - attributed}
+
+
+def _agent_timing(summary: dict, compose) -> dict:
+    """Each agent service's own figures from summary.json: WBC tick and NMPC solve ms (median, p99, count)."""
+    out = {}
+    for n, svc in compose.services.items():
+        a = summary["agents"].get(str(svc.id)) if svc.role == "agent" else None
+        if a is not None:
+            out[n] = {"wbc_tick_ms": a.get("wbc_tick_ms"), "nmpc_solve_ms": a.get("nmpc_solve_ms")}
+    return out
+
+
+def _timing_cells(st: dict | None) -> list[str]:
+    """'median / p99' and the count of a TimingStats figure, or dashes."""
+    if not st:
+        return ["-", "-"]
+    return [f"{st['median']:.3f} / {st['p99']:.3f}", str(st["count"])]
+
+
+def _budget_table(res: dict) -> Table:
+    """``loop_bench``'s CPU budget: per kind and per process, CPU s per sim s and share of the total,
+    beside each agent's WBC tick and NMPC solve times; the sum, the rusage total, the remainder."""
+    total = res["cpu_s_per_sim_s"]
+    table = Table(title="CPU budget: CPU s (user + sys) per simulated s; agents' WBC tick and NMPC solve, "
+                        "ms median / p99")
+    table.add_column("kind / process")
+    for c in ("CPU s / sim s", "share", "WBC tick ms", "ticks", "NMPC solve ms", "solves"):
+        table.add_column(c, justify="right")
+    for kind, cpu in res["cpu_by_kind"].items():
+        table.add_row(KIND_LABEL.get(kind, kind), f"{cpu:.3f}", f"{cpu / total:.1%}", *[""] * 4, style="bold")
+        for name, p in res["cpu_by_process"].items():
+            if p["kind"] == kind:
+                t = res["agent_timing"].get(name, {})
+                cells = _timing_cells(t.get("wbc_tick_ms")) + _timing_cells(t.get("nmpc_solve_ms")) if t else [""] * 4
+                table.add_row(f"  {name}", f"{p['cpu_s_per_sim_s']:.3f}", f"{p['cpu_s_per_sim_s'] / total:.1%}", *cells)
+    att, rest = res["cpu_attributed_s_per_sim_s"], res["cpu_unattributed_s_per_sim_s"]
+    table.add_section()
+    table.add_row("sum over kinds", f"{att:.3f}", f"{att / total:.1%}", *[""] * 4)
+    table.add_row("total (rusage)", f"{total:.3f}", "100.0%", *[""] * 4)
+    table.add_row("unattributed", f"{rest:.3f}", f"{rest / total:.1%}", *[""] * 4)
+    return table
 
 
 def _cpu_s() -> float:

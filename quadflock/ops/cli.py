@@ -542,7 +542,8 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
                std_topics: bool = typer.Option(True, "--std-topics/--no-std-topics",
                                                help="the sim-host's ROS 2 standard messages (JointState, /tf, ...)")) -> None:
     """The whole stack in lockstep over Zenoh (default: sim-host and two PD agents): sim seconds per wall second,
-    share of missed ticks; with several --security, each in turn and its ratio to the none runs."""
+    share of missed ticks, the CPU budget per process kind (sim-host, agents, NMPC children, recorder, launcher)
+    beside the agents' WBC tick and NMPC solve times; with several --security, each in turn and its ratio to the none runs."""
     from .bench import LOOP_SECURITY, loop_bench, loop_security_bench
 
     bad = [s for s in security if s not in LOOP_SECURITY]

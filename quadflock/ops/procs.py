@@ -8,6 +8,8 @@ as ``launcher/<executable>:<pid>``. ``quadflock bench soak`` and ``bench loop`` 
 from __future__ import annotations
 
 import json
+import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 import psutil
@@ -53,3 +55,79 @@ def stack_processes(run_dir: Path, with_launcher: bool = False) -> list[tuple[st
         except psutil.Error:
             continue
     return out
+
+
+def process_kind(name: str, roles: dict[str, str], proc: psutil.Process) -> str:
+    """The kind of the process ``name`` of ``stack_processes``: its service's role (``simhost``, ``agent``,
+    ``recorder``, ``planner``) for a service; ``nmpc`` for an agent's multiprocessing child (``spawn_main``
+    in its command line, as ops/chaos.py's ``nmpc_children``); ``other`` for the launcher and the rest."""
+    service, _, child = name.partition("/")
+    role = roles.get(service)
+    if not child:
+        return role or "other"
+    if role == "agent":
+        try:
+            if "spawn_main" in " ".join(proc.cmdline()):
+                return "nmpc"
+        except psutil.Error:
+            pass
+    return "other"
+
+
+@dataclass
+class ProcCpu:
+    name: str
+    kind: str
+    base_s: float  # CPU s (user + sys) when the sampler was made: the launcher's, which ran before; else 0
+    last_s: float  # CPU s at the last sample that found the process
+
+
+class CpuSampler(threading.Thread):
+    """Every ``period_s`` wall seconds, each live process of the run's CPU time (user + sys, its own
+    threads, not its children's), kept per process (pid and start time) until stopped; ``stop()``
+    samples once more. Made in the launcher's process (``Launcher.up`` runs in it): the launcher's CPU
+    counts from then on, every other process's from its start. The CPU a process spends between the
+    last sample that finds it and its exit is lost (at most one interval), as is all of a process that
+    lives less than one interval."""
+
+    def __init__(self, run_dir: Path, roles: dict[str, str], period_s: float = 0.2):
+        super().__init__(name="cpu-sampler", daemon=True)
+        self.run_dir, self.roles, self.period_s = run_dir, roles, period_s
+        self.procs: dict[tuple[int, float], ProcCpu] = {}
+        me = psutil.Process()
+        t = me.cpu_times()
+        self._base = {(me.pid, me.create_time()): t.user + t.system}
+        self._done = threading.Event()
+
+    def sample(self) -> None:
+        """One pass over the run's processes: each one's CPU time so far."""
+        for name, p in stack_processes(self.run_dir, with_launcher=True):
+            try:
+                t = p.cpu_times()
+                key = (p.pid, p.create_time())
+            except psutil.Error:
+                continue
+            tr = self.procs.get(key)
+            if tr is None or tr.name != name:  # first seen, or named by run.json since
+                self.procs[key] = ProcCpu(name, process_kind(name, self.roles, p), self._base.get(key, 0.0),
+                                          t.user + t.system)
+            else:
+                tr.last_s = t.user + t.system
+
+    def run(self) -> None:
+        while not self._done.wait(self.period_s):
+            self.sample()
+
+    def stop(self) -> None:
+        """Stops the thread and takes the last sample."""
+        self._done.set()
+        self.join()
+        self.sample()
+
+    def by_process(self) -> dict[str, tuple[str, float]]:
+        """name -> (kind, CPU s since the sampler was made), summed over a name's processes (a restarted service's)."""
+        out: dict[str, tuple[str, float]] = {}
+        for tr in self.procs.values():
+            _, s = out.get(tr.name, (tr.kind, 0.0))
+            out[tr.name] = (tr.kind, s + tr.last_s - tr.base_s)
+        return out
