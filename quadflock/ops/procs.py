@@ -76,6 +76,8 @@ def process_kind(name: str, roles: dict[str, str], proc: psutil.Process) -> str:
 
 @dataclass
 class ProcCpu:
+    """One process's CPU as the sampler saw it."""
+
     name: str
     kind: str
     base_s: float  # CPU s (user + sys) when the sampler was made: the launcher's, which ran before; else 0
