@@ -1,7 +1,10 @@
 """ROS 2 CDR messages on the wire (and, byte for byte, in the MCAP log).
 
 The ``.msg`` files beside this module are the definitions; `rosbags` builds the
-(de)serialisers from them. ``decode`` is the one gate every received payload goes
+(de)serialisers from them. The fixed-size per-tick types (LowState, LowCmd, Odom) take a
+cheap path (``fixed.py``: one struct pack, one ``np.frombuffer``) laid out from the same
+definitions, byte for byte rosbags' (its fallback for anything it cannot do exactly as
+rosbags does). ``decode`` is the one gate every received payload goes
 through: a truncated, malformed, wrong-shape or non-finite payload raises
 ``MessageError`` (one line, naming the type and the field) and must be dropped and
 counted by the caller, never acted on.
@@ -15,6 +18,8 @@ from typing import Any
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+from . import fixed
 
 PACKAGE = "quadflock_msgs"
 MSG_DIR = Path(__file__).resolve().parent
@@ -67,8 +72,25 @@ def cls(short: str):
     return typestore().types[typename(short)]
 
 
-def encode(msg: Any, short: str) -> bytes:
+@lru_cache(maxsize=None)
+def _fixed_codec(short: str) -> fixed.FixedCodec | None:
+    """The cheap codec of a fixed-size type (None for the others), its length checked against rosbags'."""
+    codec = fixed.build(cls(short), typestore().fielddefs[typename(short)][1])
+    if codec is not None and codec.size != fixed_size(short):
+        raise AssertionError(f"{short}: fixed layout {codec.size} bytes, rosbags {fixed_size(short)}")
+    return codec
+
+
+def _encode_generic(msg: Any, short: str) -> bytes:
+    """rosbags' serialiser: every type, and whatever the fixed codec declines."""
     return bytes(typestore().serialize_cdr(msg, typename(short)))
+
+
+def encode(msg: Any, short: str) -> bytes:
+    """The CDR payload (little-endian, with its header) of a message."""
+    codec = _fixed_codec(short)
+    out = codec.encode(msg) if codec is not None else None
+    return out if out is not None else _encode_generic(msg, short)
 
 
 _FLOATS = ("float32", "float64")
@@ -120,18 +142,31 @@ def fixed_size(short: str) -> int:
             kw[name] = np.zeros(arg[1], bool if arg[0][1][0] == "bool" else float)
         else:
             raise TypeError(f"{short}.{name}: not a fixed-size field")
-    return len(encode(cls(short)(**kw), short))
+    return len(_encode_generic(cls(short)(**kw), short))
+
+
+def _decode_generic(payload: bytes | bytearray | memoryview, short: str) -> Any:
+    """rosbags' deserialiser and the finite check: every type, and whatever the fixed codec declines
+    (a big-endian payload, a length rosbags may refuse). The oracle of the fixed path's tests."""
+    try:
+        msg = typestore().deserialize_cdr(bytes(payload), typename(short))
+    except Exception as exc:  # rosbags raises several types for bad bytes
+        raise MessageError(f"{short}: malformed payload ({len(payload)} bytes): {type(exc).__name__}") from None
+    _check_finite(msg, short)
+    return msg
 
 
 def decode(payload: bytes | bytearray | memoryview, short: str) -> Any:
     """Deserialise and validate; raise MessageError on anything not to be acted on."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise MessageError(f"{short}: payload is {type(payload).__name__}, not bytes")
-    try:
-        msg = typestore().deserialize_cdr(bytes(payload), typename(short))
-    except Exception as exc:  # rosbags raises several types for bad bytes
-        raise MessageError(f"{short}: malformed payload ({len(payload)} bytes): {type(exc).__name__}") from None
-    _check_finite(msg, short)
+    codec = _fixed_codec(short)
+    got = codec.decode(bytes(payload)) if codec is not None else None
+    if got is None:
+        return _decode_generic(payload, short)
+    msg, finite = got
+    if not finite:
+        _check_finite(msg, short)  # raises, naming the first non-finite field
     return msg
 
 
