@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 
 import warnings
 
@@ -436,3 +437,260 @@ def test_message_error_is_one_line_and_names_the_type():
     s = str(ei.value)
     assert s.startswith("LowCmd") and "\n" not in s
     assert issubclass(MessageError, ValueError)
+
+
+# --------------------------------------------------------------------------- the fixed-size fast path
+# The fixed-size types (the per-tick LowState, LowCmd and Odom; TimingStats) take ``msgs.fixed``
+# (one struct pack, one np.frombuffer); rosbags' generic path (``_encode_generic``/``_decode_generic``)
+# is the oracle: the same bytes out, the same message (field for field, dtype, flags, bool bytes)
+# or the same MessageError text back.
+FIXED = ("LowState", "LowCmd", "Odom", "TimingStats")
+
+
+def test_fixed_codec_serves_the_fixed_size_types_only():
+    for short in TYPES:
+        codec = msgs._fixed_codec(short)
+        assert (codec is not None) == (short in FIXED), short
+        if codec is not None:
+            m = _sample(short)
+            assert codec.size == msgs.fixed_size(short)
+            assert codec.encode(m) is not None and codec.decode(msgs._encode_generic(m, short)) is not None
+
+
+def _raw_scalar(base: str):
+    """Any value of a base type, non-finite floats included (encode does not check them)."""
+    if base in _FLOATS:
+        return st.floats(width=64 if base == "float64" else 32)
+    ranges = {**_INT_RANGES, "char": _INT_RANGES["uint8"], "byte": _INT_RANGES["int8"]}  # as rosbags packs them
+    return st.booleans() if base == "bool" else st.integers(*ranges[base])
+
+
+@st.composite
+def raw_messages(draw, short: str, store=None, name=None):
+    """A message of a fixed-size type with any field values: non-finite floats, bool arrays of any
+    byte (rosbags copies them as they are)."""
+    store = msgs.typestore() if store is None else store
+    name = msgs.typename(short) if name is None else name
+    values = {}
+    for fname, (node, arg) in store.fielddefs[name][1]:
+        if node == 1:
+            values[fname] = draw(_raw_scalar(arg[0]))
+        else:
+            (_b, (base, _)), n = arg
+            if base == "bool":
+                values[fname] = np.array(draw(st.lists(st.integers(0, 255), min_size=n, max_size=n)), np.uint8).view(bool)
+            else:
+                values[fname] = np.array(draw(st.lists(_raw_scalar(base), min_size=n, max_size=n)), _NP[base])
+    return store.types[name](**values)
+
+
+def assert_identical_msgs(a, b) -> None:
+    """Field for field the same object kinds: scalars' types and bits, arrays' dtype, shape, bytes and flags."""
+    assert type(a) is type(b)
+    for fname in (f.name for f in dataclasses.fields(a)):
+        x, y = getattr(a, fname), getattr(b, fname)
+        assert type(x) is type(y), fname
+        if isinstance(x, np.ndarray):
+            assert (x.dtype, x.shape, x.tobytes()) == (y.dtype, y.shape, y.tobytes()), fname
+            assert (x.flags.writeable, x.flags.aligned, x.flags.c_contiguous) == \
+                   (y.flags.writeable, y.flags.aligned, y.flags.c_contiguous), fname
+        elif isinstance(x, float):
+            assert struct.pack("<d", x) == struct.pack("<d", y), fname
+        else:
+            assert x == y, fname
+
+
+def _outcome(fn, *args):
+    """('ok', result) or ('error', exception class, its text)."""
+    try:
+        return ("ok", fn(*args))
+    except Exception as exc:  # noqa: BLE001 - compared, not swallowed
+        return ("error", type(exc), str(exc))
+
+
+def _decode_today(payload, short: str):
+    """The gate as it was before the fast path: the type check, then rosbags and the finite check."""
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise MessageError(f"{short}: payload is {type(payload).__name__}, not bytes")
+    return msgs._decode_generic(payload, short)
+
+
+def assert_same_decode(payload, short: str) -> None:
+    got, want = _outcome(msgs.decode, payload, short), _outcome(_decode_today, payload, short)
+    if want[0] == "error":
+        assert want[1] is MessageError and got == want
+    else:
+        assert got[0] == "ok", got
+        assert_identical_msgs(got[1], want[1])
+
+
+@pytest.mark.parametrize("short", FIXED)
+@SETTINGS
+@given(data=st.data())
+def test_fixed_encode_is_rosbags_bytes(short, data):
+    m = data.draw(raw_messages(short))
+    assert msgs._fixed_codec(short).encode(m) is not None
+    assert msgs.encode(m, short) == msgs._encode_generic(m, short)
+
+
+ODD_ARRAYS = {  # an array field as a caller might get it wrong: rosbags packs some (raw bytes), refuses others
+    "int64": lambda v: v.view(np.int64) if v.dtype == np.float64 else v.astype(np.int64),
+    "float32": lambda v: v.astype(np.float32),
+    "list": list,
+    "short": lambda v: v[:-1],
+    "long": lambda v: np.r_[v, v[:1]],
+    "strided": lambda v: np.repeat(v, 2)[::2],
+    "2d": lambda v: v[:, None],
+    "uint8": lambda v: v.view(np.uint8)[: len(v)],
+    "masked": lambda v: np.ma.masked_array(v, mask=v != v),
+    "big-endian": lambda v: v.astype(v.dtype.newbyteorder(">")),
+}
+
+
+@pytest.mark.parametrize("short", ("LowState", "LowCmd", "Odom"))
+@SETTINGS
+@given(data=st.data(), how=st.sampled_from(sorted(ODD_ARRAYS)),
+       scalar=st.sampled_from([None, -1, 2**64, 1.5, "x", np.float64(2.0), np.uint8(3), True]))
+def test_fixed_encode_of_odd_fields_is_rosbags_outcome(short, data, how, scalar):
+    """Arrays of another dtype, length, stride or kind, scalars out of range or of another type:
+    the same bytes as rosbags, or the same exception."""
+    m = data.draw(raw_messages(short))
+    names = [n for n, _ in fields_of(short, 3)]
+    with np.errstate(over="ignore"):
+        odd = ODD_ARRAYS[how](getattr(m, data.draw(st.sampled_from(names))))
+    setattr(m, data.draw(st.sampled_from(names)), odd)
+    if scalar is not None:
+        setattr(m, data.draw(st.sampled_from([n for n, _ in fields_of(short, 1)])), scalar)
+    got, want = _outcome(msgs.encode, m, short), _outcome(msgs._encode_generic, m, short)
+    assert got[:2] == want[:2]
+
+
+def fields_of(short: str, node: int):
+    return [(name, arg) for name, n, arg in fields(short) if n == node]
+
+
+def _payloads(short: str):
+    """Valid payloads, random bytes of an accepted length (either header), truncations,
+    extensions, bit flips, non-finite values, any bytes at all."""
+    size = msgs.fixed_size(short)
+    valid = raw_messages(short).map(lambda m: msgs._encode_generic(m, short))
+    header = st.sampled_from([b"\x00\x01", b"\x00\x00", b"\x01\x00", b"\x00\x02"]).flatmap(
+        lambda h: st.binary(min_size=2, max_size=2).map(lambda o: h + o))
+    right_length = st.tuples(header, st.integers(size - 4, size - 1).flatmap(
+        lambda n: st.binary(min_size=n, max_size=n))).map(b"".join)
+
+    @st.composite
+    def cut(draw):
+        b = draw(valid)
+        return b[:draw(st.integers(0, len(b) - 1))]
+
+    @st.composite
+    def extended(draw):
+        return draw(valid) + draw(st.one_of(st.binary(min_size=1, max_size=64), st.just(b"\xff" * 4096)))
+
+    @st.composite
+    def flipped(draw):
+        b = bytearray(draw(valid))
+        for _ in range(draw(st.integers(1, 8))):
+            i = draw(st.integers(0, len(b) - 1))
+            b[i] ^= 1 << draw(st.integers(0, 7)) if draw(st.booleans()) else draw(st.integers(0, 255))
+        return bytes(b)
+
+    return st.one_of(valid, right_length, cut(), extended(), flipped(), st.binary(max_size=2 * size))
+
+
+@pytest.mark.parametrize("short", FIXED)
+@settings(SETTINGS, max_examples=400)
+@given(data=st.data())
+def test_fixed_decode_is_rosbags_outcome(short, data):
+    p = data.draw(_payloads(short))
+    assert_same_decode(p, short)
+    assert_same_decode(bytearray(p), short)
+    assert_same_decode(memoryview(p), short)
+
+
+@pytest.mark.parametrize("short", FIXED)
+@SETTINGS
+@given(data=st.data(), bad=st.sampled_from([math.nan, -math.nan, math.inf, -math.inf]))
+def test_fixed_decode_of_a_non_finite_value_is_rosbags_error(short, data, bad):
+    m = data.draw(messages(short))
+    name, arg = data.draw(st.sampled_from([(n, a) for n, node, a in fields(short)
+                                           if node in (1, 3) and (a[0] if node == 1 else a[0][1][0]) in _FLOATS]))
+    v = getattr(m, name)
+    if isinstance(v, np.ndarray):
+        v = v.copy()
+        v[data.draw(st.integers(0, v.size - 1))] = bad
+    else:
+        v = bad
+    setattr(m, name, v)
+    with pytest.raises(MessageError, match=f"{short}.{name}: non-finite"):
+        msgs.decode(msgs.encode(m, short), short)
+    assert_same_decode(msgs.encode(m, short), short)
+
+
+@pytest.mark.parametrize("short", FIXED)
+def test_fixed_decode_of_odd_payload_objects_is_rosbags_outcome(short):
+    """Not bytes at all, memoryviews of another format (their len is not their byte count), another type's bytes."""
+    b = msgs.encode(_sample(short), short)
+    pad = b + b"\0" * (-len(b) % 4)
+    for p in (None, 0, "x", b.hex(), list(b), memoryview(b).cast("B", (len(b),)), memoryview(pad).cast("I"),
+              memoryview(pad[:-4]).cast("I"), *(msgs.encode(_sample(o), o) for o in TYPES)):
+        assert_same_decode(p, short)
+
+
+MIXED = """uint8 a
+float64 b
+bool c
+int16 d
+uint32 e
+char f
+byte g
+float32 h
+int64 i
+bool[3] j
+uint16[3] k
+float32[3] l
+int8 m
+float64[2] n
+float64[1] o
+uint64 p
+bool q
+"""
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    """A type with every primitive at awkward offsets, in a typestore of its own."""
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    from quadflock.common.msgs import fixed
+
+    name = "quadflock_test/msg/Mixed"
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(MIXED, name))
+    codec = fixed.build(store.types[name], store.fielddefs[name][1])
+    assert codec is not None
+    return store, name, codec
+
+
+@SETTINGS
+@given(data=st.data())
+def test_fixed_layout_of_every_primitive_is_rosbags(mixed, data):
+    """Offsets, alignment and dtypes derived from the field definitions, checked on a type made for it:
+    the codec's bytes are rosbags', and its decode of any bytes of an accepted length is rosbags'
+    (bool scalars and bool bytes other than 0/1 included), finite flag and all."""
+    store, name, codec = mixed
+    m = data.draw(raw_messages("", store, name))
+    want = _outcome(lambda: bytes(store.serialize_cdr(m, name)))
+    got = codec.encode(m)
+    assert got == want[1] if want[0] == "ok" else got is None
+    body = data.draw(st.integers(codec.size - 4, codec.size - 1).flatmap(lambda n: st.binary(min_size=n, max_size=n)))
+    raw = b"\x00\x01" + data.draw(st.binary(min_size=2, max_size=2)) + body
+    msg, finite = codec.decode(raw)
+    ref = store.deserialize_cdr(raw, name)
+    assert_identical_msgs(msg, ref)
+    floats = [getattr(ref, f) for f, (node, arg) in store.fielddefs[name][1]
+              if (arg[0] if node == 1 else arg[0][1][0]) in _FLOATS]
+    assert finite == all(np.isfinite(v).all() for v in floats)
+    assert codec.decode(raw[:codec.size - 1]) is None and codec.decode(raw + b"\0" * 4) is None
+    assert codec.decode(b"\x00\x00" + raw[2:]) is None  # big-endian: rosbags' to decode
