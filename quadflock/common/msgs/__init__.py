@@ -1,8 +1,8 @@
 """ROS 2 CDR messages on the wire (and, byte for byte, in the MCAP log).
 
 The ``.msg`` files beside this module are the definitions; `rosbags` builds the
-(de)serialisers from them. The fixed-size per-tick types (LowState, LowCmd, Odom) take a
-cheap path (``fixed.py``: one struct pack, one ``np.frombuffer``) laid out from the same
+(de)serialisers from them. The fixed-size types (the per-tick LowState, LowCmd, Odom) take a
+cheap path (``fixed.py``: one struct pack, one structured-dtype view) laid out from the same
 definitions, byte for byte rosbags' (its fallback for anything it cannot do exactly as
 rosbags does). ``decode`` is the one gate every received payload goes
 through: a truncated, malformed, wrong-shape or non-finite payload raises

@@ -1,14 +1,14 @@
-"""A cheap CDR codec for message types whose fields all have a fixed size (LowState, LowCmd, Odom).
+"""A cheap CDR codec for the types whose fields all have a fixed size (LowState, LowCmd, Odom; TimingStats).
 
 The layout is derived from rosbags' parsed field definitions, as rosbags lays it out:
 little-endian, a 4-byte encapsulation header, each primitive aligned to its own size
 relative to the end of the header, no padding after the last field. Encoding is one
-``struct`` pack (arrays passed in as their raw bytes); decoding is one ``np.frombuffer``
-with a structured dtype whose ``tolist()`` gives the field values as rosbags gives them
-(Python int/float/bool scalars; read-only array views of the payload's bytes, bools
-byte for byte). Anything the codec cannot do exactly as rosbags does (an array of another
-dtype or shape, a big-endian payload, a length rosbags might refuse) it declines with
-``None``, and the caller goes the generic rosbags way.
+``struct`` pack (arrays passed in as their raw bytes); decoding is one structured-dtype
+view of the bytes (``np.ndarray`` over the buffer) whose ``tolist()`` gives the field
+values as rosbags gives them (Python int/float/bool scalars; read-only array views of the
+payload's bytes, bools byte for byte). Anything the codec cannot do exactly as rosbags
+does (an array of another dtype or shape, a big-endian payload, a length rosbags might
+refuse) it declines with ``None``, and the caller goes the generic rosbags way.
 """
 from __future__ import annotations
 
