@@ -116,7 +116,7 @@ def test_other_world_parameters_are_refused(short_eval):
     proc = subprocess.run([QUADFLOCK, "eval", *SHORT_ARGS[:-3], "--distance", "5", "-q", "--out", str(out)],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
-    assert proc.stderr.strip().count("\n") == 0 and "distance=3.0" in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0 and "distance=2.0" in proc.stderr
 
 
 @pytest.mark.parametrize("args, what", [
