@@ -205,8 +205,8 @@ QUAT_NORM2_TOL = 0.2  # an orientation quaternion's squared norm is 1; random by
 
 
 def _check_quat(q: Any, where: str) -> None:
-    with np.errstate(over="ignore", invalid="ignore"):  # huge finite values: inf, refused below
-        n2 = float(q.dot(q))
+    w, x, y, z = q.tolist()  # Python floats: a huge finite value squares to inf (refused below), no warning
+    n2 = w * w + x * x + y * y + z * z
     if not abs(n2 - 1.0) <= QUAT_NORM2_TOL:
         raise MessageError(f"{where}: not a unit quaternion (|q|^2 = {n2:.3g})")
 
