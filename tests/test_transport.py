@@ -269,7 +269,8 @@ def test_zenoh_remote_only(zpair):
     pub_b = b.publisher(f"{root}/k")
     assert _wait(lambda: (pub_b(b"b"), bool(local_remote))[1], timeout=10.0)
     assert set(local_remote) == {b"b"}
-    assert b"a" in local_any and b"b" in local_any
+    # each subscriber's callback runs on its own: b's sample may reach local_any a moment after local_remote
+    assert _wait(lambda: b"b" in local_any, timeout=10.0) and b"a" in local_any
 
 
 @pytest.mark.zenoh

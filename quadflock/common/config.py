@@ -171,7 +171,7 @@ class HocbfCfg(_Strict):
     alpha1: Annotated[float, Field(gt=0, le=1)] = 0.1  # paper V-A
     alpha2: Annotated[float, Field(gt=0, le=1)] = 0.05  # paper V-A
     # "min": one h = min(min_j h_ij, min_l h_il) (paper V-A); "per_pair": one psi_2 >= 0 per slot
-    formulation: Literal["min", "per_pair"] = "min"
+    formulation: Literal["min", "per_pair"] = "per_pair"
     # range cut (ours): obstacles whose surface is farther, neighbours whose predicted COM is
     # never nearer, are left out; the nearest fill a fixed number of slots (Nmpc's n_obstacles /
     # n_neighbours: pass max_obstacles / max_neighbours), so the problem does not grow with the map

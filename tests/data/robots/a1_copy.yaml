@@ -61,6 +61,11 @@ deviations:
   nmpc.solver: >-
     One SQP real-time iteration with HPIPM (sqp_hpipm) fits the 100 Hz step here; IPOPT with 8
     iterations (the paper's) is kept as nmpc.solver: ipopt to compare.
+  hocbf.formulation: >-
+    Eq. 17's min of h kinks where the nearest pair switches inside the horizon: psi_2 of the min
+    binds though each pair's own psi_2 is positive, and every fall of the corridor sweep's
+    hocbf_dnmpc rows (seeds 72, 166, 172, 189, 192) came from it. One psi_2 >= 0 per pair walked
+    all five, and seeds 0-49 of the sweep all still walk (docs/notes/lateral.md).
   hocbf.obstacle_radius: >-
     The scenarios' obstacles are cylinders of radius r_l, not points: the obstacle's radius widens
     d_th in h^{i,l} (||g(x^i) - o^l|| - d_th - r_l) so that d_th is kept to its surface. The
@@ -184,12 +189,8 @@ hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
   alpha2: 0.05             # paper V-A: alpha_2(s) = 0.05 s
-  formulation: min         # paper V-A (eq. 17): h = min(min_j h_ij, min_l h_il). per_pair (ours): one psi_2 >= 0 per
-                           # slot. psi_2 of the min binds where the nearest pair switches inside the horizon (the kink)
-                           # though each pair's own psi_2 is positive: every corridor-sweep fall of ours came from it
-                           # and per_pair walked all five (72, 166, 172, 189, 192; seeds 0-2 still walk;
-                           # docs/notes/lateral.md). It becomes the default once seeds 0-49 of the sweep are rerun
-                           # with it (issue 19's regression check); until then the paper's form is in use
+  formulation: per_pair    # paper V-A (eq. 17): min, h = min(min_j h_ij, min_l h_il). Deviation: one psi_2 >= 0 per
+                           # slot (see deviations); min stays runnable (--set hocbf.formulation=min, --preset paper)
   obstacle_range_m: 3.0    # paper: not given; obstacles whose surface is farther are left out of the NMPC
   neighbour_range_m: 10.0  # paper: not given; neighbours never predicted nearer are left out (HOCBF and LJ)
   max_obstacles: 8         # paper: not given; obstacle slots (Nmpc n_obstacles), the nearest in range fill them
