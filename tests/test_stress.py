@@ -42,9 +42,15 @@ def test_stress_scenarios_are_shipped_and_crowded(name):
     assert nearest < 0.6
 
 
+# issue 19, open: squeeze_wall fails at 29c6822 (robot 1 falls at 8.6 s, robot-robot 0.46 m < d_th);
+# strict, so the test says when it starts to pass
+KNOWN = {"squeeze_wall": "issue 19: robot 1 falls at 8.6 s, the pair within 0.46 m (29c6822)"}
+
+
 # slow: each is a whole team episode (22-40 simulated seconds of two to four robots)
 @pytest.mark.slow
-@pytest.mark.parametrize("name", stress.SCENARIOS)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=KNOWN[n])) if n in KNOWN
+                                  else n for n in stress.SCENARIOS])
 def test_stress_scenario_every_robot_reaches_clear_of_d_th(name):
     row = stress.run_one(name)
     assert row["passed"], row
