@@ -147,6 +147,33 @@ def test_set_away_from_the_paper_needs_a_reason():
     assert r.paper_deviations()["hocbf.d_th"] == (0.6, 0.5)
 
 
+def test_a_deviation_reason_is_taken_as_written():
+    """A reason may hold YAML's ": " (it once parsed as a mapping and was refused)."""
+    assert parse_override("deviations.hocbf.d_th=issue 19: a sweep, 0.5 m") == \
+        ("deviations", "hocbf.d_th", "issue 19: a sweep, 0.5 m")
+
+
+def test_run_set_reaches_the_run_and_its_folder(tmp_path):
+    """``quadflock run --set``: the override (and a declared deviation) is in the run folder's
+    scenario.yaml, which every process of a run reads; a bad one is one line, exit 2."""
+    import subprocess
+
+    from conftest import QUADFLOCK, scenario_dict, write_yaml
+
+    scn = write_yaml(tmp_path / "s.yaml", scenario_dict(duration_s=0.3))
+    out = tmp_path / "run"
+    proc = subprocess.run([QUADFLOCK, "run", str(scn), "--inprocess", "-q", "--out", str(out),
+                           "--set", "hocbf.d_th=0.5", "--set", "deviations.hocbf.d_th=a test: 0.5 m"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    written = load_scenario(out / "scenario.yaml")
+    assert written.robot_overrides["hocbf"]["d_th"] == 0.5
+    assert robot_for(written).paper_deviations()["hocbf.d_th"] == (0.6, 0.5)
+    proc = subprocess.run([QUADFLOCK, "run", str(scn), "--inprocess", "-q", "--out", str(tmp_path / "bad"),
+                           "--set", "hocbf.d_th=0.5"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "hocbf.d_th" in proc.stderr
+
+
 def test_the_preset_resolves_to_the_papers_values():
     """Every field the paper gives is the paper's value under the preset, but the declared
     not-runnable ones (kept as ours, and named); also over a scenario's own overrides

@@ -595,14 +595,17 @@ def load_robot(name_or_path: str | Path = "a1") -> RobotConfig:
 def parse_override(text: str, where: str = "--set") -> tuple[str, str, Any]:
     """``SECTION.FIELD=VALUE`` (a robot config field; VALUE read as YAML: ``none`` is the string,
     ``null`` None, ``0.3`` a float, ``true`` a bool) -> (section, field, value), for a scenario's
-    ``robot_overrides``; ``deviations.SECTION.FIELD=REASON`` declares a deviation for the run. A
-    malformed one is a one-line ConfigError naming ``where``."""
+    ``robot_overrides``; ``deviations.SECTION.FIELD=REASON`` declares a deviation for the run (REASON
+    taken as written, not as YAML: it may hold ": "). A malformed one is a one-line ConfigError
+    naming ``where``."""
     key, eq, raw = text.partition("=")
     section, dot, field = key.strip().partition(".")
     if not (eq and dot and section and field) or ("." in field) != (section == "deviations"):
         raise ConfigError(f"{where} {text!r}: expected SECTION.FIELD=VALUE, e.g. deadlock.rule=none")
     if not raw.strip():
         raise ConfigError(f"{where} {text!r}: no VALUE")
+    if section == "deviations":
+        return section, field, raw.strip()
     try:
         value = yaml.load(raw, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass (1.0e5 a float)
     except yaml.YAMLError:

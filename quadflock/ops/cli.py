@@ -201,6 +201,19 @@ def _preset(scn: ScenarioConfig, preset: Optional[str], quiet: bool) -> Scenario
     return out
 
 
+def _with_sets(scn: ScenarioConfig, overrides: list[str]) -> ScenarioConfig:
+    """``run --set``: each SECTION.FIELD=VALUE merged over the scenario's robot_overrides (the last
+    wins); they travel to every process in the run folder's scenario.yaml."""
+    if not overrides:
+        return scn
+    from ..common.config import parse_override
+
+    merged = {k: dict(v) for k, v in scn.robot_overrides.items()}
+    for section, field, value in (parse_override(o) for o in overrides):
+        merged.setdefault(section, {})[field] = value
+    return scn.model_copy(update={"robot_overrides": merged})
+
+
 @app.command()
 def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
         controller: Optional[str] = typer.Option(None, "--controller", help=f"one of {_CONTROLLERS}"),
@@ -213,6 +226,9 @@ def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
         preset: Optional[str] = typer.Option(None, "--preset", help="paper: every field of the robot config's "
                                              "paper: section at the paper's value (those that cannot run here kept, "
                                              "and named)"),
+        overrides: list[str] = typer.Option([], "--set", help="robot config override SECTION.FIELD=VALUE, over the "
+                                            "scenario's and the preset's (repeatable; deviations.SECTION.FIELD=REASON "
+                                            "declares one)"),
         quiet: bool = typer.Option(False, "--quiet", "-q")) -> None:
     """Run one episode of a scenario; writes log.mcap and summary.json."""
     from .launcher import LaunchError, Launcher, new_run_dir
@@ -220,11 +236,12 @@ def run(scenario: Path = typer.Argument(..., help="scenario YAML"),
     try:
         scn = _with_overrides(load_scenario(scenario), controller, seed, str(scenario))
         scn = _preset(scn, preset, quiet)
+        scn = _with_sets(scn, overrides)
         robot = robot_for(scn)
         if out is not None:
             _clear_out(out, force)
-        scenario_text = scenario.read_text() if controller is None and seed is None and preset is None else \
-            yaml.safe_dump(scn.model_dump(), sort_keys=False)
+        scenario_text = scenario.read_text() if controller is None and seed is None and preset is None \
+            and not overrides else yaml.safe_dump(scn.model_dump(), sort_keys=False)
         if inprocess:
             from .inprocess import run_inprocess
 
