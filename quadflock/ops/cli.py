@@ -201,17 +201,21 @@ def _preset(scn: ScenarioConfig, preset: Optional[str], quiet: bool) -> Scenario
     return out
 
 
-def _with_sets(scn: ScenarioConfig, overrides: list[str]) -> ScenarioConfig:
-    """``run --set``: each SECTION.FIELD=VALUE merged over the scenario's robot_overrides (the last
-    wins); they travel to every process in the run folder's scenario.yaml."""
-    if not overrides:
-        return scn
+def _sets(overrides: list[str], into: dict | None = None) -> dict[str, dict]:
+    """``--set SECTION.FIELD=VALUE`` options folded into ``{section: {field: value}}`` (over a copy
+    of ``into``; the last of a field wins)."""
     from ..common.config import parse_override
 
-    merged = {k: dict(v) for k, v in scn.robot_overrides.items()}
+    merged = {k: dict(v) for k, v in (into or {}).items()}
     for section, field, value in (parse_override(o) for o in overrides):
         merged.setdefault(section, {})[field] = value
-    return scn.model_copy(update={"robot_overrides": merged})
+    return merged
+
+
+def _with_sets(scn: ScenarioConfig, overrides: list[str]) -> ScenarioConfig:
+    """``run --set``: merged over the scenario's robot_overrides; they travel to every process in
+    the run folder's scenario.yaml."""
+    return scn.model_copy(update={"robot_overrides": _sets(overrides, scn.robot_overrides)}) if overrides else scn
 
 
 @app.command()
@@ -509,15 +513,12 @@ def bench_lateral(speeds: str = typer.Option("0.3,0.6,0.9", "--speeds", help="si
     """The A1's sideways trot in MuJoCo: one robot commanded (0, vy) as a step, per speed and terrain
     whether it stays up (one in-process episode each)."""
     from ..bench import lateral as lateral_bench
-    from ..common.config import parse_override
     from .bench import print_report
 
     try:
         vs = tuple(float(v) for v in speeds.split(",") if v.strip())
         ts = tuple(t.strip() for t in terrains.split(",") if t.strip())
-        ov: dict = {}
-        for section, field, value in (parse_override(o) for o in overrides):
-            ov.setdefault(section, {})[field] = value
+        ov = _sets(overrides)
         report = lateral_bench.run(vs, ts, seconds, ov or None)
     except (ConfigError, ValueError) as exc:
         _fail(str(exc))
@@ -533,14 +534,11 @@ def bench_stress(scenarios: str = typer.Option("swap_circle,cross_square,squeeze
     """Teams pressed sideways (issue 19): each stress scenario in-process, whether every robot
     reached without a fall or a contact and kept d_th - 0.05 m."""
     from ..bench import stress as stress_bench
-    from ..common.config import parse_override
     from .bench import print_report
 
     try:
         names = tuple(n.strip() for n in scenarios.split(",") if n.strip())
-        ov: dict = {}
-        for section, field, value in (parse_override(o) for o in overrides):
-            ov.setdefault(section, {})[field] = value
+        ov = _sets(overrides)
         report = stress_bench.run(names, ov or None)
     except (ConfigError, ValueError) as exc:
         _fail(str(exc))
