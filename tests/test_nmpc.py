@@ -411,7 +411,7 @@ def test_named_constraints_are_reported_by_name(formulation, robot, srb):
     m = Nmpc(robot, srb, n_neighbours=1, n_obstacles=1, formulation=formulation)
     hocbf = ["hocbf/min"] if formulation == "min" else ["hocbf/neighbour_0", "hocbf/obstacle_0"]
     assert list(m.problem.constraints) == ["dynamics", "friction_cone/FL", "friction_cone/FR", "friction_cone/RL",
-                                          "friction_cone/RR", *hocbf]
+                                          "friction_cone/RR", "accel/lon", "accel/lat", *hocbf]
     x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
     k = np.arange(m.N + 1)
     ahead = np.column_stack([0.62 - 0.5 * m.dt * k, np.zeros(m.N + 1)])[:, None, :]  # closing, nearly at d_th
@@ -428,19 +428,18 @@ def test_named_constraints_are_reported_by_name(formulation, robot, srb):
 
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_trunk_frame_acceleration_bound_binds_by_name(solver, robot, srb):
-    """nmpc.accel_lon/lat_max_mps2 (ours; off by default): a reference that asks a standing trunk,
-    yawed 0.8 rad, for 1 m/s sideways plans more lateral acceleration than 2 m/s^2 unbounded; with
-    the bounds every stage's sum f_xy / m, in the trunk frame of x0's yaw, stays within them,
-    reported as accel/lon and accel/lat; the default builds no such rows."""
+    """nmpc.accel_lon/lat_max_mps2 (ours; 6 m/s^2 by default): a reference that asks a standing
+    trunk, yawed 0.8 rad, for 1 m/s sideways plans more lateral acceleration than 2 m/s^2 unbounded;
+    with the bounds every stage's sum f_xy / m, in the trunk frame of x0's yaw, stays within them,
+    reported as accel/lon and accel/lat; with both None (the paper's) no such rows are built."""
     n, dt, h = robot.nmpc.horizon, robot.nmpc.ts_s, robot.stand.nominal_height_m
     x0 = np.zeros(12)
     x0[2], x0[8] = h, 0.8
     _, _, contacts, feet = _problem(robot, srb, t=0.05, x0=x0)
     x_ref = reference.from_velocity(x0, (0.3, 1.0, 0.0), n, dt, h)
-    bounded = robot.model_copy(update={"nmpc": robot.nmpc.model_copy(
-        update={"accel_lon_max_mps2": 1.5, "accel_lat_max_mps2": 2.0})})
+    bounded = _accel_bound(robot, 1.5, 2.0)
     acc = {}
-    for name, cfg in (("free", robot), ("bounded", bounded)):
+    for name, cfg in (("free", _accel_bound(robot, None, None)), ("bounded", bounded)):
         m = Nmpc(cfg, srb, solver=solver)
         res = _settled(m, x0, x_ref, contacts, feet)
         acc[name] = m.problem.accel_values(res.u, x0[8])
@@ -472,8 +471,9 @@ def test_min_form_kink_forces_a_violent_plan_where_per_pair_does_not(solver, rob
     nb = np.column_stack([0.3 * dt * k, -(1.2 + 1.5 * dt * k)])[:, None, :]  # h = 0.6 at k = 0, receding
     obs = np.array([[0.0, 1.35, 0.1]])  # h = 0.65 beside the robot
     plans = {}
+    free = _accel_bound(robot, None, None)  # the mechanism as measured: no acceleration bound
     for form in FORMULATIONS:
-        m = Nmpc(robot, srb, solver=solver, n_neighbours=1, n_obstacles=1, formulation=form)
+        m = Nmpc(free, srb, solver=solver, n_neighbours=1, n_obstacles=1, formulation=form)
         for _ in range(3):
             res = m.solve(x0, x_ref, contacts, feet, neighbours=nb, obstacles=obs)
         assert res.status in (OK, MAX_ITER), res.message
@@ -483,3 +483,50 @@ def test_min_form_kink_forces_a_violent_plan_where_per_pair_does_not(solver, rob
                        res.psi2_violation)
     assert plans["min"][0] > 10.0 and plans["min"][1] >= 200.0, plans
     assert plans["per_pair"][0] < 7.0 and plans["per_pair"][1] < 150.0 and plans["per_pair"][2] <= 1e-6, plans
+
+
+def _accel_bound(robot, lon, lat):
+    """``robot`` with nmpc.accel_lon/lat_max_mps2 set (None: unbounded, the paper's)."""
+    return robot.model_copy(update={"nmpc": robot.nmpc.model_copy(
+        update={"accel_lon_max_mps2": lon, "accel_lat_max_mps2": lat})})
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_acceleration_bound_yields_to_the_hocbf(solver, robot, srb):
+    """A neighbour 0.75 m ahead closing at 1 m/s: stopping in time needs more than 2 m/s^2, so with
+    the bound at 2 the HOCBF and the bound cannot both hold. The step is solved again without the
+    bound (counted, named in the message) and keeps psi_2 >= 0; the released RTI plan is the
+    unbounded NMPC's; once a plan no longer reaches the bound, the next step has it again. A
+    walk with nothing in the way never releases it."""
+    x0, _, contacts, feet = _problem(robot, srb, t=0.05)
+    x0 = x0.copy()
+    x0[3] = 0.5
+    N, dt = robot.nmpc.horizon, robot.nmpc.ts_s
+    x_ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), N, dt, robot.stand.nominal_height_m)
+    k = np.arange(N + 1)
+    ahead = np.column_stack([0.75 - 0.5 * dt * k, np.full(N + 1, 0.1)])[:, None, :]
+    tight = Nmpc(_accel_bound(robot, 2.0, 2.0), srb, solver=solver, n_neighbours=1)
+    free = Nmpc(_accel_bound(robot, None, None), srb, solver=solver, n_neighbours=1)
+    tol = 5e-3 if solver == "ipopt" else PSI_TOL
+    res = tight.solve(x0, x_ref, contacts, feet, neighbours=ahead)
+    ref = free.solve(x0, x_ref, contacts, feet, neighbours=ahead)
+    for _ in range(3):  # every step keeps psi_2, released while the plan brakes beyond the bound
+        assert res.status in (OK, MAX_ITER) and res.psi2_violation <= tol, res
+        if np.abs(tight.problem.accel_values(res.u, x0[8])["lon"]).max() > 2.0 + 1e-3:
+            assert "acceleration bound released" in res.message, res.message
+        res = tight.solve(x0, x_ref, contacts, feet, neighbours=ahead)
+        ref = free.solve(x0, x_ref, contacts, feet, neighbours=ahead)
+    assert tight.accel_releases >= 1  # (IPOPT-8's cold start stops short of the bound: from its first warm start)
+    assert np.abs(tight.problem.accel_values(res.u, x0[8])["lon"]).max() > 2.0  # it brakes harder than the bound
+    if solver == "sqp_hpipm":  # (IPOPT-8's iterates stop short of convergence: two warm-start chains differ)
+        np.testing.assert_allclose(res.x[:, :6], ref.x[:, :6], atol=5e-3)  # the unbounded NMPC's COM plan
+    # nothing ahead: the released state ends with the first plan inside the bound
+    far = np.column_stack([5.0 + 0.0 * k, np.full(N + 1, 5.0)])[:, None, :]
+    n0 = tight.accel_releases
+    for _ in range(3):
+        res = tight.solve(x0, x_ref, contacts, feet, neighbours=far)
+    assert tight.accel_releases <= n0 + 1 and "released" not in res.message, res.message
+    walk = Nmpc(robot, srb, solver=solver, n_neighbours=1)
+    for _ in range(5):
+        walk.solve(x0, x_ref, contacts, feet, neighbours=far)
+    assert walk.accel_releases == 0

@@ -42,9 +42,8 @@ def test_stress_scenarios_are_shipped_and_crowded(name):
     assert nearest < 0.6
 
 
-# issue 19, open: squeeze_wall fails at 29c6822 (robot 1 falls at 8.6 s, robot-robot 0.46 m < d_th);
-# strict, so the test says when it starts to pass
-KNOWN = {"squeeze_wall": "issue 19: robot 1 falls at 8.6 s, the pair within 0.46 m (29c6822)"}
+# every scenario passes since the acceleration bound's default (6 m/s^2 per axis; docs/notes/lateral.md)
+KNOWN: dict[str, str] = {}
 
 
 # slow: each is a whole team episode (22-40 simulated seconds of two to four robots)

@@ -60,11 +60,14 @@ class NmpcData:
     prev_hist: np.ndarray | None = None  # sqp_hpipm with HOCBF: the h history states of the last QP
     sel: tuple[int, int, int, int] = (0, 0, 0, 0)  # neighbours used/dropped, obstacles used/dropped
     branch_resolves: int = 0  # sqp_hpipm, min form: steps that took a second SQP iteration
+    accel_releases: int = 0  # steps solved without the acceleration bound (Nmpc._release_needed)
+    accel_released: bool = False  # the last step was: the next one starts without it too
 
     def reset(self) -> None:
         """Forget the previous solution (warm start, fallback); the counters stay."""
         self.prev, self.prev_contacts, self.lam, self.prev_hist = None, None, None, None
         self.sel = (0, 0, 0, 0)
+        self.accel_released = False
 
     def shifted(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The previous plan shifted by one step (last knot repeated), or None."""

@@ -14,7 +14,7 @@ import numpy as np
 from ...common.a1 import SrbParams
 from ...common.config import RobotConfig
 from ..srb import NX, N_LEGS
-from .data import FALLBACK, MAX_ITER, NmpcResult
+from .data import FALLBACK, MAX_ITER, NmpcResult, RawSolution
 from .ipopt import IpoptSolver
 from .problem import SrbOcp
 from .rti_hpipm import RtiHpipmSolver
@@ -22,6 +22,7 @@ from .rti_hpipm import RtiHpipmSolver
 BACKENDS = {"ipopt": IpoptSolver, "sqp_hpipm": RtiHpipmSolver}  # nmpc.solver -> back-end
 SOLVERS = tuple(BACKENDS)
 ACCEPT_VIOLATION_N = 1e-3  # an iterate stopped by an iteration limit is used if its GRFs violate no bound by more
+RELEASE_PSI2_M = 1e-4  # a plan at the acceleration bound that misses psi_2 >= 0 by more is solved without it
 _YAW = 8
 _TWO_PI = 2.0 * np.pi
 _EMPTY = np.zeros(0)
@@ -56,6 +57,11 @@ class Nmpc:
         self.mu, self.fz_max, self.friction = self.cone.mu, self.cone.fz_max, self.cone.shape
         self.backend = BACKENDS[self.solver](self.problem)
         self.data = self.backend.create_data()
+
+    @property
+    def accel_releases(self) -> int:
+        """Steps solved without the acceleration bound (the HOCBF needed more: ``_release_needed``)."""
+        return self.data.accel_releases
 
     @property
     def branch_resolves(self) -> int:
@@ -128,7 +134,23 @@ class Nmpc:
             return self._fallback(t0, why, None, None, None if why.startswith("non-finite contact") else contacts)
         x0, x_ref, contacts = args[:3]
         try:
-            out = self.backend.solve(self.data, *args)
+            d, lam = self.data, self.data.lam
+            out = self.backend.solve(d, *args, released=d.accel_released) if d.accel_released else \
+                self.backend.solve(d, *args)
+            why = ""
+            if d.accel_released:
+                why = "acceleration bound released"
+                if np.isfinite(out.u).all() and not self.problem.accel_active(out.u, float(x0[8])):
+                    d.accel_released = False  # the bound no longer binds: the next step has it again
+            elif self._release_needed(out, x0, args[4:7]):
+                why = f"acceleration bound released ({out.message or 'psi_2 missed with it'})"
+                d.lam = lam  # the released solve warm-starts as the first did
+                out = self.backend.solve(d, *args, released=True)
+                d.accel_released = True
+            if why:
+                d.accel_releases += 1
+                out = RawSolution(out.x, out.u, out.status, out.iterations, out.defect,
+                                  "; ".join(m for m in (out.message, why) if m))
         except RuntimeError as exc:  # CasADi raises on evaluation errors
             return self._fallback(t0, f"{self.solver} raised: {str(exc).splitlines()[0]}", x0, x_ref, contacts)
         x, u, status, msg = out.x, out.u, out.status, out.message
@@ -140,6 +162,21 @@ class Nmpc:
                 return self._fallback(t0, f"{msg}, iterate violates the force constraints by {worst:.3g} N",
                                       x0, x_ref, contacts)
         return self._answer(t0, out, args)
+
+    def _release_needed(self, out: RawSolution, x0, team) -> bool:
+        """The acceleration bound (``nmpc.accel_*_max_mps2``, ours) yields to the HOCBF: a solve
+        with both that failed, or whose plan reaches the bound and misses psi_2 >= 0 by more than
+        ``RELEASE_PSI2_M``, is solved once more without the bound, and the steps after it too until
+        a plan no longer reaches the bound (so the warm starts follow one problem);
+        ``accel_releases`` counts the steps solved without it."""
+        pb = self.problem
+        if not (pb.accel_max and pb.hocbf):
+            return False
+        if out.status == FALLBACK or not (np.isfinite(out.x).all() and np.isfinite(out.u).all()):
+            return True
+        if not pb.accel_active(out.u, float(x0[8])):
+            return False
+        return pb.psi2_violation(out.x, *team) > RELEASE_PSI2_M
 
     def _answer(self, t0: float, out, args) -> NmpcResult:
         """The accepted plan with its cost (paper units), named violations and slot counts."""

@@ -50,6 +50,13 @@ class IpoptSolver:
         }
         self.nlp = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+        # the same rows with the acceleration bound released (``solve(..., released=True)``)
+        self._lbg_rel, self._ubg_rel = self._lbg.copy(), self._ubg.copy()
+        if pb.accel_max:
+            rows = (np.arange(N)[:, None] * self.ng_stage + NX + ROWS_PER_LEG * N_LEGS
+                    + np.arange(len(pb.accel_max))[None]).ravel()
+            self._lbg_rel[rows] = -np.tile(pb.accel_bound(released=True), N)
+            self._ubg_rel[rows] = np.tile(pb.accel_bound(released=True), N)
 
     def _rows(self, xs, us, FEET, NB, OBS, ACT):
         """The constraint rows and their bounds: per stage dynamics then friction cone, then the
@@ -107,8 +114,9 @@ class IpoptSolver:
         args["lam_x0"] = lam_x.ravel()
         args["lam_g0"] = self._shift_blocks(lam_g, self.ng_stage)
 
-    def solve(self, data: NmpcData, x0, x_ref, contacts, feet, nb, obs, act) -> RawSolution:
-        """One IPOPT solve from the shifted previous solution (primal projected onto the cone)."""
+    def solve(self, data: NmpcData, x0, x_ref, contacts, feet, nb, obs, act, released: bool = False) -> RawSolution:
+        """One IPOPT solve from the shifted previous solution (primal projected onto the cone);
+        ``released``: without the acceleration bound."""
         pb, N, blk = self.problem, self.problem.N, NU + NX
         xg, ug = data.guess(pb, x0, x_ref, contacts, project=True)
         v0 = np.empty((N, blk))
@@ -118,7 +126,8 @@ class IpoptSolver:
         ubx = np.full((N, blk), np.inf)
         lbx[:, :NU], ubx[:, :NU] = lb_u, ub_u
         args = dict(x0=v0.ravel(), p=np.concatenate([x0, x_ref.ravel(), feet.ravel(), nb, obs, act]),
-                    lbx=lbx.ravel(), ubx=ubx.ravel(), lbg=self._lbg, ubg=self._ubg)
+                    lbx=lbx.ravel(), ubx=ubx.ravel(), lbg=self._lbg_rel if released else self._lbg,
+                    ubg=self._ubg_rel if released else self._ubg)
         if data.lam is not None:
             self._warm_duals(data, contacts, args)
         sol = self.nlp(**args)

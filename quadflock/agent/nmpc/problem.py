@@ -8,7 +8,9 @@ build their programs from it, the per-agent ``NmpcData`` carries what changes be
          psi_2(h_k, h_k+1, h_k+2) >= 0, k = 0 .. N-2            ("hocbf": eqs. 8 and 13, h of eq. 6
                                                                  or its min, eq. 17)
          |R(yaw_0)^T sum_l f_xy,l / m| <= (a_lon, a_lat)        ("accel/lon", "accel/lat": ours, the paper
-                                                                 has none; nmpc.accel_*_max_mps2, off: None)
+                                                                 has none; nmpc.accel_*_max_mps2, off: None;
+                                                                 released where the HOCBF needs more:
+                                                                 ``Nmpc.solve``)
 
 (U: eq. 16). The objective reaches the solvers divided by ``nmpc.cost_scale`` (exact).
 Parameters per solve: x0, x_ref (N+1, 12), contacts (N, 4), feet (N, 4, 3) and the team's
@@ -110,17 +112,37 @@ class SrbOcp:
             "act": ca.SX.sym("active", 2 * J + L),
         }
 
-    def accel_rows(self, u_k, x0):
+    def accel_rows(self, u_k, x0, bound=None):
         """The SRB's horizontal acceleration sum_l f_xy,l / m of stage k in the trunk frame of x0's
         yaw, one row per bounded axis (``accel_max``: lon, lat), and their bounds (lb, ub): linear in
-        u_k (x0 is a parameter), 0 at zero tangential force, so never infeasible."""
+        u_k (x0 is a parameter), 0 at zero tangential force, so feasible alone (with the HOCBF it
+        may not be: ``accel_bound(released=True)``). ``bound``: the bounds as a symbol (the RTI's
+        per-call parameter), default the configured values."""
         fx = sum(u_k[3 * i] for i in range(N_LEGS)) / self.model.mass
         fy = sum(u_k[3 * i + 1] for i in range(N_LEGS)) / self.model.mass
         c, s = ca.cos(x0[8]), ca.sin(x0[8])
         axis = {"lon": c * fx + s * fy, "lat": -s * fx + c * fy}
         rows = [axis[a] for a in self.accel_max]
-        bound = np.array(list(self.accel_max.values()), dtype=float)
+        if bound is None:
+            bound = self.accel_bound()
         return ca.vertcat(*rows), -bound, bound
+
+    def accel_bound(self, released: bool = False) -> np.ndarray:
+        """The acceleration rows' bounds (one per bounded axis, m/s^2): the configured ones, or,
+        ``released`` (the bound yields to the HOCBF: ``Nmpc.solve``), twice the most any force plan
+        inside the cone's box can reach (|a_lon|, |a_lat| <= 4 (|f_x| + |f_y|) / m <= 8 mu fz_max / m):
+        a row that never binds, scaled like the others (an RTI QP with 1e4 there needed more HPIPM
+        iterations than one without the rows)."""
+        if released:
+            return np.full(len(self.accel_max), 2.0 * 8.0 * self.cone.mu * self.cone.fz_max / self.model.mass)
+        return np.array(list(self.accel_max.values()), dtype=float)
+
+    def accel_active(self, u: np.ndarray, yaw0: float, tol: float = 1e-3) -> bool:
+        """Whether a GRF plan u (N, 12) reaches the acceleration bound (within ``tol`` m/s^2) at any stage."""
+        if not self.accel_max:
+            return False
+        acc = self.accel_values(u, yaw0)
+        return any(float(np.abs(acc[a]).max()) >= b - tol for a, b in self.accel_max.items())
 
     def accel_values(self, u: np.ndarray, yaw0: float) -> dict[str, np.ndarray]:
         """The trunk-frame horizontal acceleration (lon, lat) (n,) of a GRF plan u (n, 12), numpy."""

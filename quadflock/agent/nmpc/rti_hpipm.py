@@ -41,6 +41,8 @@ class RtiHpipmSolver:
         self.nxa = nxa = NX + {"": 0, "h": 2 * nh, "p": 4}[self.hist]
         self.nw = nw = nxa * (pb.N + 1) + NU * pb.N  # z_0 u_0 z_1 u_1 ... z_N
         sym = pb.symbols()
+        # the acceleration rows' bounds, a per-call parameter (released where the HOCBF needs more)
+        sym["amax"] = self._amax = ca.SX.sym("amax", len(pb.accel_max))
         W = ca.SX.sym("w", nw)
         G, ng = self._rows(W, sym)
         A = ca.jacobian(G, W)
@@ -48,7 +50,7 @@ class RtiHpipmSolver:
         lba, uba = ca.vertcat(*self._lbg) + b, ca.vertcat(*self._ubg) + b
         H_qp, gq = self._cost(W, sym)
         lbx, ubx = self._bounds(W, sym)
-        args = [W] + [sym[k] for k in ("x0", "xref", "feet", "contacts", "nb", "obs", "act")]
+        args = [W] + [sym[k] for k in ("x0", "xref", "feet", "contacts", "nb", "obs", "act", "amax")]
         self.qp_data = ca.Function("qp_data", args, [H_qp, gq, A, lba, uba, lbx, ubx])
         self._conic(H_qp, A, ng)
         self._packed_function(sym)
@@ -96,10 +98,10 @@ class RtiHpipmSolver:
             ubg.append(ca.DM.zeros(ROWS_PER_LEG * N_LEGS))
             ng.append(ROWS_PER_LEG * N_LEGS)
             if pb.accel_max:  # stage k's trunk-frame acceleration rows (linear in u_k; x0 a parameter)
-                acc, lb_a, ub_a = pb.accel_rows(us[k], sym["x0"])
+                acc, lb_a, ub_a = pb.accel_rows(us[k], sym["x0"], sym["amax"])
                 rows.append(acc)
-                lbg.append(ca.DM(lb_a))
-                ubg.append(ca.DM(ub_a))
+                lbg.append(lb_a)
+                ubg.append(ub_a)
                 ng[-1] += len(pb.accel_max)
             if pb.hocbf and k >= 2:  # the paper's constraint k-2 (k-2 = 0 .. N-2)
                 self._cbf_row(k, zs, hs, sym, rows, lbg, ubg)
@@ -175,10 +177,10 @@ class RtiHpipmSolver:
         argument, more than the linearisation itself)."""
         pb, N, nw = self.problem, self.problem.N, self.nw
         sizes = [nw, NX, NX * (N + 1), 12 * N, N_LEGS * N, sym["nb"].numel(), sym["obs"].numel(),
-                 sym["act"].numel()]
+                 sym["act"].numel(), sym["amax"].numel()]
         PIN = ca.MX.sym("p", sum(sizes))
-        Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm, ACTm = ca.vertsplit(PIN, list(np.cumsum([0] + sizes)))
-        H_m, gq_m, A_m, lba_m, uba_m, lbx_m, ubx_m = self.qp_data(Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm, ACTm)
+        Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm, ACTm, AMm = ca.vertsplit(PIN, list(np.cumsum([0] + sizes)))
+        H_m, gq_m, A_m, lba_m, uba_m, lbx_m, ubx_m = self.qp_data(Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm, ACTm, AMm)
         if not pb.consensus:
             H_m = ca.MX(self.H)  # constant: no Hessian evaluation per call
         sol = self.qp(h=H_m, g=gq_m, a=A_m, lba=lba_m, uba=uba_m, lbx=lbx_m, ubx=ubx_m, x0=Wm,
@@ -190,8 +192,11 @@ class RtiHpipmSolver:
         out = ca.vertcat(sol["x"], defect, sol["cost"] + ca.sum1(sol["lam_a"]) + ca.sum1(sol["lam_x"]))
         self.rti = ca.Function("nmpc_rti", [PIN], [out])
         self._rti_in = np.empty(sum(sizes))
-        # views into the packed input: w, x0, x_ref, feet, contacts, neighbours, obstacles, active
+        # views into the packed input: w, x0, x_ref, feet, contacts, neighbours, obstacles, active,
+        # the acceleration bounds
         self._views = np.split(self._rti_in, np.cumsum(sizes)[:-1])
+        self._amax_on = pb.accel_bound()
+        self._amax_off = pb.accel_bound(released=True)
 
     def create_data(self) -> NmpcData:
         return NmpcData()
@@ -241,13 +246,15 @@ class RtiHpipmSolver:
             data.branch_resolves += 1
         return w, st, defect
 
-    def solve(self, data: NmpcData, x0, x_ref, contacts, feet, nb, obs, act) -> RawSolution:
-        """One SQP-RTI step about the shifted previous solution."""
+    def solve(self, data: NmpcData, x0, x_ref, contacts, feet, nb, obs, act, released: bool = False) -> RawSolution:
+        """One SQP-RTI step about the shifted previous solution; ``released``: without the
+        acceleration bound."""
         pb, N, nxa = self.problem, self.problem.N, self.nxa
         xg, ug = data.guess(pb, x0, x_ref, contacts, project=False)
         self._fill_guess(data, xg, ug)
-        _, x0p, xrp, fp, cp, nbp, obp, acp = self._views
+        _, x0p, xrp, fp, cp, nbp, obp, acp, amp = self._views
         x0p[:], xrp[:], fp[:], cp[:] = x0, x_ref.ravel(), feet.ravel(), contacts.ravel()
+        amp[:] = self._amax_off if released else self._amax_on
         if pb.slots:
             nbp[:], obp[:], acp[:] = nb, obs, act
         out = np.array(self.rti(self._rti_in).nonzeros())

@@ -66,6 +66,15 @@ deviations:
     binds though each pair's own psi_2 is positive, and every fall of the corridor sweep's
     hocbf_dnmpc rows (seeds 72, 166, 172, 189, 192) came from it. One psi_2 >= 0 per pair walked
     all five, and seeds 0-49 of the sweep all still walk (docs/notes/lateral.md).
+  nmpc.accel_lon_max_mps2: >-
+    With no bound, a head-on standoff between two robots resolved in sideways lurches at up to
+    1.09 m/s and roll +-0.5 rad and both fell (squeeze_wall; four-agent worlds 5 and 9 the same
+    way): the NMPC swung the trunk with the whole friction cone. |sum f| / m <= 6 m/s^2 per axis
+    of the trunk frame walks all three, and seeds 0-49 of the corridor sweep all still walk
+    (docs/notes/lateral.md, docs/results/eval-2x20-seed0-hocbf-perpair-acc6/).
+  nmpc.accel_lat_max_mps2: >-
+    The sideways half of the same bound (nmpc.accel_lon_max_mps2's reason): the lurches that
+    tipped the squeezed robots were lateral.
   hocbf.obstacle_radius: >-
     The scenarios' obstacles are cylinders of radius r_l, not points: the obstacle's radius widens
     d_th in h^{i,l} (||g(x^i) - o^l|| - d_th - r_l) so that d_th is kept to its surface. The
@@ -163,10 +172,8 @@ nmpc:
   hpipm_warm_start: true   # primal warm start from the shifted previous solution
   hpipm_inf: 1.0e4         # finite stand-in for infinite bounds (CasADi's 1e8 stalls HPIPM)
   hpipm_min_resolve: true  # min-form HOCBF: re-linearise once when the nearest branch switched (psi_2 to -1.8e-3 without, -2e-5 with)
-  accel_lon_max_mps2: null # ours (paper: no bound): |sum f_x| / m in the trunk frame of x0's yaw, every stage (accel/lon)
-  accel_lat_max_mps2: null # ours (paper: no bound): |sum f_y| / m likewise (accel/lat). Off: the corridor falls were
-                           # the min-form HOCBF's kink; 6 / 6 let four agents (seed 5) survive a real squeeze for
-                           # 10 s, stumbling (docs/notes/lateral.md): not yet measured enough to be on
+  accel_lon_max_mps2: 6.0  # paper: no bound. Deviation: |sum f_x| / m in the trunk frame of x0's yaw, every stage (accel/lon)
+  accel_lat_max_mps2: 6.0  # paper: no bound. Deviation: |sum f_y| / m likewise (accel/lat); see deviations
 contact:                   # the friction cone of paper eq. 14's FC, read by the NMPC and the WBC (common/contact.py)
   mu: 0.6                  # paper: not given
   fz_max_n: 250.0          # paper: not given
