@@ -5,7 +5,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -29,6 +29,14 @@ class RobotTrack:
     armed: bool = False  # fall checks start once the trunk has been up (a lying start is no fall)
     start: np.ndarray | None = None
     progress: float = 0.0  # the farthest the COM got along start -> goal (m), the corridor's distance
+    # (start x, start y, goal - start x, y, its length, goal x, y) as Python floats, from goal and start
+    # at construction (None: no goal)
+    line: tuple[float, ...] | None = field(init=False, default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.goal is not None:
+            sx, sy, gx, gy = float(self.start[0]), float(self.start[1]), float(self.goal[0]), float(self.goal[1])
+            self.line = (sx, sy, gx - sx, gy - sy, math.hypot(gx - sx, gy - sy), gx, gy)
 
 
 TOGETHER_M = 1.5  # a pair counts as walking together within this (COM xy)
@@ -53,17 +61,17 @@ class Interaction:
     lj_dev_count: int = 0
     team_distance: list[float] = field(default_factory=list)
 
-    def update(self, pair_d: np.ndarray | None, nn_d: np.ndarray | None, min_ro: float) -> None:
-        """One walking tick: ``pair_d`` every pair's distance, ``nn_d`` each robot's nearest
-        neighbour's, ``min_ro`` the nearest obstacle centre to any robot (inf: none)."""
+    def update(self, nearest: float, nn_d: Sequence[float] | None, min_ro: float) -> None:
+        """One walking tick: ``nearest`` the nearest pair's distance (inf: no pair), ``nn_d`` each
+        robot's nearest neighbour's (None: no pair), ``min_ro`` the nearest obstacle centre to any
+        robot (inf: none)."""
         self.walking_ticks += 1
-        nearest = float(pair_d.min()) if pair_d is not None else math.inf
         if nearest <= TOGETHER_M:
             self.together_ticks += 1
         if min(nearest, min_ro) - self.d_th < NEAR_ACTIVE_M:
             self.near_active_ticks += 1
         if nn_d is not None:
-            self.lj_dev_sum += float(np.abs(nn_d - self.lj_equilibrium_m).sum())
+            self.lj_dev_sum += _sum_abs_dev(nn_d, self.lj_equilibrium_m)
             self.lj_dev_count += len(nn_d)
             if self.walking_ticks % TEAM_SAMPLE_TICKS == 1:
                 self.team_distance.append(nearest)
@@ -93,6 +101,9 @@ class EpisodeMetrics:
     collisions: list[dict[str, Any]] = field(default_factory=list)
     _active_contacts: set[tuple] = field(default_factory=set)
     interaction: Interaction | None = None
+    # the obstacle centres as (x, y) floats for update's loop, from obstacles_xy at construction;
+    # None: a non-finite one (update then goes numpy's way)
+    _obstacle_pts: list[tuple[float, float]] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         c = self.robot.consensus
@@ -100,56 +111,59 @@ class EpisodeMetrics:
         for a in self.scenario.agents:
             goal = np.array(a.goal, float) if a.goal is not None else None
             self.tracks[a.id] = RobotTrack(a.id, goal, start=np.array(a.start[:2], float))
+        ob = np.asarray(self.obstacles_xy, float).reshape(-1, 2)
+        self._obstacle_pts = [tuple(p) for p in ob.tolist()] if np.isfinite(ob).all() else None
 
     def update(self, t: float, ids: list[int], com_xy: np.ndarray, base_z: np.ndarray, tilt: np.ndarray,
                contacts: list[tuple[str, int, int]]) -> None:
-        """One tick. ``com_xy`` (n, 2), ``base_z`` (n,), ``tilt`` (n,) in the order of ``ids``."""
+        """One tick. ``com_xy`` (n, 2), ``base_z`` (n,), ``tilt`` (n,) in the order of ``ids``: float64
+        arrays or lists of floats (``com_xy`` a list of (x, y))."""
         safety = self.robot.safety
+        fall_z, fall_tilt = safety.fall_min_height_m, safety.fall_max_tilt_rad
+        xy = com_xy.tolist() if isinstance(com_xy, np.ndarray) else com_xy
+        zs = base_z.tolist() if isinstance(base_z, np.ndarray) else base_z
+        tilts = tilt.tolist() if isinstance(tilt, np.ndarray) else tilt
         n = len(ids)
-        pair_d = nn_d = None
-        ro = math.inf
+        finite = math.isfinite(sum(x + y for x, y in xy))
+        nearest, nn_d, ro = math.inf, None, math.inf
         if n > 1:
-            diff = com_xy[:, None, :] - com_xy[None, :, :]
-            full = np.sqrt((diff**2).sum(-1))
-            d = full[np.triu_indices(n, 1)]
-            self.min_rr = min(self.min_rr, float(d.min()))
-            pair_d = d
-            np.fill_diagonal(full, np.inf)
-            nn_d = full.min(axis=1)
+            nearest, nn_d = _pair_distances(xy) if finite else _pair_distances_numpy(xy)
+            self.min_rr = min(self.min_rr, nearest)
         if len(self.obstacles_xy):
-            d = self.obstacles_xy[None, :, :] - com_xy[:, None, :]
-            ro = float(np.sqrt((d**2).sum(-1)).min())
+            pts = self._obstacle_pts
+            ro = _nearest_obstacle(xy, pts) if finite and pts is not None else \
+                _nearest_obstacle_numpy(xy, self.obstacles_xy)
             self.min_ro = min(self.min_ro, ro)
         if any(tr.goal is not None and not tr.reached for tr in self.tracks.values()):
-            self.interaction.update(pair_d, nn_d, ro)
+            self.interaction.update(nearest, nn_d, ro)
         for k, i in enumerate(ids):
             tr = self.tracks[i]
-            x, y = float(com_xy[k, 0]), float(com_xy[k, 1])
+            x, y = xy[k]
             if tr.last_xy is not None:
                 tr.distance += math.hypot(x - tr.last_xy[0], y - tr.last_xy[1])
             tr.last_xy = (x, y)
-            z, tl = float(base_z[k]), float(tilt[k])
+            z, tl = zs[k], tilts[k]
             if z < tr.min_height:
                 tr.min_height = z
             if z > tr.max_height:
                 tr.max_height = z
             if tl > tr.max_tilt:
                 tr.max_tilt = tl
-            if not tr.armed and z > 1.5 * safety.fall_min_height_m:
+            if not tr.armed and z > 1.5 * fall_z:
                 tr.armed = True
             if tr.armed and not tr.fell:
-                if z < safety.fall_min_height_m:
-                    self._fall(tr, t, f"trunk height {z:.3f} m < {safety.fall_min_height_m} m")
-                elif tl > safety.fall_max_tilt_rad:
-                    self._fall(tr, t, f"tilt {tl:.2f} rad > {safety.fall_max_tilt_rad} rad")
-            if tr.goal is not None:
-                gx, gy = tr.goal[0] - tr.start[0], tr.goal[1] - tr.start[1]
-                glen = math.hypot(gx, gy)
+                if z < fall_z:
+                    self._fall(tr, t, f"trunk height {z:.3f} m < {fall_z} m")
+                elif tl > fall_tilt:
+                    self._fall(tr, t, f"tilt {tl:.2f} rad > {fall_tilt} rad")
+            line = tr.line
+            if line is not None:
+                sx, sy, gx, gy, glen, goal_x, goal_y = line
                 if glen > 0:
-                    prog = ((x - tr.start[0]) * gx + (y - tr.start[1]) * gy) / glen
+                    prog = ((x - sx) * gx + (y - sy) * gy) / glen
                     if prog > tr.progress:
                         tr.progress = prog
-                if not tr.reached and math.hypot(x - tr.goal[0], y - tr.goal[1]) < self.goal_tolerance_m:
+                if not tr.reached and math.hypot(x - goal_x, y - goal_y) < self.goal_tolerance_m:
                     tr.reached, tr.reached_at = True, t
         if not contacts and not self._active_contacts:
             return
@@ -187,6 +201,62 @@ class EpisodeMetrics:
     def min_h(self) -> float | None:
         d = min(self.min_rr, self.min_ro)
         return None if math.isinf(d) else d - self.robot.hocbf.d_th
+
+
+def _pair_distances(xy: list) -> tuple[float, list[float]]:
+    """The nearest pair's distance and each robot's nearest neighbour's, of n >= 2 finite COM
+    positions ``xy`` [(x, y), ...]: sqrt(dx * dx + dy * dy) each, as _pair_distances_numpy gives them."""
+    n = len(xy)
+    nn = [math.inf] * n
+    for i in range(n):
+        xi, yi = xy[i]
+        for j in range(i + 1, n):
+            dx, dy = xi - xy[j][0], yi - xy[j][1]
+            dij = math.sqrt(dx * dx + dy * dy)
+            if dij < nn[i]:
+                nn[i] = dij
+            if dij < nn[j]:
+                nn[j] = dij
+    return min(nn), nn
+
+
+def _pair_distances_numpy(xy) -> tuple[float, np.ndarray]:
+    """_pair_distances by numpy's (n, n) distance matrix: what it gives for a non-finite position."""
+    com_xy = np.asarray(xy, float)
+    n = len(com_xy)
+    diff = com_xy[:, None, :] - com_xy[None, :, :]
+    full = np.sqrt((diff**2).sum(-1))
+    nearest = float(full[np.triu_indices(n, 1)].min())
+    np.fill_diagonal(full, np.inf)
+    return nearest, full.min(axis=1)
+
+
+def _nearest_obstacle(xy: list, pts: list[tuple[float, float]]) -> float:
+    """The distance from the nearest of the finite positions ``xy`` to the nearest of the finite
+    obstacle centres ``pts``: sqrt of the least dx * dx + dy * dy (sqrt is monotone and correctly
+    rounded, so this is the least of the rounded distances)."""
+    best = math.inf
+    for x, y in xy:
+        for ox, oy in pts:
+            dx, dy = ox - x, oy - y
+            s = dx * dx + dy * dy
+            if s < best:
+                best = s
+    return math.sqrt(best)
+
+
+def _nearest_obstacle_numpy(xy, obstacles_xy: np.ndarray) -> float:
+    """_nearest_obstacle by numpy's (n, m) distances: what it gives for a non-finite value."""
+    d = obstacles_xy[None, :, :] - np.asarray(xy, float)[:, None, :]
+    return float(np.sqrt((d**2).sum(-1)).min())
+
+
+def _sum_abs_dev(v: Sequence[float], c: float) -> float:
+    """sum |v_i - c| as ``np.abs(np.asarray(v) - c).sum()`` gives it: two terms added in Python (any
+    summation order gives the same), more by numpy's own pairwise order."""
+    if len(v) == 2:
+        return float(abs(v[0] - c) + abs(v[1] - c))
+    return float(np.abs(np.asarray(v, float) - c).sum())
 
 
 def _num(x: float) -> float | None:

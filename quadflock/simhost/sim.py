@@ -90,9 +90,9 @@ class SimHost:
         self.shims = {i: RobotShim(i, self.world.robots[i].tau_max, robot.safety.damping_kd) for i in self.ids}
         self._states = {i: W.new_state() for i in self.ids}
         rob = [self.world.robots[i] for i in self.ids]
-        self._trunk_bodies = np.array([r.trunk_body for r in rob])
-        self._base_z_adr = np.array([r.qpos_adr[2] for r in rob])
-        self._quat_x_adr = np.array([r.qpos_adr[4] for r in rob])
+        # _measure's gathers: each trunk's COM (x, y) from subtree_com, each base's (z, qx, qy) from qpos
+        self._com_xy_idx = np.array([[3 * r.trunk_body, 3 * r.trunk_body + 1] for r in rob], dtype=np.intp)
+        self._z_qx_qy_adr = np.array([r.qpos_adr[[2, 4, 5]] for r in rob], dtype=np.intp).reshape(-1, 3)
         self.tick_timer, self.wait_timer = LoopTimer(), LoopTimer()  # whole tick; lockstep wait within it
         self.agent_status: dict[int, Any] = {}
         self._final_status: set[int] = set()
@@ -384,11 +384,20 @@ class SimHost:
             self.recorder.sim_ns = int(round(self.tick * self.dt * 1e9))
 
     def _measure(self, t: float) -> None:
+        """The metrics of the state at ``t``: each trunk's COM (x, y), base height and tilt
+        arccos(clip(1 - 2 (qx^2 + qy^2), -1, 1)) (numpy's arccos, over the n robots at once), the contacts."""
         d = self.data
-        com = d.subtree_com[self._trunk_bodies, :2]
-        z = d.qpos[self._base_z_adr]
-        qx, qy = d.qpos[self._quat_x_adr], d.qpos[self._quat_x_adr + 1]
-        tilt = np.arccos(np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0))
+        com = d.subtree_com.take(self._com_xy_idx)
+        z, cos_tilt = [], []
+        for bz, qx, qy in d.qpos.take(self._z_qx_qy_adr).tolist():
+            c = 1.0 - 2.0 * (qx * qx + qy * qy)
+            if c > 1.0:
+                c = 1.0
+            elif c < -1.0:
+                c = -1.0
+            z.append(bz)
+            cos_tilt.append(c)
+        tilt = np.arccos(np.array(cos_tilt, dtype=float))
         self.metrics.update(t, self.ids, com, z, tilt, W.classify_contacts(self.model, d, self.world))
 
     def run(self) -> dict[str, Any]:
