@@ -11,8 +11,10 @@ replaces this module (and the MuJoCo world) with a bridge that speaks the same t
 """
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -74,7 +76,7 @@ class RobotShim:
             m = msgs.decode(payload, "LowCmd")
             if int(m.robot_id) != self.robot_id:
                 raise msgs.MessageError(f"LowCmd.robot_id: {m.robot_id} on robot {self.robot_id}'s topic")
-            if (m.kp < 0).any() or (m.kd < 0).any():
+            if m.kp.min() < 0.0 or m.kd.min() < 0.0:  # some gain < 0 (decode let only finite ones through)
                 raise msgs.MessageError("LowCmd.kp/kd: negative gain")
             now = self.current_tick
             if now is not None and int(m.tick) > now:
@@ -96,8 +98,9 @@ class RobotShim:
     def has_tick(self, tick: int) -> bool:
         return self.latest is not None and self.latest.tick == tick
 
-    def torques(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """Motor torques for this physics step (wire order), finite and within limits."""
+    def torques(self, q: np.ndarray, dq: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Motor torques for this physics step (wire order), finite and within limits; into ``out``
+        (a float64 array of dq's shape) if given."""
         cmd = self.applied
         stale = (cmd is not None and self.current_tick is not None
                  and self.current_tick - cmd.tick > self.command_timeout_ticks)
@@ -107,6 +110,17 @@ class RobotShim:
             tau = -self.damping_kd * dq
         else:
             tau = cmd.tau + cmd.kp * (cmd.q_des - q) + cmd.kd * (cmd.dq_des - dq)
-            if not np.isfinite(tau).all():  # finite inputs can still overflow
+            if not _finite(tau):  # finite inputs can still overflow
                 tau = -self.damping_kd * dq
-        return np.clip(tau, -self.tau_limit, self.tau_limit)
+        return tau.clip(-self.tau_limit, self.tau_limit, out=out)
+
+
+def _finite(a: np.ndarray) -> bool:
+    """Whether every value of the float array ``a`` is finite: its dot product with zeros is
+    (inf * 0 and nan * 0 are nan; a finite value times 0 is 0)."""
+    return math.isfinite(a.dot(_zeros(a.size))) if a.ndim == 1 else bool(np.isfinite(a).all())
+
+
+@lru_cache(maxsize=8)
+def _zeros(n: int) -> np.ndarray:
+    return np.zeros(n)

@@ -88,8 +88,9 @@ class SimHost:
         self.stop_reason: str | None = None
         self.decided: str | None = None
         self.shims = {i: RobotShim(i, self.world.robots[i].tau_max, robot.safety.damping_kd) for i in self.ids}
-        self._states = {i: W.new_state() for i in self.ids}
         rob = [self.world.robots[i] for i in self.ids]
+        self._io = W.RobotsIO(self.data, rob)  # every robot's state and torques, batched
+        self._states = dict(zip(self.ids, self._io.states))  # the same objects every tick, refilled
         # _measure's gathers: each trunk's COM (x, y) from subtree_com, each base's (z, qx, qy) from qpos
         self._com_xy_idx = np.array([[3 * r.trunk_body, 3 * r.trunk_body + 1] for r in rob], dtype=np.intp)
         self._z_qx_qy_adr = np.array([r.qpos_adr[[2, 4, 5]] for r in rob], dtype=np.intp).reshape(-1, 3)
@@ -359,7 +360,8 @@ class SimHost:
         timeout; realtime: until ``deadline``), apply, step."""
         t = self.tick * self.dt
         m, d = self.model, self.data
-        states = {i: W.read_state(m, d, self.world.robots[i], self._states[i]) for i in self.ids}
+        self._io.read()
+        states = self._states
         for i in self.ids:
             self.shims[i].begin_tick(self.tick)
             self._publish_robot(i, states[i], t)
@@ -374,9 +376,9 @@ class SimHost:
         self._await_commands(t, states, None if self.opt.mode == "lockstep" else deadline)
         self.wait_timer.add((time.perf_counter() - w0) * 1e3)
         self._select_commands(t)
-        for i in self.ids:
-            sh, st = self.shims[i], states[i]
-            W.write_torques(d, self.world.robots[i], sh.torques(st.q, st.dq))
+        for i, st, tau in zip(self.ids, self._io.states, self._io.tau_cmd):
+            self.shims[i].torques(st.q, st.dq, out=tau)
+        self._io.write_torques()
         self._disturb(t)
         mujoco.mj_step(m, d)
         self.tick += 1

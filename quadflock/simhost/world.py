@@ -365,10 +365,10 @@ def read_state(model: mujoco.MjModel, data: mujoco.MjData, idx: RobotIndex, out:
     (``out`` must come from ``new_state``)."""
     s = new_state() if out is None else out
     s.time = float(data.time)
-    np.take(data.qpos, idx.qpos_adr, out=s.qpos_buf)
-    np.take(data.qvel, idx.qvel_adr, out=s.qvel_buf)
-    np.take(data.sensordata, idx.imu_touch_adr, out=s.sensor_buf)
-    np.take(data.actuator_force, idx.actuator_ids, out=s.tau)
+    data.qpos.take(idx.qpos_adr, out=s.qpos_buf)
+    data.qvel.take(idx.qvel_adr, out=s.qvel_buf)
+    data.sensordata.take(idx.imu_touch_adr, out=s.sensor_buf)
+    data.actuator_force.take(idx.actuator_ids, out=s.tau)
     s.gyro[:] = s.omega
     np.greater(s.foot_force, CONTACT_THRESHOLD_N, out=s.contact)
     return s
@@ -381,6 +381,70 @@ def write_torques(data: mujoco.MjData, idx: RobotIndex, tau_wire: np.ndarray) ->
     if tau.shape != (12,) or not np.isfinite(tau).all():
         raise ValueError(f"write_torques: robot {idx.prefix} needs 12 finite torques, got shape {tau.shape}")
     data.ctrl[idx.actuator_ids] = np.clip(tau, -idx.tau_max, idx.tau_max)
+
+
+class RobotsIO:
+    """``read_state`` and ``write_torques`` for the robots ``robots`` of ``data`` at once (the sim
+    loop's 1 kHz I/O): one gather per MjData array into one buffer for all of them, whose rows
+    the RobotStates view (each laid out as ``new_state``'s, gyro beside its qvel row), and one
+    clip and one scatter of every robot's torques. The MjData arrays are viewed once: ``data``
+    must stay the same MjData object (its buffers are never reallocated).
+    """
+
+    def __init__(self, data: mujoco.MjData, robots: list[RobotIndex]):
+        n = len(robots)
+        self._data = data
+        self._qpos, self._qvel, self._sensordata = data.qpos, data.qvel, data.sensordata
+        self._actuator_force, self._ctrl = data.actuator_force, data.ctrl
+        self.robots = list(robots)
+        self._qpos_idx = np.array([r.qpos_adr for r in robots], dtype=np.intp).reshape(n, a1.NQ)
+        # qvel (vel, omega, dq) then omega again: the gyro
+        self._qvel_idx = np.array([np.concatenate([r.qvel_adr, r.qvel_adr[3:6]]) for r in robots],
+                                  dtype=np.intp).reshape(n, a1.NV + 3)
+        self._sensor_idx = np.array([r.imu_touch_adr for r in robots], dtype=np.intp).reshape(n, 7)
+        self._act_idx = np.array([r.actuator_ids for r in robots], dtype=np.intp).reshape(n, 12)
+        self._qpos_all = np.zeros(self._qpos_idx.shape)
+        self._qvel_all = np.zeros(self._qvel_idx.shape)
+        self._sensor_all = np.zeros(self._sensor_idx.shape)
+        self._tau_all = np.zeros(self._act_idx.shape)
+        self._contact_all = np.zeros((n, 4), dtype=bool)
+        self._foot_force_all = self._sensor_all[:, 3:]
+        self.states = [
+            RobotState(time=0.0, q=qb[7:], dq=vb[6:a1.NV], tau=tb, quat=qb[3:7], gyro=vb[a1.NV:], acc=sb[:3],
+                       contact=cb, foot_force=sb[3:], pos=qb[:3], vel=vb[:3], omega=vb[3:6],
+                       qpos_buf=qb, qvel_buf=vb[:a1.NV], sensor_buf=sb)
+            for qb, vb, sb, tb, cb in zip(self._qpos_all, self._qvel_all, self._sensor_all, self._tau_all,
+                                          self._contact_all)]
+        # write_torques': row k robot k's command (the caller fills it), the limits, the clipped copy
+        self.tau_cmd = np.zeros((n, 12))
+        self._tau_flat = self.tau_cmd.reshape(-1)
+        self._tau_zeros = np.zeros(self._tau_flat.size)
+        self._tau_max = np.array([r.tau_max for r in robots], dtype=float).reshape(n, 12)
+        self._tau_min = -self._tau_max
+        self._tau_clipped = np.zeros((n, 12))
+
+    def read(self) -> list[RobotState]:
+        """Every robot's state (``read_state``'s, in the order of ``robots``): the same RobotState objects
+        every call, refilled."""
+        self._qpos.take(self._qpos_idx, out=self._qpos_all)
+        self._qvel.take(self._qvel_idx, out=self._qvel_all)
+        self._sensordata.take(self._sensor_idx, out=self._sensor_all)
+        self._actuator_force.take(self._act_idx, out=self._tau_all)
+        np.greater(self._foot_force_all, CONTACT_THRESHOLD_N, out=self._contact_all)
+        t = float(self._data.time)
+        for s in self.states:
+            s.time = t
+        return self.states
+
+    def write_torques(self) -> None:
+        """``write_torques`` of every row of ``tau_cmd`` to its robot: raises its ValueError on a
+        non-finite value (having written the robots before it, as robot-by-robot calls would)."""
+        if not math.isfinite(self._tau_flat.dot(self._tau_zeros)):  # inf * 0 and nan * 0 are nan
+            for idx, tau in zip(self.robots, self.tau_cmd):
+                write_torques(self._data, idx, tau)
+            return
+        self.tau_cmd.clip(self._tau_min, self._tau_max, out=self._tau_clipped)
+        self._ctrl.put(self._act_idx, self._tau_clipped)
 
 
 def set_pose(model: mujoco.MjModel, data: mujoco.MjData, idx: RobotIndex, x: float, y: float, yaw: float,
