@@ -94,3 +94,64 @@ def test_torques_into_a_buffer_are_torques():
                 assert expect.tobytes() == np.clip(law, -lim, lim).tobytes()
             else:
                 assert expect.tobytes() == np.clip(-2.0 * dq, -lim, lim).tobytes()
+
+
+def test_packed_odom_and_lowstate_are_encodes_bytes(world):
+    """What the sim-host publishes (msgs.packer on RobotsIO's views) is msgs.encode of the message."""
+    from quadflock.common import msgs
+
+    d = mujoco.MjData(world.model)
+    world.reset(d)
+    io = W.RobotsIO(d, _robots(world))
+    pack_ls, pack_od = msgs.packer("LowState"), msgs.packer("Odom")
+    LowState, Odom = msgs.cls("LowState"), msgs.cls("Odom")
+    rng = np.random.default_rng(3)
+    for tick in range(30):
+        t = tick * 1e-3
+        for i, st in zip(sorted(world.robots), io.read()):
+            od = Odom(tick=tick, sim_time=t, robot_id=i, position=st.pos, orientation=st.quat, linear_velocity=st.vel,
+                      angular_velocity=st.omega)
+            assert pack_od(tick, t, i, st.pos.tobytes(), st.quat.tobytes(), st.vel.tobytes(),
+                           st.omega.tobytes()) == msgs.encode(od, "Odom") == msgs._encode_generic(od, "Odom")
+            ls = LowState(tick=tick, sim_time=t, robot_id=i, q=st.q, dq=st.dq, tau_est=st.tau,
+                          imu_quaternion=st.quat, imu_gyroscope=st.gyro, imu_accelerometer=st.acc,
+                          foot_contact=st.contact, foot_force=st.foot_force)
+            assert pack_ls(tick, t, i, st.q.tobytes(), st.dq.tobytes(), st.tau.tobytes(), st.quat.tobytes(),
+                           st.gyro.tobytes(), st.acc.tobytes(), st.contact.tobytes(), st.foot_force.tobytes()) == \
+                msgs.encode(ls, "LowState") == msgs._encode_generic(ls, "LowState")
+        d.ctrl[:] = rng.uniform(-20, 20, d.ctrl.shape)
+        mujoco.mj_step(world.model, d)
+    with pytest.raises(TypeError):
+        msgs.packer("Clock")
+
+
+def test_pushes_are_written_while_active_and_cleared_after():
+    """SimHost._disturb writes each trunk's summed push while a disturbance is active and zeros once after."""
+    from quadflock.common.config import DisturbanceCfg
+    from quadflock.common.keys import Keys
+    from quadflock.common.transport import InprocBus, InprocTransport
+    from quadflock.simhost.sim import SimHost, SimOptions
+
+    scn = random_scenario(0, agents=2, obstacles=0, distance=2.0)
+    a, b = (x.id for x in scn.agents)
+    scn = scn.model_copy(update={"disturbances": [
+        DisturbanceCfg(agent=a, t=0.002, force=[10.0, 0.0, 0.0], duration_s=0.003),
+        DisturbanceCfg(agent=a, t=0.004, force=[0.0, -5.0, 1.0], duration_s=0.002),
+        DisturbanceCfg(agent=b, t=0.008, force=[0.0, 3.0, 0.0], duration_s=0.001)]})
+    sim = SimHost(scn, robot_for(scn), InprocTransport(InprocBus()), Keys("io"),
+                  SimOptions(record=False, wait_for_agents=False, lockstep_timeout_s=0.0, std_every=0))
+    try:
+        trunk = {i: sim.world.robots[i].trunk_body for i in (a, b)}
+        sim.data.xfrc_applied[:] = 7.0  # the first tick writes every trunk's push, zeros included
+        for k in range(12):
+            t = k * sim.dt
+            sim._disturb(t)
+            for i in (a, b):
+                want = np.zeros(3)
+                for d in scn.disturbances:
+                    if d.agent == i and d.t <= t < d.t + d.duration_s:
+                        want += np.asarray(d.force, float)
+                got = sim.data.xfrc_applied[trunk[i]]
+                assert got[:3].tobytes() == want.tobytes() and not got[3:].any(), (k, i)
+    finally:
+        sim.close()

@@ -90,6 +90,7 @@ class SimHost:
         self.shims = {i: RobotShim(i, self.world.robots[i].tau_max, robot.safety.damping_kd) for i in self.ids}
         rob = [self.world.robots[i] for i in self.ids]
         self._io = W.RobotsIO(self.data, rob)  # every robot's state and torques, batched
+        self._pushed = True  # _disturb: the last tick wrote a push (the first writes the zeros)
         self._states = dict(zip(self.ids, self._io.states))  # the same objects every tick, refilled
         # _measure's gathers: each trunk's COM (x, y) from subtree_com, each base's (z, qx, qy) from qpos
         self._com_xy_idx = np.array([[3 * r.trunk_body, 3 * r.trunk_body + 1] for r in rob], dtype=np.intp)
@@ -150,7 +151,8 @@ class SimHost:
         self.tx.watch_alive(k.alive("agent", "*"), self._on_alive)
         self.tx.watch_alive(k.alive("recorder", "*"), self._on_recorder_alive)
         self._token = self.tx.declare_token(k.alive("simhost", 0))
-        self._LowState, self._Odom, self._Clock = msgs.cls("LowState"), msgs.cls("Odom"), msgs.cls("Clock")
+        self._Clock = msgs.cls("Clock")
+        self._pack_lowstate, self._pack_odom = msgs.packer("LowState"), msgs.packer("Odom")
 
     def _standard_topics(self) -> StandardTopics | None:
         ros2_on = self.opt.ros2 is not None and self.opt.ros2.enabled
@@ -274,13 +276,14 @@ class SimHost:
         self._pub_clock(msgs.encode(c, "Clock"))
 
     def _publish_robot(self, i: int, st: W.RobotState, t: float) -> None:
-        odom = self._Odom(tick=self.tick, sim_time=t, robot_id=i, position=st.pos, orientation=st.quat,
-                          linear_velocity=st.vel, angular_velocity=st.omega)
-        self._pub_odom[i](msgs.encode(odom, "Odom"))
-        ls = self._LowState(tick=self.tick, sim_time=t, robot_id=i, q=st.q, dq=st.dq, tau_est=st.tau,
-                            imu_quaternion=st.quat, imu_gyroscope=st.gyro, imu_accelerometer=st.acc,
-                            foot_contact=st.contact, foot_force=st.foot_force)
-        self._pub_state[i](msgs.encode(ls, "LowState"))
+        """Odom and LowState of tick ``self.tick``, packed straight from the state's arrays (contiguous
+        float64 / bool views of RobotsIO's buffers, of the fields' lengths): ``msgs.encode``'s bytes."""
+        tick = self.tick
+        self._pub_odom[i](self._pack_odom(tick, t, i, st.pos.tobytes(), st.quat.tobytes(), st.vel.tobytes(),
+                                          st.omega.tobytes()))
+        self._pub_state[i](self._pack_lowstate(
+            tick, t, i, st.q.tobytes(), st.dq.tobytes(), st.tau.tobytes(), st.quat.tobytes(), st.gyro.tobytes(),
+            st.acc.tobytes(), st.contact.tobytes(), st.foot_force.tobytes()))
 
     # -- the loop -----------------------------------------------------------------------------
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -348,6 +351,12 @@ class SimHost:
                 sh.applied = sh.latest
 
     def _disturb(self, t: float) -> None:
+        """Each trunk's push at ``t``: the sum of the scenario's disturbances active then (zero: none).
+        A tick with none active after one with none writes nothing (the zeros are there already)."""
+        active = any(d.t <= t < d.t + d.duration_s for d in self.scn.disturbances)
+        if not active and not self._pushed:
+            return
+        self._pushed = active
         forces = {i: np.zeros(3) for i in self.ids}
         for d in self.scn.disturbances:
             if d.t <= t < d.t + d.duration_s:

@@ -235,6 +235,9 @@ class World:
     geom_obstacle: np.ndarray
     geom_terrain: np.ndarray
     geom_class: list[tuple[int, int, int, bool]] = field(init=False, repr=False)
+    # classify_contacts' answer per geom pair g1 * ngeom + g2 (None: not a collision), filled as pairs touch
+    contact_class: dict[int, tuple[str, int, int] | None] = field(init=False, repr=False, compare=False,
+                                                                   default_factory=dict)
 
     def __post_init__(self) -> None:
         # per geom (agent, part, obstacle, terrain) as Python scalars, for classify_contacts
@@ -483,20 +486,35 @@ def classify_contacts(model: mujoco.MjModel, data: mujoco.MjData, world: World) 
     n = data.ncon
     if n == 0:
         return []
-    cls = world.geom_class
+    memo, ng = world.contact_class, len(world.geom_class)
     out: set[tuple[str, int, int]] = set()
     for g1, g2 in data.contact.geom[:n].tolist():
-        r1, part1, ob1, ground1 = cls[g1]
-        r2, part2, ob2, ground2 = cls[g2]
-        if not r1:  # put the robot side first
-            if not r2:
-                continue
-            r1, part1, r2, part2, ob2, ground2 = r2, part2, r1, part1, ob1, ground1
-        if r2:
-            if r2 != r1:
-                out.add(("robot-robot", min(r1, r2), max(r1, r2)))
-        elif ob2 >= 0:
-            out.add(("robot-obstacle", r1, ob2))
-        elif ground2 and part1 != PART_FOOT:
-            out.add(("trunk-ground" if part1 == PART_TRUNK else "body-ground", r1, 0))
+        key = g1 * ng + g2
+        c = memo.get(key, _UNSEEN)
+        if c is _UNSEEN:
+            c = memo[key] = _contact_pair(world.geom_class, g1, g2)
+        if c is not None:
+            out.add(c)
     return sorted(out)
+
+
+_UNSEEN = object()
+
+
+def _contact_pair(cls: list[tuple[int, int, int, bool]], g1: int, g2: int) -> tuple[str, int, int] | None:
+    """classify_contacts' entry for a contact of geoms ``g1`` and ``g2`` (None: not a collision)."""
+    r1, part1, ob1, ground1 = cls[g1]
+    r2, part2, ob2, ground2 = cls[g2]
+    if not r1:  # put the robot side first
+        if not r2:
+            return None
+        r1, part1, r2, part2, ob2, ground2 = r2, part2, r1, part1, ob1, ground1
+    if r2:
+        if r2 != r1:
+            return ("robot-robot", min(r1, r2), max(r1, r2))
+        return None
+    if ob2 >= 0:
+        return ("robot-obstacle", r1, ob2)
+    if ground2 and part1 != PART_FOOT:
+        return ("trunk-ground" if part1 == PART_TRUNK else "body-ground", r1, 0)
+    return None

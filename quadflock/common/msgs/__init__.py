@@ -93,6 +93,15 @@ def encode(msg: Any, short: str) -> bytes:
     return out if out is not None else _encode_generic(msg, short)
 
 
+def packer(short: str):
+    """``FixedCodec.pack`` of a fixed-size type (LowState, Odom, LowCmd): its payload from field values,
+    arrays as raw bytes, without a message object or encode's checks (the sim-host's 1 kHz path)."""
+    codec = _fixed_codec(short)
+    if codec is None:
+        raise TypeError(f"{short}: not a fixed-size type")
+    return codec.pack
+
+
 _FLOATS = ("float32", "float64")
 
 

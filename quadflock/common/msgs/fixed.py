@@ -148,6 +148,12 @@ class FixedCodec:
         except Exception:  # noqa: BLE001 - rosbags' path then packs it or raises its own error
             return None
 
+    def pack(self, *values: Any) -> bytes:
+        """``encode``'s payload of the field values in field order, each array given as its raw bytes
+        (``a.tobytes()`` of an array ``encode`` takes: contiguous, 1-D, the field's dtype and length).
+        Unchecked, for a caller whose arrays are made for the type (a wrong length is padded or cut)."""
+        return self._struct.pack(HEADER_LE, *values)
+
     def decode(self, raw: bytes) -> tuple[Any, bool] | None:
         """(message, every float finite) of a little-endian payload of an accepted length; None otherwise.
         The arrays view ``raw[4:]``, a copy of the body as rosbags makes (same alignment, read-only)."""
