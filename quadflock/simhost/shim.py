@@ -76,7 +76,7 @@ class RobotShim:
             m = msgs.decode(payload, "LowCmd")
             if int(m.robot_id) != self.robot_id:
                 raise msgs.MessageError(f"LowCmd.robot_id: {m.robot_id} on robot {self.robot_id}'s topic")
-            if m.kp.min() < 0.0 or m.kd.min() < 0.0:  # some gain < 0 (decode let only finite ones through)
+            if min(m.kp.tolist()) < 0.0 or min(m.kd.tolist()) < 0.0:  # finite (decode checks): some gain < 0
                 raise msgs.MessageError("LowCmd.kp/kd: negative gain")
             now = self.current_tick
             if now is not None and int(m.tick) > now:
