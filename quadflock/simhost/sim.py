@@ -88,11 +88,13 @@ class SimHost:
         self.stop_reason: str | None = None
         self.decided: str | None = None
         self.shims = {i: RobotShim(i, self.world.robots[i].tau_max, robot.safety.damping_kd) for i in self.ids}
-        self._states = {i: W.new_state() for i in self.ids}
         rob = [self.world.robots[i] for i in self.ids]
-        self._trunk_bodies = np.array([r.trunk_body for r in rob])
-        self._base_z_adr = np.array([r.qpos_adr[2] for r in rob])
-        self._quat_x_adr = np.array([r.qpos_adr[4] for r in rob])
+        self._io = W.RobotsIO(self.data, rob)  # every robot's state and torques, batched
+        self._pushed = True  # _disturb: the last tick wrote a push (the first writes the zeros)
+        self._states = dict(zip(self.ids, self._io.states))  # the same objects every tick, refilled
+        # _measure's gathers: each trunk's COM (x, y) from subtree_com, each base's (z, qx, qy) from qpos
+        self._com_xy_idx = np.array([[3 * r.trunk_body, 3 * r.trunk_body + 1] for r in rob], dtype=np.intp)
+        self._z_qx_qy_adr = np.array([r.qpos_adr[[2, 4, 5]] for r in rob], dtype=np.intp).reshape(-1, 3)
         self.tick_timer, self.wait_timer = LoopTimer(), LoopTimer()  # whole tick; lockstep wait within it
         self.agent_status: dict[int, Any] = {}
         self._final_status: set[int] = set()
@@ -149,7 +151,8 @@ class SimHost:
         self.tx.watch_alive(k.alive("agent", "*"), self._on_alive)
         self.tx.watch_alive(k.alive("recorder", "*"), self._on_recorder_alive)
         self._token = self.tx.declare_token(k.alive("simhost", 0))
-        self._LowState, self._Odom, self._Clock = msgs.cls("LowState"), msgs.cls("Odom"), msgs.cls("Clock")
+        self._Clock = msgs.cls("Clock")
+        self._pack_lowstate, self._pack_odom = msgs.packer("LowState"), msgs.packer("Odom")
 
     def _standard_topics(self) -> StandardTopics | None:
         ros2_on = self.opt.ros2 is not None and self.opt.ros2.enabled
@@ -273,13 +276,14 @@ class SimHost:
         self._pub_clock(msgs.encode(c, "Clock"))
 
     def _publish_robot(self, i: int, st: W.RobotState, t: float) -> None:
-        odom = self._Odom(tick=self.tick, sim_time=t, robot_id=i, position=st.pos, orientation=st.quat,
-                          linear_velocity=st.vel, angular_velocity=st.omega)
-        self._pub_odom[i](msgs.encode(odom, "Odom"))
-        ls = self._LowState(tick=self.tick, sim_time=t, robot_id=i, q=st.q, dq=st.dq, tau_est=st.tau,
-                            imu_quaternion=st.quat, imu_gyroscope=st.gyro, imu_accelerometer=st.acc,
-                            foot_contact=st.contact, foot_force=st.foot_force)
-        self._pub_state[i](msgs.encode(ls, "LowState"))
+        """Odom and LowState of tick ``self.tick``, packed straight from the state's arrays (contiguous
+        float64 / bool views of RobotsIO's buffers, of the fields' lengths): ``msgs.encode``'s bytes."""
+        tick = self.tick
+        self._pub_odom[i](self._pack_odom(tick, t, i, st.pos.tobytes(), st.quat.tobytes(), st.vel.tobytes(),
+                                          st.omega.tobytes()))
+        self._pub_state[i](self._pack_lowstate(
+            tick, t, i, st.q.tobytes(), st.dq.tobytes(), st.tau.tobytes(), st.quat.tobytes(), st.gyro.tobytes(),
+            st.acc.tobytes(), st.contact.tobytes(), st.foot_force.tobytes()))
 
     # -- the loop -----------------------------------------------------------------------------
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -347,6 +351,12 @@ class SimHost:
                 sh.applied = sh.latest
 
     def _disturb(self, t: float) -> None:
+        """Each trunk's push at ``t``: the sum of the scenario's disturbances active then (zero: none).
+        A tick with none active after one with none writes nothing (the zeros are there already)."""
+        active = any(d.t <= t < d.t + d.duration_s for d in self.scn.disturbances)
+        if not active and not self._pushed:
+            return
+        self._pushed = active
         forces = {i: np.zeros(3) for i in self.ids}
         for d in self.scn.disturbances:
             if d.t <= t < d.t + d.duration_s:
@@ -359,7 +369,8 @@ class SimHost:
         timeout; realtime: until ``deadline``), apply, step."""
         t = self.tick * self.dt
         m, d = self.model, self.data
-        states = {i: W.read_state(m, d, self.world.robots[i], self._states[i]) for i in self.ids}
+        self._io.read()
+        states = self._states
         for i in self.ids:
             self.shims[i].begin_tick(self.tick)
             self._publish_robot(i, states[i], t)
@@ -374,9 +385,9 @@ class SimHost:
         self._await_commands(t, states, None if self.opt.mode == "lockstep" else deadline)
         self.wait_timer.add((time.perf_counter() - w0) * 1e3)
         self._select_commands(t)
-        for i in self.ids:
-            sh, st = self.shims[i], states[i]
-            W.write_torques(d, self.world.robots[i], sh.torques(st.q, st.dq))
+        for i, st, tau in zip(self.ids, self._io.states, self._io.tau_cmd):
+            self.shims[i].torques(st.q, st.dq, out=tau)
+        self._io.write_torques()
         self._disturb(t)
         mujoco.mj_step(m, d)
         self.tick += 1
@@ -384,11 +395,20 @@ class SimHost:
             self.recorder.sim_ns = int(round(self.tick * self.dt * 1e9))
 
     def _measure(self, t: float) -> None:
+        """The metrics of the state at ``t``: each trunk's COM (x, y), base height and tilt
+        arccos(clip(1 - 2 (qx^2 + qy^2), -1, 1)) (numpy's arccos, over the n robots at once), the contacts."""
         d = self.data
-        com = d.subtree_com[self._trunk_bodies, :2]
-        z = d.qpos[self._base_z_adr]
-        qx, qy = d.qpos[self._quat_x_adr], d.qpos[self._quat_x_adr + 1]
-        tilt = np.arccos(np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0))
+        com = d.subtree_com.take(self._com_xy_idx)
+        z, cos_tilt = [], []
+        for bz, qx, qy in d.qpos.take(self._z_qx_qy_adr).tolist():
+            c = 1.0 - 2.0 * (qx * qx + qy * qy)
+            if c > 1.0:
+                c = 1.0
+            elif c < -1.0:
+                c = -1.0
+            z.append(bz)
+            cos_tilt.append(c)
+        tilt = np.arccos(np.array(cos_tilt, dtype=float))
         self.metrics.update(t, self.ids, com, z, tilt, W.classify_contacts(self.model, d, self.world))
 
     def run(self) -> dict[str, Any]:
