@@ -71,7 +71,8 @@ deviations:
     1.09 m/s and roll +-0.5 rad and both fell (squeeze_wall; four-agent worlds 5 and 9 the same
     way): the NMPC swung the trunk with the whole friction cone. |sum f| / m <= 6 m/s^2 per axis
     of the trunk frame walks all three, and seeds 0-49 of the corridor sweep all still walk
-    (docs/notes/lateral.md, docs/results/eval-2x20-seed0-hocbf-perpair-acc6/).
+    (docs/notes/lateral.md, docs/results/eval-2x20-seed0-hocbf-perpair-acc6/). Where the HOCBF
+    needs more (a hard stop before a neighbour) the step is solved without it (docs/notes/nmpc.md).
   nmpc.accel_lat_max_mps2: >-
     The sideways half of the same bound (nmpc.accel_lon_max_mps2's reason): the lurches that
     tipped the squeezed robots were lateral.
