@@ -467,17 +467,20 @@ def bench_nmpc(seconds: float = typer.Option(10.0, "--seconds", help="simulated 
                agents: str = typer.Option("", "--agents", help="HOCBF-DNMPC grid: agent counts, e.g. 2,4"),
                obstacles: str = typer.Option("5,20,80", "--obstacles", help="with --agents: obstacle counts"),
                robot: str = typer.Option("a1", "--robot"),
+               overrides: list[str] = typer.Option([], "--set", help="robot config override SECTION.FIELD=VALUE "
+                                                   "(repeatable), e.g. nmpc.accel_lat_max_mps2=null"),
                out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
     """NMPC solve time per step over SRB closed loops, each solver side by side in one run: one walking
     agent, or with --agents the HOCBF-DNMPC team grid (min and per-pair formulations)."""
     from ..bench import nmpc as nmpc_bench
+    from ..common.config import apply_robot_overrides
     from .bench import print_report
 
     def ints(text: str) -> tuple[int, ...]:
         return tuple(int(v) for v in text.split(",") if v.strip())
 
     try:
-        rob = load_robot(robot)
+        rob = apply_robot_overrides(load_robot(robot), _sets(overrides), "--set")
         names = tuple(s.strip() for s in solvers.split(",") if s.strip())
         if agents:
             report = nmpc_bench.run_dnmpc(rob, ints(agents), ints(obstacles), solvers=names, seconds=min(seconds, 2.0))
