@@ -10,7 +10,7 @@ from quadflock.common.contact import FrictionCone
 MU, FZ = 0.6, 250.0
 
 
-@pytest.mark.parametrize("shape", ["box", "diamond"])
+@pytest.mark.parametrize("shape", ["box", "diamond", "cone"])
 def test_rows_projection_violation_and_containment_agree(shape):
     cone = FrictionCone(shape, MU, FZ)
     rng = np.random.default_rng(0)
@@ -20,7 +20,7 @@ def test_rows_projection_violation_and_containment_agree(shape):
     rows = ca.Function("rows", [U := ca.SX.sym("u", 12)], [cone.rows(U)])
     for uk, ck in zip(u, contacts):
         f = uk.reshape(4, 3)
-        g = np.asarray(rows(uk)).ravel().reshape(4, 4)
+        g = np.asarray(rows(uk)).ravel().reshape(4, cone.rows_per_leg)
         for leg in range(4):
             inside = cone.contains(f[leg], tol=1e-9)
             assert inside == bool((g[leg] <= 1e-9).all() and -1e-9 <= f[leg, 2] <= FZ + 1e-9)
@@ -47,6 +47,12 @@ def test_wbc_rows_hold_exactly_the_cone(shape):
 def test_box_and_diamond_differ_on_the_diagonal_and_bad_cones_are_refused():
     f = np.array([0.5, 0.5, 1.0])
     assert FrictionCone("box", MU, FZ).contains(f) and not FrictionCone("diamond", MU, FZ).contains(f)
+    # the circle lies between them: inside the box, around the diamond
+    assert not FrictionCone("cone", MU, FZ).contains(f)
+    assert FrictionCone("cone", MU, FZ).contains(np.array([0.42, 0.42, 1.0]))
+    assert not FrictionCone("diamond", MU, FZ).contains(np.array([0.42, 0.42, 1.0]))
+    with pytest.raises(ValueError, match="linear rows"):
+        FrictionCone("cone", MU, FZ).qp_rows(2)
     with pytest.raises(ValueError, match="cone shape"):
         FrictionCone("circle", MU, FZ)
     with pytest.raises(ValueError, match="mu and fz_max"):
@@ -69,3 +75,14 @@ def test_the_old_nmpc_friction_fields_say_where_they_moved():
         apply_robot_overrides(rc, {"nmpc": {"friction": "diamond"}}, "eval.json")
     out = apply_robot_overrides(rc, {"contact": {"nmpc_cone": "diamond"}}, "eval.json")
     assert FrictionCone.from_config(out.contact, "nmpc").shape == "diamond"
+
+
+def test_the_circular_cone_is_the_nmpcs_only():
+    from quadflock.common.config import ConfigError, apply_robot_overrides
+
+    rc = load_robot("a1")
+    out = apply_robot_overrides(rc, {"contact": {"nmpc_cone": "cone"}}, "--set")
+    cone = FrictionCone.from_config(out.contact, "nmpc")
+    assert cone.shape == "cone" and cone.rows_per_leg == 1
+    with pytest.raises(ConfigError, match="wbc_cone"):
+        apply_robot_overrides(rc, {"contact": {"wbc_cone": "cone"}}, "--set")

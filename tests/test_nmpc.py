@@ -530,3 +530,39 @@ def test_acceleration_bound_yields_to_the_hocbf(solver, robot, srb):
     for _ in range(5):
         walk.solve(x0, x_ref, contacts, feet, neighbours=far)
     assert walk.accel_releases == 0
+
+
+def test_the_papers_circular_cone_keeps_diagonal_forces_inside_the_circle(robot, srb):
+    """contact.nmpc_cone = cone (eq. 14's FC, --preset paper) with IPOPT (the paper's solver): a trunk
+    yawed 0.8 rad asked for a fast diagonal walk pushes the stance feet diagonally; the box lets a
+    foot ask for up to sqrt(2) mu f_z there, the circular cone keeps |f_t| <= mu f_z in every
+    answer IPOPT-8 gives (an iterate that violates it is refused by the facade's force check), one
+    named row per leg. The RTI refuses the circular cone (its row, linearised about a leg entering
+    stance, bounds no tangential force)."""
+    n, dt, h = robot.nmpc.horizon, robot.nmpc.ts_s, robot.stand.nominal_height_m
+    x0 = np.zeros(12)
+    x0[2], x0[8] = h, 0.8
+    _, _, contacts, feet = _problem(robot, srb, t=0.05, x0=x0)
+    x_ref = reference.from_velocity(x0, (1.0, 1.0, 0.0), n, dt, h)
+    free = _accel_bound(robot, None, None)
+    excess = {}
+    for shape in ("box", "cone"):
+        cfg = free.model_copy(update={"contact": free.contact.model_copy(update={"nmpc_cone": shape})})
+        m = Nmpc(cfg, srb, solver="ipopt")
+        assert m.problem.constraints["friction_cone/FL"] == (1 if shape == "cone" else 4)
+        ratios = []
+        for _ in range(6):
+            res = m.solve(x0, x_ref, contacts, feet)
+            if res.status == FALLBACK:
+                continue
+            f = res.u.reshape(-1, 4, 3)
+            st = contacts[:len(f)].astype(bool)
+            ratios.append(float((np.hypot(f[..., 0], f[..., 1])[st] / np.maximum(f[..., 2][st], 1e-9)).max()))
+            assert max(res.violations[f"friction_cone/{leg}"] for leg in ("FL", "FR", "RL", "RR")) <= TOL_N
+        assert len(ratios) >= 3, shape
+        excess[shape] = max(ratios)
+    assert excess["box"] > robot.contact.mu * 1.05, excess  # the box's corner: beyond the circle
+    assert excess["cone"] <= robot.contact.mu * (1 + 1e-4), excess
+    cone = free.model_copy(update={"contact": free.contact.model_copy(update={"nmpc_cone": "cone"})})
+    with pytest.raises(ValueError, match="sqp_hpipm takes the linear cones"):
+        Nmpc(cone, srb, solver="sqp_hpipm")

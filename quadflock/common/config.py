@@ -142,9 +142,10 @@ class ContactCfg(_Strict):
 
     mu: Pos = 0.6  # friction coefficient of the cone; paper: not given
     fz_max_n: Pos = 250.0  # normal force cap per foot; paper: not given
-    # the cone's shape per user: "box" |f_x|, |f_y| <= mu f_z (paper eq. 14's FC, linearised);
-    # "diamond" |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone, ours)
-    nmpc_cone: Literal["box", "diamond"] = "box"
+    # the cone's shape per user: "cone" sqrt(f_x^2 + f_y^2) <= mu f_z (paper eq. 14's FC; the NMPC
+    # only); "box" |f_x|, |f_y| <= mu f_z (linearised, around the circle); "diamond" |f_x| + |f_y| <=
+    # mu f_z (MuJoCo's pyramidal cone, inside it)
+    nmpc_cone: Literal["box", "diamond", "cone"] = "box"
     wbc_cone: Literal["box", "diamond"] = "diamond"
 
 

@@ -1,16 +1,18 @@
 """The contact model: one friction cone (paper eq. 14's FC, ``u in FC``) for the NMPC and the WBC.
 
 A stance foot's ground reaction force f = (f_x, f_y, f_z) (world frame, on the robot) is
-admissible when 0 <= f_z <= fz_max and its tangential part is inside a pyramid inscribed in
-the circular cone of ``mu``, of one of two shapes:
+admissible when 0 <= f_z <= fz_max and its tangential part is inside the cone of ``mu``, of
+one of three shapes:
 
-- ``box``:     |f_x| <= mu f_z and |f_y| <= mu f_z (the usual linearised FC; its corners ask the
-  ground for sqrt(2) mu f_z on the diagonals);
-- ``diamond``: |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone; never more than mu f_z).
+- ``cone``:    sqrt(f_x^2 + f_y^2) <= mu f_z (Coulomb's circular cone, the paper's FC; the NMPC
+  only: one smooth row per leg, exact in IPOPT, linearised each step by the RTI);
+- ``box``:     |f_x| <= mu f_z and |f_y| <= mu f_z (the usual linearised FC, around the circle:
+  its corners ask the ground for sqrt(2) mu f_z on the diagonals);
+- ``diamond``: |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone, inside the circle).
 
 A swing foot's force is 0. ``FrictionCone`` gives the same cone as CasADi rows (the NMPC), box
-bounds (n, 12), a projection, worst violations, a dense row block for the WBC's QP, and a
-containment test. Configured by the robot config's ``contact`` section.
+bounds (n, 12), a projection, worst violations, a dense row block for the WBC's QP (linear
+shapes), and a containment test. Configured by the robot config's ``contact`` section.
 """
 from __future__ import annotations
 
@@ -18,17 +20,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-SHAPES = ("box", "diamond")
+SHAPES = ("box", "diamond", "cone")
+LINEAR_SHAPES = ("box", "diamond")  # the WBC's QP takes these
 N_LEGS = 4
-ROWS_PER_LEG = 4  # CasADi rows per leg (<= 0), the NMPC's
+ROWS_PER_LEG = 4  # CasADi rows per leg (<= 0) of the linear shapes, the NMPC's (FrictionCone.rows_per_leg)
 WBC_ROWS_PER_FOOT = 5  # two per tangential direction (each side), one for f_z
 _TANGENTS = {"box": ((1.0, 0.0), (0.0, 1.0)), "diamond": ((1.0, 1.0), (1.0, -1.0))}
 
 
 @dataclass(frozen=True)
 class FrictionCone:
-    """The friction cone of ``shape`` ("box" | "diamond"), coefficient ``mu``, normal force cap
-    ``fz_max`` (N)."""
+    """The friction cone of ``shape`` ("box" | "diamond" | "cone"), coefficient ``mu``, normal
+    force cap ``fz_max`` (N)."""
 
     shape: str
     mu: float
@@ -45,18 +48,30 @@ class FrictionCone:
         """The cone of ``contact_cfg`` (the robot config's ``contact``) for ``user`` "nmpc" | "wbc"."""
         if user not in ("nmpc", "wbc"):
             raise ValueError(f"contact: user {user!r} is not 'nmpc' or 'wbc'")
-        return cls(getattr(contact_cfg, f"{user}_cone"), float(contact_cfg.mu), float(contact_cfg.fz_max_n))
+        shape = getattr(contact_cfg, f"{user}_cone")
+        if user == "wbc" and shape not in LINEAR_SHAPES:
+            raise ValueError(f"contact.wbc_cone: {shape!r}: the WBC's QP takes linear rows ({', '.join(LINEAR_SHAPES)})")
+        return cls(shape, float(contact_cfg.mu), float(contact_cfg.fz_max_n))
+
+    @property
+    def rows_per_leg(self) -> int:
+        """The NMPC's cone rows per leg (``rows``): 1 for the circular cone, 4 otherwise."""
+        return 1 if self.shape == "cone" else ROWS_PER_LEG
 
     # ------------------------------------------------------------------ NMPC (CasADi, numpy)
     def rows(self, u_k):
-        """The cone's tangential rows (<= 0) of one stage's GRFs u_k (12, CasADi), 4 per leg:
-        box f_x - mu f_z, -f_x - mu f_z, f_y - mu f_z, -f_y - mu f_z; diamond +-f_x +- f_y - mu f_z."""
+        """The cone's tangential rows (<= 0) of one stage's GRFs u_k (12, CasADi), ``rows_per_leg``
+        per leg: box f_x - mu f_z, -f_x - mu f_z, f_y - mu f_z, -f_y - mu f_z; diamond
+        +-f_x +- f_y - mu f_z; cone (f_x^2 + f_y^2 - mu^2 f_z^2) / fz_max (N; exact with the f_z >= 0
+        of the bounds, smooth, its Hessian constant)."""
         import casadi as ca  # noqa: PLC0415 - numpy users of the cone need no CasADi
 
         mu, rows = self.mu, []
         for i in range(N_LEGS):
             fx, fy, fz = u_k[3 * i], u_k[3 * i + 1], u_k[3 * i + 2]
-            if self.shape == "diamond":
+            if self.shape == "cone":
+                rows += [(fx * fx + fy * fy - mu * mu * fz * fz) / self.fz_max]
+            elif self.shape == "diamond":
                 rows += [fx + fy - mu * fz, fx - fy - mu * fz, -fx + fy - mu * fz, -fx - fy - mu * fz]
             else:
                 rows += [fx - mu * fz, -fx - mu * fz, fy - mu * fz, -fy - mu * fz]
@@ -77,9 +92,11 @@ class FrictionCone:
 
     def tangential_excess(self, f: np.ndarray) -> np.ndarray:
         """How far each force f (..., 3) is outside the cone's tangential rows (N; <= 0 inside):
-        box max(|f_x|, |f_y|) - mu f_z, diamond |f_x| + |f_y| - mu f_z."""
+        box max(|f_x|, |f_y|) - mu f_z, diamond |f_x| + |f_y| - mu f_z, cone |f_t| - mu f_z."""
         mu = self.mu
         fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
+        if self.shape == "cone":
+            return np.hypot(fx, fy) - mu * fz
         if self.shape == "diamond":
             return np.abs(fx) + np.abs(fy) - mu * fz
         return np.maximum.reduce([np.abs(fx) - mu * fz, np.abs(fy) - mu * fz])
@@ -102,13 +119,13 @@ class FrictionCone:
 
     def project(self, u: np.ndarray, contacts: np.ndarray) -> np.ndarray:
         """u (n, 12) into the cone: f_z clipped to [0, fz_max], the tangential force clipped (box)
-        or scaled (diamond) into it, swing legs 0."""
+        or scaled (diamond, cone) into it, swing legs 0."""
         f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3).copy()
         c = np.asarray(contacts, dtype=bool)
         f[..., 2] = np.clip(f[..., 2], 0.0, self.fz_max)
         lim = self.mu * f[..., 2]
-        if self.shape == "diamond":  # scale the tangential force into |f_x| + |f_y| <= mu f_z
-            t = np.abs(f[..., 0]) + np.abs(f[..., 1])
+        if self.shape in ("diamond", "cone"):  # scale the tangential force into the cone
+            t = np.abs(f[..., 0]) + np.abs(f[..., 1]) if self.shape == "diamond" else np.hypot(f[..., 0], f[..., 1])
             k = np.where(t > lim, lim / np.maximum(t, 1e-12), 1.0)
             f[..., 0] *= k
             f[..., 1] *= k
@@ -123,7 +140,9 @@ class FrictionCone:
         """(C (5 nc, 3 nc), l, u) with l <= C f <= u for nc stance feet' forces f: per foot and
         tangential direction t (box: x, y; diamond: x + y, x - y) the rows t.f - mu f_z in
         [-big, 0] and t.f + mu f_z in [0, big], then f_z in [0, fz_max]; big = 4 mu fz_max (every
-        admissible force satisfies it)."""
+        admissible force satisfies it). Linear shapes only (the circular cone is a ValueError)."""
+        if self.shape not in LINEAR_SHAPES:
+            raise ValueError(f"contact: the WBC's QP takes linear rows ({', '.join(LINEAR_SHAPES)}), not {self.shape!r}")
         mu = self.mu
         C = np.zeros((WBC_ROWS_PER_FOOT * nc, 3 * nc))
         l = np.zeros(WBC_ROWS_PER_FOOT * nc)
@@ -144,7 +163,9 @@ class FrictionCone:
         """Whether every row of ``f`` (k, 3) lies in the cone, within ``tol`` (N)."""
         f = np.atleast_2d(f)
         fz = f[:, 2]
-        if self.shape == "diamond":
+        if self.shape == "cone":
+            tang = np.hypot(f[:, 0], f[:, 1]) <= self.mu * fz + tol
+        elif self.shape == "diamond":
             tang = np.abs(f[:, 0]) + np.abs(f[:, 1]) <= self.mu * fz + tol
         else:
             tang = np.maximum(np.abs(f[:, 0]), np.abs(f[:, 1])) <= self.mu * fz + tol

@@ -6,7 +6,6 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ...common.contact import ROWS_PER_LEG
 from ..cbf import psi2
 from ..srb import NU, NX, N_LEGS
 from .data import FALLBACK, MAX_ITER, OK, NmpcData, RawSolution
@@ -53,7 +52,7 @@ class IpoptSolver:
         # the same rows with the acceleration bound released (``solve(..., released=True)``)
         self._lbg_rel, self._ubg_rel = self._lbg.copy(), self._ubg.copy()
         if pb.accel_max:
-            rows = (np.arange(N)[:, None] * self.ng_stage + NX + ROWS_PER_LEG * N_LEGS
+            rows = (np.arange(N)[:, None] * self.ng_stage + NX + pb.cone.rows_per_leg * N_LEGS
                     + np.arange(len(pb.accel_max))[None]).ravel()
             self._lbg_rel[rows] = -np.tile(pb.accel_bound(released=True), N)
             self._ubg_rel[rows] = np.tile(pb.accel_bound(released=True), N)
@@ -62,7 +61,7 @@ class IpoptSolver:
         """The constraint rows and their bounds: per stage dynamics then friction cone, then the
         HOCBF (paper eq. 14: psi_2(h_k, h_k+1, h_k+2) >= 0, k = 0 .. N-2, n_h rows each)."""
         pb, N = self.problem, self.problem.N
-        n_cone, n_acc = ROWS_PER_LEG * N_LEGS, len(pb.accel_max)
+        n_cone, n_acc = pb.cone.rows_per_leg * N_LEGS, len(pb.accel_max)
         g = []
         for k in range(N):
             g.append(pb.dynamics(xs[k], us[k], FEET[12 * k:12 * (k + 1)]) - xs[k + 1])

@@ -23,7 +23,7 @@ import numpy as np
 
 from ...common.a1 import LEGS, SrbParams
 from ...common.config import RobotConfig
-from ...common.contact import ROWS_PER_LEG, FrictionCone
+from ...common.contact import FrictionCone
 from .. import slots
 from ..cbf import distance_barrier, psi2
 from ..consensus import consensus_cost, consensus_potential, convexified_hessian
@@ -85,7 +85,7 @@ class SrbOcp:
         """The named constraints and their rows per stage (OCS2-style registration): what the
         solvers build and what ``violations`` reports."""
         named = {"dynamics": NX}
-        named.update({f"friction_cone/{leg}": ROWS_PER_LEG for leg in LEGS})
+        named.update({f"friction_cone/{leg}": self.cone.rows_per_leg for leg in LEGS})
         named.update({f"accel/{a}": 1 for a in self.accel_max})
         if self.hocbf:
             named.update({"hocbf/min": 1} if self.formulation == "min" else

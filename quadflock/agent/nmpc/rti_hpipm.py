@@ -17,7 +17,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from ...common.contact import ROWS_PER_LEG
+from ...common.contact import LINEAR_SHAPES
 from ..cbf import psi2
 from ..srb import NU, NX, N_LEGS
 from .data import FALLBACK, MAX_ITER, OK, NmpcData, RawSolution
@@ -33,6 +33,11 @@ class RtiHpipmSolver:
 
     def __init__(self, problem: SrbOcp):
         self.problem = pb = problem
+        if pb.cone.shape not in LINEAR_SHAPES:
+            raise ValueError(f"nmpc: sqp_hpipm takes the linear cones ({', '.join(LINEAR_SHAPES)}), not "
+                             f"contact.nmpc_cone={pb.cone.shape!r}: linearised about a leg entering stance "
+                             f"(f_t = 0) the circular cone's row bounds no tangential force; run it with "
+                             f"nmpc.solver=ipopt")
         self.min_resolve = pb.cfg.hpipm_min_resolve
         nh = pb.n_h
         # the state carries h(x_k-1), h(x_k-2) of each barrier (2 n_h states; min form) or the COM xy
@@ -94,9 +99,10 @@ class RtiHpipmSolver:
             lbg.append(ca.DM.zeros(nxa))
             ubg.append(ca.DM.zeros(nxa))
             rows.append(pb.cone.rows(us[k]))
-            lbg.append(-ca.inf * ca.DM.ones(ROWS_PER_LEG * N_LEGS))
-            ubg.append(ca.DM.zeros(ROWS_PER_LEG * N_LEGS))
-            ng.append(ROWS_PER_LEG * N_LEGS)
+            n_cone = pb.cone.rows_per_leg * N_LEGS
+            lbg.append(-ca.inf * ca.DM.ones(n_cone))
+            ubg.append(ca.DM.zeros(n_cone))
+            ng.append(n_cone)
             if pb.accel_max:  # stage k's trunk-frame acceleration rows (linear in u_k; x0 a parameter)
                 acc, lb_a, ub_a = pb.accel_rows(us[k], sym["x0"], sym["amax"])
                 rows.append(acc)

@@ -44,6 +44,8 @@ paper:
   gait:
     step_time_s: 0.18
     foot_edge_search_m: 0.0  # no foothold levelling
+  contact:
+    nmpc_cone: cone          # eq. 14's u in FC: the friction cone, sqrt(f_x^2 + f_y^2) <= mu f_z
   perception:
     terrain: blind           # proprioception only
   model:
@@ -76,6 +78,12 @@ deviations:
   nmpc.accel_lat_max_mps2: >-
     The sideways half of the same bound (nmpc.accel_lon_max_mps2's reason): the lurches that
     tipped the squeezed robots were lateral.
+  contact.nmpc_cone: >-
+    Ours from the start: the box |f_x|, |f_y| <= mu f_z (the usual linearised FC, around the
+    circle) keeps every cone row of the RTI's QP linear and exact. The paper's friction cone
+    (contact.nmpc_cone=cone, --preset paper) is one smooth row per leg, exact in IPOPT and
+    linearised each step by the RTI; it has not yet been measured against the box in MuJoCo
+    episodes.
   hocbf.obstacle_radius: >-
     The scenarios' obstacles are cylinders of radius r_l, not points: the obstacle's radius widens
     d_th in h^{i,l} (||g(x^i) - o^l|| - d_th - r_l) so that d_th is kept to its surface. The
@@ -178,7 +186,7 @@ nmpc:
 contact:                   # the friction cone of paper eq. 14's FC, read by the NMPC and the WBC (common/contact.py)
   mu: 0.6                  # paper: not given
   fz_max_n: 250.0          # paper: not given
-  nmpc_cone: box           # paper eq. 14 FC: |f_x|, |f_y| <= mu f_z; diamond = |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone)
+  nmpc_cone: box           # paper eq. 14 FC (cone: the circular cone). Deviation: |f_x|, |f_y| <= mu f_z, linear rows; diamond = |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone)
   wbc_cone: diamond        # ours: the shape of MuJoCo's pyramidal cone (the box slid a braking foot: docs/notes/contact.md)
 gait:
   step_time_s: 0.18        # paper V-A: trot, 180 ms steps
