@@ -506,6 +506,18 @@ def bench_wbc(seconds: float = typer.Option(5.0, "--seconds"),
     print_report("WBC tick", report, out)
 
 
+@bench_app.command("simhost")
+def bench_simhost(steps: int = typer.Option(2000, "--steps", help="steps per timed run"),
+                  repeats: int = typer.Option(3, "--repeats", help="timed runs; the best is reported"),
+                  out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
+    """The sim-host's per-step cost with no agent attached (2 robots, 20 obstacles): step_once, mj_step
+    alone, the difference (its own Python), the metrics update and one robot's publish, us per step."""
+    from ..bench import simhost as simhost_bench
+    from .bench import print_report
+
+    print_report("Sim-host step", simhost_bench.run(steps, repeats), out)
+
+
 @bench_app.command("lateral")
 def bench_lateral(speeds: str = typer.Option("0.3,0.6,0.9", "--speeds", help="sideways commands (m/s), comma-separated"),
                   terrains: str = typer.Option("flat,blocks", "--terrains", help="flat and/or blocks (5 cm)"),
