@@ -198,3 +198,23 @@ def test_an_absurd_state_is_one_bounded_counted_wbc_fallback():
     ctl.command(_measurement(None))
     assert ctl.wbc_failures == 1 and ctl.wbc.last.ok
     assert msgs.decode(core.status(0.01), "AgentStatus").wbc_fallbacks == 1
+
+
+def test_a_step_solved_without_the_acceleration_bound_is_counted_in_the_status(monkeypatch):
+    """An NMPC answer solved without nmpc.accel_*_max_mps2 (Nmpc's release, the HOCBF first) travels
+    as PlanPacket.accel_released to the agent's AgentStatus.nmpc_accel_releases."""
+    import dataclasses
+
+    from quadflock.agent.runtime import AgentCore
+    from quadflock.common import msgs
+
+    srb = a1.srb_params(ROBOT)
+    ctl = LocomotionController(ROBOT, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    core = AgentCore(1, ROBOT, ctl, srb.com_offset_body, ticks_per_step=10)
+    core.plan(_measurement(None))
+    assert msgs.decode(core.status(0.01), "AgentStatus").nmpc_accel_releases == 0
+    solve = ctl.planner.nmpc.solve
+    monkeypatch.setattr(ctl.planner.nmpc, "solve", lambda *a, **k: dataclasses.replace(solve(*a, **k), accel_released=True))
+    core.plan(_measurement(None))
+    core.plan(_measurement(None))
+    assert msgs.decode(core.status(0.02), "AgentStatus").nmpc_accel_releases == 2

@@ -80,6 +80,7 @@ class PlanPacket:
     # wbc_cbf: the CBF's points at t0 (K, 2), their velocities (K, 2), thresholds (K,) and active mask (K,)
     cbf: tuple | None = None
     consensus_gain: float = 1.0  # the LJ weight's factor this step (consensus.goal_fade_m)
+    accel_released: bool = False  # the NMPC solved this step without its acceleration bound
 
 
 class LocomotionPlanner:
@@ -195,7 +196,7 @@ class LocomotionPlanner:
             self._holds = holds
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
                           res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.cbf_rows else None,
-                          self.consensus_gain)
+                          self.consensus_gain, bool(getattr(res, "accel_released", False)))
 
     def _ground_update(self, feet_now: np.ndarray, legs: np.ndarray) -> None:
         """The ground under the robot (``_ground``): the mean height of ``legs``' feet (the
@@ -374,7 +375,8 @@ class LocomotionController:
         pk = self.planner.plan(m, ctx)
         with self._lock:
             self._packet = pk
-        return PlanResult(pk.x, pk.u, pk.status, pk.solver, consensus_gain=pk.consensus_gain)
+        return PlanResult(pk.x, pk.u, pk.status, pk.solver, consensus_gain=pk.consensus_gain,
+                          accel_released=pk.accel_released)
 
     def command(self, m: Measurement) -> JointCommand:
         with self._lock:

@@ -98,6 +98,7 @@ class AgentCore:
         self.placeholder_plan = False
         self.stale_plan_inputs = 0  # realtime: measurements replaced before the NMPC took them
         self.consensus_cost = 0.0  # of the newest NMPC plan (AgentStatus.consensus_cost)
+        self.accel_releases = 0  # NMPC steps solved without the acceleration bound (AgentStatus.nmpc_accel_releases)
         self.safety = SafetyChecker(robot.safety.stop_max_tilt_rad)
         self._damp_kd = np.full(12, float(robot.safety.damping_kd))
         self._zeros12 = np.zeros(12)
@@ -135,6 +136,7 @@ class AgentCore:
                                if r.timed else 0.0)
         if r.timed:
             self.nmpc_timer.add(ms)
+        self.accel_releases += bool(r.accel_released)
         self.placeholder_plan = not r.timed
         self.last_plan = self._Plan(step=m.tick // self.ticks_per_step, sim_time=m.t, agent_id=self.id,
                                     horizon=r.x.shape[0] - 1, ts=self.robot.nmpc.ts_s, x=r.x.ravel(),
@@ -169,7 +171,8 @@ class AgentCore:
             consensus_cost=self.consensus_cost,
             rejected_reasons=",".join(f"{k}={v}" for k, v in reasons),
             nmpc_timeouts=int(getattr(getattr(self.controller, "planner", None), "timeouts", 0)),
-            wbc_fallbacks=int(getattr(self.controller, "wbc_failures", 0)))
+            wbc_fallbacks=int(getattr(self.controller, "wbc_failures", 0)),
+            nmpc_accel_releases=self.accel_releases)
         return msgs.encode(st, "AgentStatus")
 
 

@@ -298,6 +298,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "worst_neighbour_plan_age_s": _num(st.worst_plan_age_s) if st is not None else None,
             "nmpc_timeouts": int(st.nmpc_timeouts) if st is not None else None,
             "wbc_fallbacks": int(st.wbc_fallbacks) if st is not None else None,
+            "nmpc_accel_releases": int(st.nmpc_accel_releases) if st is not None else None,
         }
     collided = any(c["kind"] in ("robot-robot", "robot-obstacle") for c in m.collisions)
     goals_ok = all(tr.reached for tr in m.tracks.values() if tr.goal is not None)
@@ -325,6 +326,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
         "rejected_messages": _team_rejected(shims, agents),
         "worst_neighbour_plan_age_steps": _max_or_none(a["worst_neighbour_plan_age_steps"] for a in agents.values()),
         "worst_neighbour_plan_age_s": _max_or_none(a["worst_neighbour_plan_age_s"] for a in agents.values()),
+        "nmpc_accel_releases": _sum_or_none(a["nmpc_accel_releases"] for a in agents.values()),
         "sim_time_s": _num(sim_time),
         "wall_time_s": _num(wall_time),
     }
@@ -352,6 +354,11 @@ def _team_rejected(shims: dict[int, Any], agents: dict[str, dict]) -> dict[str, 
 def _max_or_none(values) -> Any:
     ok = [v for v in values if v is not None]
     return max(ok) if ok else None
+
+
+def _sum_or_none(values) -> Any:
+    ok = [v for v in values if v is not None]
+    return sum(ok) if ok else None
 
 
 def _stats(ts: Any) -> dict[str, float] | None:

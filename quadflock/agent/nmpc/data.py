@@ -35,6 +35,7 @@ class NmpcResult:
     obstacles_dropped: int = 0
     # worst violation per named constraint (SrbOcp.violations; empty for a fallback)
     violations: dict = field(default_factory=dict)
+    accel_released: bool = False  # solved without the acceleration bound (the HOCBF needed more)
 
 
 @dataclass
@@ -48,6 +49,7 @@ class RawSolution:
     iterations: int
     defect: float
     message: str
+    accel_released: bool = False
 
 
 @dataclass

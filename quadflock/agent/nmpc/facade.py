@@ -150,7 +150,7 @@ class Nmpc:
             if why:
                 d.accel_releases += 1
                 out = RawSolution(out.x, out.u, out.status, out.iterations, out.defect,
-                                  "; ".join(m for m in (out.message, why) if m))
+                                  "; ".join(m for m in (out.message, why) if m), accel_released=True)
         except RuntimeError as exc:  # CasADi raises on evaluation errors
             return self._fallback(t0, f"{self.solver} raised: {str(exc).splitlines()[0]}", x0, x_ref, contacts)
         x, u, status, msg = out.x, out.u, out.status, out.message
@@ -195,7 +195,7 @@ class Nmpc:
         res = NmpcResult(x=out.x, u=out.u, status=out.status, solve_ms=(time.perf_counter() - t0) * 1e3,
                          iterations=out.iterations, solver=self.solver, cost=cost, defect=out.defect, message=msg,
                          psi2_violation=psi2_viol, neighbours_used=nu, neighbours_dropped=nd, obstacles_used=ou,
-                         obstacles_dropped=od, violations=viol)
+                         obstacles_dropped=od, violations=viol, accel_released=out.accel_released)
         self.data.prev, self.data.prev_contacts = res, contacts
         return res
 

@@ -20,3 +20,4 @@ float64 consensus_cost         # w sum_k<N U(x_k, p_hat_k), eq. 15's consensus t
 string rejected_reasons         # rejected_messages by topic and reason: "<topic>.<reason>=<n>,..." (sorted)
 uint32 nmpc_timeouts            # NMPC steps the planner child did not answer within its time bound (no plan published)
 uint32 wbc_fallbacks            # WBC ticks whose QP (and its relaxed form) did not solve within its iteration cap
+uint32 nmpc_accel_releases      # NMPC steps solved without the acceleration bound (it yields to the HOCBF)
