@@ -96,6 +96,7 @@ class SimHost:
         self._com_xy_idx = np.array([[3 * r.trunk_body, 3 * r.trunk_body + 1] for r in rob], dtype=np.intp)
         self._z_qx_qy_adr = np.array([r.qpos_adr[[2, 4, 5]] for r in rob], dtype=np.intp).reshape(-1, 3)
         self.tick_timer, self.wait_timer = LoopTimer(), LoopTimer()  # whole tick; lockstep wait within it
+        self.late_timer = LoopTimer()  # realtime: how late each tick began after its wall-clock slot
         self.agent_status: dict[int, Any] = {}
         self._final_status: set[int] = set()
         self.rejected_status = 0
@@ -421,6 +422,8 @@ class SimHost:
         realtime = self.opt.mode == "realtime"
         while self.tick < self.n_ticks and not self._stop.is_set():
             t0 = time.perf_counter()
+            if realtime:  # tick k's slot begins at start + k dt (0 when on time)
+                self.late_timer.add(max(time.monotonic() - (start + self.tick * self.dt), 0.0) * 1e3)
             self.step_once(start + (self.tick + 1) * self.dt if realtime else None)
             self.tick_timer.add((time.perf_counter() - t0) * 1e3)
             if self.opt.stop_when_decided and self.tick % CLOCK_EVERY == 0:
@@ -454,6 +457,8 @@ class SimHost:
                 summary["recorder_gaps"] = [dict(g) for g in self.recorder_gaps]
         summary["simhost_tick_ms"] = self.tick_timer.stats()
         summary["simhost_wait_ms"] = self.wait_timer.stats()
+        if realtime:
+            summary["simhost_tick_lateness_ms"] = self.late_timer.stats()
         summary["sim_seconds_per_wall_second"] = round(self.tick * self.dt / max(time.monotonic() - start, 1e-9), 4)
         if self.out_dir is not None:
             write_summary(self.out_dir / "summary.json", summary)
