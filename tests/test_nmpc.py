@@ -566,3 +566,35 @@ def test_the_papers_circular_cone_keeps_diagonal_forces_inside_the_circle(robot,
     cone = free.model_copy(update={"contact": free.contact.model_copy(update={"nmpc_cone": "cone"})})
     with pytest.raises(ValueError, match="sqp_hpipm takes the linear cones"):
         Nmpc(cone, srb, solver="sqp_hpipm")
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_lj_term_yields_to_a_neighbour_walking_the_other_way(solver, robot, srb):
+    """consensus.yield_opposed (ours, off by default): a neighbour 1.4 m to the side (inside the LJ
+    term's reach, beyond its well: attraction) walking the other way gets no LJ term, so the plan
+    is the one without consensus; one walking our way keeps it (the plan is pulled toward it); off,
+    both pull."""
+    x0, _, contacts, feet = _problem(robot, srb, t=0.05)
+    x0 = x0.copy()
+    x0[3] = 0.5
+    N, dt = robot.nmpc.horizon, robot.nmpc.ts_s
+    x_ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), N, dt, robot.stand.nominal_height_m)
+    k = np.arange(N + 1)
+    against = np.column_stack([1.0 - 0.5 * dt * k, np.full(N + 1, 1.4)])[:, None, :]
+    along = np.column_stack([0.5 * dt * k, np.full(N + 1, 1.4)])[:, None, :]
+    on = robot.model_copy(update={"consensus": robot.consensus.model_copy(update={"yield_opposed": True})})
+    plans = {}
+    for name, cfg, nb, kw in (("alone", robot, against, {"consensus": False}), ("on_against", on, against, {}),
+                              ("on_along", on, along, {}), ("off_against", robot, against, {})):
+        m = Nmpc(cfg, srb, solver=solver, n_neighbours=1, **kw)
+        for _ in range(3):
+            r = m.solve(x0, x_ref, contacts, feet, neighbours=nb)
+        assert r.status in (OK, MAX_ITER), (name, r.message)
+        plans[name] = r.x
+    np.testing.assert_allclose(plans["on_against"], plans["alone"], atol=1e-7)  # yielded: no LJ term
+    assert plans["off_against"][-1, 1] - plans["alone"][-1, 1] > 1e-4  # pulled toward y = 1.4
+    assert plans["on_along"][-1, 1] - plans["alone"][-1, 1] > 1e-4
+    pb = Nmpc(on, srb, n_neighbours=1).problem
+    assert pb.yielding(np.array([0.05, 0.0]), against).tolist() == [True]
+    assert pb.yielding(np.array([0.05, 0.0]), along).tolist() == [False]
+    assert pb.yielding(np.array([0.0, 0.0]), against).tolist() == [False]  # standing: no direction to oppose

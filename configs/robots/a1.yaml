@@ -34,6 +34,7 @@ paper:
     rho_lin_m: null          # eq. 16's LJ potential, unclipped
     goal_fade_m: 0.0         # w in eq. 15 throughout
     while_standing: true     # the LJ term in every local NMPC's cost
+    yield_opposed: false     # between every pair, whichever way each walks
   deadlock:
     rule: none               # the paper's DNMPC alone
   reference:
@@ -220,6 +221,8 @@ consensus:
   while_standing: false    # paper: the LJ term always. Ours: not for a robot told to stand and standing on four feet:
                            # it cannot step toward the LJ well, only lean; a row of four standing 1.2 m apart leaned
                            # 15 cm into the pull over 1.5 s, tipped over its feet's edge and all four fell by 2.5 s
+  yield_opposed: false     # paper: the LJ term between every pair. Ours, off until measured: no LJ term for a neighbour
+                           # walking against the reference (docs/notes/lateral.md)
 deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how near, never which way round:
                            # in intersect both robots pressed sideways into each other at 0.6 m and fell (7.4 s)
   rule: right_hand         # right_hand: bend the reference tangentially, to the right of a neighbour, round an

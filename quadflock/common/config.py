@@ -218,6 +218,10 @@ class ConsensusCfg(_Strict):
     # ours: a robot told to stand (no active command) and standing on four feet carries the LJ term
     # only if this is true (the paper's DNMPC always does): it cannot step toward the LJ well, only lean
     while_standing: bool = False
+    # ours (off: the paper's LJ term acts between every pair): a neighbour whose predicted motion over
+    # the horizon opposes the robot's reference (negative dot product, both faster than 0.1 m/s) gets
+    # no LJ term this step (the HOCBF still keeps d_th): the term models a team walking together
+    yield_opposed: bool = False
 
 
 class ReferenceCfg(_Strict):

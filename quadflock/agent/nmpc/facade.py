@@ -259,5 +259,6 @@ class Nmpc:
                 return None, f"non-finite {what}"
         if not (np.isfinite(gain) and 0.0 <= gain <= 1.0):
             raise ValueError(f"nmpc.solve: consensus_gain must be in [0, 1], got {gain!r}")
-        nb, obs, act, self.data.sel = self.problem.pack_team(x0, neighbours, obstacles, margins=margins, gain=gain)
+        nb, obs, act, self.data.sel = self.problem.pack_team(x0, neighbours, obstacles, margins=margins, gain=gain,
+                                                             heading=x_ref[-1, :2] - x_ref[0, :2])
         return (x0, x_ref, contacts, feet, nb, obs, act), ""

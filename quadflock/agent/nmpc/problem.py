@@ -32,6 +32,7 @@ from ..srb import G0, NU, NX, N_LEGS, SrbModel, srb_step
 FORMULATIONS = ("min", "per_pair")
 H_PARKED = 10.0  # h of an unused (masked) slot: constant, never binding (psi_2 = alpha1 alpha2 10 > 0)
 PARK_M = slots.PARK_M  # unused slots sit this far (x and y) from the robot
+YIELD_MIN_SPEED_MPS = 0.1  # consensus.yield_opposed: below this mean speed a robot has no direction to oppose
 
 
 def cost_weights(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -67,6 +68,7 @@ class SrbOcp:
         # barriers: one (min) or one per slot (per_pair)
         self.n_h = 0 if not self.hocbf else (1 if self.formulation == "min" else self.n_neighbours + self.n_obstacles)
         self.w, self.eps, self.sigma, self.rho_lin = cc.w, cc.eps, cc.sigma, cc.rho_lin_m
+        self.yield_opposed = cc.yield_opposed
         self.consensus = bool(self.n_neighbours > 0 and self.w > 0 and (consensus is None or consensus))
         self.N, self.dt = cfg.horizon, cfg.ts_s
         self.cone = FrictionCone.from_config(robot_cfg.contact, "nmpc")
@@ -205,18 +207,22 @@ class SrbOcp:
         return ca.vertcat(*hs)
 
     # ------------------------------------------------------------------ team slots (numpy)
-    def pack_team(self, x0, neighbours, obstacles, margins=None, gain: float = 1.0):
+    def pack_team(self, x0, neighbours, obstacles, margins=None, gain: float = 1.0, heading=None):
         """The range cut and the slots (``slots.py``): neighbours (N+1, M, 2) (with ``margins``
         (M,), m added to d_th per neighbour) and obstacles (M, 2|3), any M, packed for the
         solvers as (neighbours, obstacles, active mask, (nb used, nb dropped, obs used, obs
         dropped)). Unused slots are parked PARK_M away from x0 and masked (active 0); the LJ
-        weights are the neighbour masks times ``gain``."""
+        weights are the neighbour masks times ``gain``, and, with ``consensus.yield_opposed`` and
+        the robot's reference displacement over the horizon ``heading`` (2,), 0 for a neighbour
+        whose predicted displacement opposes it (``yielding``)."""
         J, L = self.n_neighbours, self.n_obstacles
         p0 = np.asarray(x0, dtype=float)[:2]
         act = np.zeros(2 * J + L)
         nb, mrg, nb_used, nb_drop = self._pack_neighbours(p0, neighbours, margins, act)
         obs, ob_used, ob_drop = self._pack_obstacles(p0, obstacles, act)
         act[J + L:] = act[:J] * gain  # the LJ weights
+        if self.yield_opposed and heading is not None and nb_used:
+            act[J + L:J + L + nb_used] *= ~self.yielding(heading, nb[:, :nb_used])
         # solver layout: neighbours stage-major (x, y), then margins; obstacles x_1 y_1 ... x_L y_L, r_1 ... r_L
         return (np.concatenate([nb.ravel(), mrg]), np.concatenate([obs[:2].T.ravel(), obs[2]]), act,
                 (nb_used, nb_drop, ob_used, ob_drop))
@@ -260,6 +266,15 @@ class SrbOcp:
             obs[2, :pk.used] = 0.0  # hocbf.obstacle_radius false: eq. 6's point obstacles (the range cut keeps r)
         act[J:J + pk.used] = 1.0
         return obs, pk.used, pk.dropped
+
+    def yielding(self, heading, nb_xy: np.ndarray) -> np.ndarray:
+        """Which neighbours (predictions (N+1, M, 2)) move against ``heading`` (the robot's reference
+        displacement over the horizon, (2,)): a negative dot product of the two displacements, each
+        faster than ``YIELD_MIN_SPEED_MPS`` on average (M,) bool."""
+        h = np.asarray(heading, dtype=float)
+        d = nb_xy[-1] - nb_xy[0]  # (M, 2)
+        slow = YIELD_MIN_SPEED_MPS * self.N * self.dt
+        return (d @ h < 0.0) & (np.hypot(d[:, 0], d[:, 1]) > slow) & (float(np.hypot(*h)) > slow)
 
     def nb_xy(self, nb: np.ndarray) -> np.ndarray:
         """The neighbours' predicted xy (N+1, J, 2) of a packed neighbour input."""
