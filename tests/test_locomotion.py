@@ -218,3 +218,26 @@ def test_a_step_solved_without_the_acceleration_bound_is_counted_in_the_status(m
     core.plan(_measurement(None))
     core.plan(_measurement(None))
     assert msgs.decode(core.status(0.02), "AgentStatus").nmpc_accel_releases == 2
+
+
+def test_a_plan_longer_than_its_step_is_counted_as_an_nmpc_overrun(monkeypatch):
+    """A plan that takes longer than nmpc.ts_s (the step it plans) counts in AgentStatus.nmpc_overruns."""
+    import time
+
+    from quadflock.agent.runtime import AgentCore
+    from quadflock.common import msgs
+
+    srb = a1.srb_params(ROBOT)
+    ctl = LocomotionController(ROBOT, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    core = AgentCore(1, ROBOT, ctl, srb.com_offset_body, ticks_per_step=10)
+    core.plan(_measurement(None))  # the first (cold) solve may itself overrun on a loaded machine
+    n0 = msgs.decode(core.status(0.01), "AgentStatus").nmpc_overruns
+    solve = ctl.planner.nmpc.solve
+
+    def slow(*a, **k):
+        time.sleep(1.5 * ROBOT.nmpc.ts_s)
+        return solve(*a, **k)
+
+    monkeypatch.setattr(ctl.planner.nmpc, "solve", slow)
+    core.plan(_measurement(None))
+    assert msgs.decode(core.status(0.02), "AgentStatus").nmpc_overruns == n0 + 1

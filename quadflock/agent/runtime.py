@@ -99,6 +99,8 @@ class AgentCore:
         self.stale_plan_inputs = 0  # realtime: measurements replaced before the NMPC took them
         self.consensus_cost = 0.0  # of the newest NMPC plan (AgentStatus.consensus_cost)
         self.accel_releases = 0  # NMPC steps solved without the acceleration bound (AgentStatus.nmpc_accel_releases)
+        self.nmpc_overruns = 0  # plans that took longer than nmpc.ts_s (AgentStatus.nmpc_overruns)
+        self._step_ms = robot.nmpc.ts_s * 1e3
         self.safety = SafetyChecker(robot.safety.stop_max_tilt_rad)
         self._damp_kd = np.full(12, float(robot.safety.damping_kd))
         self._zeros12 = np.zeros(12)
@@ -137,6 +139,8 @@ class AgentCore:
         if r.timed:
             self.nmpc_timer.add(ms)
         self.accel_releases += bool(r.accel_released)
+        if r.timed and ms > self._step_ms:  # longer than the 100 Hz step it plans (realtime: a deadline missed)
+            self.nmpc_overruns += 1
         self.placeholder_plan = not r.timed
         self.last_plan = self._Plan(step=m.tick // self.ticks_per_step, sim_time=m.t, agent_id=self.id,
                                     horizon=r.x.shape[0] - 1, ts=self.robot.nmpc.ts_s, x=r.x.ravel(),
@@ -172,7 +176,7 @@ class AgentCore:
             rejected_reasons=",".join(f"{k}={v}" for k, v in reasons),
             nmpc_timeouts=int(getattr(getattr(self.controller, "planner", None), "timeouts", 0)),
             wbc_fallbacks=int(getattr(self.controller, "wbc_failures", 0)),
-            nmpc_accel_releases=self.accel_releases)
+            nmpc_accel_releases=self.accel_releases, nmpc_overruns=self.nmpc_overruns)
         return msgs.encode(st, "AgentStatus")
 
 

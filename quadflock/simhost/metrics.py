@@ -299,6 +299,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "nmpc_timeouts": int(st.nmpc_timeouts) if st is not None else None,
             "wbc_fallbacks": int(st.wbc_fallbacks) if st is not None else None,
             "nmpc_accel_releases": int(st.nmpc_accel_releases) if st is not None else None,
+            "nmpc_overruns": int(st.nmpc_overruns) if st is not None else None,
         }
     collided = any(c["kind"] in ("robot-robot", "robot-obstacle") for c in m.collisions)
     goals_ok = all(tr.reached for tr in m.tracks.values() if tr.goal is not None)
@@ -327,6 +328,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
         "worst_neighbour_plan_age_steps": _max_or_none(a["worst_neighbour_plan_age_steps"] for a in agents.values()),
         "worst_neighbour_plan_age_s": _max_or_none(a["worst_neighbour_plan_age_s"] for a in agents.values()),
         "nmpc_accel_releases": _sum_or_none(a["nmpc_accel_releases"] for a in agents.values()),
+        "nmpc_overruns": _sum_or_none(a["nmpc_overruns"] for a in agents.values()),
         "sim_time_s": _num(sim_time),
         "wall_time_s": _num(wall_time),
     }

@@ -21,3 +21,4 @@ string rejected_reasons         # rejected_messages by topic and reason: "<topic
 uint32 nmpc_timeouts            # NMPC steps the planner child did not answer within its time bound (no plan published)
 uint32 wbc_fallbacks            # WBC ticks whose QP (and its relaxed form) did not solve within its iteration cap
 uint32 nmpc_accel_releases      # NMPC steps solved without the acceleration bound (it yields to the HOCBF)
+uint32 nmpc_overruns            # plans (context, solve, packet) that took longer than the step they plan, nmpc.ts_s
