@@ -45,12 +45,29 @@ class Gait:
 
     def leg_phase(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(in_stance (4,), progress in the current stance or swing in [0, 1) (4,), time left in it (4,))."""
+        stance, prog, left = self.leg_phase_lists(t)
+        return np.array(stance), np.array(prog), np.array(left)
+
+    def leg_phase_lists(self, t: float) -> tuple[list[bool], list[float], list[float]]:
+        """``leg_phase`` as Python lists, on floats (the 1 kHz path): per leg the same IEEE
+        operations as ``phases`` (t / period + offset + 1e-9, mod 1: Python's % and numpy's mod
+        agree, both fmod then the divisor's sign) and the arm of each ``np.where`` it selects."""
         if self.duty >= 1.0:
-            return np.ones(4, dtype=bool), np.zeros(4), np.full(4, np.inf)
-        ph = self.phases(t)
-        stance = ph < self.duty
-        prog = np.where(stance, ph / self.duty, (ph - self.duty) / (1.0 - self.duty))
-        left = np.where(stance, (self.duty - ph) * self.period_s, (1.0 - ph) * self.period_s)
+            return [True] * 4, [0.0] * 4, [np.inf] * 4
+        duty, period = self.duty, self.period_s
+        x = t / period
+        swing = 1.0 - duty
+        stance, prog, left = [], [], []
+        for off in self.offsets:
+            ph = (x + off + 1e-9) % 1.0
+            if ph < duty:
+                stance.append(True)
+                prog.append(ph / duty)
+                left.append((duty - ph) * period)
+            else:
+                stance.append(False)
+                prog.append((ph - duty) / swing)
+                left.append((1.0 - ph) * period)
         return stance, prog, left
 
     def schedule(self, t0: float, n: int, dt: float) -> np.ndarray:
@@ -123,6 +140,12 @@ class GaitScheduler:
         if self._stop_at is not None and g is self.trot:  # a stance ending in a stop lasts until it
             left = np.where(stance, np.minimum(left, np.maximum(self._stop_at - t, 0.0)), left)
         return stance, prog, left
+
+    def stance_progress(self, t: float) -> tuple[list[bool], list[float]]:
+        """``leg_phase``'s (in_stance, progress) as Python lists (the WBC's 1 kHz path; the time
+        left, which it does not read, is not made)."""
+        stance, prog, _ = self._gait_at(t).leg_phase_lists(t - self._anchor)
+        return stance, prog
 
     def schedule(self, t0: float, n: int, dt: float) -> np.ndarray:
         return np.array([self.contact(t0 + k * dt) for k in range(n)])

@@ -385,11 +385,12 @@ class LocomotionController:
         if self.gait.state() != pk.gait:
             self.gait.set_state(pk.gait)
         ref = reference_from_plan(m.t, pk.t0, self.ts, pk.x, pk.u, self._ref)
-        stance, progress, _ = self.gait.leg_phase(m.t)
-        ref.contact = stance
+        stance, progress = self.gait.stance_progress(m.t)  # lists (GaitScheduler.leg_phase's first two)
+        ref.contact[:] = stance
         feet_now = self.wbc.foot_positions(q)
         pos, vel, acc = self.swing.update(stance, progress, feet_now, pk.footholds)
         if self.touch is not None:  # blind: the stance set by contact (or a blocked late foot), late feet descending
+            stance, progress = np.array(stance), np.array(progress)
             touch = touching(m.foot_contact, m.foot_force)
             stub = stubbed(~stance & ~self.touch.down, touch, feet_now, ref.foot_pos)  # pressed far off its last reference
             self.swing.retract(stub)

@@ -39,26 +39,33 @@ def min_jerk(s: float) -> tuple[float, float, float]:
 def swing_point(p0, p1, apex_height: float, duration: float, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(position, velocity, acceleration) (3,) each, world frame, at phase ``s`` of a swing
     from ``p0`` to ``p1`` lasting ``duration`` seconds. ``s`` is clipped to [0, 1]."""
-    p0 = np.asarray(p0, dtype=float)
-    p1 = np.asarray(p1, dtype=float)
+    p0 = np.asarray(p0, dtype=float).tolist()
+    p1 = np.asarray(p1, dtype=float).tolist()
+    pos, vel, acc = _swing_floats(p0, p1, apex_height, 1.0 / duration, s)
+    return np.array(pos), np.array(vel), np.array(acc)
+
+
+def _swing_floats(p0: list, p1: list, apex_height: float, inv_t: float, s: float) -> tuple[list, list, list]:
+    """``swing_point`` on Python floats (``p0``, ``p1``: 3 floats each; ``inv_t`` = 1 / duration):
+    (pos, vel, acc) as lists, the same IEEE operations in the same order as the array form
+    p0 + m d, (dm / T) d, (ddm / T / T) d per axis, z from its two pieces (the 1 kHz path)."""
     s = min(max(float(s), 0.0), 1.0)
-    inv_t = 1.0 / duration
     m, dm, ddm = min_jerk(s)
-    d = p1 - p0
-    pos = p0 + m * d
-    vel = (dm * inv_t) * d
-    acc = (ddm * inv_t * inv_t) * d
-    apex = max(p0[2], p1[2]) + apex_height
+    a0, a1, a2 = p0
+    b0, b1, b2 = p1
+    d0, d1 = b0 - a0, b1 - a1
+    kv = dm * inv_t
+    ka = ddm * inv_t * inv_t
+    apex = max(a2, b2) + apex_height
     if s <= 0.5:
-        za, zb, u = p0[2], apex, 2.0 * s
+        za, zb, u = a2, apex, 2.0 * s
     else:
-        za, zb, u = apex, p1[2], 2.0 * s - 1.0
+        za, zb, u = apex, b2, 2.0 * s - 1.0
     mz, dmz, ddmz = min_jerk(u)
     dz = zb - za
-    pos[2] = za + mz * dz
-    vel[2] = dmz * 2.0 * inv_t * dz
-    acc[2] = ddmz * 4.0 * inv_t * inv_t * dz
-    return pos, vel, acc
+    return ([a0 + m * d0, a1 + m * d1, za + mz * dz],
+            [kv * d0, kv * d1, dmz * 2.0 * inv_t * dz],
+            [ka * d0, ka * d1, ddmz * 4.0 * inv_t * inv_t * dz])
 
 
 # ours (blind): a stubbed swing foot's apex is raised this much for the rest of its swing (the
@@ -105,28 +112,37 @@ class SwingLegs:
         self.lift_off = np.zeros((4, 3))
         self.target = np.zeros((4, 3))  # each leg's foothold at its last swing tick
         self._was_stance = np.ones(4, dtype=bool)
-        self.pos = np.zeros((4, 3))
-        self.vel = np.zeros((4, 3))
-        self.acc = np.zeros((4, 3))
+        self.pva = np.zeros((3, 4, 3))  # pos, vel, acc in one buffer (one write a tick)
+        self.pos, self.vel, self.acc = self.pva
+        self._inv_t = 1.0 / self.swing_s
 
     def reset(self) -> None:
         self._was_stance[:] = True
 
     def update(self, in_stance, progress, feet_now, footholds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(pos, vel, acc) (4, 3): arrays owned by this object, overwritten on the next call."""
-        for i in range(4):
-            if in_stance[i]:
-                self.pos[i] = feet_now[i]
-                self.vel[i] = 0.0
-                self.acc[i] = 0.0
-            else:
-                if self._was_stance[i]:
+        """(pos, vel, acc) (4, 3): arrays owned by this object (views of ``pva``), overwritten on
+        the next call."""
+        stance = [bool(x) for x in in_stance] if isinstance(in_stance, list) else \
+            np.asarray(in_stance, dtype=bool).tolist()
+        was = self._was_stance.tolist()
+        feet = np.asarray(feet_now, dtype=float).tolist()
+        pos, vel, acc = feet, [[0.0, 0.0, 0.0]] * 4, [[0.0, 0.0, 0.0]] * 4  # stance legs: at rest
+        if not all(stance):
+            holds = np.asarray(footholds, dtype=float)
+            hl = holds.tolist()
+            prog = progress if isinstance(progress, list) else np.asarray(progress, dtype=float).tolist()
+            apex, inv_t = self.apex, self._inv_t
+            for i in range(4):
+                if stance[i]:
+                    continue
+                if was[i]:
                     self.lift_off[i] = feet_now[i]
                     self.extra[i] = 0.0
-                self.target[i] = footholds[i]
-                self.pos[i], self.vel[i], self.acc[i] = swing_point(
-                    self.lift_off[i], footholds[i], self.apex + self.extra[i], self.swing_s, progress[i])
-            self._was_stance[i] = bool(in_stance[i])
+                self.target[i] = holds[i]
+                pos[i], vel[i], acc[i] = _swing_floats(self.lift_off[i].tolist(), hl[i], apex + float(self.extra[i]),
+                                                       inv_t, prog[i])
+        self.pva[...] = (pos, vel, acc)
+        self._was_stance[:] = stance
         return self.pos, self.vel, self.acc
 
     def retract(self, stub, lift_m: float = STUB_LIFT_M) -> None:
