@@ -3,6 +3,7 @@ replaced, bit for bit on random inputs: each reference below is the code as it w
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from quadflock.agent import gait as G
@@ -128,3 +129,135 @@ def test_stance_progress_is_leg_phase():
         a, b, _ = s.leg_phase(t)
         assert _same(np.array(st), a) and _same(np.array(pr), b)
         s.update(t)
+
+
+# --------------------------------------------------------------------------- wbc
+from quadflock.agent import wbc_tasks as T  # noqa: E402
+from quadflock.agent.state import quat_to_rot  # noqa: E402
+from quadflock.agent.wbc import Wbc, WbcReference, reference_from_plan, wire_to_pin  # noqa: E402
+from quadflock.common import a1, config  # noqa: E402
+
+MASKS = [np.array(m, bool) for m in ([1, 1, 1, 1], [1, 0, 0, 1], [0, 1, 1, 0], [1, 1, 1, 0], [0, 0, 0, 0], [1, 0, 0, 0])]
+
+
+@pytest.fixture(scope="module")
+def rc() -> config.RobotConfig:
+    return config.load_robot("a1")
+
+
+@pytest.fixture(scope="module")
+def wbc(rc) -> Wbc:
+    return Wbc(rc, n_extra_ineq=2)
+
+
+def _wire_to_pin_ref(pos, quat_wxyz, vel_world, omega_body, q_joints, dq_joints):
+    import math
+    q, v = np.empty(a1.NQ), np.empty(a1.NV)
+    w, x, y, z = quat_wxyz
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    n = 1.0 / n if n > 0.0 else math.nan
+    q[0:3] = pos
+    q[3], q[4], q[5], q[6] = x * n, y * n, z * n, w * n
+    q[7:] = q_joints
+    R = quat_to_rot((q[6], q[3], q[4], q[5]))
+    np.dot(R.T, np.asarray(vel_world, dtype=float), out=v[0:3])
+    v[3:6] = omega_body
+    v[6:] = dq_joints
+    return q, v
+
+
+def test_wire_to_pin_is_the_numpy_scalar_form_bit_for_bit():
+    rng = np.random.default_rng(4)
+    qo, vo = np.zeros(a1.NQ), np.zeros(a1.NV)
+    for k in range(1000):
+        pos, vel, om = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        qj, dqj = rng.normal(size=12), rng.normal(size=12)
+        quat = rng.normal(size=4) * rng.choice([1e-3, 1.0, 10.0])
+        if k % 4 == 1:
+            quat = quat.tolist()
+        elif k % 4 == 2:
+            quat = quat.astype(np.float32)
+        elif k == 3:
+            quat = np.zeros(4)
+        with np.errstate(invalid="ignore"):
+            want = _wire_to_pin_ref(pos, quat, vel, om, qj, dqj)
+            got = wire_to_pin(pos, quat, vel, om, qj, dqj, qo, vo)
+        for a, b in zip(got, want):
+            assert a.tobytes() == b.tobytes()
+
+
+def _reference_from_plan_ref(t, t0, ts, x_pred, u_pred):
+    N = u_pred.shape[0]
+    s = min(max((t - t0) / ts, 0.0), float(N))
+    k = min(int(s), N - 1)
+    a = s - k
+    xk, xk1 = x_pred[k], x_pred[k + 1]
+    x = (1.0 - a) * xk + a * xk1
+    ref = WbcReference()
+    ref.com_pos[:] = x[0:3]
+    ref.com_vel[:] = x[3:6]
+    ref.theta[:] = x[6:9]
+    ref.omega[:] = x[9:12]
+    ref.com_acc[:] = (xk1[3:6] - xk[3:6]) / ts
+    ref.omega_dot[:] = (xk1[9:12] - xk[9:12]) / ts
+    ref.grf[:] = u_pred[k].reshape(4, 3)
+    return ref
+
+
+def test_reference_from_plan_is_the_array_form_bit_for_bit():
+    rng = np.random.default_rng(5)
+    out = WbcReference()
+    for _ in range(1000):
+        N, ts, t0 = int(rng.integers(1, 12)), float(rng.choice([0.01, 0.02, 0.013])), float(rng.uniform(0, 10))
+        x, u = rng.normal(size=(N + 1, 12)) * 3, rng.normal(size=(N, 12)) * 50
+        t = t0 + float(rng.uniform(-0.02, (N + 2) * ts))
+        out.foot_pos = rng.normal(size=(4, 3))  # fields the plan does not set are left alone
+        feet = out.buf[30:].copy()
+        got, want = reference_from_plan(t, t0, ts, x, u, out), _reference_from_plan_ref(t, t0, ts, x, u)
+        assert got is out and got.buf[:30].tobytes() == want.buf[:30].tobytes()
+        assert got.buf[30:].tobytes() == feet.tobytes()
+
+
+def _refill_tasks_ref(wbc, qp, q, v, R, ref):
+    """The tracking tasks' targets through the public builders (wbc_tasks) on base_reference's targets."""
+    cfg = wbc.cfg
+    v_local, omega_b = v[0:3], v[3:6]
+    R_ref, p_ref, v_ref, a_ref = wbc.base_reference(ref)
+    tp = T.trunk_position_task(R, v_local, omega_b, q[0:3], R @ v_local, p_ref, v_ref, a_ref, wbc.kp_pos, wbc.kd_pos,
+                               cfg.w_trunk)
+    to = T.trunk_orientation_task(R, omega_b, R_ref, ref.omega, ref.omega_dot, wbc.kp_ori, wbc.kd_ori, cfg.w_trunk)
+    sw = None
+    if qp.swing:
+        si = qp.swing_rows
+        J = qp.swing_feet.A
+        sw = T.swing_foot_task(J, qp.sw_drift, qp.sw_pos, J @ v, ref.foot_pos.ravel()[si], ref.foot_vel.ravel()[si],
+                               ref.foot_acc.ravel()[si], cfg.kp_swing, cfg.kd_swing, cfg.w_swing)
+    return np.concatenate([tp.b, to.b]), (None if sw is None else sw.b.copy())
+
+
+def _random_ref(rng, contact) -> WbcReference:
+    ref = WbcReference(contact=contact)
+    ref.buf[:] = rng.normal(size=ref.buf.size)
+    ref.theta = rng.normal(0, 0.3, 3)
+    return ref
+
+
+@pytest.mark.parametrize("mask", MASKS, ids=lambda m: "".join(str(int(c)) for c in m))
+def test_refill_tasks_is_the_builders_bit_for_bit(wbc, rc, mask):
+    rng = np.random.default_rng(int(mask @ [1, 2, 4, 8]))
+    for _ in range(150):
+        q = a1.stand_q(rc)
+        q[:3] += rng.normal(0, 0.05, 3)
+        q[3:7] = pin.Quaternion(pin.rpy.rpyToMatrix(*rng.normal(0, 0.3, 3))).coeffs()
+        q[7:] += rng.normal(0, 0.2, 12)
+        v = rng.normal(0, 1.0, 18)
+        ref = _random_ref(rng, mask)
+        qp = wbc.qp_for(mask)
+        R = wbc._update_model(qp, q, v)
+        wbc._refill_tasks(qp, q, v, R, ref)
+        trunk_b, swing_b = _refill_tasks_ref(wbc, qp, q, v, R, ref)
+        assert wbc.trunk.b.tobytes() == trunk_b.tobytes()
+        if swing_b is not None:
+            assert qp.swing_feet.b.tobytes() == swing_b.tobytes()
+        if qp.nc:
+            assert qp.f_ref.tobytes() == ref.grf.ravel()[qp.stance_rows].tobytes()

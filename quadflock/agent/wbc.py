@@ -81,13 +81,15 @@ def wire_to_pin(pos, quat_wxyz, vel_world, omega_body, q_joints, dq_joints,
     positions and velocities (wire order). ``v``'s base linear part is R^T vel_world."""
     q = np.empty(NQ) if q_out is None else q_out
     v = np.empty(NV) if v_out is None else v_out
-    w, x, y, z = quat_wxyz
+    # a float64 array's values as Python floats: the same IEEE arithmetic, without numpy scalars
+    w, x, y, z = quat_wxyz.tolist() if type(quat_wxyz) is np.ndarray and quat_wxyz.dtype == np.float64 else quat_wxyz
     n = math.sqrt(w * w + x * x + y * y + z * z)
     n = 1.0 / n if n > 0.0 else math.nan  # a zero quaternion is a non-finite input
     q[0:3] = pos
-    q[3], q[4], q[5], q[6] = x * n, y * n, z * n, w * n
+    q[3:7] = qn = (x * n, y * n, z * n, w * n)
     q[7:] = q_joints
-    R = quat_to_rot((q[6], q[3], q[4], q[5]))
+    # the normalised quaternion as stored in q (Python floats store exactly; other scalars read back)
+    R = quat_to_rot((qn[3], qn[0], qn[1], qn[2]) if type(w) is float else (q[6], q[3], q[4], q[5]))
     np.dot(R.T, np.asarray(vel_world, dtype=float), out=v[0:3])
     v[3:6] = omega_body
     v[6:] = dq_joints
@@ -125,6 +127,10 @@ for _name, _shape in _REF_FIELDS:
     _REF_SLICES[_name] = (slice(_o, _o + _n), _shape)
     _o += _n
 _REF_SIZE = _o
+# Wbc._refill_tasks reads the trunk fields and the feet's in one go each: their order in the buffer
+assert tuple(n for n, _ in _REF_FIELDS[:6]) == ("com_pos", "theta", "com_vel", "com_acc", "omega", "omega_dot")
+assert tuple(n for n, _ in _REF_FIELDS[7:]) == ("foot_pos", "foot_vel", "foot_acc") and _REF_FIELDS[-1][1] == (4, 3)
+_FEET = slice(_REF_SLICES["foot_pos"][0].start, _REF_SIZE)
 
 
 class WbcReference:
@@ -196,8 +202,20 @@ def reference_from_plan(t: float, t0: float, ts: float, x_pred: np.ndarray, u_pr
     k = min(int(s), N - 1)
     a = s - k
     xk, xk1 = x_pred[k], x_pred[k + 1]
-    x = (1.0 - a) * xk + a * xk1
     ref = out if out is not None else WbcReference()
+    if x_pred.dtype == np.float64 and xk.shape == (12,) and type(a) is float and type(ts) is float:
+        # the 1 kHz form: per element the same IEEE operations as the array form below, on floats
+        b = 1.0 - a
+        x = [b * e + a * f for e, f in zip(xk.tolist(), xk1.tolist())]
+        _, _, _, v0, v1, v2, _, _, _, w0, w1, w2 = xk.tolist()
+        _, _, _, V0, V1, V2, _, _, _, W0, W1, W2 = xk1.tolist()
+        # buf: com_pos, theta, com_vel, com_acc, omega, omega_dot (the layout asserted at the top)
+        ref.buf[0:18] = (x[0], x[1], x[2], x[6], x[7], x[8], x[3], x[4], x[5],
+                         (V0 - v0) / ts, (V1 - v1) / ts, (V2 - v2) / ts, x[9], x[10], x[11],
+                         (W0 - w0) / ts, (W1 - w1) / ts, (W2 - w2) / ts)
+        ref.grf[:] = u_pred[k].reshape(4, 3)
+        return ref
+    x = (1.0 - a) * xk + a * xk1
     ref.com_pos[:] = x[0:3]
     ref.com_vel[:] = x[3:6]
     ref.theta[:] = x[6:9]
@@ -235,6 +253,7 @@ class _StanceQp:
         self.swing = tuple(i for i in range(4) if not mask >> i & 1)
         self.stance_rows = np.array([3 * i + a for i in self.stance for a in range(3)], dtype=int)
         self.swing_rows = np.array([3 * i + a for i in self.swing for a in range(3)], dtype=int)
+        self.swing_rows_list = self.swing_rows.tolist()
         nc = len(self.stance)
         self.nc, self.nf = nc, 3 * nc
         self.n = NV + 3 * nc
@@ -406,6 +425,9 @@ class Wbc:
         self.com_offset_list = self.com_offset.tolist()
         self.kp_pos, self.kd_pos = np.array(cfg.kp_pos), np.array(cfg.kd_pos)
         self.kp_ori, self.kd_ori = np.array(cfg.kp_ori), np.array(cfg.kd_ori)
+        # the same gains as Python floats (per axis) for _refill_tasks' float arithmetic
+        self._kp_pos, self._kd_pos, self._kp_ori, self._kd_ori = (
+            np.broadcast_to(np.asarray(k, dtype=float), (3,)).tolist() for k in (self.kp_pos, self.kd_pos, self.kp_ori, self.kd_ori))
         # tasks made once, refilled in place every tick
         # the trunk pose as one 6-row task (A = I on dv[0:6]); position and orientation rows as views
         self.trunk = Task(np.eye(6), np.zeros(6), cfg.w_trunk, "trunk_pose", 0, True)
@@ -495,20 +517,46 @@ class Wbc:
 
     def _refill_tasks(self, qp: _StanceQp, q: np.ndarray, v: np.ndarray, R: np.ndarray, ref: WbcReference) -> None:
         """The tracking tasks' targets in place: trunk position and orientation (trunk frame,
-        A = I), the swing feet (A = J), the stance feet's reference GRFs."""
-        cfg = self.cfg
-        v_local, omega_b = v[0:3], v[3:6]
-        R_ref, p_ref, v_ref, a_ref = self.base_reference(ref)
-        trunk_position_task(R, v_local, omega_b, q[0:3], R @ v_local, p_ref, v_ref, a_ref,
-                            self.kp_pos, self.kd_pos, cfg.w_trunk, out=self.trunk_pos)
-        trunk_orientation_task(R, omega_b, R_ref, ref.omega, ref.omega_dot, self.kp_ori, self.kd_ori,
-                               cfg.w_trunk, out=self.trunk_ori)
-        if qp.swing:
+        A = I), the swing feet (A = J), the stance feet's reference GRFs.
+
+        ``trunk_position_task``, ``trunk_orientation_task`` and ``swing_foot_task`` on
+        ``base_reference``'s targets, fused: the elementwise arithmetic on Python floats, per element
+        the same IEEE operations in the same order as those builders' array expressions
+        (``pd_target``: (ff - kp y) - kd y_dot), every matrix product and Pinocchio call theirs
+        (tests/test_agent_fastpath.py holds the two equal bit for bit)."""
+        (p0, p1, p2, th0, th1, th2, cv0, cv1, cv2, a0, a1, a2, w0, w1, w2) = ref.buf[0:15].tolist()
+        # base_reference: p_base = p_com - R_ref c, v_base = v_com - R_ref (omega x c)
+        R_ref = pin.rpy.rpyToMatrix(th0, th1, th2)
+        c0, c1, c2 = self.com_offset_list
+        r0, r1, r2 = (R_ref @ self.com_offset).tolist()
+        s0, s1, s2 = (R_ref @ np.array((w1 * c2 - w2 * c1, w2 * c0 - w0 * c2, w0 * c1 - w1 * c0))).tolist()
+        # trunk_position_task: R^T (a_ref - Kp y - Kd y_dot) - omega x v_local
+        u0, u1, u2, o0, o1, o2 = v[0:6].tolist()
+        x0, x1, x2 = q[0:3].tolist()
+        vw0, vw1, vw2 = (R @ v[0:3]).tolist()
+        (k0, k1, k2), (d0, d1, d2) = self._kp_pos, self._kd_pos
+        a_w = np.array((a0 - k0 * (x0 - (p0 - r0)) - d0 * (vw0 - (cv0 - s0)),
+                        a1 - k1 * (x1 - (p1 - r1)) - d1 * (vw1 - (cv1 - s1)),
+                        a2 - k2 * (x2 - (p2 - r2)) - d2 * (vw2 - (cv2 - s2))))
+        b = self.trunk.b
+        np.dot(R.T, a_w, out=b[0:3])
+        b0, b1, b2 = b[0:3].tolist()
+        # trunk_orientation_task: -Kp log(R_ref^T R) - Kd (omega - R^T R_ref omega_ref) + R^T R_ref omegadot_ref
+        RtRr = R.T @ R_ref
+        e0, e1, e2 = pin.log3(RtRr.T).tolist()
+        m0, m1, m2 = (RtRr @ ref.omega).tolist()
+        f0, f1, f2 = (RtRr @ ref.omega_dot).tolist()
+        (k0, k1, k2), (d0, d1, d2) = self._kp_ori, self._kd_ori
+        b[:] = (b0 - (o1 * u2 - o2 * u1), b1 - (o2 * u0 - o0 * u2), b2 - (o0 * u1 - o1 * u0),
+                f0 - k0 * e0 - d0 * (o0 - m0), f1 - k1 * e1 - d1 * (o1 - m1), f2 - k2 * e2 - d2 * (o2 - m2))
+        if qp.swing:  # swing_foot_task: a_ref - Kp (p - p_ref) - Kd (J v - v_ref) - drift
+            cfg = self.cfg
             sw = qp.swing_feet
-            si = qp.swing_rows  # flat indices of the swing feet's (x, y, z) in a (4, 3) array
-            swing_foot_task(sw.A, qp.sw_drift, qp.sw_pos, sw.A @ v, ref.foot_pos.ravel()[si],
-                            ref.foot_vel.ravel()[si], ref.foot_acc.ravel()[si], cfg.kp_swing, cfg.kd_swing,
-                            cfg.w_swing, out=sw)
+            kp, kd = cfg.kp_swing, cfg.kd_swing
+            feet = ref.buf[_FEET].tolist()  # foot_pos, foot_vel, foot_acc (4, 3) each, flat
+            sw.b[:] = [feet[i + 24] - kp * (p - feet[i]) - kd * (jv - feet[i + 12]) - dr
+                       for i, p, jv, dr in zip(qp.swing_rows_list, qp.sw_pos.tolist(), (sw.A @ v).tolist(),
+                                               qp.sw_drift.tolist())]
         if qp.nc:
             np.take(ref.grf.ravel(), qp.stance_rows, out=qp.f_ref)
 
