@@ -400,7 +400,9 @@ class LocomotionController:
             late = self.touch.late()
             if late.any():
                 self.swing.extend_late(late, m.t - self.touch.since)
-        ref.foot_pos, ref.foot_vel, ref.foot_acc = pos, vel, acc
+        ref.foot_pos[...] = pos
+        ref.foot_vel[...] = vel
+        ref.foot_acc[...] = acc
         extra = ()
         if self._cbf is not None and pk.cbf is not None:
             pts, pvel, thr, act = pk.cbf

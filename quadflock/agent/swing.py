@@ -132,15 +132,15 @@ class SwingLegs:
             hl = holds.tolist()
             prog = progress if isinstance(progress, list) else np.asarray(progress, dtype=float).tolist()
             apex, inv_t = self.apex, self._inv_t
+            lift, extra = self.lift_off.tolist(), self.extra.tolist()
             for i in range(4):
                 if stance[i]:
                     continue
                 if was[i]:
-                    self.lift_off[i] = feet_now[i]
-                    self.extra[i] = 0.0
+                    self.lift_off[i] = lift[i] = feet[i]
+                    self.extra[i] = extra[i] = 0.0
                 self.target[i] = holds[i]
-                pos[i], vel[i], acc[i] = _swing_floats(self.lift_off[i].tolist(), hl[i], apex + float(self.extra[i]),
-                                                       inv_t, prog[i])
+                pos[i], vel[i], acc[i] = _swing_floats(lift[i], hl[i], apex + extra[i], inv_t, prog[i])
         self.pva[...] = (pos, vel, acc)
         self._was_stance[:] = stance
         return self.pos, self.vel, self.acc

@@ -262,6 +262,12 @@ class _StanceQp:
         self.f_ref = np.zeros(3 * nc)
         self._build_cost(wbc)
         self._build_constraints(wbc)
+        # per foot: (frame, its 3 rows of Jc, of drift) and for a swing foot (frame, rows of A, drift, position)
+        fid, sw = wbc.foot_ids, self.swing_feet
+        self.stance_views = tuple((fid[i], self.Jc[3 * k:3 * k + 3], self.drift[3 * k:3 * k + 3])
+                                  for k, i in enumerate(self.stance))
+        self.swing_views = tuple((fid[i], sw.A[3 * k:3 * k + 3], self.sw_drift[3 * k:3 * k + 3],
+                                  self.sw_pos[3 * k:3 * k + 3]) for k, i in enumerate(self.swing))
         self.qp = self._new_qp(self.n, self.n_eq, self.n_in, wbc.cfg)
         self.initialized = False
         # the relaxed twin (made on first need): stance feet as a heavy task, not a constraint
@@ -415,6 +421,7 @@ class Wbc:
         self._fk_data = self.model.createData()
         self.foot_ids = tuple(self.model.getFrameId(f) for f in a1.FOOT_FRAMES)
         self.tau_max = np.array(self.model.effortLimit[6:], dtype=float)
+        self._neg_tau_max = -self.tau_max
         self.cone = FrictionCone.from_config(robot_cfg.contact, "wbc")
         self.mu, self.fz_max = self.cone.mu, self.cone.fz_max
         self.damping_kd = float(robot_cfg.safety.damping_kd)
@@ -438,7 +445,11 @@ class Wbc:
 
     # ------------------------------------------------------------------ helpers
     def qp_for(self, contact) -> _StanceQp:
-        mask = int(contact[0]) | int(contact[1]) << 1 | int(contact[2]) << 2 | int(contact[3]) << 3
+        if type(contact) is np.ndarray and contact.dtype == np.bool_ and contact.shape == (4,):
+            c = contact.tobytes()  # a bool is one byte, 0 or 1
+            mask = c[0] | c[1] << 1 | c[2] << 2 | c[3] << 3
+        else:
+            mask = int(contact[0]) | int(contact[1]) << 1 | int(contact[2]) << 2 | int(contact[3]) << 3
         qp = self._qps.get(mask)
         if qp is None:
             qp = self._qps[mask] = _StanceQp(mask, self)
@@ -480,7 +491,8 @@ class Wbc:
         fails), the torques tau = M[6:] dv + h[6:] - Jc[:, 6:]^T f."""
         t0 = time.perf_counter()
         contact = ref.contact
-        if np.shape(q) != (NQ,) or np.shape(v) != (NV,):
+        if (q.shape if type(q) is np.ndarray else np.shape(q)) != (NQ,) or \
+                (v.shape if type(v) is np.ndarray else np.shape(v)) != (NV,):
             return self._fallback(t0, np.zeros(NV), contact, "bad_input_shape")
         if not math.isfinite(float(q.sum() + v.sum()) + ref.finite_sum()):
             return self._fallback(t0, v, contact, "nonfinite_input")
@@ -503,16 +515,14 @@ class Wbc:
         m, d = self.model, self.data
         pin.computeAllTerms(m, d, q, v)  # data.a = drift
         R = d.oMi[1].rotation
-        for k, i in enumerate(qp.stance):
-            f = self.foot_ids[i]
-            qp.Jc[3 * k:3 * k + 3] = pin.getFrameJacobian(m, d, f, LWA)[:3]
-            qp.drift[3 * k:3 * k + 3] = pin.getFrameClassicalAcceleration(m, d, f, LWA).linear
-        sw = qp.swing_feet  # stacked rows of the swing feet: A = J (3 ns, 18)
-        for k, i in enumerate(qp.swing):
-            f = self.foot_ids[i]
-            sw.A[3 * k:3 * k + 3] = pin.getFrameJacobian(m, d, f, LWA)[:3]
-            qp.sw_drift[3 * k:3 * k + 3] = pin.getFrameClassicalAcceleration(m, d, f, LWA).linear
-            qp.sw_pos[3 * k:3 * k + 3] = pin.updateFramePlacement(m, d, f).translation
+        J, acc, place = pin.getFrameJacobian, pin.getFrameClassicalAcceleration, pin.updateFramePlacement
+        for f, Jk, ak in qp.stance_views:  # the stance feet's rows of Jc and drift
+            Jk[...] = J(m, d, f, LWA)[:3]
+            ak[...] = acc(m, d, f, LWA).linear
+        for f, Jk, ak, pk in qp.swing_views:  # the swing feet's: stacked rows A = J (3 ns, 18), drift, position
+            Jk[...] = J(m, d, f, LWA)[:3]
+            ak[...] = acc(m, d, f, LWA).linear
+            pk[...] = place(m, d, f).translation
         return R
 
     def _refill_tasks(self, qp: _StanceQp, q: np.ndarray, v: np.ndarray, R: np.ndarray, ref: WbcReference) -> None:
@@ -580,7 +590,7 @@ class Wbc:
         if not math.isfinite(float(tau.sum())):
             qp.initialized = False
             return self._fallback(t0, v, contact, "nonfinite_output")
-        np.clip(tau, -self.tau_max, self.tau_max, out=tau)
+        tau.clip(self._neg_tau_max, self.tau_max, out=tau)  # np.clip's own method, bounds made once
         f_out = np.zeros((4, 3))
         if qp.nc:
             f_out.ravel()[qp.stance_rows] = x[NV:]

@@ -243,12 +243,13 @@ def contact_rows(Jc: np.ndarray, drift: np.ndarray, A: np.ndarray, b: np.ndarray
 
 
 def torque_rows(M: np.ndarray, h: np.ndarray, Jc: np.ndarray, tau_max: np.ndarray, C: np.ndarray,
-                l: np.ndarray, u: np.ndarray) -> None:
-    """|tau| <= tau_max with tau = M[6:] dv + h[6:] - Jc[:, 6:]^T f (the actuated rows)."""
+                l: np.ndarray, u: np.ndarray, neg_tau_max: np.ndarray | None = None) -> None:
+    """|tau| <= tau_max with tau = M[6:] dv + h[6:] - Jc[:, 6:]^T f (the actuated rows);
+    ``neg_tau_max``: -tau_max made once (the 1 kHz caller's)."""
     C[:, :NV] = M[6:]
     if Jc.shape[0]:
         np.negative(Jc[:, 6:].T, out=C[:, NV:])
-    np.subtract(-tau_max, h[6:], out=l)
+    np.subtract(-tau_max if neg_tau_max is None else neg_tau_max, h[6:], out=l)
     np.subtract(tau_max, h[6:], out=u)
 
 
@@ -421,18 +422,19 @@ class TorqueBlock:
     """Inequality, 12 rows: |tau| <= tau_max, tau = M[6:] dv + h[6:] - Jc[:, 6:]^T f (``torque_rows``).
     ``C`` is also the map x -> tau - h[6:] that gives the torques from the solution."""
 
-    __slots__ = ("rows", "tau_max", "C", "l", "u")
+    __slots__ = ("rows", "tau_max", "neg_tau_max", "C", "l", "u")
     name = "torque"
     constant = False
 
     def __init__(self, tau_max: np.ndarray) -> None:
         self.rows, self.tau_max = len(tau_max), tau_max
+        self.neg_tau_max = -np.asarray(tau_max)
 
     def bind(self, C: np.ndarray, l: np.ndarray, u: np.ndarray) -> None:
         self.C, self.l, self.u = C, l, u
 
     def fill(self, inputs: RowInputs) -> None:
-        torque_rows(inputs.M, inputs.h, inputs.Jc, self.tau_max, self.C, self.l, self.u)
+        torque_rows(inputs.M, inputs.h, inputs.Jc, self.tau_max, self.C, self.l, self.u, self.neg_tau_max)
 
 
 class ExtraInequalityBlock:
