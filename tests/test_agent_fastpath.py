@@ -261,3 +261,30 @@ def test_refill_tasks_is_the_builders_bit_for_bit(wbc, rc, mask):
             assert qp.swing_feet.b.tobytes() == swing_b.tobytes()
         if qp.nc:
             assert qp.f_ref.tobytes() == ref.grf.ravel()[qp.stance_rows].tobytes()
+
+
+@pytest.mark.parametrize("mask", MASKS, ids=lambda m: "".join(str(int(c)) for c in m))
+def test_update_model_views_are_the_per_foot_rows(wbc, rc, mask):
+    """The per-foot views made once per stance set hold what the straightforward per-tick slicing gives."""
+    rng = np.random.default_rng(7 + int(mask @ [1, 2, 4, 8]))
+    LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    qp = wbc.qp_for(mask)
+    assert wbc.qp_for(mask.tolist()) is qp and wbc.qp_for(mask.astype(float)) is qp
+    m, d = wbc.model, wbc.model.createData()
+    for _ in range(20):
+        q = a1.stand_q(rc)
+        q[3:7] = pin.Quaternion(pin.rpy.rpyToMatrix(*rng.normal(0, 0.3, 3))).coeffs()
+        q[7:] += rng.normal(0, 0.2, 12)
+        v = rng.normal(0, 1.0, 18)
+        R = wbc._update_model(qp, q, v)
+        pin.computeAllTerms(m, d, q, v)
+        assert R.tobytes() == d.oMi[1].rotation.tobytes()
+        for k, i in enumerate(qp.stance):
+            f = wbc.foot_ids[i]
+            assert qp.Jc[3 * k:3 * k + 3].tobytes() == pin.getFrameJacobian(m, d, f, LWA)[:3].tobytes()
+            assert qp.drift[3 * k:3 * k + 3].tobytes() == pin.getFrameClassicalAcceleration(m, d, f, LWA).linear.tobytes()
+        for k, i in enumerate(qp.swing):
+            f = wbc.foot_ids[i]
+            assert qp.swing_feet.A[3 * k:3 * k + 3].tobytes() == pin.getFrameJacobian(m, d, f, LWA)[:3].tobytes()
+            assert qp.sw_drift[3 * k:3 * k + 3].tobytes() == pin.getFrameClassicalAcceleration(m, d, f, LWA).linear.tobytes()
+            assert qp.sw_pos[3 * k:3 * k + 3].tobytes() == pin.updateFramePlacement(m, d, f).translation.tobytes()

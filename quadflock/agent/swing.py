@@ -114,6 +114,7 @@ class SwingLegs:
         self._was_stance = np.ones(4, dtype=bool)
         self.pva = np.zeros((3, 4, 3))  # pos, vel, acc in one buffer (one write a tick)
         self.pos, self.vel, self.acc = self.pva
+        self._pva_flat = self.pva.reshape(36)  # a view
         self._inv_t = 1.0 / self.swing_s
 
     def reset(self) -> None:
@@ -141,7 +142,7 @@ class SwingLegs:
                     self.extra[i] = extra[i] = 0.0
                 self.target[i] = holds[i]
                 pos[i], vel[i], acc[i] = _swing_floats(lift[i], hl[i], apex + extra[i], inv_t, prog[i])
-        self.pva[...] = (pos, vel, acc)
+        self._pva_flat[:] = [e for rows in (pos, vel, acc) for row in rows for e in row]
         self._was_stance[:] = stance
         return self.pos, self.vel, self.acc
 

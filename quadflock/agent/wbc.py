@@ -128,7 +128,7 @@ for _name, _shape in _REF_FIELDS:
     _o += _n
 _REF_SIZE = _o
 # Wbc._refill_tasks reads the trunk fields and the feet's in one go each: their order in the buffer
-assert tuple(n for n, _ in _REF_FIELDS[:6]) == ("com_pos", "theta", "com_vel", "com_acc", "omega", "omega_dot")
+assert tuple(n for n, _ in _REF_FIELDS[:7]) == ("com_pos", "theta", "com_vel", "com_acc", "omega", "omega_dot", "grf")
 assert tuple(n for n, _ in _REF_FIELDS[7:]) == ("foot_pos", "foot_vel", "foot_acc") and _REF_FIELDS[-1][1] == (4, 3)
 _FEET = slice(_REF_SLICES["foot_pos"][0].start, _REF_SIZE)
 
@@ -203,17 +203,20 @@ def reference_from_plan(t: float, t0: float, ts: float, x_pred: np.ndarray, u_pr
     a = s - k
     xk, xk1 = x_pred[k], x_pred[k + 1]
     ref = out if out is not None else WbcReference()
-    if x_pred.dtype == np.float64 and xk.shape == (12,) and type(a) is float and type(ts) is float:
+    if x_pred.dtype == np.float64 and xk.shape == (12,) and u_pred.shape[1:] == (12,) and type(a) is float \
+            and type(ts) is float:
         # the 1 kHz form: per element the same IEEE operations as the array form below, on floats
         b = 1.0 - a
-        x = [b * e + a * f for e, f in zip(xk.tolist(), xk1.tolist())]
-        _, _, _, v0, v1, v2, _, _, _, w0, w1, w2 = xk.tolist()
-        _, _, _, V0, V1, V2, _, _, _, W0, W1, W2 = xk1.tolist()
-        # buf: com_pos, theta, com_vel, com_acc, omega, omega_dot (the layout asserted at the top)
-        ref.buf[0:18] = (x[0], x[1], x[2], x[6], x[7], x[8], x[3], x[4], x[5],
-                         (V0 - v0) / ts, (V1 - v1) / ts, (V2 - v2) / ts, x[9], x[10], x[11],
-                         (W0 - w0) / ts, (W1 - w1) / ts, (W2 - w2) / ts)
-        ref.grf[:] = u_pred[k].reshape(4, 3)
+        lk, lk1 = xk.tolist(), xk1.tolist()
+        x = [b * e + a * f for e, f in zip(lk, lk1)]
+        _, _, _, v0, v1, v2, _, _, _, w0, w1, w2 = lk
+        _, _, _, V0, V1, V2, _, _, _, W0, W1, W2 = lk1
+        # buf: com_pos, theta, com_vel, com_acc, omega, omega_dot, grf (the layout asserted at the top)
+        buf = ref.buf
+        buf[0:18] = (x[0], x[1], x[2], x[6], x[7], x[8], x[3], x[4], x[5],
+                     (V0 - v0) / ts, (V1 - v1) / ts, (V2 - v2) / ts, x[9], x[10], x[11],
+                     (W0 - w0) / ts, (W1 - w1) / ts, (W2 - w2) / ts)
+        buf[18:30] = u_pred[k]
         return ref
     x = (1.0 - a) * xk + a * xk1
     ref.com_pos[:] = x[0:3]
