@@ -107,7 +107,8 @@ def _leg_phase_ref(g: G.Gait, t):
     return stance, prog, left
 
 
-@pytest.mark.parametrize("gait", [G.trot(0.18), G.trot(0.2), G.STAND, G.Gait("odd", 0.37, 0.62, (0.0, 0.25, 0.7, 0.999))])
+@pytest.mark.parametrize("gait", [G.trot(0.18), G.trot(0.2), G.STAND,
+                                  G.Gait("odd", 0.37, 0.62, (0.0, 0.25, 0.7, 0.999))])
 def test_leg_phase_is_the_array_form_bit_for_bit(gait):
     rng = np.random.default_rng(3)
     ts = np.concatenate([rng.uniform(-5, 50, 3000), np.arange(0, 3, 1e-3), np.arange(-1, 1, 0.09),
@@ -137,7 +138,8 @@ from quadflock.agent.state import quat_to_rot  # noqa: E402
 from quadflock.agent.wbc import Wbc, WbcReference, reference_from_plan, wire_to_pin  # noqa: E402
 from quadflock.common import a1, config  # noqa: E402
 
-MASKS = [np.array(m, bool) for m in ([1, 1, 1, 1], [1, 0, 0, 1], [0, 1, 1, 0], [1, 1, 1, 0], [0, 0, 0, 0], [1, 0, 0, 0])]
+MASKS = [np.array(m, bool)
+         for m in ([1, 1, 1, 1], [1, 0, 0, 1], [0, 1, 1, 0], [1, 1, 1, 0], [0, 0, 0, 0], [1, 0, 0, 0])]
 
 
 @pytest.fixture(scope="module")
@@ -268,6 +270,7 @@ def test_update_model_views_are_the_per_foot_rows(wbc, rc, mask):
     """The per-foot views made once per stance set hold what the straightforward per-tick slicing gives."""
     rng = np.random.default_rng(7 + int(mask @ [1, 2, 4, 8]))
     LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    acc = pin.getFrameClassicalAcceleration
     qp = wbc.qp_for(mask)
     assert wbc.qp_for(mask.tolist()) is qp and wbc.qp_for(mask.astype(float)) is qp
     m, d = wbc.model, wbc.model.createData()
@@ -282,9 +285,23 @@ def test_update_model_views_are_the_per_foot_rows(wbc, rc, mask):
         for k, i in enumerate(qp.stance):
             f = wbc.foot_ids[i]
             assert qp.Jc[3 * k:3 * k + 3].tobytes() == pin.getFrameJacobian(m, d, f, LWA)[:3].tobytes()
-            assert qp.drift[3 * k:3 * k + 3].tobytes() == pin.getFrameClassicalAcceleration(m, d, f, LWA).linear.tobytes()
+            assert qp.drift[3 * k:3 * k + 3].tobytes() == acc(m, d, f, LWA).linear.tobytes()
         for k, i in enumerate(qp.swing):
             f = wbc.foot_ids[i]
             assert qp.swing_feet.A[3 * k:3 * k + 3].tobytes() == pin.getFrameJacobian(m, d, f, LWA)[:3].tobytes()
-            assert qp.sw_drift[3 * k:3 * k + 3].tobytes() == pin.getFrameClassicalAcceleration(m, d, f, LWA).linear.tobytes()
+            assert qp.sw_drift[3 * k:3 * k + 3].tobytes() == acc(m, d, f, LWA).linear.tobytes()
             assert qp.sw_pos[3 * k:3 * k + 3].tobytes() == pin.updateFramePlacement(m, d, f).translation.tobytes()
+
+
+def test_trunk_gains_are_fixed_and_their_float_copies_match(wbc):
+    for arr, floats in ((wbc.kp_pos, wbc._kp_pos), (wbc.kd_pos, wbc._kd_pos), (wbc.kp_ori, wbc._kp_ori),
+                        (wbc.kd_ori, wbc._kd_ori)):
+        assert np.broadcast_to(arr, (3,)).astype(float).tobytes() == np.array(floats).tobytes()
+        with pytest.raises(ValueError):
+            arr[...] = 0.0  # read-only: the float copies cannot go stale
+
+
+def test_swing_buffers_are_views_of_one():
+    legs = SwingLegs(0.08, 0.18)
+    for a in (legs.pos, legs.vel, legs.acc, legs._pva_flat):
+        assert np.shares_memory(a, legs.pva)

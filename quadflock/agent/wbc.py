@@ -63,8 +63,7 @@ from ..common import a1
 from ..common.config import RobotConfig
 from ..common.contact import FrictionCone
 from .wbc_tasks import (ContactBlock, Cost, ExtraInequalityBlock, FloatingBaseBlock, FrictionBlock, InequalityTask,
-                        RowBlock, RowInputs, RowStack, Task, TorqueBlock, regularisation_task, swing_foot_task,
-                        trunk_orientation_task, trunk_position_task)
+                        RowBlock, RowInputs, RowStack, Task, TorqueBlock, regularisation_task)
 from .state import quat_to_rot
 
 NV = a1.NV
@@ -433,11 +432,15 @@ class Wbc:
         self.mass = srb.mass
         self.com_offset = np.array(srb.com_offset_body)
         self.com_offset_list = self.com_offset.tolist()
+        # the trunk's gains, fixed at construction (read-only: _refill_tasks uses them as Python floats
+        # per axis, _kp_pos ..., made here once)
         self.kp_pos, self.kd_pos = np.array(cfg.kp_pos), np.array(cfg.kd_pos)
         self.kp_ori, self.kd_ori = np.array(cfg.kp_ori), np.array(cfg.kd_ori)
-        # the same gains as Python floats (per axis) for _refill_tasks' float arithmetic
+        for k in (self.kp_pos, self.kd_pos, self.kp_ori, self.kd_ori):
+            k.setflags(write=False)
         self._kp_pos, self._kd_pos, self._kp_ori, self._kd_ori = (
-            np.broadcast_to(np.asarray(k, dtype=float), (3,)).tolist() for k in (self.kp_pos, self.kd_pos, self.kp_ori, self.kd_ori))
+            np.broadcast_to(np.asarray(k, dtype=float), (3,)).tolist()
+            for k in (self.kp_pos, self.kd_pos, self.kp_ori, self.kd_ori))
         # tasks made once, refilled in place every tick
         # the trunk pose as one 6-row task (A = I on dv[0:6]); position and orientation rows as views
         self.trunk = Task(np.eye(6), np.zeros(6), cfg.w_trunk, "trunk_pose", 0, True)
