@@ -142,7 +142,8 @@ class SwingLegs:
                     self.extra[i] = extra[i] = 0.0
                 self.target[i] = holds[i]
                 pos[i], vel[i], acc[i] = _swing_floats(lift[i], hl[i], apex + extra[i], inv_t, prog[i])
-        self._pva_flat[:] = [e for rows in (pos, vel, acc) for row in rows for e in row]
+        (p0, p1, p2, p3), (v0, v1, v2, v3), (a0, a1, a2, a3) = pos, vel, acc
+        self._pva_flat[:] = [*p0, *p1, *p2, *p3, *v0, *v1, *v2, *v3, *a0, *a1, *a2, *a3]
         self._was_stance[:] = stance
         return self.pos, self.vel, self.acc
 
