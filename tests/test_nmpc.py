@@ -485,6 +485,16 @@ def test_min_form_kink_forces_a_violent_plan_where_per_pair_does_not(solver, rob
     assert plans["per_pair"][0] < 7.0 and plans["per_pair"][1] < 150.0 and plans["per_pair"][2] <= 1e-6, plans
 
 
+def _walking(robot, srb):
+    """``_problem`` at t = 0.05 s for a robot already walking +x at the 0.5 m/s it is commanded."""
+    x0, _, contacts, feet = _problem(robot, srb, t=0.05)
+    x0 = x0.copy()
+    x0[3] = 0.5
+    x_ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), robot.nmpc.horizon, robot.nmpc.ts_s,
+                                    robot.stand.nominal_height_m)
+    return x0, x_ref, contacts, feet
+
+
 def _accel_bound(robot, lon, lat):
     """``robot`` with nmpc.accel_lon/lat_max_mps2 set (None: unbounded, the paper's)."""
     return robot.model_copy(update={"nmpc": robot.nmpc.model_copy(
@@ -498,11 +508,8 @@ def test_acceleration_bound_yields_to_the_hocbf(solver, robot, srb):
     bound (counted, named in the message) and keeps psi_2 >= 0; the released RTI plan is the
     unbounded NMPC's; once a plan no longer reaches the bound, the next step has it again. A
     walk with nothing in the way never releases it."""
-    x0, _, contacts, feet = _problem(robot, srb, t=0.05)
-    x0 = x0.copy()
-    x0[3] = 0.5
+    x0, x_ref, contacts, feet = _walking(robot, srb)
     N, dt = robot.nmpc.horizon, robot.nmpc.ts_s
-    x_ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), N, dt, robot.stand.nominal_height_m)
     k = np.arange(N + 1)
     ahead = np.column_stack([0.75 - 0.5 * dt * k, np.full(N + 1, 0.1)])[:, None, :]
     tight = Nmpc(_accel_bound(robot, 2.0, 2.0), srb, solver=solver, n_neighbours=1)
@@ -574,11 +581,8 @@ def test_lj_term_yields_to_a_neighbour_walking_the_other_way(solver, robot, srb)
     term's reach, beyond its well: attraction) walking the other way gets no LJ term, so the plan
     is the one without consensus; one walking our way keeps it (the plan is pulled toward it); off,
     both pull."""
-    x0, _, contacts, feet = _problem(robot, srb, t=0.05)
-    x0 = x0.copy()
-    x0[3] = 0.5
+    x0, x_ref, contacts, feet = _walking(robot, srb)
     N, dt = robot.nmpc.horizon, robot.nmpc.ts_s
-    x_ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), N, dt, robot.stand.nominal_height_m)
     k = np.arange(N + 1)
     against = np.column_stack([1.0 - 0.5 * dt * k, np.full(N + 1, 1.4)])[:, None, :]
     along = np.column_stack([0.5 * dt * k, np.full(N + 1, 1.4)])[:, None, :]
