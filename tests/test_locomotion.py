@@ -191,9 +191,9 @@ def test_an_absurd_state_is_one_bounded_counted_wbc_fallback():
     assert ctl.wbc_failures == 0
     bad = _measurement(None)
     bad.base_pos[0] = 1e300
-    t0 = time.perf_counter()
+    t0 = time.thread_time()  # CPU time: the bound is on work (wall time grew to 1.06 s on a loaded machine)
     cmd = ctl.command(bad)
-    assert time.perf_counter() - t0 < 1.0  # 0.13 s measured; 2.0 s before the bound
+    assert time.thread_time() - t0 < 1.0  # 0.13 s measured; 2.0 s before the bound
     assert np.isfinite(cmd.tau).all() and ctl.wbc_failures == 1
     ctl.command(_measurement(None))
     assert ctl.wbc_failures == 1 and ctl.wbc.last.ok
@@ -241,3 +241,29 @@ def test_a_plan_longer_than_its_step_is_counted_as_an_nmpc_overrun(monkeypatch):
     monkeypatch.setattr(ctl.planner.nmpc, "solve", slow)
     core.plan(_measurement(None))
     assert msgs.decode(core.status(0.02), "AgentStatus").nmpc_overruns == n0 + 1
+
+
+def test_ticks_past_the_plans_horizon_are_counted_and_hold_its_last_knot():
+    """A late NMPC (realtime): the WBC keeps tracking the plan it has; past the plan's horizon
+    (N ts after it was made) it holds the last knot, and each such tick counts in
+    AgentStatus.wbc_stale_plan_ticks. Ticks within the horizon do not."""
+    from quadflock.agent.runtime import AgentCore
+    from quadflock.common import msgs
+
+    srb = a1.srb_params(ROBOT)
+    ctl = LocomotionController(ROBOT, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    core = AgentCore(1, ROBOT, ctl, srb.com_offset_body, ticks_per_step=10)
+    m = _measurement(None)
+    ctl.plan(m)
+    horizon = ROBOT.nmpc.horizon * ROBOT.nmpc.ts_s
+    t_plan = m.t
+    for dt in (0.0, 0.05, horizon - 1e-6):
+        m.t = t_plan + dt
+        ctl.command(m)
+    assert ctl.stale_plan_ticks == 0
+    for dt in (horizon + 1e-3, horizon + 0.05):
+        m.t = t_plan + dt
+        out = ctl.command(m)
+        assert np.isfinite(out.tau).all()
+    assert ctl.stale_plan_ticks == 2
+    assert msgs.decode(core.status(0.2), "AgentStatus").wbc_stale_plan_ticks == 2

@@ -365,6 +365,7 @@ class LocomotionController:
         self._v = np.zeros(rm.nv)
         self._zeros = np.zeros(12)
         self.wbc_failures = 0
+        self.stale_plan_ticks = 0  # ticks commanded past the plan's horizon (its last knot held; realtime: a late NMPC)
 
     @property
     def mode(self) -> str:
@@ -386,6 +387,8 @@ class LocomotionController:
             return JointCommand(self.wbc.fallback_torques(v), self._zeros, self._zeros, self._zeros, self._zeros)
         if self.gait.state() != pk.gait:
             self.gait.set_state(pk.gait)
+        if m.t - pk.t0 > self.ts * len(pk.u):
+            self.stale_plan_ticks += 1
         ref = reference_from_plan(m.t, pk.t0, self.ts, pk.x, pk.u, self._ref)
         stance, progress = self.gait.stance_progress(m.t)  # lists (GaitScheduler.leg_phase's first two)
         ref.contact[:] = stance

@@ -176,7 +176,8 @@ class AgentCore:
             rejected_reasons=",".join(f"{k}={v}" for k, v in reasons),
             nmpc_timeouts=int(getattr(getattr(self.controller, "planner", None), "timeouts", 0)),
             wbc_fallbacks=int(getattr(self.controller, "wbc_failures", 0)),
-            nmpc_accel_releases=self.accel_releases, nmpc_overruns=self.nmpc_overruns)
+            nmpc_accel_releases=self.accel_releases, nmpc_overruns=self.nmpc_overruns,
+            wbc_stale_plan_ticks=int(getattr(self.controller, "stale_plan_ticks", 0)))
         return msgs.encode(st, "AgentStatus")
 
 

@@ -300,6 +300,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "wbc_fallbacks": int(st.wbc_fallbacks) if st is not None else None,
             "nmpc_accel_releases": int(st.nmpc_accel_releases) if st is not None else None,
             "nmpc_overruns": int(st.nmpc_overruns) if st is not None else None,
+            "wbc_stale_plan_ticks": int(st.wbc_stale_plan_ticks) if st is not None else None,
         }
     collided = any(c["kind"] in ("robot-robot", "robot-obstacle") for c in m.collisions)
     goals_ok = all(tr.reached for tr in m.tracks.values() if tr.goal is not None)
@@ -329,6 +330,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
         "worst_neighbour_plan_age_s": _max_or_none(a["worst_neighbour_plan_age_s"] for a in agents.values()),
         "nmpc_accel_releases": _sum_or_none(a["nmpc_accel_releases"] for a in agents.values()),
         "nmpc_overruns": _sum_or_none(a["nmpc_overruns"] for a in agents.values()),
+        "wbc_stale_plan_ticks": _sum_or_none(a["wbc_stale_plan_ticks"] for a in agents.values()),
         "sim_time_s": _num(sim_time),
         "wall_time_s": _num(wall_time),
     }

@@ -22,3 +22,4 @@ uint32 nmpc_timeouts            # NMPC steps the planner child did not answer wi
 uint32 wbc_fallbacks            # WBC ticks whose QP (and its relaxed form) did not solve within its iteration cap
 uint32 nmpc_accel_releases      # NMPC steps solved without the acceleration bound (it yields to the HOCBF)
 uint32 nmpc_overruns            # plans (context, solve, packet) that took longer than the step they plan, nmpc.ts_s
+uint32 wbc_stale_plan_ticks     # WBC ticks commanded past the own plan's horizon (its last knot held: a late NMPC)
