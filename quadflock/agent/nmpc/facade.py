@@ -135,8 +135,7 @@ class Nmpc:
         x0, x_ref, contacts = args[:3]
         try:
             d, lam = self.data, self.data.lam
-            out = self.backend.solve(d, *args, released=d.accel_released) if d.accel_released else \
-                self.backend.solve(d, *args)
+            out = self.backend.solve(d, *args, released=d.accel_released)
             why = ""
             if d.accel_released:
                 why = "acceleration bound released"
