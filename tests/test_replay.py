@@ -198,11 +198,13 @@ def test_zenoh_republishes_the_logged_bytes_at_speed(run):
         assert rec == bs[: len(rec)] and len(rec) >= 0.99 * len(bs), k  # the wire bytes, in order
     # paced at 4x: a clock sample never arrives before its slot (sim offset / 4), so 1 s of sim time takes
     # >= 0.25 s; it may lag behind its slots on a loaded machine (the suite's own workers pushed it to
-    # 0.76-0.82 s), and 1x would take >= 1 s
+    # 0.76-0.82 s), and 1x would take >= 1 s. The slots are measured from the first arrival, whose own
+    # delivery delay is jitter (CI saw 25 ms on a loaded machine), so "early" allows 0.1 s: an unpaced
+    # replay would be 0.25 s early and 8x 0.125 s
     clocks = [w for w, k, _b in got if k.endswith("/world/clock")]
     sim = [t for t, k, _b in logged if k.endswith("/world/clock")][: len(clocks)]
     early = max((sim[i] - sim[0]) / 1e9 / 4.0 - (clocks[i] - clocks[0]) for i in range(len(clocks)))
-    assert early < 0.02, early
+    assert early < 0.1, early
     span = clocks[-1] - clocks[0]
     assert 0.2 < span < 1.0, span
 
