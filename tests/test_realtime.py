@@ -26,3 +26,25 @@ def test_realtime_ticks_are_paced_and_their_lateness_reported():
     late = s["simhost_tick_lateness_ms"]
     assert late["count"] == sim.n_ticks and 0.0 <= late["median"] <= late["p99"] <= late["max"], late
     assert "simhost_tick_lateness_ms" not in _sim("lockstep", 0.05).run()
+
+
+def test_a_stalled_sim_host_resyncs_instead_of_rushing():
+    """One 60 ms stall of the sim-host at tick 100 of 300: the schedule moves on by it (one resync,
+    >= 50 ms lost, the run takes >= 0.35 s of wall time) rather than stepping the missed ticks back
+    to back (which would end near 0.3 s); the stalled tick's lateness is the max reported."""
+    sim = _sim("realtime", 0.3)
+    step = sim.step_once
+
+    def stalling(deadline=None):
+        if sim.tick == 100:
+            time.sleep(0.06)
+        step(deadline)
+
+    sim.step_once = stalling
+    t0 = time.monotonic()
+    s = sim.run()
+    wall = time.monotonic() - t0
+    assert s["simhost_resyncs"] >= 1 and s["simhost_resync_lost_s"] >= 0.05, s
+    assert wall >= 0.35, wall
+    assert s["simhost_tick_lateness_ms"]["max"] >= 50.0, s["simhost_tick_lateness_ms"]
+    assert s["simhost_tick_lateness_ms"]["median"] < 10.0, s["simhost_tick_lateness_ms"]

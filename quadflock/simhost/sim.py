@@ -10,7 +10,9 @@ Time model (DESIGN.md, "Time"):
   goes out at k dt, and physics steps at (k+1) dt with the newest command. A command for
   tick k that arrives after that is late and drives the next step (an asynchronous
   pipeline's one tick of latency, counted as ``late_commands``); a robot whose newest
-  command is older than tick k-1 misses its deadline.
+  command is older than tick k-1 misses its deadline. A sim-host that itself falls more than
+  ``SimOptions.realtime_resync_ms`` behind its slots resyncs (the simulated world runs slower than
+  the wall clock for a moment; a real robot's world never waits, so the count is reported).
 
 A robot without a live agent (no liveliness token) is in damping mode.
 
@@ -69,6 +71,11 @@ class SimOptions:
     # ros2: the --ros2 naming mode (rmw_zenoh's keys, attachment and graph tokens) for them
     std_every: int = STD_EVERY
     ros2: Ros2Cfg | None = None
+    # realtime: a tick that begins more than this late moves the schedule on by its lateness (the
+    # world slows down, as MuJoCo's simulate resyncs) instead of stepping the missed ticks back to
+    # back, which would give the agents less wall time per tick than real time exactly when they
+    # are starved; counted in summary.json's simhost_resyncs / simhost_resync_lost_s
+    realtime_resync_ms: float = 10.0
 
 
 class SimHost:
@@ -97,6 +104,7 @@ class SimHost:
         self._z_qx_qy_adr = np.array([r.qpos_adr[[2, 4, 5]] for r in rob], dtype=np.intp).reshape(-1, 3)
         self.tick_timer, self.wait_timer = LoopTimer(), LoopTimer()  # whole tick; lockstep wait within it
         self.late_timer = LoopTimer()  # realtime: how late each tick began after its wall-clock slot
+        self.resyncs, self.resync_lost_s = 0, 0.0  # realtime: schedule moves (SimOptions.realtime_resync_ms)
         self.agent_status: dict[int, Any] = {}
         self._final_status: set[int] = set()
         self.rejected_status = 0
@@ -420,10 +428,16 @@ class SimHost:
         self._publish_world(0.0)
         start = time.monotonic()
         realtime = self.opt.mode == "realtime"
+        resync_s = self.opt.realtime_resync_ms / 1e3
         while self.tick < self.n_ticks and not self._stop.is_set():
             t0 = time.perf_counter()
             if realtime:  # tick k's slot begins at start + k dt (0 when on time)
-                self.late_timer.add(max(time.monotonic() - (start + self.tick * self.dt), 0.0) * 1e3)
+                late = time.monotonic() - (start + self.tick * self.dt)
+                self.late_timer.add(max(late, 0.0) * 1e3)
+                if late > resync_s:  # the world slows: this tick's slot is now
+                    start += late
+                    self.resyncs += 1
+                    self.resync_lost_s += late
             self.step_once(start + (self.tick + 1) * self.dt if realtime else None)
             self.tick_timer.add((time.perf_counter() - t0) * 1e3)
             if self.opt.stop_when_decided and self.tick % CLOCK_EVERY == 0:
@@ -459,6 +473,8 @@ class SimHost:
         summary["simhost_wait_ms"] = self.wait_timer.stats()
         if realtime:
             summary["simhost_tick_lateness_ms"] = self.late_timer.stats()
+            summary["simhost_resyncs"] = self.resyncs
+            summary["simhost_resync_lost_s"] = round(self.resync_lost_s, 6)
         summary["sim_seconds_per_wall_second"] = round(self.tick * self.dt / max(time.monotonic() - start, 1e-9), 4)
         if self.out_dir is not None:
             write_summary(self.out_dir / "summary.json", summary)
