@@ -211,11 +211,11 @@ def _status_host():
 
     host = types.SimpleNamespace(_status_lock=threading.Lock(), agent_status={}, _final_status=set(),
                                  rejected_status=0, rejected_status_reasons={}, keys=K, shims={1: None, 2: None},
-                                 tick=1000, dt=1e-3)
+                                 tick=1000, dt=1e-3, _plan_ticks=10)
     return host, lambda key, p: SimHost._on_status(host, key, p)
 
 
-def _status(agent_id: int, sim_time: float = 0.5, mode: str = "stand") -> bytes:
+def _status(agent_id: int, sim_time: float = 0.5, mode: str = "stand", **fields) -> bytes:
     C = msgs.cls("AgentStatus")
     base = {name: ("" if arg == ("string", 0) else 0.0 if arg[0] in ("float64", "float32") else
                    False if arg[0] == "bool" else 0) for name, (node, arg) in
@@ -223,7 +223,7 @@ def _status(agent_id: int, sim_time: float = 0.5, mode: str = "stand") -> bytes:
     ts = msgs.cls("TimingStats")(**{n: 0.0 if a[0] == "float64" else 0 for n, (_, a) in
                                     msgs.typestore().fielddefs[msgs.typename("TimingStats")][1]})
     return msgs.encode(C(**{**base, "sim_time": sim_time, "agent_id": agent_id, "mode": mode, "controller": "stand",
-                            "nmpc_solve_ms": ts, "wbc_tick_ms": ts}), "AgentStatus")
+                            "nmpc_solve_ms": ts, "wbc_tick_ms": ts, **fields}), "AgentStatus")
 
 
 def test_simhost_status_tied_to_its_key():
@@ -238,6 +238,26 @@ def test_simhost_status_tied_to_its_key():
     on(K.status(2), _status(2, mode="final"))
     on(K.status(2), _status(2))  # taken back (its end was contradicted)
     assert host._final_status == set()
+
+
+def test_simhost_status_counters_bounded_by_its_clock():
+    """A status counting more WBC ticks or NMPC steps than the sim-host has run (tick 1000, 10
+    ticks a step, 20 ticks of slack) is refused, as are disordered timing statistics; the largest
+    counts the clock allows, and any number of rejections, are taken."""
+    host, on = _status_host()
+    TS = msgs.cls("TimingStats")
+    ok = {"deadline_misses": 1020, "wbc_stale_plan_ticks": 1020, "nmpc_overruns": 103, "nmpc_accel_releases": 103,
+          "rejected_messages": 10**9, "wbc_tick_ms": TS(count=1020, median=0.1, p95=0.2, p99=0.3, max=5.0)}
+    on(K.status(2), _status(2, **ok))
+    assert host.rejected_status == 0 and host.agent_status[2].deadline_misses == 1020
+    for bad in ({"deadline_misses": 1021}, {"wbc_stale_plan_ticks": 4_000_000_000}, {"nmpc_overruns": 104},
+                {"nmpc_accel_releases": 104}, {"worst_plan_age_steps": 104}, {"nmpc_timeouts": 10**6},
+                {"wbc_tick_ms": TS(count=10**6, median=0.1, p95=0.2, p99=0.3, max=0.4)},
+                {"nmpc_solve_ms": TS(count=10, median=2.0, p95=1.0, p99=3.0, max=4.0)},
+                {"nmpc_solve_ms": TS(count=10, median=-1.0, p95=1.0, p99=3.0, max=4.0)}):
+        on(K.status(2), _status(2, mode="final", **bad))
+    assert host.rejected_status_reasons == {"bounds": 9}
+    assert host.agent_status[2].deadline_misses == 1020 and 2 not in host._final_status
 
 
 def test_shim_refuses_wrong_length_undecoded_and_caps_each_tick():

@@ -129,3 +129,29 @@ def check_obstacles(m, max_count: int) -> None:
 def check_id(got: int, expected: int, what: str) -> None:
     if int(got) != int(expected):
         raise Implausible(f"id: {what} {got} on the key of {expected}")
+
+
+# AgentStatus counters by what they count: one per WBC tick at most, one per NMPC step at most
+STATUS_TICK_COUNTS = ("deadline_misses", "wbc_fallbacks", "wbc_stale_plan_ticks")
+STATUS_STEP_COUNTS = ("nmpc_timeouts", "nmpc_accel_releases", "nmpc_overruns", "worst_plan_age_steps")
+
+
+def check_status_counts(st, ticks: int, ticks_per_step: int) -> None:
+    """An AgentStatus's counters against the receiver's clock: with ``ticks`` ticks run (plus
+    SLACK_TICKS of lead), an agent cannot have counted more WBC ticks (nor more NMPC steps) than
+    that; timing statistics are ordered (median <= p95 <= p99 <= max) and count no more samples.
+    The rejection counters are not bounded (a flood of forged messages counts as it comes)."""
+    n_ticks = int(ticks) + SLACK_TICKS
+    n_steps = n_ticks // max(int(ticks_per_step), 1) + 1
+    for bound, names in ((n_ticks, STATUS_TICK_COUNTS), (n_steps, STATUS_STEP_COUNTS)):
+        for name in names:
+            v = int(getattr(st, name))
+            if v > bound:
+                raise Implausible(f"bounds: AgentStatus.{name} {v} > {bound} at tick {ticks}")
+    for name, bound in (("wbc_tick_ms", n_ticks), ("nmpc_solve_ms", n_steps)):
+        t = getattr(st, name)
+        if int(t.count) > bound:
+            raise Implausible(f"bounds: AgentStatus.{name}.count {int(t.count)} > {bound} at tick {ticks}")
+        if not 0.0 <= t.median <= t.p95 <= t.p99 <= t.max:
+            raise Implausible(f"bounds: AgentStatus.{name}: median, p95, p99, max not ordered and >= 0")
+

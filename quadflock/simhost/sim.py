@@ -256,6 +256,7 @@ class SimHost:
             now = self.tick * self.dt
             if not -self.dt <= float(st.sim_time) <= now + plaus.SLACK_TICKS * self.dt:
                 raise plaus.Implausible(f"tick_window: AgentStatus.sim_time {st.sim_time} at sim time {now}")
+            plaus.check_status_counts(st, self.tick, self._plan_ticks)
         except msgs.MessageError as exc:
             r = plaus.reason(exc)
             with self._status_lock:
