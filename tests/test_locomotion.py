@@ -243,6 +243,33 @@ def test_a_plan_longer_than_its_step_is_counted_as_an_nmpc_overrun(monkeypatch):
     assert msgs.decode(core.status(0.02), "AgentStatus").nmpc_overruns == n0 + 1
 
 
+def test_a_realtime_status_says_what_slipped_since_the_last_one(monkeypatch):
+    """Realtime: the status note names the NMPC overruns, skipped inputs and ticks past the plan's
+    horizon since the previous status, once; a lockstep status (nothing waits on the NMPC) never does."""
+    import time
+
+    from quadflock.agent.runtime import AgentCore
+    from quadflock.common import msgs
+
+    srb = a1.srb_params(ROBOT)
+    ctl = LocomotionController(ROBOT, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    core = AgentCore(1, ROBOT, ctl, srb.com_offset_body, ticks_per_step=10)
+    m = _measurement(None)
+    core.plan(m)
+    core.status(0.01, realtime=True)  # whatever the cold solve did
+    solve = ctl.planner.nmpc.solve
+    monkeypatch.setattr(ctl.planner.nmpc, "solve", lambda *a, **k: (time.sleep(1.5 * ROBOT.nmpc.ts_s), solve(*a, **k))[1])
+    core.plan(m)
+    core.stale_plan_inputs += 2
+    m.t += ROBOT.nmpc.horizon * ROBOT.nmpc.ts_s + 0.01
+    ctl.command(m)
+    note = msgs.decode(core.status(0.2, realtime=True), "AgentStatus").note
+    assert note.startswith("degraded: 1 NMPC steps over 10 ms, 2 NMPC inputs skipped, 1 WBC ticks past"), note
+    assert "degraded" not in msgs.decode(core.status(0.3, realtime=True), "AgentStatus").note
+    core.plan(m)
+    assert "degraded" not in msgs.decode(core.status(0.4), "AgentStatus").note
+
+
 def test_ticks_past_the_plans_horizon_are_counted_and_hold_its_last_knot():
     """A late NMPC (realtime): the WBC keeps tracking the plan it has; past the plan's horizon
     (N ts after it was made) it holds the last knot, and each such tick counts in

@@ -101,6 +101,7 @@ class AgentCore:
         self.accel_releases = 0  # NMPC steps solved without the acceleration bound (AgentStatus.nmpc_accel_releases)
         self.nmpc_overruns = 0  # plans that took longer than nmpc.ts_s (AgentStatus.nmpc_overruns)
         self._step_ms = robot.nmpc.ts_s * 1e3
+        self._degraded_seen = (0, 0, 0)  # overruns, ticks past the horizon, skipped inputs at the last status
         self.safety = SafetyChecker(robot.safety.stop_max_tilt_rad)
         self._damp_kd = np.full(12, float(robot.safety.damping_kd))
         self._zeros12 = np.zeros(12)
@@ -157,11 +158,28 @@ class AgentCore:
                            kp=c.kp, kd=c.kd)
         return msgs.encode(cmd, "LowCmd")
 
-    def status(self, sim_time: float, final: bool = False) -> bytes:
+    def degraded_note(self) -> str:
+        """What slipped since the previous call (realtime): NMPC steps longer than their step, NMPC
+        inputs replaced before the solver took them (a step skipped, not queued), WBC ticks past the
+        own plan's horizon (its last knot held); "" when nothing did."""
+        stale = int(getattr(self.controller, "stale_plan_ticks", 0))
+        now = (self.nmpc_overruns, stale, self.stale_plan_inputs)
+        over, past, skipped = (a - b for a, b in zip(now, self._degraded_seen))
+        self._degraded_seen = now
+        parts = [f"{over} NMPC steps over {self._step_ms:g} ms" if over else "",
+                 f"{skipped} NMPC inputs skipped" if skipped else "",
+                 f"{past} WBC ticks past the plan's horizon" if past else ""]
+        parts = [p for p in parts if p]
+        return ("degraded: " + ", ".join(parts)) if parts else ""
+
+    def status(self, sim_time: float, final: bool = False, realtime: bool = False) -> bytes:
+        """The AgentStatus; ``realtime``: its note also says what slipped since the last one
+        (``degraded_note``; in lockstep nothing waits on the NMPC, so nothing degrades)."""
         stopped = self.safety.reason
         mode = "final" if final else ("safety_stop" if stopped else self.controller.mode)
+        degraded = self.degraded_note() if realtime and not final else ""
         note = stopped or ("NMPC placeholder: the plan repeats the measured state" if self.placeholder_plan
-                           else self.team_note)
+                           else "; ".join(n for n in (degraded, self.team_note) if n))
         with self._reject_lock:
             rejected, reasons = dict(self.rejected), sorted(self.rejected_reasons.items())
         st = msgs.cls("AgentStatus")(
@@ -432,7 +450,7 @@ class AgentRuntime:
         self._answered = (tick, payload)
         core.wbc_timer.add((time.perf_counter() - t1 + (t1 - t0 if not core.is_plan_tick(tick) else 0.0)) * 1e3)
         if tick % STATUS_EVERY == 0:
-            self._pub_status(core.status(float(ls.sim_time)))
+            self._pub_status(core.status(float(ls.sim_time), realtime=not self.lockstep))
 
     # -- threads -----------------------------------------------------------------------
     def _wbc_loop(self) -> None:
