@@ -48,3 +48,4 @@ def test_a_stalled_sim_host_resyncs_instead_of_rushing():
     assert wall >= 0.35, wall
     assert s["simhost_tick_lateness_ms"]["max"] >= 50.0, s["simhost_tick_lateness_ms"]
     assert s["simhost_tick_lateness_ms"]["median"] < 10.0, s["simhost_tick_lateness_ms"]
+    assert s["sim_seconds_per_wall_second"] < 0.3 / 0.35 + 0.01, s["sim_seconds_per_wall_second"]  # from the first slot

@@ -427,7 +427,7 @@ class SimHost:
         if missing:
             log.warning("agents %s never came up: their robots stay in damping mode", missing)
         self._publish_world(0.0)
-        start = time.monotonic()
+        start = start0 = time.monotonic()  # start: tick 0's slot, moved on by each resync
         realtime = self.opt.mode == "realtime"
         resync_s = self.opt.realtime_resync_ms / 1e3
         while self.tick < self.n_ticks and not self._stop.is_set():
@@ -476,7 +476,7 @@ class SimHost:
             summary["simhost_tick_lateness_ms"] = self.late_timer.stats()
             summary["simhost_resyncs"] = self.resyncs
             summary["simhost_resync_lost_s"] = round(self.resync_lost_s, 6)
-        summary["sim_seconds_per_wall_second"] = round(self.tick * self.dt / max(time.monotonic() - start, 1e-9), 4)
+        summary["sim_seconds_per_wall_second"] = round(self.tick * self.dt / max(time.monotonic() - start0, 1e-9), 4)
         if self.out_dir is not None:
             write_summary(self.out_dir / "summary.json", summary)
         return summary
