@@ -294,3 +294,31 @@ def test_ticks_past_the_plans_horizon_are_counted_and_hold_its_last_knot():
         assert np.isfinite(out.tau).all()
     assert ctl.stale_plan_ticks == 2
     assert msgs.decode(core.status(0.2), "AgentStatus").wbc_stale_plan_ticks == 2
+
+
+def test_wbc_hold_ticks_solves_every_nth_tick_and_holds_its_command_between():
+    """wbc.hold_ticks = 2 (a declared deviation): ticks 0, 2, 4 solve the WBC, ticks 1, 3 return the
+    previous solve's command unchanged and count in held_ticks; the paper's 1 solves every tick."""
+    from quadflock.common.config import apply_robot_overrides
+
+    robot = apply_robot_overrides(ROBOT, {"wbc": {"hold_ticks": 2},
+                                          "deviations": {"wbc.hold_ticks": "test: a 500 Hz WBC"}}, "test")
+    srb = a1.srb_params(robot)
+    ctl = LocomotionController(robot, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    m = _measurement(None)
+    ctl.plan(m)
+    solves = []
+    solve = ctl._solve
+    ctl._solve = lambda mm: (solves.append(mm.tick), solve(mm))[1]
+    outs = []
+    for k in range(5):
+        m.tick, m.t = k, k * 1e-3
+        outs.append(ctl.command(m))
+    assert solves == [0, 2, 4] and ctl.held_ticks == 2
+    assert outs[1] is outs[0] and outs[3] is outs[2] and np.isfinite(outs[4].tau).all()
+    paper = LocomotionController(ROBOT, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    paper.plan(m)
+    for k in range(3):
+        m.tick = k
+        paper.command(m)
+    assert paper.held_ticks == 0

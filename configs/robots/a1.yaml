@@ -52,6 +52,7 @@ paper:
     srb_mass: paper          # the SRB model's mass is the A1's 12.45 kg (the paper gives no inertia)
   wbc:
     rate_hz: 1000.0          # the WBCs at 1 kHz
+    hold_ticks: 1            # a QP every 1 ms tick
   simulator:
     engine: raisim           # "Numerical simulations are conducted in the RaiSim physics engine"
 deviations:
@@ -240,6 +241,8 @@ reference:                 # how the NMPC's reference follows the command (agent
   max_lead_yaw_rad: 0.35   # paper: none. Deviation: a velocity command's yaw anchor turned back beyond this lead
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
+  hold_ticks: 1            # paper: a QP every tick. 2: a 500 Hz WBC, its torques held for two ticks (realtime on
+                           # a small CPU; a deviation to declare: --set wbc.hold_ticks=2 --set deviations.wbc.hold_ticks=...)
   kp_pos: [100.0, 100.0, 150.0]   # paper: not given
   kd_pos: [20.0, 20.0, 25.0]
   kp_ori: [150.0, 150.0, 100.0]

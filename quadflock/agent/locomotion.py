@@ -357,6 +357,10 @@ class LocomotionController:
         self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
         self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)
         self.touch = TouchDown() if robot.perception.terrain == "blind" else None  # the WBC's, at 1 kHz
+        self.hold_ticks = robot.wbc.hold_ticks  # wbc.hold_ticks: a solve's torques serve this many ticks
+        self.held_ticks = 0  # ticks answered with the previous solve's command (wbc.hold_ticks > 1)
+        self._held: JointCommand | None = None
+        self._held_tick = 0
         self._lock = threading.Lock()
         self._packet: PlanPacket | None = None
         self._ref = WbcReference()
@@ -380,6 +384,18 @@ class LocomotionController:
                           accel_released=pk.accel_released)
 
     def command(self, m: Measurement) -> JointCommand:
+        """The joint command of tick ``m.tick``: a WBC solve, or with ``wbc.hold_ticks`` = n > 1 the
+        last solve's command while fewer than n ticks have passed since it (a zero-order hold)."""
+        held = self._held
+        if held is not None and 0 < m.tick - self._held_tick < self.hold_ticks:
+            self.held_ticks += 1
+            return held
+        out = self._solve(m)
+        if self.hold_ticks > 1:
+            self._held, self._held_tick = out, m.tick
+        return out
+
+    def _solve(self, m: Measurement) -> JointCommand:
         with self._lock:
             pk = self._packet
         q, v = wire_to_pin(m.base_pos, m.base_quat, m.base_vel, m.base_omega, m.q, m.dq, self._q, self._v)

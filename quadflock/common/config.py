@@ -245,6 +245,9 @@ class SimulatorCfg(_Strict):
 
 class WbcCfg(_Strict):
     rate_hz: Pos = 1000.0
+    # ticks each WBC solve's torques are applied for (1: a QP every tick, the paper's 1 kHz WBC; 2: a
+    # 500 Hz WBC whose torques the 1 kHz loop holds, as a motor board holds its last command)
+    hold_ticks: Annotated[int, Field(ge=1, le=10)] = 1
     kp_pos: Vec3 = [100.0, 100.0, 150.0]
     kd_pos: Vec3 = [20.0, 20.0, 25.0]
     kp_ori: Vec3 = [150.0, 150.0, 100.0]
