@@ -45,7 +45,8 @@ FAKE = textwrap.dedent('''
     run, me = os.environ["QUADFLOCK_RUN_DIR"], os.environ["QUADFLOCK_SERVICE"]
     with open(a.marks, "a") as f:
         f.write(json.dumps({"name": me, "t": time.time(), "pid": os.getpid(),
-                            "env": os.environ.get("QF_TEST_ENV")}) + "\\n")
+                            "env": os.environ.get("QF_TEST_ENV"),
+                            "blas": os.environ.get("OPENBLAS_NUM_THREADS")}) + "\\n")
     if a.grandchild:
         subprocess.Popen([sys.executable, "-c", "import time, signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
                           "time.sleep(600)"])
@@ -191,7 +192,7 @@ def test_depends_on_conditions_are_honoured_in_time(tmp_path):
         "planner": {"role": "planner", "command": fake(tmp_path, life=1.0)},
         "simhost": {"role": "simhost", "command": fake(tmp_path, token="simhost/0", delay=2.0, life=4.0,
                                                         summary=True)},
-        "agent1": {"role": "agent", "id": 1, "depends_on": cond, "environment": {"QF_TEST_ENV": "one"},
+        "agent1": {"role": "agent", "id": 1, "depends_on": cond, "environment": {"QF_TEST_ENV": "one", "OPENBLAS_NUM_THREADS": "2"},
                    "command": fake(tmp_path, token="agent/1", life=1.0)},
         "agent2": {"role": "agent", "id": 2, "depends_on": cond, "command": fake(tmp_path, token="agent/2", life=1.0)},
     })
@@ -210,6 +211,9 @@ def test_depends_on_conditions_are_honoured_in_time(tmp_path):
         assert started[a] >= sv["simhost"]["healthy_at"]
     assert sv["planner"]["exit_code"] == 0 and sv["planner"]["state"] == "exited"
     assert {m["name"]: m["env"] for m in marks(tmp_path)}["agent1"] == "one"
+    # one BLAS thread per service (ops/procs.py THREAD_ENV) unless the caller or the compose says otherwise
+    blas = {m["name"]: m["blas"] for m in marks(tmp_path)}
+    assert blas["agent1"] == "2" and blas["agent2"] == os.environ.get("OPENBLAS_NUM_THREADS", "1"), blas
     assert meta["state"] == "down" and meta["exit_code"] == 0
     # a log file per service, and the coloured [name] prefixes on the console
     assert "agent1 tick 0" in (run / "logs" / "agent1.log").read_text()

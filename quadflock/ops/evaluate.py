@@ -48,7 +48,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+from .procs import THREAD_ENV
+
 FAILURES = ("robot-robot collision", "robot-obstacle collision", "fall", "timeout", "error")
 LOCKSTEP_TIMEOUT_MS = 10_000.0  # --zenoh episodes (DESIGN.md "Time": results must not depend on the machine's speed)
 RESULTS, SUMMARY, FIGURE, PARAMS = "results.jsonl", "summary.json", "success_vs_distance.png", "eval.json"

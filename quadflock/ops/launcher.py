@@ -18,7 +18,8 @@ Ctrl-C stops the group: SIGINT, then SIGTERM, then SIGKILL to each process group
 after the service's stop grace period (a second Ctrl-C skips to SIGKILL).
 
 Every service gets ``QUADFLOCK_RUN_DIR``, ``QUADFLOCK_SERVICE`` and ``QUADFLOCK_TEAM`` in its
-environment, then the compose file's ``environment``.
+environment, then the compose file's ``environment``; ``THREAD_ENV`` (one BLAS / OpenMP thread)
+unless the caller's environment or the compose sets those variables.
 
 ``security: {identity: usrpwd | tls | both}`` (ops/zenoh_acl.py): the launcher writes the
 credentials, a throw-away CA and certificates (tls) and one Zenoh config per service into
@@ -53,6 +54,7 @@ from ..common.config import ScenarioConfig, ZenohCfg, load_scenario
 from ..common.keys import Keys, parse_alive
 from ..common.transport import ZenohTransport
 from .compose import ComposeConfig, ServiceCfg, load_compose, resolve_scenario_path
+from .procs import THREAD_ENV
 
 PLAN_FILE = "plan.json"  # the planner service's output in the run folder, read by every agent
 TEAM_ENV = "QUADFLOCK_UP_TEAM"  # `quadflock up`: this team instead of a fresh one (joining a live team on purpose)
@@ -411,6 +413,8 @@ class Launcher:
         env.update({"QUADFLOCK_RUN_DIR": str(self.run_dir), "QUADFLOCK_SERVICE": p.name,
                     "QUADFLOCK_TEAM": self.compose.team})
         env.update(p.svc.environment)
+        for k, v in THREAD_ENV.items():
+            env.setdefault(k, v)
         env.setdefault("PYTHONUNBUFFERED", "1")
         p.popen = subprocess.Popen(p.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                    env=env, start_new_session=True)

@@ -16,6 +16,11 @@ import psutil
 
 LAUNCHER = "launcher"
 
+# One BLAS / OpenMP thread per process: every quadflock process does its numerics on small
+# matrices in one thread, and the pools' idle spinning cost a lockstep intersect run 20 % of its
+# CPU (bench loop, 10 sim s: 8.9 -> 7.1 CPU s per sim s; docs/notes/cpu_budget.md)
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
 
 def _parents(procs: list[psutil.Process]) -> dict[int, int]:
     """pid -> parent pid of each of ``procs`` still there."""
