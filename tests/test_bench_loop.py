@@ -31,3 +31,21 @@ def test_bench_loop_reports_cpu_by_kind_and_by_process():
     assert procs["agent1"]["cpu_s_per_sim_s"] > 0 and procs["agent2"]["cpu_s_per_sim_s"] > 0
     assert sum(kinds.values()) == pytest.approx(res["cpu_s_per_sim_s"], rel=0.25), res
     assert res["agent_timing"]["agent1"]["wbc_tick_ms"]["count"] > 0
+
+
+def test_bench_loop_set_overrides_the_scenario_robot_and_refuses_an_undeclared_deviation():
+    """``bench loop --set``: the override joins the scenario's own (intersect keeps consensus.w = 0),
+    is resolved before anything starts, and an undeclared deviation is one line and exit 2."""
+    from typer.testing import CliRunner
+
+    from quadflock.common.config import CONFIG_DIR, robot_for
+    from quadflock.ops.bench import loop_scenario
+    from quadflock.ops.cli import app
+
+    scn, name = loop_scenario(CONFIG_DIR / "scenarios" / "intersect.yaml", 1.0,
+                        {"wbc": {"hold_ticks": 2}, "deviations": {"wbc.hold_ticks": "test"}})
+    robot = robot_for(scn)
+    assert name == "intersect" and scn.duration_s == 1.0 and robot.wbc.hold_ticks == 2 and robot.consensus.w == 0.0
+    r = CliRunner().invoke(app, ["bench", "loop", "--duration", "0.5", "--scenario",
+                                 str(CONFIG_DIR / "scenarios" / "intersect.yaml"), "--set", "wbc.hold_ticks=2"])
+    assert r.exit_code == 2 and "wbc.hold_ticks = 2 differs from the paper's 1" in r.output, r.output

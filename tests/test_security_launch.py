@@ -199,7 +199,7 @@ def test_loop_security_bench_pairs_each_run_with_its_neighbouring_none_runs(monk
     import quadflock.ops.bench as bench
 
     rates = iter([0.6, 0.54, 0.5, 0.5, 0.55])
-    monkeypatch.setattr(bench, "loop_bench", lambda d, r, scenario=None, security="none": {
+    monkeypatch.setattr(bench, "loop_bench", lambda d, r, scenario=None, security="none", robot_overrides=None: {
         "security": security, "sim_seconds_per_wall_second": next(rates)})
     out = bench.loop_security_bench(1.0, False, ["none", "tls", "none", "usrpwd", "none"])["settings"]
     assert out["none"]["mean"] == pytest.approx(0.55) and out["tls"]["ratio_to_none"] == pytest.approx(0.54 / 0.55)

@@ -231,26 +231,42 @@ def print_report(title: str, report: dict, out: Path | None = None) -> None:
 LOOP_SECURITY = ("none", "usrpwd", "tls")
 
 
+def loop_scenario(scenario: Path | None, duration_s: float, robot_overrides: dict[str, dict] | None = None):
+    """bench loop's ScenarioConfig (named bench-loop) and the scenario's own name: ``scenario``
+    (default the stand scenario) for ``duration_s``, with ``robot_overrides`` over its own; its robot
+    config is resolved once here, so an undeclared deviation fails in one line before any process starts."""
+    from ..common.config import ScenarioConfig, load_scenario, parse, robot_for
+
+    base = load_scenario(scenario or CONFIG_DIR / "scenarios" / "stand.yaml")
+    over = {k: dict(v) for k, v in base.robot_overrides.items()}
+    for section, fields in (robot_overrides or {}).items():
+        over.setdefault(section, {}).update(fields)
+    scn = parse({**base.model_dump(), "duration_s": duration_s, "name": "bench-loop", "robot_overrides": over},
+                ScenarioConfig, "bench")
+    robot_for(scn)
+    return scn, base.name
+
+
 def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path | None = None,
-               security: str = "none", progress: bool = True, std_topics: bool = True) -> dict:
+               security: str = "none", progress: bool = True, std_topics: bool = True,
+               robot_overrides: dict[str, dict] | None = None) -> dict:
     """The whole multi-process stack in lockstep over Zenoh for ``duration_s`` simulated seconds,
     on ``scenario`` (default: the stand scenario, two PD agents; e.g. walk_flat: one walking agent).
     ``rerun``: the sim-host's live dashboard sink (``save:PATH`` etc.; empty: off). ``security``:
     ``none`` (peers), or the compose ``security.identity`` (``usrpwd``: user/password, ``tls``:
     mutual TLS), both with the team's ACL on the sim-host as router (loopback, a free port).
     ``std_topics``: the sim-host's ROS 2 standard messages (simhost/ros2_publisher.py) on or off.
+    ``robot_overrides``: over the scenario's (``--set``; checked as a run's are, deviations declared).
     The CPU budget (docs/notes/cpu_budget.md): CPU s per simulated s per process and per kind of process
     (``cpu_by_process``, ``cpu_by_kind``; procs.CpuSampler's samples, 5 a second), beside each agent's
     WBC tick and NMPC solve times (``agent_timing``) and the rusage total (``cpu_s_per_sim_s``)."""
     import yaml
 
-    from ..common.config import load_scenario, parse
-    from ..common.config import ScenarioConfig
+    from ..common.config import parse
     from .compose import generated_compose
     from .launcher import Launcher
 
-    base = load_scenario(scenario or CONFIG_DIR / "scenarios" / "stand.yaml")
-    scn = parse({**base.model_dump(), "duration_s": duration_s, "name": "bench-loop"}, ScenarioConfig, "bench")
+    scn, name = loop_scenario(scenario, duration_s, robot_overrides)
     compose = generated_compose(scn, "lockstep")
     sim_args = ([] if record else ["--no-record"]) + (["--rerun", rerun] if rerun else []) + \
         ([] if std_topics else ["--no-std-topics"])
@@ -295,7 +311,7 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
            # OSDCP: the stalest neighbour plan any agent's NMPC used (steps beyond the one-step delay; age stamp to use)
            "worst_neighbour_plan_age_steps": summary.get("worst_neighbour_plan_age_steps"),
            "worst_neighbour_plan_age_s": summary.get("worst_neighbour_plan_age_s")}
-    table = Table(title=f"sim-host + {len(scn.agents)} agents ({base.name}), lockstep over Zenoh, {duration_s:.0f} simulated s")
+    table = Table(title=f"sim-host + {len(scn.agents)} agents ({name}), lockstep over Zenoh, {duration_s:.0f} simulated s")
     for c in ("security", "record", "sim s / wall s", "CPU s / sim s", "missed ticks", "agent tick ms (median / p99)",
               "worst plan age (steps / s)"):
         table.add_column(c, justify="right")
@@ -381,11 +397,13 @@ def _cpu_s() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def loop_security_bench(duration_s: float, record: bool, securities: list[str], scenario: Path | None = None) -> dict:
+def loop_security_bench(duration_s: float, record: bool, securities: list[str], scenario: Path | None = None,
+                        robot_overrides: dict[str, dict] | None = None) -> dict:
     """``loop_bench`` once per entry of ``securities``, in that order, in one run (alternate them,
     ``none tls none tls``, to see the machine's noise): each setting's sim s per wall s, and its
     ratio to the mean of the ``none`` runs (the overhead of access control and TLS: 1 - ratio)."""
-    runs = [loop_bench(duration_s, record, scenario=scenario, security=s) for s in securities]
+    runs = [loop_bench(duration_s, record, scenario=scenario, security=s, robot_overrides=robot_overrides)
+            for s in securities]
     by: dict[str, list[float]] = {}
     for r in runs:
         by.setdefault(r["security"], []).append(r["sim_seconds_per_wall_second"])

@@ -570,7 +570,10 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
                                                   help="none | usrpwd | tls: Zenoh access control (and TLS) on the "
                                                        "stack; repeat to run each in turn, e.g. none tls none tls"),
                std_topics: bool = typer.Option(True, "--std-topics/--no-std-topics",
-                                               help="the sim-host's ROS 2 standard messages (JointState, /tf, ...)")) -> None:
+                                               help="the sim-host's ROS 2 standard messages (JointState, /tf, ...)"),
+               overrides: list[str] = typer.Option([], "--set", help="robot config override SECTION.FIELD=VALUE over "
+                                                   "the scenario's (repeatable; deviations.SECTION.FIELD=REASON "
+                                                   "declares one)")) -> None:
     """The whole stack in lockstep over Zenoh (default: sim-host and two PD agents): sim seconds per wall second,
     share of missed ticks, the CPU budget per process kind (sim-host, agents, NMPC children, recorder, launcher)
     beside the agents' WBC tick and NMPC solve times; with several --security, each in turn and its ratio to the none runs."""
@@ -579,11 +582,15 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
     bad = [s for s in security if s not in LOOP_SECURITY]
     if bad:
         _fail(f"--security: expected one of {', '.join(LOOP_SECURITY)}, got {bad[0]!r}")
-    if len(security) > 1:
-        if rerun:
-            _fail("--rerun: one --security at a time")
-        loop_security_bench(duration, record, security, scenario)
-        return
+    if len(security) > 1 and rerun:
+        _fail("--rerun: one --security at a time")
+    try:
+        sets = _sets(overrides)
+        if len(security) > 1:
+            loop_security_bench(duration, record, security, scenario, robot_overrides=sets)
+            return
+    except ConfigError as exc:
+        _fail(str(exc))
 
     if rerun:
         from ..viz.dashboard import parse_sink
@@ -592,7 +599,10 @@ def bench_loop(duration: float = typer.Option(10.0, "--duration", help="simulate
             parse_sink(rerun)
         except ValueError as exc:
             _fail(str(exc))
-    loop_bench(duration, record, rerun, scenario, security=security[0], std_topics=std_topics)
+    try:
+        loop_bench(duration, record, rerun, scenario, security=security[0], std_topics=std_topics, robot_overrides=sets)
+    except ConfigError as exc:
+        _fail(str(exc))
 
 
 @bench_app.command("episode")
