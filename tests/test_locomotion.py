@@ -322,3 +322,8 @@ def test_wbc_hold_ticks_solves_every_nth_tick_and_holds_its_command_between():
         m.tick = k
         paper.command(m)
     assert paper.held_ticks == 0
+    from quadflock.agent.runtime import AgentCore
+    from quadflock.common import msgs
+
+    core = AgentCore(1, robot, ctl, srb.com_offset_body, ticks_per_step=10)
+    assert msgs.decode(core.status(0.01), "AgentStatus").wbc_held_ticks == 2

@@ -195,7 +195,8 @@ class AgentCore:
             nmpc_timeouts=int(getattr(getattr(self.controller, "planner", None), "timeouts", 0)),
             wbc_fallbacks=int(getattr(self.controller, "wbc_failures", 0)),
             nmpc_accel_releases=self.accel_releases, nmpc_overruns=self.nmpc_overruns,
-            wbc_stale_plan_ticks=int(getattr(self.controller, "stale_plan_ticks", 0)))
+            wbc_stale_plan_ticks=int(getattr(self.controller, "stale_plan_ticks", 0)),
+            wbc_held_ticks=int(getattr(self.controller, "held_ticks", 0)))
         return msgs.encode(st, "AgentStatus")
 
 

@@ -132,7 +132,7 @@ def check_id(got: int, expected: int, what: str) -> None:
 
 
 # AgentStatus counters by what they count: one per WBC tick at most, one per NMPC step at most
-STATUS_TICK_COUNTS = ("deadline_misses", "wbc_fallbacks", "wbc_stale_plan_ticks")
+STATUS_TICK_COUNTS = ("deadline_misses", "wbc_fallbacks", "wbc_stale_plan_ticks", "wbc_held_ticks")
 STATUS_STEP_COUNTS = ("nmpc_timeouts", "nmpc_accel_releases", "nmpc_overruns", "worst_plan_age_steps")
 
 
