@@ -158,11 +158,9 @@ class LocomotionPlanner:
             stance_now, _, t_left = self.gait.leg_phase(t)
             self._ground_update(feet_now, stance_now)
         x_ref, gain_xy = self._reference(t, x0, ctx)
+        approach(x_ref, x0, self.ts, self.approach_speed)
         trotting = self.gait.active is self.gait.trot
         walk = cmd.active(t) or self._off_away
-        # walking: on to where the gait stops (within 0.25 ARRIVE_M, the arrival hysteresis), else a
-        # robot parked between 0.25 and 0.5 ARRIVE_M would trot on the spot for ever
-        approach(x_ref, x0, self.ts, self.approach_speed, stop_m=(0.25 if walk else 0.5) * ARRIVE_M)
         self.consensus_gain = self._lj_gain(t, gain_xy, walk, trotting)
         if walk and not trotting:
             self.gait.request("trot", t)
