@@ -247,14 +247,10 @@ def _run_zenoh(scn, out: Path, record: bool) -> dict[str, Any]:
     # later than the default 200 ms, and a miss reuses the last command, so the run would no longer
     # be the in-process one. A dead agent is seen by its liveliness token, not by this timeout.
     data["lockstep_timeout_ms"] = LOCKSTEP_TIMEOUT_MS
-    sim = data["services"]["simhost"]
-    sim["environment"] = {**sim["environment"], **THREAD_ENV}
+    sim = data["services"]["simhost"]  # one BLAS thread per service: run_episode's environment, via the launcher
     sim["args"] = [*sim["args"], "--stop-when-decided"]
     if not record:
         sim["args"] = [*sim["args"], "--no-record"]
-    for name, svc in data["services"].items():
-        if svc["role"] == "agent":
-            svc["environment"] = {**svc["environment"], **THREAD_ENV}
     compose = parse(data, ComposeConfig, "<eval compose>")
     launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump(), sort_keys=False),
                         scenario_text=yaml.safe_dump(scn.model_dump(), sort_keys=False), out_dir=out, quiet=True)
