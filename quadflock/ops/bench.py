@@ -74,6 +74,44 @@ def _round_trips(tx: Transport, keys: Keys, samples: int, rate_hz: float, sync: 
     return lat
 
 
+class _SocketLink:
+    """One end of a Unix SOCK_SEQPACKET connection as the three calls ``echo_agent`` and
+    ``_round_trips`` make (a reader thread calls the subscriber, as Zenoh's callback thread does):
+    the same bytes and the same thread hop as over Zenoh, without its runtime, for comparing the
+    transport's CPU per round trip. One peer, every key on the one connection."""
+
+    def __init__(self, sock):
+        self.sock = sock
+        self._callback = None
+
+    def publisher(self, _key: str):
+        return self.sock.send
+
+    def subscribe(self, key: str, callback) -> None:
+        """The newest subscriber gets every message (one reader thread, started on the first call)."""
+        import threading
+
+        first = self._callback is None
+        self._callback = lambda b: callback(key, b)
+        if not first:
+            return
+
+        def rx() -> None:
+            while True:
+                try:
+                    b = self.sock.recv(65536)
+                except OSError:
+                    return
+                if not b:
+                    return
+                self._callback(b)
+
+        threading.Thread(target=rx, name="socket-rx", daemon=True).start()
+
+    def declare_token(self, _key: str) -> None:
+        pass
+
+
 def _wait_alive(tx: Transport, key: str, timeout: float) -> bool:
     seen: queue.SimpleQueue = queue.SimpleQueue()
     h = tx.watch_alive(key, lambda _k, alive: seen.put(alive) if alive else None)
@@ -86,13 +124,37 @@ def _wait_alive(tx: Transport, key: str, timeout: float) -> bool:
         h.close()
 
 
-def _row(table: Table, name: str, lat_s: np.ndarray) -> dict:
+def _cpu_of(pids: tuple[int, ...]) -> tuple[float, ...]:
+    """Each process's CPU seconds so far (user + system, all its threads)."""
+    import psutil
+
+    return tuple(sum(psutil.Process(p).cpu_times()[:2]) for p in pids)
+
+
+def _measured(pids: tuple[int, ...], fn, *args) -> tuple[np.ndarray, tuple[float, ...]]:
+    """``fn(*args)``'s latencies, and the CPU seconds each of ``pids`` spent meanwhile."""
+    c0 = _cpu_of(pids)
+    lat = fn(*args)
+    return lat, tuple(b - a for a, b in zip(c0, _cpu_of(pids)))
+
+
+def _row(table: Table, name: str, lat_s: np.ndarray, cpu_s: tuple[float, ...] = ()) -> dict:
+    """``cpu_s``: the measuring side's CPU seconds over the samples, then the echo's when it is
+    another process: reported per round trip (the transport's CPU floor per lockstep tick)."""
     ok = lat_s[np.isfinite(lat_s)] * 1e3
     lost = int(np.isnan(lat_s).sum())
     st = {"samples": int(len(lat_s)), "lost": lost, "median_ms": float(np.median(ok)),
           "p95_ms": float(np.percentile(ok, 95)), "p99_ms": float(np.percentile(ok, 99)), "max_ms": float(ok.max())}
-    table.add_row(name, str(st["samples"]), str(lost), f"{st['median_ms']:.3f}", f"{st['p95_ms']:.3f}",
-                  f"{st['p99_ms']:.3f}", f"{st['max_ms']:.3f}")
+    per = [c * 1e3 / len(lat_s) for c in cpu_s]
+    if per:
+        st["cpu_ms_per_trip"] = per[0]
+    if len(per) > 1:
+        st["echo_cpu_ms_per_trip"] = per[1]
+    cells = [name, str(st["samples"]), str(lost), f"{st['median_ms']:.3f}", f"{st['p95_ms']:.3f}",
+             f"{st['p99_ms']:.3f}", f"{st['max_ms']:.3f}"]
+    if len(table.columns) > len(cells):  # the table has a CPU column
+        cells.append(" / ".join(f"{c:.3f}" for c in per))
+    table.add_row(*cells)
     return st
 
 
@@ -112,14 +174,15 @@ def transport_bench(samples: int, rate_hz: float, delay: tuple[str, ...] = (), d
     if specs:
         title += "; faults: " + ", ".join(str(f) for f in specs)
     table = Table(title=title)
-    for c in ("transport", "samples", "lost", "median ms", "p95 ms", "p99 ms", "max ms"):
+    for c in ("transport", "samples", "lost", "median ms", "p95 ms", "p99 ms", "max ms", "CPU ms / trip (here / echo)"):
         table.add_column(c, justify="right")
     out = {}
+    me = (os.getpid(),)
     # In-process: the agent's edge answers inside the publisher's call.
     bus = InprocBus()
     a, b = InprocTransport(bus), InprocTransport(bus)
     echo_agent(b, keys)
-    out["inproc"] = _row(table, "in-process", _round_trips(a, keys, samples, rate_hz, sync=True))
+    out["inproc"] = _row(table, "in-process", *_measured(me, _round_trips, a, keys, samples, rate_hz, True))
     a.close()
     if specs:
         fa = faulted(InprocTransport(bus))
@@ -136,19 +199,48 @@ def transport_bench(samples: int, rate_hz: float, delay: tuple[str, ...] = (), d
             raise RuntimeError("bench transport: the echo process never came up")
         time.sleep(0.5)  # let the subscription routes settle
         _round_trips(tx, keys, min(200, samples), rate_hz, sync=False)  # warm-up
-        out["zenoh"] = _row(table, "zenoh (2 processes)", _round_trips(tx, keys, samples, rate_hz, sync=False))
+        both = (os.getpid(), child.pid)
+        out["zenoh"] = _row(table, "zenoh (2 processes)", *_measured(both, _round_trips, tx, keys, samples, rate_hz, False))
         if specs:
             fz = faulted(tx)
-            out["zenoh_faults"] = _row(table, "zenoh, faults", _round_trips(fz, keys, samples, rate_hz, sync=False))
+            out["zenoh_faults"] = _row(table, "zenoh, faults", *_measured(both, _round_trips, fz, keys, samples,
+                                                                           rate_hz, False))
             out["zenoh_faults"]["injected"] = dict(fz.injected)
             fz.close()
     finally:
         tx.close()
         child.stdin.close()
         child.wait(timeout=10)
+    out["unix_socket"] = _socket_row(table, keys, samples, rate_hz)
     console.print(table)
     console.print(json.dumps(out))
     return out
+
+
+def _socket_row(table: Table, keys: Keys, samples: int, rate_hz: float) -> dict:
+    """The same round trip over a Unix socket to a second process (``_SocketLink``): what the
+    1 kHz loop's messages cost without a pub/sub runtime."""
+    import socket
+
+    with tempfile.TemporaryDirectory(prefix="qf-bench-") as d:
+        path = str(Path(d) / "echo.sock")
+        srv = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        srv.bind(path)
+        srv.listen(1)
+        srv.settimeout(20.0)
+        child = subprocess.Popen([sys.executable, "-m", "quadflock.ops.bench", "socket-echo", path],
+                                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL)
+        try:
+            conn, _ = srv.accept()
+            link = _SocketLink(conn)
+            _round_trips(link, keys, min(200, samples), rate_hz, sync=False)  # warm-up
+            row = _row(table, "unix socket (2 processes)", *_measured((os.getpid(), child.pid), _round_trips,
+                                                                       link, keys, samples, rate_hz, False))
+        finally:
+            child.stdin.close()
+            child.wait(timeout=10)
+            srv.close()
+    return row
 
 
 def security_bench(samples: int, rate_hz: float = 1000.0) -> dict:
@@ -436,6 +528,15 @@ def loop_security_bench(duration_s: float, record: bool, securities: list[str], 
     console.print(json.dumps(out["settings"]))
     return out
 
+
+if __name__ == "__main__" and len(sys.argv) >= 3 and sys.argv[1] == "socket-echo":
+    import socket
+
+    _s = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    _s.connect(sys.argv[2])
+    echo_agent(_SocketLink(_s), Keys("bench"))
+    sys.stdin.read()  # until the parent closes our stdin
+    os._exit(0)
 
 if __name__ == "__main__" and len(sys.argv) >= 3 and sys.argv[1] == "echo":
     _tx = ZenohTransport()
