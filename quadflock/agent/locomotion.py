@@ -41,6 +41,7 @@ from ..common.robot_model import robot_model
 from . import footsteps as fs
 from . import slots
 from .command import ARRIVE_M, CommandReference, PlannedReference, approach
+from .cbf import body_margin
 from .controller import JointCommand, PlanContext, PlanResult
 from .deadlock import ReferenceOffset, right_hand_bias
 from .gait import STUB_FOOTHOLD_M, GaitScheduler, TouchDown, blocked, measured_schedule, stubbed, touching
@@ -100,6 +101,9 @@ class LocomotionPlanner:
         self.cbf_rows = "com_distance_cbf" in spec.wbc_extras  # the packet carries the WBC's CBF points
         self.consensus_only = spec.slots.nmpc_team == "consensus"
         self.d_th = robot.hocbf.d_th
+        hc = robot.hocbf
+        # hocbf.body_margin (ours): each neighbour's margin grows by what the two bodies need (cbf.body_margin)
+        self.body = (hc.body_half_length_m, hc.body_half_width_m, hc.body_clearance_m) if hc.body_margin else None
         self.obstacle_radius = robot.hocbf.obstacle_radius  # wbc_cbf rows: d_th + r_l, or d_th to the centre
         self.cbf_range_m = robot.baselines.wbc_cbf.obstacle_range_m
         self.nmpc = spec.planner(robot, srb, n_neighbours, n_obstacles)
@@ -186,7 +190,7 @@ class LocomotionPlanner:
                              self.t_stance, max(float(x0[2]) - terrain(float(x0[0]), float(x0[1])), 0.05),
                              self.fh_params, terrain)
         feet = self._horizon_feet(contacts, stance_now | on_ground, feet_now, holds)
-        team = self._team_args(ctx)
+        team = self._team_args(ctx, x0)
         if team and getattr(self.nmpc, "consensus", False):
             team["consensus_gain"] = self.consensus_gain
         res = self.nmpc.solve(x0, x_ref, force, feet, **team)
@@ -284,7 +288,7 @@ class LocomotionPlanner:
                 pts[i] = e.xy[0]
                 if e.alive and len(e.xy) > 1:
                     vel[i] = (e.xy[1] - e.xy[0]) / self.ts
-                thr[i] += e.margin_m
+                thr[i] += self._margin(e, x0)
                 act[i] = 1.0
         obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
         if L and len(obs):
@@ -295,7 +299,15 @@ class LocomotionPlanner:
             act[J:J + pk.used] = 1.0
         return pts, vel, thr, act
 
-    def _team_args(self, ctx: PlanContext | None) -> dict:
+    def _margin(self, e, x0: np.ndarray) -> float:
+        """Neighbour ``e``'s margin on d_th: OSDCP's (a stale plan trusted less) and, with
+        ``hocbf.body_margin``, what the two bodies need in their relative pose now (own x0's COM
+        and yaw, the neighbour's estimate at t0 and its plan's yaw)."""
+        if self.body is None:
+            return e.margin_m
+        return e.margin_m + body_margin(x0[:2], float(x0[8]), e.xy[0], e.yaw, self.d_th, *self.body)
+
+    def _team_args(self, ctx: PlanContext | None, x0: np.ndarray | None = None) -> dict:
         """The HOCBF's inputs (paper eq. 14): neighbours' predicted COMs by OSDCP and the
         perceived obstacles (the NMPC keeps the nearest in its fixed slots); a neighbour gone
         for good is a static obstacle, its margin as radius."""
@@ -305,14 +317,15 @@ class LocomotionPlanner:
             live = [e for e in ctx.neighbours if e.alive]
             return {"neighbours": np.stack([e.xy for e in live], axis=1)} if live and self.n_neighbours else {}
         live = [e for e in ctx.neighbours if e.alive]
-        gone = [[e.xy[0, 0], e.xy[0, 1], e.margin_m] for e in ctx.neighbours if not e.alive]
+        margin = (lambda e: e.margin_m) if x0 is None else (lambda e: self._margin(e, x0))
+        gone = [[e.xy[0, 0], e.xy[0, 1], margin(e)] for e in ctx.neighbours if not e.alive]
         obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
         if gone:
             obs = np.concatenate([obs, np.asarray(gone, float)])
         out = {"obstacles": obs if len(obs) and self.n_obstacles else None}  # a spec without obstacle slots: none
         if live:  # a stale plan's neighbour gets its margin added to d_th
             out["neighbours"] = np.stack([e.xy for e in live], axis=1)
-            out["neighbour_margins"] = np.array([e.margin_m for e in live])
+            out["neighbour_margins"] = np.array([margin(e) for e in live])
         return out
 
     def _horizon_feet(self, contacts: np.ndarray, stance_now: np.ndarray, feet_now: np.ndarray,

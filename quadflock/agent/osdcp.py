@@ -33,6 +33,7 @@ class NeighbourEstimate:
     age_steps: int  # 0: the plan stamped t-1 (the protocol's own delay); more: stale
     alive: bool
     margin_m: float  # extra safety distance for this neighbour
+    yaw: float = float("nan")  # its trunk yaw at xy[0] (the plan's Theta_z at the shifted knot; nan: not known)
 
 
 @dataclass
@@ -120,7 +121,8 @@ class PlanBuffer:
                 shift = min(shift, 1 + int(round(DEAD_EXTRAPOLATION_S / ts)))
             xy = shifted_xy(x, shift, self.N, ts, held=not alive)
             # the margin grows with the time the estimate is extrapolated over (a held one stops growing)
-            out.append(NeighbourEstimate(i, xy, age, alive, self.margin_per_s * (shift - 1) * ts))
+            yaw = float(x[min(shift, x.shape[0] - 1), 8]) if x.shape[1] > 8 else float("nan")
+            out.append(NeighbourEstimate(i, xy, age, alive, self.margin_per_s * (shift - 1) * ts, yaw))
         return out
 
 

@@ -185,6 +185,13 @@ class HocbfCfg(_Strict):
     # controller's obstacle distance reads it (the SRB NMPC's HOCBF, euclid_lip's distance
     # constraint, wbc_cbf's CBF rows); the range cut measures to the surface either way
     obstacle_radius: bool = True
+    # ours (paper: the COM distance alone, eq. 6): a neighbour's d_th grows by what the two bodies
+    # need beyond it in their relative pose (agent/cbf.body_margin): rectangles of
+    # body_half_length_m x body_half_width_m about the COMs, body_clearance_m apart
+    body_margin: bool = False
+    body_half_length_m: NonNeg = 0.30
+    body_half_width_m: NonNeg = 0.16
+    body_clearance_m: NonNeg = 0.08
 
 
 class DeadlockCfg(_Strict):

@@ -29,6 +29,7 @@ paper:
     alpha2: 0.05
     formulation: min         # eq. 17: h = min(min_j h_ij, min_l h_il)
     obstacle_radius: false   # eq. 6: h^{i,l} = ||g(x^i) - o^l|| - d_th, obstacles as centre points o^l
+    body_margin: false       # eq. 6: h^{i,j} = ||g(x^i) - g(x^j)|| - d_th, a COM distance in every pose
   consensus:
     eps: 50.0
     sigma: 0.85
@@ -90,6 +91,15 @@ deviations:
     The scenarios' obstacles are cylinders of radius r_l, not points: the obstacle's radius widens
     d_th in h^{i,l} (||g(x^i) - o^l|| - d_th - r_l) so that d_th is kept to its surface. The
     baselines' obstacle distances (euclid_lip's constraint, wbc_cbf's CBF rows) read the same switch.
+  hocbf.body_margin: >-
+    d_th on the COMs is not a body distance in every pose: two A1s nose to tail touch at about
+    0.6 m (the rear thighs reach 0.33 m behind the COM, a swinging front foot 0.3 m ahead), side
+    by side at 0.32 m. In the four-agent corridor sweep (docs/results/eval-4x20-seed0-acc6/)
+    seeds 10 and 16 ended in body contacts at least COM distances of 0.602 and 0.636 m, every
+    pair kept at or above d_th. A neighbour's d_th grows by max(0, c + clearance - d_th), c the
+    centre distance at which two 0.60 x 0.32 m rectangles in the two robots' poses touch along
+    the line between them (agent/cbf.py body_margin): 0.08 m nose to tail, 0 side by side or
+    diagonally. Off (false): the paper's COM distance alone.
   consensus.w: >-
     With the paper's 1e9 the LJ term outweighs tracking by ~1e6 (its radial stiffness
     w U''(2^(1/6) sigma) = 4e12 per stage against P_p = 1e7) and the OSDCP neighbours
@@ -214,6 +224,10 @@ hocbf:
   max_obstacles: 8         # paper: not given; obstacle slots (Nmpc n_obstacles), the nearest in range fill them
   max_neighbours: 3        # paper: not given; neighbour slots for the paper's largest team (4 agents)
   obstacle_radius: true    # paper eq. 6: point obstacles (false). Deviation: h^{i,l} = ||g - o^l|| - d_th - r_l (cylinders)
+  body_margin: true        # paper eq. 6: the COM distance (false). Deviation: a neighbour's d_th + what the bodies need (see deviations)
+  body_half_length_m: 0.30 # ours: the A1 with its legs about the COM (collision geometry: 0.33 behind, 0.24 ahead + a swing)
+  body_half_width_m: 0.16  # ours: feet and thighs 0.15 m either side of the COM
+  body_clearance_m: 0.08   # ours: what the bodies keep beyond touching
 consensus:
   w: 1.0e5                 # paper V-A: w = 1e9. Deviation (see deviations): 1e9 diverges on the SRB loop
   eps: 50.0                # paper V-A

@@ -1,0 +1,75 @@
+"""hocbf.body_margin (ours): the centre distance at which two robot rectangles touch, and the margin
+it adds to a neighbour's d_th."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from quadflock.agent.cbf import body_margin, contact_distance
+from quadflock.agent.osdcp import PlanBuffer
+
+A, B = 0.30, 0.16
+
+angles = st.floats(-math.pi, math.pi, allow_nan=False)
+
+
+def _corners(c, yaw, a, b):
+    R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    return np.array([c + R @ np.array([sx * a, sy * b]) for sx in (-1, 1) for sy in (-1, 1)])
+
+
+def _separated(c1, y1, c2, y2, a, b) -> bool:
+    """Separating-axis test of two rectangles (the axes are their four edge normals)."""
+    P, Q = _corners(np.asarray(c1), y1, a, b), _corners(np.asarray(c2), y2, a, b)
+    for y in (y1, y2):
+        for ang in (y, y + math.pi / 2):
+            n = np.array([math.cos(ang), math.sin(ang)])
+            p, q = P @ n, Q @ n
+            if p.max() < q.min() - 1e-9 or q.max() < p.min() - 1e-9:
+                return True
+    return False
+
+
+def test_nose_to_tail_side_by_side_and_crossed():
+    assert math.isclose(contact_distance(0.0, 0.0, 0.0, A, B), 2 * A)  # nose to tail
+    assert math.isclose(contact_distance(math.pi / 2, 0.0, 0.0, A, B), 2 * B)  # side by side
+    assert math.isclose(contact_distance(0.0, 0.0, math.pi / 2, A, B), A + B)  # a T
+    assert math.isclose(contact_distance(0.3, 1.0, -2.0, A, B), contact_distance(0.3 + math.pi, -2.0, 1.0, A, B))
+
+
+@settings(max_examples=200, deadline=None)
+@given(angles, angles, angles)
+def test_the_contact_distance_is_where_the_rectangles_first_touch(bearing, y1, y2):
+    """Just beyond it the two rectangles are apart along that bearing; just inside they overlap."""
+    d = contact_distance(bearing, y1, y2, A, B)
+    u = np.array([math.cos(bearing), math.sin(bearing)])
+    assert _separated((0, 0), y1, (d + 1e-6) * u, y2, A, B)
+    assert not _separated((0, 0), y1, (d - 1e-4) * u, y2, A, B)
+
+
+@settings(max_examples=100, deadline=None)
+@given(angles, angles, angles)
+def test_an_unknown_heading_is_a_disc_that_covers_every_heading(bearing, y1, y2):
+    assert contact_distance(bearing, y1, math.nan, A, B) >= contact_distance(bearing, y1, y2, A, B) - 1e-12
+    assert math.isclose(contact_distance(bearing, math.nan, math.nan, A, B), 2 * math.hypot(A, B))
+
+
+def test_the_margin_is_what_the_bodies_need_beyond_d_th():
+    # nose to tail: 0.6 + 0.08 clearance - 0.6 = 0.08; side by side and diagonally: nothing
+    assert math.isclose(body_margin((0, 0), 0.0, (0.7, 0.0), 0.0, 0.6, A, B, 0.08), 0.08)
+    assert body_margin((0, 0), 0.0, (0.0, 0.7), 0.0, 0.6, A, B, 0.08) == 0.0
+    assert body_margin((0, 0), 0.0, (0.5, 0.5), 0.0, 0.6, A, B, 0.08) == 0.0
+    # it depends on the bearing, not on the distance: the HOCBF's threshold is d_th + margin
+    assert body_margin((0, 0), 0.0, (3.0, 0.0), 0.0, 0.6, A, B, 0.08) == body_margin(
+        (0, 0), 0.0, (0.61, 0.0), 0.0, 0.6, A, B, 0.08)
+
+
+def test_the_estimate_carries_the_neighbours_yaw_at_its_first_knot():
+    buf = PlanBuffer(1, 10, 0.01)
+    x = np.zeros((11, 12))
+    x[:, 8] = np.linspace(0.0, 1.0, 11)
+    buf.offer(2, 4, x, 0.01)
+    (e,) = buf.estimate(5)  # the plan stamped 4: shifted by one step
+    assert math.isclose(e.yaw, 0.1)
