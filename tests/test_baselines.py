@@ -300,7 +300,7 @@ def _measurement(x=0.0, y=0.0, nan: bool = False) -> Measurement:
 
 def _context(step: int = 1) -> PlanContext:
     xy = np.tile([0.5, 0.0], (ROBOT.nmpc.horizon + 1, 1)) + np.outer(np.arange(ROBOT.nmpc.horizon + 1), [-0.005, 0])
-    nb = NeighbourEstimate(agent_id=2, xy=xy, age_steps=0, alive=True, margin_m=0.0)
+    nb = NeighbourEstimate(agent_id=2, xy=xy, age_steps=0, alive=True, margin_m=0.0, yaw=0.0)
     return PlanContext(step, [nb], np.array([[0.0, 1.0, 0.15], [9.0, 9.0, 0.1]]))
 
 
@@ -318,7 +318,10 @@ def test_baseline_controller_halves(controller):
         pts, vel, thr, act = pk.cbf
         np.testing.assert_allclose(pts[0], [0.5, 0.0])  # the neighbour's estimate at t0
         np.testing.assert_allclose(vel[0], [-0.5, 0.0])  # its first predicted step
-        np.testing.assert_allclose(thr, [0.6, 0.75, 0.6])  # d_th (+ the radius); the far obstacle left out
+        # d_th (+ the radius); the far obstacle left out. The neighbour 0.5 m straight ahead, facing
+        # the same way: hocbf.body_margin's nose-to-tail margin on it (2 x 0.30 + 0.08 clearance - d_th)
+        body = ROBOT.hocbf.body_clearance_m if ROBOT.hocbf.body_margin else 0.0
+        np.testing.assert_allclose(thr, [0.6 + body, 0.75, 0.6], atol=1e-4)  # own COM 2 mm off the line
         assert list(act) == [1, 1, 0]
         assert ctl.wbc.n_extra_ineq == 3
     else:
@@ -335,7 +338,9 @@ def test_baseline_controller_halves(controller):
 def test_baselines_read_hocbf_obstacle_radius(controller):
     """hocbf.obstacle_radius false (the paper's point obstacles, as under --preset paper): the
     baseline's obstacle threshold is d_th to the centre, not d_th + r."""
-    robot = ROBOT.model_copy(update={"hocbf": ROBOT.hocbf.model_copy(update={"obstacle_radius": False})})
+    # (hocbf.body_margin off too, as under --preset paper: the neighbour's threshold is then d_th alone)
+    robot = ROBOT.model_copy(update={"hocbf": ROBOT.hocbf.model_copy(update={"obstacle_radius": False,
+                                                                             "body_margin": False})})
     agent = AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0])
     ctl = LocomotionController(robot, a1.srb_params(robot), agent, name=controller, n_neighbours=1, n_obstacles=2)
     ctl.plan(_measurement(), _context())
