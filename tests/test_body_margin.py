@@ -73,3 +73,31 @@ def test_the_estimate_carries_the_neighbours_yaw_at_its_first_knot():
     buf.offer(2, 4, x, 0.01)
     (e,) = buf.estimate(5)  # the plan stamped 4: shifted by one step
     assert math.isclose(e.yaw, 0.1)
+
+
+def _controller(body: bool):
+    from quadflock.agent.locomotion import LocomotionController
+    from quadflock.common import a1
+    from quadflock.common.config import AgentCfg, load_robot
+
+    robot = load_robot("a1")
+    robot = robot.model_copy(update={"hocbf": robot.hocbf.model_copy(update={"body_margin": body})})
+    agent = AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0])
+    return robot, LocomotionController(robot, a1.srb_params(robot), agent, name="hocbf_dnmpc", n_neighbours=3,
+                                       n_obstacles=2)
+
+
+def test_the_nmpc_gets_the_body_margin_on_top_of_the_staleness_margin():
+    from quadflock.agent.controller import PlanContext
+    from quadflock.agent.osdcp import NeighbourEstimate
+
+    ahead = NeighbourEstimate(2, np.tile([0.7, 0.0], (11, 1)), 2, True, 0.01, yaw=0.0)  # nose to tail
+    beside = NeighbourEstimate(3, np.tile([0.0, 0.7], (11, 1)), 0, True, 0.0, yaw=0.0)  # side by side
+    ctx = PlanContext(1, [ahead, beside], np.zeros((0, 3)))
+    x0 = np.zeros(12)
+    robot, on = _controller(True)
+    m = on.planner._team_args(ctx, x0)["neighbour_margins"]  # the plan half (LocomotionPlanner)
+    hc = robot.hocbf
+    np.testing.assert_allclose(m, [0.01 + 2 * hc.body_half_length_m + hc.body_clearance_m - hc.d_th, 0.0])
+    _, off = _controller(False)
+    np.testing.assert_allclose(off.planner._team_args(ctx, x0)["neighbour_margins"], [0.01, 0.0])
