@@ -257,3 +257,38 @@ def test_retract_raises_this_swings_apex_only():
     assert sw.update(~swing, np.full(4, 0.5), feet, holds)[0][0, 2] == pytest.approx(z + STUB_LIFT_M)
     sw.update(np.ones(4, bool), np.zeros(4), feet, holds)  # touch-down, then a new swing
     assert sw.update(~swing, np.full(4, 0.5), feet, holds)[0][0, 2] == pytest.approx(z)
+
+
+@pytest.mark.parametrize("touchdown", ["schedule", "contact"])
+def test_on_the_map_gait_touchdown_decides_whether_a_late_foot_is_a_contact(touchdown):
+    """perception.terrain map with gait.touchdown: "schedule" (default) takes a scheduled stance
+    foot as a contact at once; "contact" waits for it to touch, as blind does: no support in the
+    WBC, no force for it at the NMPC's knot 0, and its swing keeps descending."""
+    robot = ROBOT.model_copy(update={"gait": ROBOT.gait.model_copy(update={"touchdown": touchdown})})
+    assert robot.perception.terrain == "map"
+    ctl = LocomotionController(robot, a1.srb_params(robot), AgentCfg(id=1, start=[0.0, 0.0, 0.0],
+                                                                     velocity_reference=[0.5, 0.0]))
+    load = np.full(4, 40.0)
+    k = 0
+    while ctl.gait.active is not ctl.gait.trot:
+        k += 1
+        _tick(ctl, k, load)
+        assert k < 2000
+    while ctl.gait.leg_phase(k * 1e-3)[0][0]:  # to FL's swing ...
+        k += 1
+        _tick(ctl, k, load)
+    while not ctl.gait.leg_phase(k * 1e-3)[0][0]:  # ... and its scheduled touch-down, FL, RR unloaded
+        k += 1
+        _tick(ctl, k, [0.0, 40.0, 40.0, 0.0])
+    k += 1 + (-(k + 1)) % 10  # a plan tick
+    m = _measurement(k * 1e-3, [0.0, 40.0, 40.0, 40.0])  # RR down, FL late
+    ctl.plan(m)
+    ctl.command(m)
+    fz0 = ctl._packet.u[0].reshape(4, 3)[:, 2]
+    # FR, RL lifted at FL's scheduled touch-down; RR is down
+    if touchdown == "contact":
+        assert ctl.wbc.last.contact.tolist() == [False, False, False, True]  # FL late: not a support yet
+        assert fz0[0] == pytest.approx(0.0, abs=1e-6)  # and no force on it at knot 0
+    else:
+        assert ctl.wbc.last.contact.tolist() == [True, False, False, True]  # the schedule's: FL a contact already
+        assert fz0[0] > 1.0

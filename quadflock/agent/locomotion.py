@@ -134,8 +134,9 @@ class LocomotionPlanner:
         # blind: no height map anywhere (self.terrain None: a call would fail)
         self.blind = robot.perception.terrain == "blind"
         self.terrain = None if self.blind else terrain
-        self.touch = TouchDown() if self.blind else None
-        self._holds = None  # blind: the last plan's footholds (gait.stubbed)
+        # blind, or gait.touchdown "contact" on the map: the schedule follows the measured touch-down
+        self.touch = TouchDown() if self.blind or robot.gait.touchdown == "contact" else None
+        self._holds = None  # touch-down by contact: the last plan's footholds (gait.stubbed)
         self.foot_radius = robot.model.foot_radius_m
         self.fh_params = fs.FootholdParams.from_gait(robot.gait, self.foot_radius)
         rm = robot_model(robot)
@@ -176,12 +177,13 @@ class LocomotionPlanner:
         contacts = self.gait.schedule(t, self.N, self.ts)
         stance_now, progress, t_left = self.gait.leg_phase(t)
         on_ground, force, terrain = stance_now, contacts, self.terrain
-        if self.blind:  # the schedule follows the measured contact; the ground the down feet's
+        if self.touch is not None:  # the schedule follows the measured contact
             touch = touching(m.foot_contact, m.foot_force)
             if self._holds is not None:  # a swing foot pressed far from its foothold is stubbed
                 touch &= ~stubbed(~stance_now & ~self.touch.down, touch, feet_now, self._holds, STUB_FOOTHOLD_M, np.inf)
             on_ground = self.touch.update(t, stance_now, progress, touch)
             contacts, force = measured_schedule(contacts, stance_now, on_ground)
+        if self.blind:  # the ground the down feet's
             self._ground_update(feet_now, on_ground)
             terrain = fs.GroundLevel(self._ground or 0.0)
         t_left = np.minimum(t_left, self.gait.trot.period_s)  # standing: inf
@@ -196,7 +198,7 @@ class LocomotionPlanner:
         res = self.nmpc.solve(x0, x_ref, force, feet, **team)
         if not np.isfinite(holds).all():  # a non-finite state: keep the feet where they are
             holds = np.where(np.isfinite(feet_now), feet_now, 0.0)
-        if self.blind:
+        if self.touch is not None:
             self._holds = holds
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
                           res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.cbf_rows else None,
@@ -369,7 +371,8 @@ class LocomotionController:
         self.cbf_lookahead_s = robot.baselines.wbc_cbf.lookahead_s
         self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
         self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)
-        self.touch = TouchDown() if robot.perception.terrain == "blind" else None  # the WBC's, at 1 kHz
+        contact = robot.perception.terrain == "blind" or robot.gait.touchdown == "contact"
+        self.touch = TouchDown() if contact else None  # the WBC's stance set by touch-down, at 1 kHz
         self.hold_ticks = robot.wbc.hold_ticks  # wbc.hold_ticks: a solve's torques serve this many ticks
         self.held_ticks = 0  # ticks answered with the previous solve's command (wbc.hold_ticks > 1)
         self._held: JointCommand | None = None

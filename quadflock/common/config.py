@@ -157,6 +157,10 @@ class GaitCfg(_Strict):
     foot_edge_margin_m: NonNeg = 0.04  # footholds moved off step edges: no step within this of the foot
     foot_edge_search_m: NonNeg = 0.08  # ... searched this far from the nominal foothold (0: off)
     foot_edge_step_m: NonNeg = 0.005  # ... a height change above this is a step
+    # ours: with perception.terrain map, whether a scheduled stance leg that has not touched down
+    # is a contact at once ("schedule") or, as blind, only once it touches ("contact": the NMPC
+    # gives it no force at knot 0, the WBC keeps it descending; agent/gait.TouchDown). Blind: contact.
+    touchdown: Literal["schedule", "contact"] = "schedule"
 
 
 class PerceptionCfg(_Strict):
