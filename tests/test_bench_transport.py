@@ -15,11 +15,12 @@ def _table() -> Table:
 
 
 def test_the_socket_row_answers_every_trip_and_reports_both_sides_cpu():
-    row = bench._socket_row(_table(), Keys("t"), 60, 1000.0)
-    assert row["samples"] == 60 and row["lost"] == 0
+    row = bench._socket_row(_table(), Keys("t"), 300, 1000.0)
+    assert row["samples"] == 300 and row["lost"] == 0
     assert row["median_ms"] > 0
-    # both processes did work: decoding, encoding and the socket's system calls
-    assert row["cpu_ms_per_trip"] > 0 and row["echo_cpu_ms_per_trip"] > 0
+    # both sides measured (the kernel counts CPU in 10 ms ticks: a side's share can round to 0)
+    assert row["cpu_ms_per_trip"] >= 0 and row["echo_cpu_ms_per_trip"] >= 0
+    assert row["cpu_ms_per_trip"] + row["echo_cpu_ms_per_trip"] > 0
 
 
 def test_an_unanswered_trip_counts_as_lost_with_the_cpu_still_measured():
