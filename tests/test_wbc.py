@@ -471,13 +471,15 @@ def test_an_absurd_state_costs_one_bounded_tick_and_the_next_is_solved(rc):
             q2[0] = 1e300
         else:
             v2[1] = 1e300
-        t0 = time.perf_counter()
+        # the work bounded, on this thread's CPU clock (a loaded machine stretches the wall time:
+        # 1.04 s wall beside three evaluations on 2 cores)
+        t0 = time.thread_time()
         out = wbc.step(q2, v2, ref)
-        dt = time.perf_counter() - t0
+        dt = time.thread_time() - t0
         assert not out.ok and out.status.split(":")[0] in ("qp_timeout", "qp_failed"), out.status
         assert np.isfinite(out.tau).all() and (np.abs(out.tau) <= wbc.tau_max).all()
-        assert dt < 1.0, dt  # 0.13 s measured (2 cores, loaded); 2.0 s before the bound
-        t0 = time.perf_counter()
+        assert dt < 1.0, dt  # 0.13 s measured; 2.0 s before the bound
+        t0 = time.thread_time()
         back = wbc.step(q, np.zeros(18), ref)
         assert back.ok and back.status == "solved", back.status  # before: qp_failed, 2 s, every tick after
-        assert time.perf_counter() - t0 < 0.1
+        assert time.thread_time() - t0 < 0.1
