@@ -319,8 +319,10 @@ def test_baseline_controller_halves(controller):
         np.testing.assert_allclose(pts[0], [0.5, 0.0])  # the neighbour's estimate at t0
         np.testing.assert_allclose(vel[0], [-0.5, 0.0])  # its first predicted step
         # d_th (+ the radius); the far obstacle left out. The neighbour 0.5 m straight ahead, facing
-        # the same way: hocbf.body_margin's nose-to-tail margin on it (2 x 0.30 + 0.08 clearance - d_th)
-        body = ROBOT.hocbf.body_clearance_m if ROBOT.hocbf.body_margin else 0.0
+        # the same way: hocbf.body_margin's nose-to-tail margin on it (2 x 0.30 + 0.08 clearance - d_th),
+        # on the first step one step's growth of it (hocbf.body_margin_rate_mps)
+        hc = ROBOT.hocbf
+        body = min(hc.body_clearance_m, hc.body_margin_rate_mps * ROBOT.nmpc.ts_s) if hc.body_margin else 0.0
         np.testing.assert_allclose(thr, [0.6 + body, 0.75, 0.6], atol=1e-4)  # own COM 2 mm off the line
         assert list(act) == [1, 1, 0]
         assert ctl.wbc.n_extra_ineq == 3

@@ -104,6 +104,8 @@ class LocomotionPlanner:
         hc = robot.hocbf
         # hocbf.body_margin (ours): each neighbour's margin grows by what the two bodies need (cbf.body_margin)
         self.body = (hc.body_half_length_m, hc.body_half_width_m, hc.body_clearance_m) if hc.body_margin else None
+        self.body_step_m = hc.body_margin_rate_mps * robot.nmpc.ts_s  # its growth per NMPC step at most
+        self._body: dict[int, float] = {}  # per neighbour id: this step's body margin
         self.obstacle_radius = robot.hocbf.obstacle_radius  # wbc_cbf rows: d_th + r_l, or d_th to the centre
         self.cbf_range_m = robot.baselines.wbc_cbf.obstacle_range_m
         self.nmpc = spec.planner(robot, srb, n_neighbours, n_obstacles)
@@ -192,6 +194,7 @@ class LocomotionPlanner:
                              self.t_stance, max(float(x0[2]) - terrain(float(x0[0]), float(x0[1])), 0.05),
                              self.fh_params, terrain)
         feet = self._horizon_feet(contacts, stance_now | on_ground, feet_now, holds)
+        self._update_body_margins(ctx, x0)
         team = self._team_args(ctx, x0)
         if team and getattr(self.nmpc, "consensus", False):
             team["consensus_gain"] = self.consensus_gain
@@ -301,13 +304,25 @@ class LocomotionPlanner:
             act[J:J + pk.used] = 1.0
         return pts, vel, thr, act
 
+    def _update_body_margins(self, ctx: PlanContext | None, x0: np.ndarray) -> None:
+        """``hocbf.body_margin``: each neighbour's body margin this step, what the two bodies need
+        in their relative pose now (own x0's COM and yaw, the neighbour's estimate at t0 and its
+        plan's yaw), grown from the last step's by at most ``hocbf.body_margin_rate_mps`` (a
+        neighbour first seen starts from 0), lowered at once."""
+        if self.body is None or ctx is None:
+            return
+        now = {}
+        for e in ctx.neighbours:
+            want = body_margin(x0[:2], float(x0[8]), e.xy[0], e.yaw, self.d_th, *self.body)
+            now[e.agent_id] = min(want, self._body.get(e.agent_id, 0.0) + self.body_step_m)
+        self._body = now
+
     def _margin(self, e, x0: np.ndarray) -> float:
         """Neighbour ``e``'s margin on d_th: OSDCP's (a stale plan trusted less) and, with
-        ``hocbf.body_margin``, what the two bodies need in their relative pose now (own x0's COM
-        and yaw, the neighbour's estimate at t0 and its plan's yaw)."""
+        ``hocbf.body_margin``, this step's body margin (``_update_body_margins``)."""
         if self.body is None:
             return e.margin_m
-        return e.margin_m + body_margin(x0[:2], float(x0[8]), e.xy[0], e.yaw, self.d_th, *self.body)
+        return e.margin_m + self._body.get(e.agent_id, 0.0)
 
     def _team_args(self, ctx: PlanContext | None, x0: np.ndarray | None = None) -> dict:
         """The HOCBF's inputs (paper eq. 14): neighbours' predicted COMs by OSDCP and the

@@ -196,6 +196,9 @@ class HocbfCfg(_Strict):
     body_half_length_m: NonNeg = 0.30
     body_half_width_m: NonNeg = 0.16
     body_clearance_m: NonNeg = 0.08
+    # ... which grows at most this fast (m/s; it falls at once): a robot turning on the spot changes
+    # its own margin faster than the NMPC, which holds it constant over the horizon, can answer
+    body_margin_rate_mps: Pos = 0.2
 
 
 class DeadlockCfg(_Strict):

@@ -228,6 +228,8 @@ hocbf:
   body_half_length_m: 0.30 # ours: the A1 with its legs about the COM (collision geometry: 0.33 behind, 0.24 ahead + a swing)
   body_half_width_m: 0.16  # ours: feet and thighs 0.15 m either side of the COM
   body_clearance_m: 0.08   # ours: what the bodies keep beyond touching
+  body_margin_rate_mps: 0.2  # ours: the body margin grows at most this fast (a robot turning on the spot near a
+                           # neighbour raised its own margin 0.1 m in 0.1 s and fell, four agents seed 5)
 consensus:
   w: 1.0e5                 # paper V-A: w = 1e9. Deviation (see deviations): 1e9 diverges on the SRB loop
   eps: 50.0                # paper V-A
