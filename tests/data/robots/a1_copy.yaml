@@ -99,7 +99,9 @@ deviations:
     pair kept at or above d_th. A neighbour's d_th grows by max(0, c + clearance - d_th), c the
     centre distance at which two 0.60 x 0.32 m rectangles in the two robots' poses touch along
     the line between them (agent/cbf.py body_margin): 0.08 m nose to tail, 0 side by side or
-    diagonally. Off (false): the paper's COM distance alone.
+    diagonally, growing at most body_margin_rate_mps. Measured: seeds 10 and 16 then walk; the
+    whole sweep with it (docs/results/eval-4x20-seed0-bodymargin/) had no body contact, and falls
+    instead (docs/notes/lateral.md). Off (false): the paper's COM distance alone.
   consensus.w: >-
     With the paper's 1e9 the LJ term outweighs tracking by ~1e6 (its radial stiffness
     w U''(2^(1/6) sigma) = 4e12 per stage against P_p = 1e7) and the OSDCP neighbours
