@@ -251,12 +251,13 @@ def test_simhost_status_counters_bounded_by_its_clock():
     on(K.status(2), _status(2, **ok))
     assert host.rejected_status == 0 and host.agent_status[2].deadline_misses == 1020
     for bad in ({"deadline_misses": 1021}, {"wbc_stale_plan_ticks": 4_000_000_000}, {"nmpc_overruns": 104},
-                {"nmpc_accel_releases": 104}, {"worst_plan_age_steps": 104}, {"wbc_held_ticks": 1021}, {"nmpc_timeouts": 10**6},
+                {"nmpc_accel_releases": 104}, {"worst_plan_age_steps": 104}, {"wbc_held_ticks": 1021}, {"nmpc_fallbacks": 104},
+                {"nmpc_timeouts": 10**6},
                 {"wbc_tick_ms": TS(count=10**6, median=0.1, p95=0.2, p99=0.3, max=0.4)},
                 {"nmpc_solve_ms": TS(count=10, median=2.0, p95=1.0, p99=3.0, max=4.0)},
                 {"nmpc_solve_ms": TS(count=10, median=-1.0, p95=1.0, p99=3.0, max=4.0)}):
         on(K.status(2), _status(2, mode="final", **bad))
-    assert host.rejected_status_reasons == {"bounds": 10}
+    assert host.rejected_status_reasons == {"bounds": 11}
     assert host.agent_status[2].deadline_misses == 1020 and 2 not in host._final_status
 
 

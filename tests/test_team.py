@@ -101,3 +101,35 @@ def test_a_standing_row_of_four_stays_up(tmp_path):
     their feet's edge and fell by 2.5 s (measured); now none moves."""
     s, moved = _standing_row(4, 4.0, 1.2, False, tmp_path / "row")
     assert not s["collisions"] and moved < 0.005 and s["min_robot_robot_distance_m"] > 1.19, (moved, s)
+
+
+def test_the_status_counts_the_nmpc_steps_answered_with_the_fallback_plan():
+    """AgentStatus.nmpc_fallbacks: one per NMPC step whose plan is the fallback, none for the others."""
+    import numpy as np
+
+    from quadflock.agent.controller import PlanResult
+    from quadflock.agent.runtime import AgentCore
+    from quadflock.agent.state import Measurement
+    from quadflock.common import msgs
+    from quadflock.common.config import load_robot
+
+    robot = load_robot("a1")
+    Plan = msgs.cls("Plan")
+    N = robot.nmpc.horizon
+
+    class Stub:
+        name, mode = "stub", "trot"
+        statuses = [Plan.STATUS_OPTIMAL, Plan.STATUS_FALLBACK, Plan.STATUS_ACCEPTABLE, Plan.STATUS_FALLBACK]
+
+        def plan(self, m, ctx=None):
+            return PlanResult(np.zeros((N + 1, 12)), np.zeros((N, 12)), self.statuses.pop(0), "stub")
+
+    core = AgentCore(1, robot, Stub(), np.zeros(3), ticks_per_step=10)
+    m = Measurement(0, 0.0, np.zeros(12), np.zeros(12), np.ones(4, bool), np.zeros(3), np.array([1.0, 0, 0, 0]),
+                    np.zeros(3), np.zeros(3))
+    seen = []
+    for k in range(4):
+        m.tick, m.t = 10 * k, 0.01 * k
+        core.plan(m)
+        seen.append(msgs.decode(core.status(m.t), "AgentStatus").nmpc_fallbacks)
+    assert seen == [0, 1, 1, 2]

@@ -100,6 +100,7 @@ class AgentCore:
         self.consensus_cost = 0.0  # of the newest NMPC plan (AgentStatus.consensus_cost)
         self.accel_releases = 0  # NMPC steps solved without the acceleration bound (AgentStatus.nmpc_accel_releases)
         self.nmpc_overruns = 0  # plans that took longer than nmpc.ts_s (AgentStatus.nmpc_overruns)
+        self.nmpc_fallbacks = 0  # NMPC steps answered with the fallback plan (AgentStatus.nmpc_fallbacks)
         self._step_ms = robot.nmpc.ts_s * 1e3
         self._degraded_seen = (0, 0, 0)  # overruns, ticks past the horizon, skipped inputs at the last status
         self.safety = SafetyChecker(robot.safety.stop_max_tilt_rad)
@@ -143,6 +144,7 @@ class AgentCore:
         if r.timed and ms > self._step_ms:  # longer than the 100 Hz step it plans (realtime: a deadline missed)
             self.nmpc_overruns += 1
         self.placeholder_plan = not r.timed
+        self.nmpc_fallbacks += int(r.status) == self._Plan.STATUS_FALLBACK
         self.last_plan = self._Plan(step=m.tick // self.ticks_per_step, sim_time=m.t, agent_id=self.id,
                                     horizon=r.x.shape[0] - 1, ts=self.robot.nmpc.ts_s, x=r.x.ravel(),
                                     u=r.u.ravel(), status=r.status, solver=r.solver, solve_ms=ms)
@@ -196,7 +198,7 @@ class AgentCore:
             wbc_fallbacks=int(getattr(self.controller, "wbc_failures", 0)),
             nmpc_accel_releases=self.accel_releases, nmpc_overruns=self.nmpc_overruns,
             wbc_stale_plan_ticks=int(getattr(self.controller, "stale_plan_ticks", 0)),
-            wbc_held_ticks=int(getattr(self.controller, "held_ticks", 0)))
+            wbc_held_ticks=int(getattr(self.controller, "held_ticks", 0)), nmpc_fallbacks=self.nmpc_fallbacks)
         return msgs.encode(st, "AgentStatus")
 
 

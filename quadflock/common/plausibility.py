@@ -133,7 +133,8 @@ def check_id(got: int, expected: int, what: str) -> None:
 
 # AgentStatus counters by what they count: one per WBC tick at most, one per NMPC step at most
 STATUS_TICK_COUNTS = ("deadline_misses", "wbc_fallbacks", "wbc_stale_plan_ticks", "wbc_held_ticks")
-STATUS_STEP_COUNTS = ("nmpc_timeouts", "nmpc_accel_releases", "nmpc_overruns", "worst_plan_age_steps")
+STATUS_STEP_COUNTS = ("nmpc_timeouts", "nmpc_accel_releases", "nmpc_overruns", "worst_plan_age_steps",
+                      "nmpc_fallbacks")
 
 
 def check_status_counts(st, ticks: int, ticks_per_step: int) -> None:

@@ -302,6 +302,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "nmpc_overruns": int(st.nmpc_overruns) if st is not None else None,
             "wbc_stale_plan_ticks": int(st.wbc_stale_plan_ticks) if st is not None else None,
             "wbc_held_ticks": int(st.wbc_held_ticks) if st is not None else None,
+            "nmpc_fallbacks": int(st.nmpc_fallbacks) if st is not None else None,
         }
     collided = any(c["kind"] in ("robot-robot", "robot-obstacle") for c in m.collisions)
     goals_ok = all(tr.reached for tr in m.tracks.values() if tr.goal is not None)
@@ -333,6 +334,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
         "nmpc_overruns": _sum_or_none(a["nmpc_overruns"] for a in agents.values()),
         "wbc_stale_plan_ticks": _sum_or_none(a["wbc_stale_plan_ticks"] for a in agents.values()),
         "wbc_held_ticks": _sum_or_none(a["wbc_held_ticks"] for a in agents.values()),
+        "nmpc_fallbacks": _sum_or_none(a["nmpc_fallbacks"] for a in agents.values()),
         "sim_time_s": _num(sim_time),
         "wall_time_s": _num(wall_time),
     }

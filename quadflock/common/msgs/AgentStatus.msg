@@ -24,3 +24,4 @@ uint32 nmpc_accel_releases      # NMPC steps solved without the acceleration bou
 uint32 nmpc_overruns            # plans (context, solve, packet) that took longer than the step they plan, nmpc.ts_s
 uint32 wbc_stale_plan_ticks     # WBC ticks commanded past the own plan's horizon (its last knot held: a late NMPC)
 uint32 wbc_held_ticks           # ticks answered with the previous WBC solve's command (wbc.hold_ticks > 1)
+uint32 nmpc_fallbacks           # NMPC steps whose plan is the fallback (the solve failed: the previous plan shifted)
