@@ -105,15 +105,15 @@ def test_the_nmpc_gets_the_body_margin_on_top_of_the_staleness_margin():
     seen = []
     for _ in range(int(np.ceil(full / step)) + 3):
         pl._update_body_margins(ctx, x0)
-        seen.append(pl._team_args(ctx, x0)["neighbour_margins"].copy())
+        seen.append(pl._team_args(ctx)["neighbour_margins"].copy())
     seen = np.array(seen)
     np.testing.assert_allclose(seen[0], [0.01 + step, 0.0])  # one step's growth from 0
     assert np.all(np.diff(seen[:, 0]) <= step + 1e-12)
     np.testing.assert_allclose(seen[-1], [0.01 + full, 0.0])  # then what the bodies need
     turned = NeighbourEstimate(2, ahead.xy, 2, True, 0.01, yaw=np.pi / 2)  # it turns across: a T, no margin
     pl._update_body_margins(PlanContext(2, [turned, beside], np.zeros((0, 3))), x0)
-    np.testing.assert_allclose(pl._team_args(PlanContext(2, [turned, beside], np.zeros((0, 3))), x0)
+    np.testing.assert_allclose(pl._team_args(PlanContext(2, [turned, beside], np.zeros((0, 3))))
                                ["neighbour_margins"], [0.01, 0.0])
     _, off = _controller(False)
     off.planner._update_body_margins(ctx, x0)
-    np.testing.assert_allclose(off.planner._team_args(ctx, x0)["neighbour_margins"], [0.01, 0.0])
+    np.testing.assert_allclose(off.planner._team_args(ctx)["neighbour_margins"], [0.01, 0.0])

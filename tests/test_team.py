@@ -117,14 +117,14 @@ def test_the_status_counts_the_nmpc_steps_answered_with_the_fallback_plan():
     Plan = msgs.cls("Plan")
     N = robot.nmpc.horizon
 
-    class Stub:
-        name, mode = "stub", "trot"
+    class FixedStatuses:  # a controller whose plans carry these statuses in turn
+        name, mode = "fixed_statuses", "trot"
         statuses = [Plan.STATUS_OPTIMAL, Plan.STATUS_FALLBACK, Plan.STATUS_ACCEPTABLE, Plan.STATUS_FALLBACK]
 
         def plan(self, m, ctx=None):
-            return PlanResult(np.zeros((N + 1, 12)), np.zeros((N, 12)), self.statuses.pop(0), "stub")
+            return PlanResult(np.zeros((N + 1, 12)), np.zeros((N, 12)), self.statuses.pop(0), "fixed")
 
-    core = AgentCore(1, robot, Stub(), np.zeros(3), ticks_per_step=10)
+    core = AgentCore(1, robot, FixedStatuses(), np.zeros(3), ticks_per_step=10)
     m = Measurement(0, 0.0, np.zeros(12), np.zeros(12), np.ones(4, bool), np.zeros(3), np.array([1.0, 0, 0, 0]),
                     np.zeros(3), np.zeros(3))
     seen = []

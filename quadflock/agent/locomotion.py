@@ -195,7 +195,7 @@ class LocomotionPlanner:
                              self.fh_params, terrain)
         feet = self._horizon_feet(contacts, stance_now | on_ground, feet_now, holds)
         self._update_body_margins(ctx, x0)
-        team = self._team_args(ctx, x0)
+        team = self._team_args(ctx)
         if team and getattr(self.nmpc, "consensus", False):
             team["consensus_gain"] = self.consensus_gain
         res = self.nmpc.solve(x0, x_ref, force, feet, **team)
@@ -293,7 +293,7 @@ class LocomotionPlanner:
                 pts[i] = e.xy[0]
                 if e.alive and len(e.xy) > 1:
                     vel[i] = (e.xy[1] - e.xy[0]) / self.ts
-                thr[i] += self._margin(e, x0)
+                thr[i] += self._margin(e)
                 act[i] = 1.0
         obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
         if L and len(obs):
@@ -317,14 +317,14 @@ class LocomotionPlanner:
             now[e.agent_id] = min(want, self._body.get(e.agent_id, 0.0) + self.body_step_m)
         self._body = now
 
-    def _margin(self, e, x0: np.ndarray) -> float:
+    def _margin(self, e) -> float:
         """Neighbour ``e``'s margin on d_th: OSDCP's (a stale plan trusted less) and, with
         ``hocbf.body_margin``, this step's body margin (``_update_body_margins``)."""
         if self.body is None:
             return e.margin_m
         return e.margin_m + self._body.get(e.agent_id, 0.0)
 
-    def _team_args(self, ctx: PlanContext | None, x0: np.ndarray | None = None) -> dict:
+    def _team_args(self, ctx: PlanContext | None) -> dict:
         """The HOCBF's inputs (paper eq. 14): neighbours' predicted COMs by OSDCP and the
         perceived obstacles (the NMPC keeps the nearest in its fixed slots); a neighbour gone
         for good is a static obstacle, its margin as radius."""
@@ -334,15 +334,14 @@ class LocomotionPlanner:
             live = [e for e in ctx.neighbours if e.alive]
             return {"neighbours": np.stack([e.xy for e in live], axis=1)} if live and self.n_neighbours else {}
         live = [e for e in ctx.neighbours if e.alive]
-        margin = (lambda e: e.margin_m) if x0 is None else (lambda e: self._margin(e, x0))
-        gone = [[e.xy[0, 0], e.xy[0, 1], margin(e)] for e in ctx.neighbours if not e.alive]
+        gone = [[e.xy[0, 0], e.xy[0, 1], self._margin(e)] for e in ctx.neighbours if not e.alive]
         obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
         if gone:
             obs = np.concatenate([obs, np.asarray(gone, float)])
         out = {"obstacles": obs if len(obs) and self.n_obstacles else None}  # a spec without obstacle slots: none
         if live:  # a stale plan's neighbour gets its margin added to d_th
             out["neighbours"] = np.stack([e.xy for e in live], axis=1)
-            out["neighbour_margins"] = np.array([margin(e) for e in live])
+            out["neighbour_margins"] = np.array([self._margin(e) for e in live])
         return out
 
     def _horizon_feet(self, contacts: np.ndarray, stance_now: np.ndarray, feet_now: np.ndarray,
