@@ -97,8 +97,8 @@ def enc_status(agent_id, sim_time, note, misses):
     for _ in range(5):  # rejected_<topic>
         c.u32(0)
     # worst_plan_age_steps, worst_plan_age_s, consensus_cost, rejected_reasons, nmpc_timeouts, wbc_fallbacks,
-    # nmpc_accel_releases, nmpc_overruns, wbc_stale_plan_ticks, wbc_held_ticks, nmpc_fallbacks
-    return c.u32(0).f64(0.0).f64(0.0).string("").u32(0).u32(0).u32(0).u32(0).u32(0).u32(0).u32(0).bytes()
+    # nmpc_accel_releases, nmpc_overruns, wbc_stale_plan_ticks, wbc_held_ticks, nmpc_fallbacks, nmpc_fallback_reason
+    return c.u32(0).f64(0.0).f64(0.0).string("").u32(0).u32(0).u32(0).u32(0).u32(0).u32(0).u32(0).string("").bytes()
 
 
 def test_encoder_matches_the_wire_types():

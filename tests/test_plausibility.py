@@ -417,19 +417,26 @@ def test_a_flood_on_one_key_is_dropped_undecoded_and_counted_as_rate(agent, monk
         feed(agent, k)
     ls3, p0 = lowstate(3), plan(0)
     decoded.clear()
-    t0 = time.monotonic()
+
+    class Frozen:  # the agent's wall clock stands still during the flood: no refill, however slow the machine
+        now = time.monotonic()
+
+        def __getattr__(self, name):
+            return getattr(time, name)
+
+        def monotonic(self):
+            return self.now
+
+    monkeypatch.setattr(rt_mod, "time", Frozen())
     for _ in range(5000):
         pub_ls(ls3)
-    t1 = time.monotonic()
     for _ in range(500):
         pub_plan2(p0)
-    t2 = time.monotonic()
     pub_plan3(plan(0, agent_id=3))  # another neighbour's key: its own budget
+    monkeypatch.setattr(rt_mod, "time", time)
     ls_burst, plan_burst = rt_mod.INTAKE_BUDGET["lowstate"][1], rt_mod.INTAKE_BUDGET["plan"][1]
     r = agent.core.rejected_reasons
-    # what the wall clock refilled meanwhile (per_tick a ms) got through besides the burst
-    ls_refill, plan_refill = 3 * (t1 - t0) * 1e3 + 3, 1 * (t2 - t1) * 1e3 + 1
-    assert r["lowstate.rate"] >= 5000 - ls_burst - ls_refill and r["plan.rate"] >= 500 - plan_burst - plan_refill, r
+    assert r["lowstate.rate"] >= 5000 - ls_burst and r["plan.rate"] >= 500 - plan_burst, r
     assert set(r) == {"lowstate.rate", "plan.rate"}
     assert decoded.count("LowState") == 5000 - r["lowstate.rate"] and decoded.count("Plan") == 501 - r["plan.rate"]
     assert 3 in agent.core.team._nb and 0 in agent.core.team._nb[3].plans

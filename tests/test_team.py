@@ -104,7 +104,8 @@ def test_a_standing_row_of_four_stays_up(tmp_path):
 
 
 def test_the_status_counts_the_nmpc_steps_answered_with_the_fallback_plan():
-    """AgentStatus.nmpc_fallbacks: one per NMPC step whose plan is the fallback, none for the others."""
+    """AgentStatus.nmpc_fallbacks: one per NMPC step whose plan is the fallback, none for the others;
+    nmpc_fallback_reason: the latest fallback's time and the solver's first line, kept until the next."""
     import numpy as np
 
     from quadflock.agent.controller import PlanResult
@@ -122,7 +123,9 @@ def test_the_status_counts_the_nmpc_steps_answered_with_the_fallback_plan():
         statuses = [Plan.STATUS_OPTIMAL, Plan.STATUS_FALLBACK, Plan.STATUS_ACCEPTABLE, Plan.STATUS_FALLBACK]
 
         def plan(self, m, ctx=None):
-            return PlanResult(np.zeros((N + 1, 12)), np.zeros((N, 12)), self.statuses.pop(0), "fixed")
+            st = self.statuses.pop(0)
+            why = f"hpipm: return status 3 (at step {len(self.statuses)})\nsecond line" if st == Plan.STATUS_FALLBACK else ""
+            return PlanResult(np.zeros((N + 1, 12)), np.zeros((N, 12)), st, "fixed", message=why)
 
     core = AgentCore(1, robot, FixedStatuses(), np.zeros(3), ticks_per_step=10)
     m = Measurement(0, 0.0, np.zeros(12), np.zeros(12), np.ones(4, bool), np.zeros(3), np.array([1.0, 0, 0, 0]),
@@ -131,5 +134,7 @@ def test_the_status_counts_the_nmpc_steps_answered_with_the_fallback_plan():
     for k in range(4):
         m.tick, m.t = 10 * k, 0.01 * k
         core.plan(m)
-        seen.append(msgs.decode(core.status(m.t), "AgentStatus").nmpc_fallbacks)
-    assert seen == [0, 1, 1, 2]
+        st = msgs.decode(core.status(m.t), "AgentStatus")
+        seen.append((st.nmpc_fallbacks, st.nmpc_fallback_reason))
+    assert seen == [(0, ""), (1, "0.010 s: hpipm: return status 3 (at step 2)"),
+                    (1, "0.010 s: hpipm: return status 3 (at step 2)"), (2, "0.030 s: hpipm: return status 3 (at step 0)")]

@@ -40,6 +40,7 @@ class PlanResult:
     timed: bool = True  # False: no optimiser ran (placeholder), so no solve time is reported
     consensus_gain: float = 1.0  # the factor on the LJ weight w the NMPC used (consensus.goal_fade_m)
     accel_released: bool = False  # the NMPC solved this step without its acceleration bound (nmpc.accel_*)
+    message: str = ""  # the solver's word on this plan (a fallback's: why the solve failed)
 
 
 class Controller(Protocol):

@@ -411,7 +411,7 @@ class LocomotionController:
         with self._lock:
             self._packet = pk
         return PlanResult(pk.x, pk.u, pk.status, pk.solver, consensus_gain=pk.consensus_gain,
-                          accel_released=pk.accel_released)
+                          accel_released=pk.accel_released, message=pk.message)
 
     def command(self, m: Measurement) -> JointCommand:
         """The joint command of tick ``m.tick``: a WBC solve, or with ``wbc.hold_ticks`` = n > 1 the

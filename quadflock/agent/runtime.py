@@ -43,6 +43,7 @@ STATUS_EVERY = 100  # ticks: agent/<i>/status at 10 Hz
 RECEIVED_TOPICS = ("lowstate", "odom", "plan", "obstacles", "clock")
 OBSTACLES_MAX = 1000  # perceived obstacles one world/obstacles may carry (config.OBSTACLES_MAX)
 FINISH_GRACE_S = 1.0  # after the clock's "finished": exit once LowState has been silent this long
+FALLBACK_REASON_CHARS = 200  # AgentStatus.nmpc_fallback_reason: one line, at most this long
 # What one key may bring in (ratelimit.IntakeBudget: samples per tick of the agent's clock, a burst saved),
 # far above the genuine streams: LowState/Odom one a tick plus a resend, a plan every ticks_per_step ticks
 # per neighbour, the clock every few ticks (every 20 ms at the end), obstacles now and then. Beyond it a
@@ -101,6 +102,7 @@ class AgentCore:
         self.accel_releases = 0  # NMPC steps solved without the acceleration bound (AgentStatus.nmpc_accel_releases)
         self.nmpc_overruns = 0  # plans that took longer than nmpc.ts_s (AgentStatus.nmpc_overruns)
         self.nmpc_fallbacks = 0  # NMPC steps answered with the fallback plan (AgentStatus.nmpc_fallbacks)
+        self.nmpc_fallback_reason = ""  # the latest fallback's step time and why (AgentStatus.nmpc_fallback_reason)
         self._step_ms = robot.nmpc.ts_s * 1e3
         self._degraded_seen = (0, 0, 0)  # overruns, ticks past the horizon, skipped inputs at the last status
         self.safety = SafetyChecker(robot.safety.stop_max_tilt_rad)
@@ -144,7 +146,10 @@ class AgentCore:
         if r.timed and ms > self._step_ms:  # longer than the 100 Hz step it plans (realtime: a deadline missed)
             self.nmpc_overruns += 1
         self.placeholder_plan = not r.timed
-        self.nmpc_fallbacks += int(r.status) == self._Plan.STATUS_FALLBACK
+        if int(r.status) == self._Plan.STATUS_FALLBACK:
+            self.nmpc_fallbacks += 1
+            why = r.message.splitlines()[0] if r.message else "no reason given"
+            self.nmpc_fallback_reason = f"{m.t:.3f} s: {why}"[:FALLBACK_REASON_CHARS]
         self.last_plan = self._Plan(step=m.tick // self.ticks_per_step, sim_time=m.t, agent_id=self.id,
                                     horizon=r.x.shape[0] - 1, ts=self.robot.nmpc.ts_s, x=r.x.ravel(),
                                     u=r.u.ravel(), status=r.status, solver=r.solver, solve_ms=ms)
@@ -198,7 +203,8 @@ class AgentCore:
             wbc_fallbacks=int(getattr(self.controller, "wbc_failures", 0)),
             nmpc_accel_releases=self.accel_releases, nmpc_overruns=self.nmpc_overruns,
             wbc_stale_plan_ticks=int(getattr(self.controller, "stale_plan_ticks", 0)),
-            wbc_held_ticks=int(getattr(self.controller, "held_ticks", 0)), nmpc_fallbacks=self.nmpc_fallbacks)
+            wbc_held_ticks=int(getattr(self.controller, "held_ticks", 0)), nmpc_fallbacks=self.nmpc_fallbacks,
+            nmpc_fallback_reason=self.nmpc_fallback_reason)
         return msgs.encode(st, "AgentStatus")
 
 

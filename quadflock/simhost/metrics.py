@@ -303,6 +303,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "wbc_stale_plan_ticks": int(st.wbc_stale_plan_ticks) if st is not None else None,
             "wbc_held_ticks": int(st.wbc_held_ticks) if st is not None else None,
             "nmpc_fallbacks": int(st.nmpc_fallbacks) if st is not None else None,
+            "nmpc_fallback_reason": str(st.nmpc_fallback_reason) if st is not None else None,
         }
     collided = any(c["kind"] in ("robot-robot", "robot-obstacle") for c in m.collisions)
     goals_ok = all(tr.reached for tr in m.tracks.values() if tr.goal is not None)

@@ -25,3 +25,4 @@ uint32 nmpc_overruns            # plans (context, solve, packet) that took longe
 uint32 wbc_stale_plan_ticks     # WBC ticks commanded past the own plan's horizon (its last knot held: a late NMPC)
 uint32 wbc_held_ticks           # ticks answered with the previous WBC solve's command (wbc.hold_ticks > 1)
 uint32 nmpc_fallbacks           # NMPC steps whose plan is the fallback (the solve failed: the previous plan shifted)
+string nmpc_fallback_reason      # the latest fallback's plan time and the solver's reason, "<t> s: <why>" ("" : none yet)
