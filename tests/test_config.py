@@ -377,3 +377,17 @@ def test_up_refuses_a_bad_live_view_sink_before_starting(tmp_path):
     r = CliRunner().invoke(app, ["up", "--rerun", "bogus", "--runs", str(tmp_path / "runs")])
     assert r.exit_code == 2 and "--rerun" in r.output and r.output.strip().count("\n") == 0, r.output
     assert not (tmp_path / "runs").exists()
+
+
+def test_merge_overrides_lays_the_second_over_a_copy_of_the_first_field_by_field():
+    from quadflock.common.config import merge_overrides
+
+    base = {"consensus": {"w": 1e5, "eps": 1.0}, "deadlock": {"rule": "right_hand"}}
+    extra = {"consensus": {"w": 1e9}, "nmpc": {"solver": "ipopt"}}
+    got = merge_overrides(base, extra)
+    assert got == {"consensus": {"w": 1e9, "eps": 1.0}, "deadlock": {"rule": "right_hand"}, "nmpc": {"solver": "ipopt"}}
+    assert base == {"consensus": {"w": 1e5, "eps": 1.0}, "deadlock": {"rule": "right_hand"}}
+    assert extra == {"consensus": {"w": 1e9}, "nmpc": {"solver": "ipopt"}}
+    got["deadlock"]["rule"] = "none"
+    assert base["deadlock"]["rule"] == "right_hand"
+    assert merge_overrides(None, None) == {} and merge_overrides(None, extra) == extra

@@ -614,6 +614,15 @@ def load_robot(name_or_path: str | Path = "a1") -> RobotConfig:
     return robot
 
 
+def merge_overrides(base: dict[str, dict] | None, extra: dict[str, dict] | None) -> dict[str, dict]:
+    """Robot config overrides ``{section: {field: value}}``: ``extra``'s over a copy of ``base``'s,
+    field by field (``extra`` wins); neither is changed."""
+    merged = {k: dict(v) for k, v in (base or {}).items()}
+    for section, fields in (extra or {}).items():
+        merged.setdefault(section, {}).update(fields)
+    return merged
+
+
 def parse_override(text: str, where: str = "--set") -> tuple[str, str, Any]:
     """``SECTION.FIELD=VALUE`` (a robot config field; VALUE read as YAML: ``none`` is the string,
     ``null`` None, ``0.3`` a float, ``true`` a bool) -> (section, field, value), for a scenario's

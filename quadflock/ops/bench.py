@@ -327,12 +327,10 @@ def loop_scenario(scenario: Path | None, duration_s: float, robot_overrides: dic
     """bench loop's ScenarioConfig (named bench-loop) and the scenario's own name: ``scenario``
     (default the stand scenario) for ``duration_s``, with ``robot_overrides`` over its own; its robot
     config is resolved once here, so an undeclared deviation fails in one line before any process starts."""
-    from ..common.config import ScenarioConfig, load_scenario, parse, robot_for
+    from ..common.config import ScenarioConfig, load_scenario, merge_overrides, parse, robot_for
 
     base = load_scenario(scenario or CONFIG_DIR / "scenarios" / "stand.yaml")
-    over = {k: dict(v) for k, v in base.robot_overrides.items()}
-    for section, fields in (robot_overrides or {}).items():
-        over.setdefault(section, {}).update(fields)
+    over = merge_overrides(base.robot_overrides, robot_overrides)
     scn = parse({**base.model_dump(), "duration_s": duration_s, "name": "bench-loop", "robot_overrides": over},
                 ScenarioConfig, "bench")
     robot_for(scn)

@@ -204,12 +204,12 @@ def _preset(scn: ScenarioConfig, preset: Optional[str], quiet: bool) -> Scenario
 def _sets(overrides: list[str], into: dict | None = None) -> dict[str, dict]:
     """``--set SECTION.FIELD=VALUE`` options folded into ``{section: {field: value}}`` (over a copy
     of ``into``; the last of a field wins)."""
-    from ..common.config import parse_override
+    from ..common.config import merge_overrides, parse_override
 
-    merged = {k: dict(v) for k, v in (into or {}).items()}
+    sets: dict[str, dict] = {}
     for section, field, value in (parse_override(o) for o in overrides):
-        merged.setdefault(section, {})[field] = value
-    return merged
+        sets.setdefault(section, {})[field] = value
+    return merge_overrides(into, sets)
 
 
 def _with_sets(scn: ScenarioConfig, overrides: list[str]) -> ScenarioConfig:

@@ -317,7 +317,7 @@ def _episode(seed: int, controller: str, spec: EvalSpec, ep: Path, keep: bool, t
 def episode_scenario(seed: int, controller: str, spec: EvalSpec):
     """The ScenarioConfig of episode (seed, controller): the seed's world, the controller, and
     the eval's preset and robot config overrides."""
-    from ..common.config import with_preset
+    from ..common.config import merge_overrides, with_preset
     from .worlds import world
 
     scn = world(spec.family, seed, agents=spec.agents, obstacles=spec.obstacles, terrain=spec.terrain,
@@ -325,10 +325,7 @@ def episode_scenario(seed: int, controller: str, spec: EvalSpec):
     scn = with_preset(scn, spec.preset)
     if not spec.robot_overrides:
         return scn
-    merged = {k: dict(v) for k, v in scn.robot_overrides.items()}
-    for section, fields in spec.overrides().items():
-        merged[section] = {**merged.get(section, {}), **fields}
-    return scn.model_copy(update={"robot_overrides": merged})
+    return scn.model_copy(update={"robot_overrides": merge_overrides(scn.robot_overrides, spec.overrides())})
 
 
 def _job(args: tuple) -> dict[str, Any]:
