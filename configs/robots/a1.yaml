@@ -78,7 +78,11 @@ deviations:
     needs more (a hard stop before a neighbour) the step is solved without it (docs/notes/nmpc.md).
   nmpc.accel_lat_max_mps2: >-
     The sideways half of the same bound (nmpc.accel_lon_max_mps2's reason): the lurches that
-    tipped the squeezed robots were lateral.
+    tipped the squeezed robots were lateral. 3 m/s^2, not 6: at crowded goals a robot pressed
+    between two neighbours answered at the 6 + 6 box's corner (8.5 m/s^2), moved its trotting
+    pair's load onto one foot and rolled over (four agents, corridor seeds 4, 13, 19 at 64a1491).
+    At 3 the 20-world four-agent sweep walks 18 / 20 against 15 / 20 (docs/notes/lateral.md,
+    "Falls at crowded goals"; docs/results/eval-4x20-seed0-lat3/).
   contact.nmpc_cone: >-
     Ours from the start: the box |f_x|, |f_y| <= mu f_z (the usual linearised FC, around the
     circle) keeps every cone row of the RTI's QP linear and exact. The paper's friction cone
@@ -192,7 +196,7 @@ nmpc:
   hpipm_inf: 1.0e4         # finite stand-in for infinite bounds (CasADi's 1e8 stalls HPIPM)
   hpipm_min_resolve: true  # min-form HOCBF: re-linearise once when the nearest branch switched (psi_2 to -1.8e-3 without, -2e-5 with)
   accel_lon_max_mps2: 6.0  # paper: no bound. Deviation: |sum f_x| / m in the trunk frame of x0's yaw, every stage (accel/lon)
-  accel_lat_max_mps2: 6.0  # paper: no bound. Deviation: |sum f_y| / m likewise (accel/lat); see deviations
+  accel_lat_max_mps2: 3.0  # paper: no bound. Deviation: |sum f_y| / m likewise (accel/lat), half the lon bound; see deviations
 contact:                   # the friction cone of paper eq. 14's FC, read by the NMPC and the WBC (common/contact.py)
   mu: 0.6                  # paper: not given
   fz_max_n: 250.0          # paper: not given
