@@ -261,6 +261,19 @@ def test_simhost_status_counters_bounded_by_its_clock():
     assert host.agent_status[2].deadline_misses == 1020 and 2 not in host._final_status
 
 
+def test_simhost_status_text_fields_are_bounded_in_length():
+    """A well-formed status whose fallback reason (or note) is 10 000 characters long is refused as
+    bounds, undecoded into summary.json; one at the limit is taken."""
+    from quadflock.common.plausibility import STATUS_TEXT_CHARS
+
+    host, on = _status_host()
+    on(K.status(2), _status(2, nmpc_fallback_reason="x" * STATUS_TEXT_CHARS))
+    assert host.rejected_status == 0 and len(host.agent_status[2].nmpc_fallback_reason) == STATUS_TEXT_CHARS
+    on(K.status(2), _status(2, mode="final", nmpc_fallback_reason="0.010 s: " + "y" * 10_000))
+    on(K.status(2), _status(2, mode="final", note="z" * 10_000))
+    assert host.rejected_status_reasons == {"bounds": 2} and 2 not in host._final_status
+
+
 def test_shim_refuses_wrong_length_undecoded_and_caps_each_tick():
     from quadflock.simhost.shim import LOWCMD_BYTES, LOWCMD_PER_TICK, RobotShim
 

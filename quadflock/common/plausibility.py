@@ -135,12 +135,16 @@ def check_id(got: int, expected: int, what: str) -> None:
 STATUS_TICK_COUNTS = ("deadline_misses", "wbc_fallbacks", "wbc_stale_plan_ticks", "wbc_held_ticks")
 STATUS_STEP_COUNTS = ("nmpc_timeouts", "nmpc_accel_releases", "nmpc_overruns", "worst_plan_age_steps",
                       "nmpc_fallbacks")
+# AgentStatus text fields, each at most STATUS_TEXT_CHARS long (they end in summary.json)
+STATUS_TEXTS = ("mode", "controller", "note", "rejected_reasons", "nmpc_fallback_reason")
+STATUS_TEXT_CHARS = 4096
 
 
 def check_status_counts(st, ticks: int, ticks_per_step: int) -> None:
     """An AgentStatus's counters against the receiver's clock: with ``ticks`` ticks run (plus
     SLACK_TICKS of lead), an agent cannot have counted more WBC ticks (nor more NMPC steps) than
-    that; timing statistics are ordered (median <= p95 <= p99 <= max) and count no more samples.
+    that; timing statistics are ordered (median <= p95 <= p99 <= max) and count no more samples;
+    text fields (STATUS_TEXTS) are at most STATUS_TEXT_CHARS long.
     The rejection counters are not bounded (a flood of forged messages counts as it comes)."""
     n_ticks = int(ticks) + SLACK_TICKS
     n_steps = n_ticks // max(int(ticks_per_step), 1) + 1
@@ -149,6 +153,10 @@ def check_status_counts(st, ticks: int, ticks_per_step: int) -> None:
             v = int(getattr(st, name))
             if v > bound:
                 raise Implausible(f"bounds: AgentStatus.{name} {v} > {bound} at tick {ticks}")
+    for name in STATUS_TEXTS:
+        n = len(str(getattr(st, name)))
+        if n > STATUS_TEXT_CHARS:
+            raise Implausible(f"bounds: AgentStatus.{name} is {n} characters > {STATUS_TEXT_CHARS}")
     for name, bound in (("wbc_tick_ms", n_ticks), ("nmpc_solve_ms", n_steps)):
         t = getattr(st, name)
         if int(t.count) > bound:
