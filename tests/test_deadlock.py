@@ -13,9 +13,10 @@ NO_OBS = np.zeros((0, 3))
 PROP = settings(max_examples=200, deadline=None, derandomize=True)
 
 
-def bias(p, v, nb=(), nbv=(), obs=NO_OBS, o_range=O_RANGE):
+def bias(p, v, nb=(), nbv=(), obs=NO_OBS, o_range=O_RANGE, closing="relative"):
     return right_hand_bias(np.asarray(p, float), np.asarray(v, float), np.asarray(nb, float).reshape(-1, 2),
-                           np.asarray(nbv, float).reshape(-1, 2), obs, D_TH, SPEED, RANGE, CLOSING, o_range)
+                           np.asarray(nbv, float).reshape(-1, 2), obs, D_TH, SPEED, RANGE, CLOSING, o_range,
+                           closing)
 
 
 coord = st.floats(-3, 3, allow_nan=False)
@@ -24,7 +25,8 @@ vel = st.floats(-0.6, 0.6, allow_nan=False)
 
 @PROP
 @given(p=st.tuples(coord, coord), q=st.tuples(coord, coord), v1=st.tuples(vel, vel), v2=st.tuples(vel, vel))
-def test_two_agents_always_turn_the_same_way_round_each_other(p, q, v1, v2):
+@pytest.mark.parametrize("closing", ["own", "relative"])
+def test_two_agents_always_turn_the_same_way_round_each_other(closing, p, q, v1, v2):
     """Each bias is tangential to the line of sight (it never closes the distance) and the
     pair's relative bias turns them counter-clockwise round each other (each keeps to its
     right, as on a right-hand-traffic roundabout): no symmetric standoff."""
@@ -32,7 +34,7 @@ def test_two_agents_always_turn_the_same_way_round_each_other(p, q, v1, v2):
     d = np.hypot(*(q - p))
     if d < 1e-3:
         return
-    b1, b2 = bias(p, v1, [q], [v2]), bias(q, v2, [p], [v1])
+    b1, b2 = bias(p, v1, [q], [v2], closing=closing), bias(q, v2, [p], [v1], closing=closing)
     e = (q - p) / d
     assert abs(b1 @ e) < 1e-12 and abs(b2 @ e) < 1e-12
     assert np.hypot(*b1) <= SPEED + 1e-12 and np.hypot(*b2) <= SPEED + 1e-12
@@ -69,6 +71,26 @@ def test_walking_beside_a_neighbour_or_away_from_it_is_not_bent():
     np.testing.assert_array_equal(bias([0, 0], [0.5, 0], [[0, 0.9]], [[0.5, 0]]), 0.0)
     np.testing.assert_array_equal(bias([0, 0], [-0.5, 0], [[0.8, 0]], [[0.0, 0]]), 0.0)
     np.testing.assert_array_equal(bias([0, 0], [0.0, 0], [[0.8, 0.0]], [[0.0, 0.5]]), 0.0)
+
+
+def test_a_robot_standing_at_its_goal_is_not_bent_by_a_neighbour_coming_up_behind_it():
+    """Own closing: only the robot whose reference drives into the other turns; the one standing
+    at its goal keeps its place. With the pair's relative closing the standing robot is bent to
+    the right of its line of sight to the newcomer, across the newcomer's lane (four agents,
+    seed 9: the two met again crossed at the goal line)."""
+    stander, newcomer = np.array([10.1, 0.8]), np.array([9.3, 0.75])
+    v_new = np.array([0.4, 0.1])
+    np.testing.assert_array_equal(bias(stander, [0.0, 0.0], [newcomer], [v_new], closing="own"), 0.0)
+    old = bias(stander, [0.0, 0.0], [newcomer], [v_new], closing="relative")
+    assert old[1] > 0.1  # into the newcomer's side
+    b_new = bias(newcomer, v_new, [stander], [[0.0, 0.0]], closing="own")
+    np.testing.assert_allclose(b_new, bias(newcomer, v_new, [stander], [[0.0, 0.0]], closing="relative"))
+    assert b_new[1] < -0.1  # the newcomer still turns to its right
+
+
+def test_closing_must_be_own_or_relative():
+    with pytest.raises(ValueError, match="closing 'pair'"):
+        bias([0, 0], [0.5, 0], [[1.0, 0]], [[0, 0]], closing="pair")
 
 
 def test_full_weight_at_d_th_and_full_closing():

@@ -16,6 +16,12 @@ is a tie-breaking perturbation tangential to the line of sight. Here it bends th
   way round; its right when dead ahead);
 * the weight is ``clip((range - d) / (range - d_th)) * clip(closing / closing_mps)``, so an
   agent walking beside another (no closing) is not bent, and the bend is full at d_th;
+* ``closing`` is the pair's approach (``closing="relative"``: the reference's velocity against
+  j's predicted one), or the agent's OWN reference's speed toward j (``"own"``): with the
+  relative speed a robot standing at its goal is bent by a neighbour coming up behind it, and
+  the pair's roundabout can swap their lanes so that they meet again crossed at the goal line
+  (docs/notes/reference.md, "Arrival in a crowd"); with its own, only the robot whose reference
+  drives into j turns;
 * the velocities integrate into an offset of the reference (``ReferenceOffset``), which
   returns once clear: the agent comes back to its own line (or plan) after passing.
 
@@ -34,11 +40,16 @@ def _clip01(x: float) -> float:
 
 def right_hand_bias(p: np.ndarray, v_ref: np.ndarray, nb_xy: np.ndarray, nb_v: np.ndarray,
                     obstacles: np.ndarray, d_th: float, speed: float, range_m: float,
-                    closing_mps: float, obstacle_range_m: float | None = None) -> np.ndarray:
+                    closing_mps: float, obstacle_range_m: float | None = None,
+                    closing: str = "relative") -> np.ndarray:
     """(2,) tangential reference velocity for an agent at ``p`` whose reference moves at
     ``v_ref``; neighbours at ``nb_xy`` (K, 2) moving at ``nb_v`` (K, 2); obstacles (L, 3)
     x, y, radius, bent round from ``obstacle_range_m`` of their surface (None: not at all).
-    Its norm is at most ``speed``."""
+    ``closing``: "own" (the reference's speed toward a neighbour) or "relative" (against the
+    neighbour's). Its norm is at most ``speed``."""
+    if closing not in ("own", "relative"):
+        raise ValueError(f"right_hand_bias: closing {closing!r}, expected 'own' or 'relative'")
+    relative = closing == "relative"
     p = np.asarray(p, float)
     v_ref = np.asarray(v_ref, float)
     span = max(range_m - d_th, 1e-6)
@@ -48,7 +59,8 @@ def right_hand_bias(p: np.ndarray, v_ref: np.ndarray, nb_xy: np.ndarray, nb_v: n
         if d >= range_m or d < 1e-9:
             continue
         e = (q - p) / d
-        w = _clip01((range_m - d) / span) * _clip01(float((v_ref - vq) @ e) / closing_mps)
+        vc = v_ref - vq if relative else v_ref
+        w = _clip01((range_m - d) / span) * _clip01(float(vc @ e) / closing_mps)
         bias += speed * w * np.array([e[1], -e[0]])  # the line of sight turned to the right
     if obstacle_range_m is not None:
         o_span = max(obstacle_range_m - d_th, 1e-6)

@@ -214,6 +214,10 @@ class DeadlockCfg(_Strict):
     range_m: Pos = 1.3  # COM distance to a neighbour where the bend starts
     obstacle_range_m: Pos = 0.9  # distance to an obstacle's surface where it starts (the planner's paths keep d_th + margin)
     closing_mps: Pos = 0.2  # the reference's approach speed at which the weight is full
+    # whose approach weighs a neighbour's bend: "relative", the reference's velocity against j's
+    # predicted one (a robot standing at its goal turns too when a neighbour comes up behind it);
+    # "own", the agent's reference's speed toward j alone (only the robot that drives into j turns)
+    closing: Literal["relative", "own"] = "relative"
     return_mps: Pos = 0.15  # once clear, the offset returns at most this fast
     max_offset_m: Pos = 1.5
     obstacles: bool = True  # also bend round obstacles the reference drives into
