@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from quadflock.agent.command import PlannedReference
+from quadflock.agent.command import CommandReference, PlannedReference
 from quadflock.common.config import RobotConfig, ScenarioConfig
 from quadflock.planner import PlannerParams, plan_scenario
 
@@ -48,6 +48,27 @@ def test_clock_holds_for_a_robot_that_falls_behind(straight_plan):
     x0[:2] = straight_plan.reference(1, 0.5 * t, 1)[0, :2]
     lead = ref.lead(tau, x0)
     assert lead <= ref.max_lead_m + 0.5 * 0.01 + 1e-9
+
+
+def test_finished_once_the_plans_clock_reaches_its_end_wherever_the_robot_is(straight_plan):
+    """``finished`` (what deadlock.closing=own_after_plan reads): false while the plan's clock
+    runs, true from its end on, also for a robot pushed off its goal (then ``active`` again)."""
+    ref = PlannedReference(straight_plan, 1, 0.3, 0.0, max_lead_m=None)
+    end = straight_plan.end_time(1)
+    x0 = np.zeros(12)
+    ref.horizon(0.0, x0, 10, 0.01)
+    assert not ref.finished(0.0)
+    x0[:2] = straight_plan.reference(1, end, 1)[0, :2] + np.array([0.0, 0.5])  # pushed 0.5 m aside
+    ref.horizon(end + 1.0, x0, 10, 0.01)
+    assert ref.finished(end + 1.0) and ref.active(end + 1.0)
+
+
+def test_a_velocity_command_is_finished_at_its_goal_or_when_it_commands_nothing():
+    walk = CommandReference(np.array([0.5, 0.0]), 0.0, 0.0, 0.3, goal=np.array([2.0, 0.0]))
+    assert not walk.finished(1.0)
+    walk._done = True  # what horizon() sets at the goal
+    assert walk.finished(1.0)
+    assert CommandReference(np.zeros(2), 0.0, 0.0, 0.3).finished(0.0)
 
 
 def test_no_hold_without_max_lead(straight_plan):

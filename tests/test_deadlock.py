@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from quadflock.agent.deadlock import ReferenceOffset, right_hand_bias
+from quadflock.agent.deadlock import ReferenceOffset, closing_for, right_hand_bias
 
 D_TH, SPEED, RANGE, CLOSING, O_RANGE = 0.6, 0.25, 1.3, 0.2, 0.9
 NO_OBS = np.zeros((0, 3))
@@ -86,6 +86,12 @@ def test_a_robot_standing_at_its_goal_is_not_bent_by_a_neighbour_coming_up_behin
     b_new = bias(newcomer, v_new, [stander], [[0.0, 0.0]], closing="own")
     np.testing.assert_allclose(b_new, bias(newcomer, v_new, [stander], [[0.0, 0.0]], closing="relative"))
     assert b_new[1] < -0.1  # the newcomer still turns to its right
+
+
+def test_own_after_plan_is_relative_while_the_plan_runs_and_own_after_it():
+    assert [closing_for("own_after_plan", f) for f in (False, True)] == ["relative", "own"]
+    assert [closing_for(c, True) for c in ("relative", "own")] == ["relative", "own"]
+    assert [closing_for(c, False) for c in ("relative", "own")] == ["relative", "own"]
 
 
 def test_closing_must_be_own_or_relative():

@@ -102,6 +102,11 @@ class CommandReference:
     def velocity_world(self, t: float) -> np.ndarray:
         return self.v_world if self.active(t) else np.zeros(2)
 
+    def finished(self, t: float) -> bool:
+        """The command has come to its end (its goal reached, or no motion commanded), wherever
+        the robot is now."""
+        return self._done or not self.moving
+
     def nominal_xy(self, t: float) -> None:
         """A velocity command has no schedule to its goal (its anchor slides with the robot)."""
         return None
@@ -192,6 +197,10 @@ class PlannedReference:
 
     def velocity_world(self, t: float) -> np.ndarray:
         return self.plan.reference(self.agent_id, self._clock(t), 1)[0, 3:5].copy()
+
+    def finished(self, t: float) -> bool:
+        """The plan's clock has reached the plan's end (the goal is held), wherever the robot is now."""
+        return self._clock(t) >= self.plan.end_time(self.agent_id)
 
     def yaw_rate(self, t: float) -> float:
         return float(self.plan.reference(self.agent_id, self._clock(t), 1)[0, 11])

@@ -21,7 +21,8 @@ is a tie-breaking perturbation tangential to the line of sight. Here it bends th
   relative speed a robot standing at its goal is bent by a neighbour coming up behind it, and
   the pair's roundabout can swap their lanes so that they meet again crossed at the goal line
   (docs/notes/reference.md, "Arrival in a crowd"); with its own, only the robot whose reference
-  drives into j turns;
+  drives into j turns; ``"own_after_plan"`` (``closing_for``) is the relative rule while the
+  agent's plan runs and its own once the plan has ended;
 * the velocities integrate into an offset of the reference (``ReferenceOffset``), which
   returns once clear: the agent comes back to its own line (or plan) after passing.
 
@@ -76,6 +77,16 @@ def right_hand_bias(p: np.ndarray, v_ref: np.ndarray, nb_xy: np.ndarray, nb_v: n
             bias += speed * w * t
     n = math.hypot(bias[0], bias[1])
     return bias * (speed / n) if n > speed else bias
+
+
+def closing_for(closing: str, plan_finished: bool) -> str:
+    """The ``closing`` that ``right_hand_bias`` uses this step for the config's
+    ``deadlock.closing``: "own_after_plan" is "relative" while the agent's plan (or command)
+    runs and "own" once it has ended, so a robot standing at its goal is bent by no neighbour
+    (its own reference no longer moves) and a newcomer goes round it."""
+    if closing == "own_after_plan":
+        return "own" if plan_finished else "relative"
+    return closing
 
 
 class ReferenceOffset:

@@ -43,7 +43,7 @@ from . import slots
 from .command import ARRIVE_M, CommandReference, PlannedReference, approach
 from .cbf import body_margin
 from .controller import JointCommand, PlanContext, PlanResult
-from .deadlock import ReferenceOffset, right_hand_bias
+from .deadlock import ReferenceOffset, closing_for, right_hand_bias
 from .gait import STUB_FOOTHOLD_M, GaitScheduler, TouchDown, blocked, measured_schedule, stubbed, touching
 from . import wbc_tasks as T
 from .nmpc import FALLBACK, MAX_ITER, Nmpc
@@ -229,7 +229,8 @@ class LocomotionPlanner:
                              for e in nb]).reshape(-1, 2)
             bias[:] = right_hand_bias(x0[:2], cmd.velocity_world(t), nb_xy, nb_v, ctx.obstacles, self.d_th,
                                       dl.speed_mps, dl.range_m, dl.closing_mps,
-                                      dl.obstacle_range_m if dl.obstacles else None, dl.closing)
+                                      dl.obstacle_range_m if dl.obstacles else None,
+                                      closing_for(dl.closing, cmd.finished(t)))
         off = self.offset.step(bias, self.ts)
         if not off.any():
             x_ref = cmd.horizon(t, x0, self.N, self.ts, ground=self._ground or 0.0)

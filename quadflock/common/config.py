@@ -216,8 +216,10 @@ class DeadlockCfg(_Strict):
     closing_mps: Pos = 0.2  # the reference's approach speed at which the weight is full
     # whose approach weighs a neighbour's bend: "relative", the reference's velocity against j's
     # predicted one (a robot standing at its goal turns too when a neighbour comes up behind it);
-    # "own", the agent's reference's speed toward j alone (only the robot that drives into j turns)
-    closing: Literal["relative", "own"] = "relative"
+    # "own", the agent's reference's speed toward j alone (only the robot that drives into j turns);
+    # "own_after_plan", relative while the plan (command) runs, own once it has ended: a robot
+    # whose plan has ended keeps its place and the newcomer goes round it
+    closing: Literal["relative", "own", "own_after_plan"] = "relative"
     return_mps: Pos = 0.15  # once clear, the offset returns at most this fast
     max_offset_m: Pos = 1.5
     obstacles: bool = True  # also bend round obstacles the reference drives into
