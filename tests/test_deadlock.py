@@ -13,10 +13,10 @@ NO_OBS = np.zeros((0, 3))
 PROP = settings(max_examples=200, deadline=None, derandomize=True)
 
 
-def bias(p, v, nb=(), nbv=(), obs=NO_OBS, o_range=O_RANGE, closing="relative"):
+def bias(p, v, nb=(), nbv=(), obs=NO_OBS, o_range=O_RANGE, closing="relative", still_mps=None):
     return right_hand_bias(np.asarray(p, float), np.asarray(v, float), np.asarray(nb, float).reshape(-1, 2),
                            np.asarray(nbv, float).reshape(-1, 2), obs, D_TH, SPEED, RANGE, CLOSING, o_range,
-                           closing)
+                           closing, still_mps)
 
 
 coord = st.floats(-3, 3, allow_nan=False)
@@ -92,6 +92,22 @@ def test_own_after_plan_is_relative_while_the_plan_runs_and_own_after_it():
     assert [closing_for("own_after_plan", f) for f in (False, True)] == ["relative", "own"]
     assert [closing_for(c, True) for c in ("relative", "own")] == ["relative", "own"]
     assert [closing_for(c, False) for c in ("relative", "own")] == ["relative", "own"]
+
+
+def test_a_standing_neighbour_is_passed_on_the_side_the_reference_already_passes_it():
+    """still_mps: a newcomer whose way to its goal passes left of a robot standing at its own goal
+    goes round it on the left, not the long way round to the right (four agents, seed 7: the
+    right-hand side took robot 3 1.3 m off toward the far side and it timed out)."""
+    newcomer, v = np.array([9.25, -1.82]), np.array([0.3, 0.4])  # heading up-right, to its goal above
+    stander = np.array([10.09, -1.47])
+    right = bias(newcomer, v, [stander], [[0.0, 0.0]])
+    assert right[1] < -0.1  # the plain rule: to its right, below the stander
+    left = bias(newcomer, v, [stander], [[0.0, 0.0]], still_mps=0.1)
+    np.testing.assert_allclose(left, -right)  # the same weight, the side it already passes on
+    moving = bias(newcomer, v, [stander], [[0.3, 0.0]], still_mps=0.1)
+    np.testing.assert_allclose(moving, bias(newcomer, v, [stander], [[0.3, 0.0]]))  # a walker: the roundabout
+    ahead = bias([0, 0], [0.5, 0], [[1.0, 0.0]], [[0.0, 0.0]], still_mps=0.1)
+    assert ahead[1] < 0  # dead ahead: its right, as for an obstacle
 
 
 def test_closing_must_be_own_or_relative():

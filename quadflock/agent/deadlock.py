@@ -13,7 +13,10 @@ is a tie-breaking perturbation tangential to the line of sight. Here it bends th
   line of sight: every agent turns the same way round the others, so two agents circle each
   other like a roundabout and one passes in front of the other;
 * an obstacle does the same, but to the side the reference already passes it on (the shorter
-  way round; its right when dead ahead);
+  way round; its right when dead ahead); so does a neighbour that stands (its predicted speed
+  below ``still_mps``, when given): a robot standing at its goal does not circle, so the
+  roundabout's shared sense is not needed, and the right-hand side sent a newcomer the long way
+  round it, away from its own goal (docs/notes/reference.md, "Arrival in a crowd");
 * the weight is ``clip((range - d) / (range - d_th)) * clip(closing / closing_mps)``, so an
   agent walking beside another (no closing) is not bent, and the bend is full at d_th;
 * ``closing`` is the pair's approach (``closing="relative"``: the reference's velocity against
@@ -42,12 +45,13 @@ def _clip01(x: float) -> float:
 def right_hand_bias(p: np.ndarray, v_ref: np.ndarray, nb_xy: np.ndarray, nb_v: np.ndarray,
                     obstacles: np.ndarray, d_th: float, speed: float, range_m: float,
                     closing_mps: float, obstacle_range_m: float | None = None,
-                    closing: str = "relative") -> np.ndarray:
+                    closing: str = "relative", still_mps: float | None = None) -> np.ndarray:
     """(2,) tangential reference velocity for an agent at ``p`` whose reference moves at
     ``v_ref``; neighbours at ``nb_xy`` (K, 2) moving at ``nb_v`` (K, 2); obstacles (L, 3)
     x, y, radius, bent round from ``obstacle_range_m`` of their surface (None: not at all).
     ``closing``: "own" (the reference's speed toward a neighbour) or "relative" (against the
-    neighbour's). Its norm is at most ``speed``."""
+    neighbour's). A neighbour slower than ``still_mps`` (None: none) is passed on the side the
+    reference already passes it, as an obstacle. Its norm is at most ``speed``."""
     if closing not in ("own", "relative"):
         raise ValueError(f"right_hand_bias: closing {closing!r}, expected 'own' or 'relative'")
     relative = closing == "relative"
@@ -62,7 +66,10 @@ def right_hand_bias(p: np.ndarray, v_ref: np.ndarray, nb_xy: np.ndarray, nb_v: n
         e = (q - p) / d
         vc = v_ref - vq if relative else v_ref
         w = _clip01((range_m - d) / span) * _clip01(float(vc @ e) / closing_mps)
-        bias += speed * w * np.array([e[1], -e[0]])  # the line of sight turned to the right
+        right = np.array([e[1], -e[0]])  # the line of sight turned to the right
+        if still_mps is not None and math.hypot(vq[0], vq[1]) < still_mps and float(v_ref @ right) < 0.0:
+            right = -right  # a standing neighbour: the side the reference already passes it on
+        bias += speed * w * right
     if obstacle_range_m is not None:
         o_span = max(obstacle_range_m - d_th, 1e-6)
         for ox, oy, r in np.asarray(obstacles, float).reshape(-1, 3):

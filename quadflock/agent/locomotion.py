@@ -230,7 +230,7 @@ class LocomotionPlanner:
             bias[:] = right_hand_bias(x0[:2], cmd.velocity_world(t), nb_xy, nb_v, ctx.obstacles, self.d_th,
                                       dl.speed_mps, dl.range_m, dl.closing_mps,
                                       dl.obstacle_range_m if dl.obstacles else None,
-                                      closing_for(dl.closing, cmd.finished(t)))
+                                      closing_for(dl.closing, cmd.finished(t)), dl.still_mps)
         off = self.offset.step(bias, self.ts)
         if not off.any():
             x_ref = cmd.horizon(t, x0, self.N, self.ts, ground=self._ground or 0.0)

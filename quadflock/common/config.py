@@ -220,6 +220,9 @@ class DeadlockCfg(_Strict):
     # "own_after_plan", relative while the plan (command) runs, own once it has ended: a robot
     # whose plan has ended keeps its place and the newcomer goes round it
     closing: Literal["relative", "own", "own_after_plan"] = "relative"
+    # a neighbour whose predicted speed is below this is passed like an obstacle, on the side the
+    # reference already passes it (None: every neighbour to the agent's right)
+    still_mps: NonNeg | None = None
     return_mps: Pos = 0.15  # once clear, the offset returns at most this fast
     max_offset_m: Pos = 1.5
     obstacles: bool = True  # also bend round obstacles the reference drives into
