@@ -501,18 +501,6 @@ def _accel_bound(robot, lon, lat):
         update={"accel_lon_max_mps2": lon, "accel_lat_max_mps2": lat})})
 
 
-def test_a_release_bound_widens_the_acceleration_rows_instead_of_removing_them(robot, srb):
-    """nmpc.accel_release_mps2 (ours; None by default): the released solve's rows keep that wider
-    bound on each axis (an axis already wider keeps its own); None: rows that never bind."""
-    cfg = _accel_bound(robot, 6.0, 3.0)
-    wide = cfg.model_copy(update={"nmpc": cfg.nmpc.model_copy(update={"accel_release_mps2": 5.0})})
-    m = Nmpc(wide, srb, solver="ipopt")
-    np.testing.assert_array_equal(m.problem.accel_bound(), [6.0, 3.0])
-    np.testing.assert_array_equal(m.problem.accel_bound(released=True), [6.0, 5.0])
-    free = Nmpc(cfg, srb, solver="ipopt").problem.accel_bound(released=True)
-    assert (free > 50.0).all()  # 16 mu fz_max / m: never binds
-
-
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_acceleration_bound_yields_to_the_hocbf(solver, robot, srb):
     """A neighbour 0.75 m ahead closing at 1 m/s: stopping in time needs more than 2 m/s^2, so with

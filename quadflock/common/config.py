@@ -125,9 +125,6 @@ class NmpcCfg(_Strict):
     # named constraints accel/lon and accel/lat, both solvers (docs/notes/lateral.md)
     accel_lon_max_mps2: Pos | None = None
     accel_lat_max_mps2: Pos | None = None
-    # ours: when the HOCBF needs more than the acceleration bound, the released solve keeps this
-    # wider bound on each axis (None: released means no bound at all)
-    accel_release_mps2: Pos | None = None
 
     @model_validator(mode="before")
     @classmethod

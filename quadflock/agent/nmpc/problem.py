@@ -134,11 +134,8 @@ class SrbOcp:
         ``released`` (the bound yields to the HOCBF: ``Nmpc.solve``), twice the most any force plan
         inside the cone's box can reach (|a_lon|, |a_lat| <= 4 (|f_x| + |f_y|) / m <= 8 mu fz_max / m):
         a row that never binds, scaled like the others (an RTI QP with 1e4 there needed more HPIPM
-        iterations than one without the rows). With ``nmpc.accel_release_mps2`` set, the released
-        rows keep that wider bound instead (each axis at least its own bound)."""
+        iterations than one without the rows)."""
         if released:
-            if self.cfg.accel_release_mps2 is not None:  # a wider bound, not none (ours)
-                return np.maximum(np.array(list(self.accel_max.values()), dtype=float), self.cfg.accel_release_mps2)
             return np.full(len(self.accel_max), 2.0 * 8.0 * self.cone.mu * self.cone.fz_max / self.model.mass)
         return np.array(list(self.accel_max.values()), dtype=float)
 
