@@ -258,6 +258,10 @@ deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how n
   range_m: 1.3             # ours: COM distance to a neighbour where the bend starts (d_th + 0.7 m)
   obstacle_range_m: 0.9    # ours: distance to an obstacle's surface where it starts (planner paths keep d_th + margin)
   closing_mps: 0.2         # ours: the reference's approach speed at which the weight is full
+  closing: relative        # ours: whose approach weighs a neighbour's bend: relative (the pair's), own, or
+                           # own_after_plan (the pair's until the agent's plan ends); tried on the four-agent
+                           # worlds, neither beats relative yet (docs/notes/reference.md, "Arrival in a crowd")
+  still_mps: null          # ours: a neighbour slower than this is passed like an obstacle (null: all to the right)
   return_mps: 0.15         # ours: once clear, the offset returns at most this fast
   max_offset_m: 1.5
   obstacles: true
