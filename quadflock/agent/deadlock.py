@@ -42,6 +42,12 @@ def _clip01(x: float) -> float:
     return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
 
 
+def _side_passed(v_ref: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """``right`` or its opposite: the side a reference moving at ``v_ref`` already passes on
+    (right when dead ahead)."""
+    return right if float(v_ref @ right) >= 0.0 else -right
+
+
 def right_hand_bias(p: np.ndarray, v_ref: np.ndarray, nb_xy: np.ndarray, nb_v: np.ndarray,
                     obstacles: np.ndarray, d_th: float, speed: float, range_m: float,
                     closing_mps: float, obstacle_range_m: float | None = None,
@@ -67,8 +73,8 @@ def right_hand_bias(p: np.ndarray, v_ref: np.ndarray, nb_xy: np.ndarray, nb_v: n
         vc = v_ref - vq if relative else v_ref
         w = _clip01((range_m - d) / span) * _clip01(float(vc @ e) / closing_mps)
         right = np.array([e[1], -e[0]])  # the line of sight turned to the right
-        if still_mps is not None and math.hypot(vq[0], vq[1]) < still_mps and float(v_ref @ right) < 0.0:
-            right = -right  # a standing neighbour: the side the reference already passes it on
+        if still_mps is not None and math.hypot(vq[0], vq[1]) < still_mps:
+            right = _side_passed(v_ref, right)  # a standing neighbour: passed as an obstacle
         bias += speed * w * right
     if obstacle_range_m is not None:
         o_span = max(obstacle_range_m - d_th, 1e-6)
@@ -79,7 +85,7 @@ def right_hand_bias(p: np.ndarray, v_ref: np.ndarray, nb_xy: np.ndarray, nb_v: n
                 continue
             e = np.array([ox - p[0], oy - p[1]]) / c
             right = np.array([e[1], -e[0]])
-            t = right if float(v_ref @ right) >= 0.0 else -right  # the side it already passes on
+            t = _side_passed(v_ref, right)
             w = _clip01((obstacle_range_m - d) / o_span) * _clip01(float(v_ref @ e) / closing_mps)
             bias += speed * w * t
     n = math.hypot(bias[0], bias[1])
