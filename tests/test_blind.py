@@ -73,6 +73,59 @@ def test_measured_schedule_early_leg_in_contact_until_its_stance_late_leg_no_for
     assert not force[0, 1] and (force[1:, 1] == contacts[1:, 1]).all() and (force[:, [0, 2, 3]] == feet[:, [0, 2, 3]]).all()
 
 
+def test_support_hold_keeps_lifting_legs_down_while_a_stance_leg_is_late():
+    """gait.support_hold_frac: at a trot's switch with FL, RR late, FR, RL (still pressed) stay
+    down until both are down or hold_frac of their swing has passed; no late leg: no hold."""
+    new = np.array([True, False, False, True])
+    old_down = ~new
+    touch_old = ~new
+    held = touchdown_step(old_down, new, np.full(4, 0.1), touch_old, hold_frac=0.25)
+    assert held.tolist() == [False, True, True, False]
+    assert not touchdown_step(old_down, new, np.full(4, 0.1), touch_old, hold_frac=0.0).any()  # off: lift
+    assert not touchdown_step(old_down, new, np.full(4, 0.3), touch_old, hold_frac=0.25).any()  # past the hold
+    lifted = np.array([False, True, True, False]) & ~touch_old  # a held leg that no longer touches lifts
+    assert not touchdown_step(old_down, new, np.full(4, 0.1), lifted, hold_frac=0.25).any()
+    one = touchdown_step(held, new, np.full(4, 0.12), np.array([True, True, True, False]), hold_frac=0.25)
+    assert one.tolist() == [True, True, True, False]  # FL down, RR still late: FR, RL held
+    both = touchdown_step(one, new, np.full(4, 0.13), np.ones(4, bool), hold_frac=0.25)
+    assert both.tolist() == new.tolist()  # RR down: FR, RL lift at once
+    td = TouchDown(hold_frac=0.25)
+    td.update(0.0, ~new, np.zeros(4), np.ones(4, bool))
+    td.update(0.18, new, np.full(4, 0.05), touch_old)
+    assert td.held().tolist() == [False, True, True, False] and td.late().tolist() == new.tolist()
+    assert td.support().tolist() == [False, True, True, False]
+
+
+def test_measured_schedule_held_legs_in_contact_at_knot_0_only():
+    g = trot(0.18)
+    contacts = g.schedule(0.185, 10, 0.01)  # FL, RR just entered stance, FR, RL just began their swing
+    stance = contacts[0]
+    held = ~stance
+    down = held.copy()  # FL, RR late, FR, RL held
+    feet, force = measured_schedule(contacts, stance, down, held)
+    assert feet[0, held].all() and force[0, held].all()
+    assert (feet[1:, held] == contacts[1:, held]).all()  # then their swing, as scheduled
+    assert not force[0, stance].any()  # the late legs: no force at knot 0
+
+
+def test_swing_after_a_support_hold_starts_at_the_foot_and_lands_on_time():
+    """A leg held to 20 % of its swing lifts from where it stands (no jump in its reference) and
+    swings to its foothold in the time left; without a hold the swing is as before."""
+    sw, ref = SwingLegs(0.08, 0.18), SwingLegs(0.08, 0.18)
+    feet = np.array([[0.2, 0.1, 0.02], [0.2, -0.1, 0.02], [-0.2, 0.1, 0.02], [-0.2, -0.1, 0.02]])
+    holds = feet + [0.1, 0.0, 0.0]
+    swing = np.array([True, False, False, True])
+    held = swing.copy()
+    for p in (0.0, 0.1, 0.2):
+        sw.update(~swing, np.full(4, p), feet, holds, held)
+        ref.update(~swing, np.full(4, p), feet, holds)
+    pos, vel, _ = sw.update(~swing, np.full(4, 0.2), feet, holds, F)
+    assert pos[0] == pytest.approx(feet[0]) and vel[0] == pytest.approx(np.zeros(3), abs=1e-12)
+    assert sw.update(~swing, np.full(4, 0.6), feet, holds, F)[0][0, 2] > feet[0, 2] + 0.05  # near its apex
+    assert sw.update(~swing, np.ones(4), feet, holds, F)[0][0] == pytest.approx(holds[0])
+    assert ref.update(~swing, np.full(4, 0.5), feet, holds)[0][0, 2] == pytest.approx(0.02 + 0.08)  # unheld: as before
+
+
 # ------------------------------------------------------------------ late feet keep descending
 def test_late_extension_bounded_depth_and_speed_continuous():
     assert late_extension(0.0) == (0.0, 0.0, pytest.approx(LATE_SPEED_MPS / 0.02))
@@ -259,12 +312,15 @@ def test_retract_raises_this_swings_apex_only():
     assert sw.update(~swing, np.full(4, 0.5), feet, holds)[0][0, 2] == pytest.approx(z)
 
 
-@pytest.mark.parametrize("touchdown", ["schedule", "contact"])
-def test_on_the_map_gait_touchdown_decides_whether_a_late_foot_is_a_contact(touchdown):
+@pytest.mark.parametrize("touchdown,hold", [("schedule", 0.25), ("contact", 0.0), ("contact", 0.25)])
+def test_on_the_map_gait_touchdown_decides_whether_a_late_foot_is_a_contact(touchdown, hold):
     """perception.terrain map with gait.touchdown: "schedule" (default) takes a scheduled stance
     foot as a contact at once; "contact" waits for it to touch, as blind does: no support in the
-    WBC, no force for it at the NMPC's knot 0, and its swing keeps descending."""
-    robot = ROBOT.model_copy(update={"gait": ROBOT.gait.model_copy(update={"touchdown": touchdown})})
+    WBC, no force for it at the NMPC's knot 0, and its swing keeps descending. With
+    gait.support_hold_frac the legs lifting at its scheduled touch-down, still loaded, keep
+    supporting while it is late."""
+    robot = ROBOT.model_copy(update={"gait": ROBOT.gait.model_copy(update={"touchdown": touchdown,
+                                                                           "support_hold_frac": hold})})
     assert robot.perception.terrain == "map"
     ctl = LocomotionController(robot, a1.srb_params(robot), AgentCfg(id=1, start=[0.0, 0.0, 0.0],
                                                                      velocity_reference=[0.5, 0.0]))
@@ -286,7 +342,12 @@ def test_on_the_map_gait_touchdown_decides_whether_a_late_foot_is_a_contact(touc
     ctl.command(m)
     fz0 = ctl._packet.u[0].reshape(4, 3)[:, 2]
     # FR, RL lifted at FL's scheduled touch-down; RR is down
-    if touchdown == "contact":
+    if touchdown == "contact" and hold:
+        assert ctl.wbc.last.contact.tolist() == [False, True, True, True]  # FL late: FR, RL held down
+        assert fz0[0] == pytest.approx(0.0, abs=1e-6)
+        assert ctl.planner.touch.held().tolist() == [False, True, True, False]
+        assert fz0[1] + fz0[2] > 1.0  # the held legs may carry the trunk at knot 0 (and do)
+    elif touchdown == "contact":
         assert ctl.wbc.last.contact.tolist() == [False, False, False, True]  # FL late: not a support yet
         assert fz0[0] == pytest.approx(0.0, abs=1e-6)  # and no force on it at knot 0
     else:

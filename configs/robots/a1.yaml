@@ -212,6 +212,10 @@ gait:
                            # edges slipped and tipped the trunk on random block worlds
   foot_edge_search_m: 0.08 # ours: how far from the nominal foothold a level point is searched (0: off)
   foot_edge_step_m: 0.005  # ours: height change that counts as a step
+  support_hold_frac: 0.25  # ours (touch-down by contact: blind): while a stance leg is late, the legs lifting stay
+                           # down until it lands, for at most this fraction of their swing (0: lift on schedule).
+                           # Without it a late foot left the trunk unsupported 50-70 ms a step (intersect blind:
+                           # robot 1 fell at 4.15 s; with 0.25 both reach, tilt <= 0.35 rad)
 perception:
   terrain: map             # paper: blind (proprioception only). blind | map; map hands the agent the scenario's exact
                            # height map for footholds (see deviations: blind is marginal on 5 cm blocks yet)

@@ -205,56 +205,77 @@ def stubbed(swing, touch, feet, ref, xy_m: float = STUB_XY_M, z_m: float = STUB_
     return np.asarray(swing, dtype=bool) & np.asarray(touch, dtype=bool) & off
 
 
-def touchdown_step(down, stance, progress, touch, early_frac: float = EARLY_TOUCHDOWN_FRAC) -> np.ndarray:
+def touchdown_step(down, stance, progress, touch, early_frac: float = EARLY_TOUCHDOWN_FRAC,
+                   hold_frac: float = 0.0) -> np.ndarray:
     """The legs on the ground by contact (4,) bool, one update (blind locomotion). A scheduled
     swing leg before ``early_frac`` of its swing is up (lift-off by the schedule); after it, it
     is down once it touches (an early touch-down) and stays down; a scheduled stance leg is down
-    once it touches (a late one waits for contact) and stays down until its swing."""
+    once it touches (a late one waits for contact) and stays down until its swing.
+
+    ``hold_frac`` (``gait.support_hold_frac``, ours): while a scheduled stance leg is late, a
+    leg whose swing has begun less than ``hold_frac`` of its swing ago and that was down and
+    still touches stays down (it keeps supporting the trunk: a late touch-down must not leave
+    it with no foot on the ground); it lifts once no stance leg is late."""
     down = np.asarray(down, dtype=bool)
     stance = np.asarray(stance, dtype=bool)
-    latch = down | np.asarray(touch, dtype=bool)
-    return np.where(stance, latch, (np.asarray(progress, float) >= early_frac) & latch)
+    touch = np.asarray(touch, dtype=bool)
+    progress = np.asarray(progress, float)
+    latch = down | touch
+    out = np.where(stance, latch, (progress >= early_frac) & latch)
+    if hold_frac > 0.0 and (stance & ~out).any():
+        out |= ~stance & down & touch & (progress < hold_frac)
+    return out
 
 
 class TouchDown:
     """Each leg's touch-down by contact (blind): ``down`` (4,) bool, all four at the start
     (a robot starts standing), and ``since`` (4,) the time its scheduled stance began (for a
-    late foot's extension)."""
+    late foot's extension). ``hold_frac``: ``touchdown_step``'s support hold (0: none)."""
 
-    def __init__(self, early_frac: float = EARLY_TOUCHDOWN_FRAC):
+    def __init__(self, early_frac: float = EARLY_TOUCHDOWN_FRAC, hold_frac: float = 0.0):
         self.early_frac = float(early_frac)
+        self.hold_frac = float(hold_frac)
         self.down = np.ones(4, dtype=bool)
         self.since = np.zeros(4)
         self._stance = np.ones(4, dtype=bool)
+        self._early = np.zeros(4, dtype=bool)
 
     def update(self, t: float, stance, progress, touch) -> np.ndarray:
         """``down`` after this tick's schedule (``GaitScheduler.leg_phase``) and contact."""
         stance = np.asarray(stance, dtype=bool)
         self.since[stance & ~self._stance] = t
         self._stance[:] = stance
-        self.down[:] = touchdown_step(self.down, stance, progress, touch, self.early_frac)
+        self.down[:] = touchdown_step(self.down, stance, progress, touch, self.early_frac, self.hold_frac)
+        self._early[:] = np.asarray(progress, float) >= self.early_frac
         return self.down
 
     def late(self) -> np.ndarray:
         """(4,) bool: scheduled stance, not yet touched down."""
         return self._stance & ~self.down
 
+    def held(self) -> np.ndarray:
+        """(4,) bool: scheduled swing, still down early in the swing (the support hold)."""
+        return ~self._stance & self.down & ~self._early
+
     def support(self) -> np.ndarray:
         """The WBC's stance set: the legs down; the schedule's when none is (never an empty set)."""
         return self.down.copy() if self.down.any() else self._stance.copy()
 
 
-def measured_schedule(contacts, stance_now, down) -> tuple[np.ndarray, np.ndarray]:
+def measured_schedule(contacts, stance_now, down, held=None) -> tuple[np.ndarray, np.ndarray]:
     """The NMPC's contact schedule (N, 4) following the measured contact (blind), as two
     schedules: ``feet`` (where each leg stands over the horizon: an early leg is in contact
     from knot 0 on, where it stands, until and through its scheduled stance) and ``force``
     (which legs may push: ``feet``, and a late leg, scheduled stance but not down, carries no
-    force at knot 0)."""
+    force at knot 0). ``held`` (4,) bool (``TouchDown.held``): legs kept down by the support
+    hold, in contact at knot 0 only (they lift once the late legs are down)."""
     c = np.array(contacts, dtype=bool)
     stance_now, down = np.asarray(stance_now, bool), np.asarray(down, bool)
-    for leg in np.flatnonzero(down & ~stance_now):
+    held = np.zeros(4, dtype=bool) if held is None else np.asarray(held, bool)
+    for leg in np.flatnonzero(down & ~stance_now & ~held):
         k = int(np.argmax(c[:, leg])) if c[:, leg].any() else len(c)
         c[:k, leg] = True
+    c[0, held] = True
     force = c.copy()
     force[0, stance_now & ~down] = False
     return c, force

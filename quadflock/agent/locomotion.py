@@ -137,7 +137,8 @@ class LocomotionPlanner:
         self.blind = robot.perception.terrain == "blind"
         self.terrain = None if self.blind else terrain
         # blind, or gait.touchdown "contact" on the map: the schedule follows the measured touch-down
-        self.touch = TouchDown() if self.blind or robot.gait.touchdown == "contact" else None
+        self.touch = TouchDown(hold_frac=robot.gait.support_hold_frac) \
+            if self.blind or robot.gait.touchdown == "contact" else None
         self._holds = None  # touch-down by contact: the last plan's footholds (gait.stubbed)
         self.foot_radius = robot.model.foot_radius_m
         self.fh_params = fs.FootholdParams.from_gait(robot.gait, self.foot_radius)
@@ -184,7 +185,7 @@ class LocomotionPlanner:
             if self._holds is not None:  # a swing foot pressed far from its foothold is stubbed
                 touch &= ~stubbed(~stance_now & ~self.touch.down, touch, feet_now, self._holds, STUB_FOOTHOLD_M, np.inf)
             on_ground = self.touch.update(t, stance_now, progress, touch)
-            contacts, force = measured_schedule(contacts, stance_now, on_ground)
+            contacts, force = measured_schedule(contacts, stance_now, on_ground, self.touch.held())
         if self.blind:  # the ground the down feet's
             self._ground_update(feet_now, on_ground)
             terrain = fs.GroundLevel(self._ground or 0.0)
@@ -387,7 +388,8 @@ class LocomotionController:
         self.gait = GaitScheduler(robot.gait.step_time_s)  # mirrors the planner's
         self.swing = SwingLegs(robot.gait.swing_apex_m, self.gait.trot.swing_s)
         contact = robot.perception.terrain == "blind" or robot.gait.touchdown == "contact"
-        self.touch = TouchDown() if contact else None  # the WBC's stance set by touch-down, at 1 kHz
+        # the WBC's stance set by touch-down, at 1 kHz
+        self.touch = TouchDown(hold_frac=robot.gait.support_hold_frac) if contact else None
         self.hold_ticks = robot.wbc.hold_ticks  # wbc.hold_ticks: a solve's torques serve this many ticks
         self.held_ticks = 0  # ticks answered with the previous solve's command (wbc.hold_ticks > 1)
         self._held: JointCommand | None = None
@@ -440,7 +442,8 @@ class LocomotionController:
         stance, progress = self.gait.stance_progress(m.t)  # lists (GaitScheduler.leg_phase's first two)
         ref.contact[:] = stance
         feet_now = self.wbc.foot_positions(q)
-        pos, vel, acc = self.swing.update(stance, progress, feet_now, pk.footholds)
+        pos, vel, acc = self.swing.update(stance, progress, feet_now, pk.footholds,
+                                          None if self.touch is None else self.touch.held())
         if self.touch is not None:  # blind: the stance set by contact (or a blocked late foot), late feet descending
             stance, progress = np.array(stance), np.array(progress)
             touch = touching(m.foot_contact, m.foot_force)

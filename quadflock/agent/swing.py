@@ -112,6 +112,8 @@ class SwingLegs:
         self.lift_off = np.zeros((4, 3))
         self.target = np.zeros((4, 3))  # each leg's foothold at its last swing tick
         self._was_stance = np.ones(4, dtype=bool)
+        self._was_held = [False] * 4
+        self.s0 = [0.0] * 4  # each leg's schedule progress at its lift-off (> 0 after a support hold)
         self.pva = np.zeros((3, 4, 3))  # pos, vel, acc in one buffer (one write a tick)
         self.pos, self.vel, self.acc = self.pva
         self._pva_flat = self.pva.reshape(36)  # a view
@@ -120,11 +122,16 @@ class SwingLegs:
     def reset(self) -> None:
         self._was_stance[:] = True
 
-    def update(self, in_stance, progress, feet_now, footholds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def update(self, in_stance, progress, feet_now, footholds, held=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(pos, vel, acc) (4, 3): arrays owned by this object (views of ``pva``), overwritten on
-        the next call."""
+        the next call. ``held`` (4,) bool (blind, ``gait.TouchDown.held``): legs the support hold
+        keeps on the ground; a leg lifting after one swings in the rest of its swing time (its
+        phase runs from the schedule's progress at lift-off to 1)."""
         stance = [bool(x) for x in in_stance] if isinstance(in_stance, list) else \
             np.asarray(in_stance, dtype=bool).tolist()
+        hold = [False] * 4 if held is None else np.asarray(held, dtype=bool).tolist()
+        if held is not None:
+            stance = [a or b for a, b in zip(stance, hold)]
         was = self._was_stance.tolist()
         feet = np.asarray(feet_now, dtype=float).tolist()
         pos, vel, acc = feet, [[0.0, 0.0, 0.0]] * 4, [[0.0, 0.0, 0.0]] * 4  # stance legs: at rest
@@ -133,18 +140,25 @@ class SwingLegs:
             hl = holds.tolist()
             prog = progress if isinstance(progress, list) else np.asarray(progress, dtype=float).tolist()
             apex, inv_t = self.apex, self._inv_t
-            lift, extra = self.lift_off.tolist(), self.extra.tolist()
+            lift, extra, s0 = self.lift_off.tolist(), self.extra.tolist(), self.s0
             for i in range(4):
                 if stance[i]:
                     continue
                 if was[i]:
                     self.lift_off[i] = lift[i] = feet[i]
                     self.extra[i] = extra[i] = 0.0
+                    s0[i] = min(prog[i], 0.9) if self._was_held[i] else 0.0
                 self.target[i] = holds[i]
-                pos[i], vel[i], acc[i] = _swing_floats(lift[i], hl[i], apex + extra[i], inv_t, prog[i])
+                if s0[i] > 0.0:  # lifted late (support hold): the rest of the swing in the time left
+                    k = 1.0 / (1.0 - s0[i])
+                    pos[i], vel[i], acc[i] = _swing_floats(lift[i], hl[i], apex + extra[i], inv_t * k,
+                                                           (prog[i] - s0[i]) * k)
+                else:
+                    pos[i], vel[i], acc[i] = _swing_floats(lift[i], hl[i], apex + extra[i], inv_t, prog[i])
         (p0, p1, p2, p3), (v0, v1, v2, v3), (a0, a1, a2, a3) = pos, vel, acc
         self._pva_flat[:] = [*p0, *p1, *p2, *p3, *v0, *v1, *v2, *v3, *a0, *a1, *a2, *a3]
         self._was_stance[:] = stance
+        self._was_held = hold
         return self.pos, self.vel, self.acc
 
     def retract(self, stub, lift_m: float = STUB_LIFT_M) -> None:

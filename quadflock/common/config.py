@@ -161,6 +161,10 @@ class GaitCfg(_Strict):
     # is a contact at once ("schedule") or, as blind, only once it touches ("contact": the NMPC
     # gives it no force at knot 0, the WBC keeps it descending; agent/gait.TouchDown). Blind: contact.
     touchdown: Literal["schedule", "contact"] = "schedule"
+    # ours (touch-down by contact only: blind, or touchdown "contact"): while a stance leg is late,
+    # the legs just lifting stay on the ground until it is down, for at most this fraction of their
+    # swing, then swing in the time left (agent/gait.touchdown_step; 0: off, they lift on schedule)
+    support_hold_frac: Annotated[float, Field(ge=0.0, lt=0.5)] = 0.25
 
 
 class PerceptionCfg(_Strict):
