@@ -353,3 +353,39 @@ def test_on_the_map_gait_touchdown_decides_whether_a_late_foot_is_a_contact(touc
     else:
         assert ctl.wbc.last.contact.tolist() == [True, False, False, True]  # the schedule's: FL a contact already
         assert fz0[0] > 1.0
+
+
+# ------------------------------------------------------------------ in MuJoCo (summary.json, as a user reads it)
+def _blind_run(name: str, tmp_path, **changes):
+    from quadflock.common.config import ScenarioConfig, parse
+    from quadflock.ops.inprocess import run_inprocess
+
+    base = load_scenario(CONFIG_DIR / "scenarios" / f"{name}.yaml").model_dump()
+    base.update(changes)
+    scn = parse(base, ScenarioConfig, name)
+    return run_inprocess(scn, BLIND, None, record=False)
+
+
+def _walked(s: dict, max_tilt: float) -> None:
+    assert s["success"], s
+    for a in s["agents"].values():
+        assert a["reached"] and not a["fell"] and a["max_tilt_rad"] < max_tilt, a
+    assert not [c for c in s["collisions"] if c["kind"] != "body-ground"], s["collisions"]  # a shin may brush a block
+
+
+def test_blind_walks_the_first_5m_of_walk_rough(tmp_path):
+    """Blind on 5 cm blocks (the first 5 m of walk_rough): reaches, no fall, the trunk level
+    within 0.2 rad (0.04 measured; with gait.support_hold_frac 0, 0.36 rad, and the full walk 0.85)."""
+    s = _blind_run("walk_rough", tmp_path, duration_s=12.0,
+                   agents=[{"id": 1, "start": [0.0, 0.0, 0.0], "goal": [5.0, 0.0], "velocity_reference": [0.5, 0.0]}])
+    _walked(s, 0.2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["intersect", "walk_rough"])
+def test_blind_scenarios_succeed(tmp_path, name):
+    """issue 17: `quadflock run` of walk_rough and intersect blind succeed (135 s and 45 s)."""
+    s = _blind_run(name, tmp_path)
+    _walked(s, 0.5)
+    if name == "intersect":
+        assert s["min_robot_robot_distance_m"] >= s["d_th_m"]
