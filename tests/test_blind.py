@@ -288,6 +288,28 @@ def test_a_late_foot_held_above_its_reference_counts_as_down():
     assert blocked(late, f3, r3).tolist() == [True, False, False, False]
 
 
+def test_the_planner_reads_a_blocked_late_foot_as_down_as_the_wbc_does():
+    """A late foot stalled above its descending reference (the last plan's foothold, late_extension
+    lower since its scheduled touch-down) is down for the NMPC too (team seed 5 blind: FL's calf on
+    a block's edge, no force at the foot, the NMPC gave it none and the trunk rolled over)."""
+    from quadflock.agent.gait import BLOCKED_M
+
+    pl = LocomotionController(BLIND, a1.srb_params(BLIND), AgentCfg(id=1, start=[0.0, 0.0, 0.0],
+                                                                    velocity_reference=[0.5, 0.0])).planner
+    new = np.array([True, False, False, True])
+    pl.touch.update(0.0, ~new, np.zeros(4), np.ones(4, bool))
+    pl.touch.update(0.18, new, np.zeros(4), ~new)  # FL, RR scheduled down, not pressed: late
+    pl._holds = np.zeros((4, 3))
+    pl._holds[:, 2] = 0.04
+    d = late_extension(0.05)[0]
+    feet = np.zeros((4, 3))
+    feet[:, 2] = 0.04 - d  # on their references 50 ms after the scheduled touch-down ...
+    feet[0, 2] += BLOCKED_M + 1e-3  # ... but FL held up above its reference
+    assert pl._blocked(0.23, feet).tolist() == [True, False, False, False]
+    feet[0, 2] -= 2e-3
+    assert not pl._blocked(0.23, feet).any()
+
+
 # ------------------------------------------------------------------ stubbed swing feet
 def test_stubbed_is_a_pressed_swing_foot_off_its_reference():
     ref = np.array([[0.1, 0.0, 0.12], [0.1, 0.0, 0.05], [0.1, 0.0, 0.05], [0.1, 0.0, 0.05]])

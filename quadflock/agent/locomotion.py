@@ -48,7 +48,7 @@ from .gait import STUB_FOOTHOLD_M, GaitScheduler, TouchDown, blocked, measured_s
 from . import wbc_tasks as T
 from .nmpc import FALLBACK, MAX_ITER, Nmpc
 from .state import Measurement, quat_to_rot
-from .swing import SwingLegs
+from .swing import SwingLegs, late_extension
 from .wbc import Wbc, WbcReference, reference_from_plan, wire_to_pin
 
 GROUND_FILTER = 0.2  # per NMPC step: the ground estimate settles over ~50 ms
@@ -184,6 +184,7 @@ class LocomotionPlanner:
             touch = touching(m.foot_contact, m.foot_force)
             if self._holds is not None:  # a swing foot pressed far from its foothold is stubbed
                 touch &= ~stubbed(~stance_now & ~self.touch.down, touch, feet_now, self._holds, STUB_FOOTHOLD_M, np.inf)
+                touch |= self._blocked(t, feet_now)
             on_ground = self.touch.update(t, stance_now, progress, touch)
             contacts, force = measured_schedule(contacts, stance_now, on_ground, self.touch.held())
         if self.blind:  # the ground the down feet's
@@ -207,6 +208,18 @@ class LocomotionPlanner:
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
                           res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.cbf_rows else None,
                           self.consensus_gain, bool(getattr(res, "accel_released", False)))
+
+    def _blocked(self, t: float, feet_now: np.ndarray) -> np.ndarray:
+        """(4,) bool: the late legs held up above their descending reference (``gait.blocked``,
+        as the WBC reads them: a calf on a block's edge, no force at the foot), the reference
+        being the last plan's foothold ``swing.late_extension`` lower since the scheduled touch-down."""
+        late = self.touch.late()
+        if not late.any():
+            return late
+        ref_z = self._holds[:, 2].copy()
+        for leg in np.flatnonzero(late):
+            ref_z[leg] -= late_extension(t - self.touch.since[leg])[0]
+        return blocked(late, feet_now[:, 2], ref_z)
 
     def _ground_update(self, feet_now: np.ndarray, legs: np.ndarray) -> None:
         """The ground under the robot (``_ground``): the mean height of ``legs``' feet (the
