@@ -120,6 +120,29 @@ def test_unknown_family_is_one_line(tmp_path):
         W.world("nope", 0)
 
 
+def test_eval_perception_blind_by_default_map_to_compare(tmp_path):
+    """issue 17 item 3: `quadflock eval` runs the paper's blind robots unless told --perception map;
+    --set applies on top; the folder binds it (a map folder is not resumed blind)."""
+    import inspect
+
+    from quadflock.common.config import load_robot, parse_override
+    from quadflock.ops import cli
+
+    assert inspect.signature(cli.eval_cmd).parameters["perception"].default.default == "blind"
+    assert E.EvalSpec(perception="blind").robot().perception.terrain == "blind"
+    assert E.EvalSpec(perception="map").robot().perception.terrain == "map"
+    assert E.EvalSpec().robot().perception.terrain == load_robot("a1").perception.terrain  # the API: a1.yaml's
+    on_top = E.EvalSpec(perception="blind", robot_overrides=(parse_override("perception.terrain=map"),))
+    assert on_top.robot().perception.terrain == "map"
+    with pytest.raises(E.EvalError, match="--perception: unknown 'lidar'"):
+        E.EvalSpec(perception="lidar").validate()
+    scn = E.episode_scenario(0, "hocbf_dnmpc", E.EvalSpec(perception="blind"))
+    assert robot_for(scn).perception.terrain == "blind"  # every agent of the episode
+    E._check_params(tmp_path, E.EvalSpec(perception="map"))
+    with pytest.raises(E.EvalError, match="robot_overrides"):
+        E._check_params(tmp_path, E.EvalSpec(perception="blind"))
+
+
 def test_a_folder_binds_its_family(tmp_path):
     """eval.json holds the family; a folder from before families is the corridor family's."""
     spec = E.EvalSpec(family="team")

@@ -384,6 +384,9 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
                                         "together) | corridor (the first 3 x 200 sweep's worlds)"),
              preset: Optional[str] = typer.Option(None, "--preset", help="paper: every field of a1.yaml's paper: "
                                                   "section at the paper's value, every controller (--set on top)"),
+             perception: str = typer.Option("blind", "--perception", help="blind (the paper's robots: footholds "
+                                            "and touch-down by contact) | map (the world's exact height map, "
+                                            "a1.yaml's for run); --set on top"),
              quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar")) -> None:
     """Monte-Carlo comparison on random worlds (the paper's Fig. 7): results.jsonl, summary.json, success_vs_distance.png."""
     from ..common.config import parse_override
@@ -396,7 +399,7 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
     spec = EvalSpec(controllers=tuple(c.strip() for c in controllers.split(",") if c.strip()), episodes=episodes,
                     agents=agents, obstacles=obstacles, seed=seed, distance=distance, terrain=terrain,
                     max_height=max_height, zenoh=zenoh, record=record, robot_overrides=sets, family=family,
-                    preset=preset)
+                    preset=preset, perception=perception)
     try:
         summary = evaluate(spec, out, workers=workers, backend=backend, address=address, progress=not quiet)
     except EvalError as exc:

@@ -86,10 +86,16 @@ class EvalSpec:
     robot_overrides: tuple[tuple[str, str, Any], ...] = ()  # (section, field, value): --set
     family: str = "team"  # ops/worlds.FAMILIES; folders from before families resume as "corridor"
     preset: str | None = None  # --preset (common/config.PRESETS): "paper"; None: a1.yaml as it is
+    # --perception: "blind" (the paper's robots; the CLI's default) or "map" for every episode, set
+    # after the preset and before --set; None: the robot config's (a1.yaml's perception.terrain)
+    perception: str | None = None
 
     def overrides(self) -> dict[str, dict[str, Any]]:
-        """``robot_overrides`` as a scenario's ``robot_overrides`` ({section: {field: value}})."""
+        """``perception`` and ``robot_overrides`` as a scenario's ``robot_overrides`` ({section:
+        {field: value}}; ``--set`` last)."""
         out: dict[str, dict[str, Any]] = {}
+        if self.perception is not None:
+            out["perception"] = {"terrain": self.perception}
         for section, field, value in self.robot_overrides:
             out.setdefault(section, {})[field] = value
         return out
@@ -142,6 +148,8 @@ class EvalSpec:
 
         if self.family not in FAMILIES:
             raise EvalError(f"--family: unknown {self.family!r} (known: {', '.join(FAMILIES)})")
+        if self.perception not in (None, "blind", "map"):
+            raise EvalError(f"--perception: unknown {self.perception!r} (known: blind, map)")
         if self.terrain not in ("flat", "blocks", "heightfield"):
             raise EvalError(f"--terrain: expected flat, blocks or heightfield, got {self.terrain!r}")
         if not 0 <= self.max_height <= 0.2:
@@ -316,14 +324,14 @@ def _episode(seed: int, controller: str, spec: EvalSpec, ep: Path, keep: bool, t
 
 def episode_scenario(seed: int, controller: str, spec: EvalSpec):
     """The ScenarioConfig of episode (seed, controller): the seed's world, the controller, and
-    the eval's preset and robot config overrides."""
+    the eval's preset, perception and robot config overrides."""
     from ..common.config import merge_overrides, with_preset
     from .worlds import world
 
     scn = world(spec.family, seed, agents=spec.agents, obstacles=spec.obstacles, terrain=spec.terrain,
                 max_height=spec.max_height, distance=spec.distance, controller=controller)
     scn = with_preset(scn, spec.preset)
-    if not spec.robot_overrides:
+    if not spec.robot_overrides and spec.perception is None:
         return scn
     return scn.model_copy(update={"robot_overrides": merge_overrides(scn.robot_overrides, spec.overrides())})
 
