@@ -153,3 +153,31 @@ def test_offset_integrates_the_bias_then_returns_at_its_rate_and_is_bounded():
     assert np.hypot(*off.offset) == pytest.approx(0.5)
     off.step(np.array([np.nan, 0.0]), 0.01)
     assert np.isfinite(off.offset).all()
+
+
+def test_approach_a_robot_walking_back_to_its_goal_is_bent_round_a_neighbour_standing_in_the_way():
+    """deadlock.approach: a robot whose plan stands still at its goal, 1.3 m from it, with a
+    neighbour standing between (team seed 4 blind: robot 1 pressed 0.65 m from robot 2 for 10 s,
+    no bend since its reference velocity was zero) takes its walk-back velocity as the
+    reference's, and is bent; off, or at its goal, or while the plan moves: the reference's."""
+    from quadflock.agent.locomotion import LocomotionController
+    from quadflock.common import a1
+    from quadflock.common.config import AgentCfg, load_robot
+
+    robot = load_robot("a1")
+    on = robot.model_copy(update={"deadlock": robot.deadlock.model_copy(update={"approach": True})})
+    start, goal = [0.0, 0.0, 0.0], [0.0, -1.3]
+    plan = {k: LocomotionController(r, a1.srb_params(r), AgentCfg(id=1, start=start, goal=goal,
+                                                                  velocity_reference=[0.0, 0.0])).planner
+            for k, r in (("off", robot), ("on", on))}
+    x0 = np.zeros(12)
+    t = 30.0  # long after the (zero) command started: the reference stands at the start
+    assert np.hypot(*plan["on"].command_ref.velocity_world(t)) < 1e-9
+    v_on = plan["on"]._rule_velocity(t, x0)
+    np.testing.assert_allclose(v_on, [0.0, -plan["on"].approach_speed])  # toward the goal, walking back
+    np.testing.assert_array_equal(plan["off"]._rule_velocity(t, x0), [0.0, 0.0])
+    nb, nbv = [[0.05, -0.65]], [[0.0, 0.0]]  # standing between the robot and its goal
+    assert np.hypot(*bias(x0[:2], v_on, nb, nbv)) > 0.1 and not bias(x0[:2], [0.0, 0.0], nb, nbv).any()
+    at_goal = x0.copy()
+    at_goal[:2] = [0.0, -1.25]
+    np.testing.assert_array_equal(plan["on"]._rule_velocity(t, at_goal), [0.0, 0.0])  # within ARRIVE_M / 2

@@ -262,6 +262,10 @@ deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how n
                            # own_after_plan (the pair's until the agent's plan ends); tried on the four-agent
                            # worlds, neither beats relative yet (docs/notes/reference.md, "Arrival in a crowd")
   still_mps: null          # ours: a neighbour slower than this is passed like an obstacle (null: all to the right)
+  approach: false          # ours: a robot walking back to a standing reference (its plan ended or held short of the
+                           # goal) is bent with its walk-back velocity (false: the reference's, zero). Team seed 4
+                           # blind: robot 1 pressed against robot 2 standing in its way walks with it (not a default
+                           # until the sweeps have run it)
   return_mps: 0.15         # ours: once clear, the offset returns at most this fast
   max_offset_m: 1.5
   obstacles: true

@@ -40,7 +40,7 @@ from ..common.config import AgentCfg, RobotConfig
 from ..common.robot_model import robot_model
 from . import footsteps as fs
 from . import slots
-from .command import ARRIVE_M, CommandReference, PlannedReference, approach
+from .command import APPROACH_GAIN, ARRIVE_M, CommandReference, PlannedReference, approach
 from .cbf import body_margin
 from .controller import JointCommand, PlanContext, PlanResult
 from .deadlock import ReferenceOffset, closing_for, right_hand_bias
@@ -51,6 +51,7 @@ from .state import Measurement, quat_to_rot
 from .swing import SwingLegs, late_extension
 from .wbc import Wbc, WbcReference, reference_from_plan, wire_to_pin
 
+APPROACH_STILL_MPS = 0.05  # command.approach's: a reference slower than this stands still
 GROUND_FILTER = 0.2  # per NMPC step: the ground estimate settles over ~50 ms
 _STATUS = {"OK": "STATUS_OPTIMAL", MAX_ITER: "STATUS_ACCEPTABLE", FALLBACK: "STATUS_FALLBACK"}
 
@@ -241,7 +242,7 @@ class LocomotionPlanner:
             nb_xy = np.array([e.xy[0] for e in nb]).reshape(-1, 2)
             nb_v = np.array([(e.xy[1] - e.xy[0]) / self.ts if e.alive and len(e.xy) > 1 else np.zeros(2)
                              for e in nb]).reshape(-1, 2)
-            bias[:] = right_hand_bias(x0[:2], cmd.velocity_world(t), nb_xy, nb_v, ctx.obstacles, self.d_th,
+            bias[:] = right_hand_bias(x0[:2], self._rule_velocity(t, x0), nb_xy, nb_v, ctx.obstacles, self.d_th,
                                       dl.speed_mps, dl.range_m, dl.closing_mps,
                                       dl.obstacle_range_m if dl.obstacles else None,
                                       closing_for(dl.closing, cmd.finished(t)), dl.still_mps)
@@ -261,6 +262,19 @@ class LocomotionPlanner:
         away = float(np.hypot(*(x_ref[0, 0:2] - x0[:2])))
         self._off_away = away > (0.5 * ARRIVE_M if not self._off_away else 0.25 * ARRIVE_M)
         return x_ref, gain_xy
+
+    def _rule_velocity(self, t: float, x0: np.ndarray) -> np.ndarray:
+        """The reference velocity the right-hand rule weighs: the command's (plan's), or with
+        ``deadlock.approach``, where that stands still and the robot is away from its goal, the
+        velocity it walks back at (``command.approach``'s: toward the goal at min(speed, gain d))."""
+        v = self.command_ref.velocity_world(t)
+        if not self.deadlock.approach or self.goal is None or math.hypot(v[0], v[1]) > APPROACH_STILL_MPS:
+            return v
+        e = self.goal - np.asarray(x0, float)[:2]
+        d = math.hypot(e[0], e[1])
+        if d <= 0.5 * ARRIVE_M or not math.isfinite(d):
+            return v
+        return e * (min(self.approach_speed, APPROACH_GAIN * d) / d)
 
     def _lj_gain(self, t: float, ref_xy: np.ndarray, walk: bool, trotting: bool) -> float:
         """The factor on the LJ weight w this step (eq. 15's consensus term w U, eq. 16), decided

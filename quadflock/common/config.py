@@ -227,6 +227,11 @@ class DeadlockCfg(_Strict):
     # a neighbour whose predicted speed is below this is passed like an obstacle, on the side the
     # reference already passes it (None: every neighbour to the agent's right)
     still_mps: NonNeg | None = None
+    # a robot whose reference stands still away from it (at the goal, the plan's last point)
+    # walks back at command.approach's velocity: with ``approach`` the rule takes that velocity as
+    # the reference's, so a robot pressed against a neighbour standing between it and its goal
+    # is bent round it; false: the reference's own (zero: no bend, the pair stays pressed)
+    approach: bool = False
     return_mps: Pos = 0.15  # once clear, the offset returns at most this fast
     max_offset_m: Pos = 1.5
     obstacles: bool = True  # also bend round obstacles the reference drives into
