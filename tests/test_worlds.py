@@ -139,8 +139,19 @@ def test_eval_perception_blind_by_default_map_to_compare(tmp_path):
     scn = E.episode_scenario(0, "hocbf_dnmpc", E.EvalSpec(perception="blind"))
     assert robot_for(scn).perception.terrain == "blind"  # every agent of the episode
     E._check_params(tmp_path, E.EvalSpec(perception="map"))
-    with pytest.raises(E.EvalError, match="robot_overrides"):
+    with pytest.raises(E.EvalError, match="perception='map', not 'blind'"):
         E._check_params(tmp_path, E.EvalSpec(perception="blind"))
+    old = tmp_path / "old"  # a folder from before --perception: map (a1.yaml's), or its --set's
+    old.mkdir()
+    world = E.EvalSpec(perception="map").world()
+    del world["perception"]
+    (old / E.PARAMS).write_text(json.dumps(world))
+    E._check_params(old, E.EvalSpec(perception="map"))
+    with pytest.raises(E.EvalError, match="perception='map'"):
+        E._check_params(old, E.EvalSpec(perception="blind"))
+    world["robot_overrides"] = {"perception": {"terrain": "blind"}}
+    (old / E.PARAMS).write_text(json.dumps(world))
+    E._check_params(old, E.EvalSpec(robot_overrides=(parse_override("perception.terrain=blind"),)))
 
 
 def test_a_folder_binds_its_family(tmp_path):

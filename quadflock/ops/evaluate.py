@@ -101,9 +101,15 @@ class EvalSpec:
         return out
 
     def world(self) -> dict[str, Any]:
+        """eval.json's world part: ``robot_overrides`` are ``--set``'s, ``perception`` the one in
+        use (``--perception``, the preset's, ``--set``'s or a1.yaml's)."""
+        sets: dict[str, dict[str, Any]] = {}
+        for section, field, value in self.robot_overrides:
+            sets.setdefault(section, {})[field] = value
         return {"agents": self.agents, "obstacles": self.obstacles, "distance": self.distance,
                 "terrain": self.terrain, "max_height": self.max_height, "zenoh": self.zenoh,
-                "robot_overrides": self.overrides(), "family": self.family, "preset": self.preset}
+                "robot_overrides": sets, "family": self.family, "preset": self.preset,
+                "perception": self.robot().perception.terrain}
 
     def robot(self):
         """The robot config of every episode: a1, the preset's overrides, then ``--set``'s; a bad
@@ -367,6 +373,13 @@ def load_rows(path: Path) -> list[dict[str, Any]]:
 _PARAM_DEFAULTS = {"robot_overrides": {}, "family": "corridor", "preset": None}
 
 
+def _old_perception(old: dict[str, Any]) -> str:
+    """The perception of a folder from before ``--perception``: its ``--set``'s, else the preset's
+    (blind), else a1.yaml's then (map)."""
+    terrain = (old.get("robot_overrides") or {}).get("perception", {}).get("terrain")
+    return terrain or ("blind" if old.get("preset") == "paper" else "map")
+
+
 def _check_params(out: Path, spec: EvalSpec) -> None:
     p = out / PARAMS
     world = spec.world()
@@ -375,8 +388,8 @@ def _check_params(out: Path, spec: EvalSpec) -> None:
         old = json.loads(p.read_text())
         for k, v in world.items():
             # folders from before --set hold no overrides; from before families, the corridor family;
-            # from before --preset, none
-            have = old.get(k, _PARAM_DEFAULTS.get(k))
+            # from before --preset, none; from before --perception, the one their --set, preset or a1.yaml gave
+            have = old.get(k, _PARAM_DEFAULTS.get(k)) if k != "perception" else old.get(k, _old_perception(old))
             if have != v:
                 raise EvalError(f"{out}: holds an eval with {k}={have!r}, not {v!r}: use another --out")
         # from before the record, nothing to compare; else the deviations in force must be the same
@@ -538,7 +551,8 @@ def digest(summary: dict[str, Any]) -> str:
     w = summary["world"]
     lines = [f"# Evaluation: {w.get('family', 'corridor')} family, {w['agents']} agents, {w['obstacles']} obstacles, "
              f"{w['terrain']} terrain", "",
-             f"{summary['episodes']} episodes from seed {summary['seed']}; robot overrides: "
+             f"{summary['episodes']} episodes from seed {summary['seed']}; perception: "
+             f"{w.get('perception') or _old_perception(w)}; robot overrides: "
              f"{w.get('robot_overrides') or 'none'}; preset: {w.get('preset') or 'none'}"
              f"{_kept(summary)}. Deviations from the paper in force: "
              f"{', '.join(summary.get('deviations') or {}) or 'none'}. Generated from summary.json.", "",
