@@ -144,11 +144,12 @@ deviations:
     nominal one): feet landing on 5 cm block edges slipped and tipped the trunk on random block
     worlds.
   perception.terrain: >-
-    Blind (the paper's: footholds on the ground the feet found, touch-down by contact) walks
-    walk_rough but is marginal on 5 cm blocks: in intersect a swing foot jammed against a block's
-    side read as an early touch-down and the robot fell (8.35 s), and 2 of 3 team worlds succeeded
-    (seed 2 fell); `map` hands the agent the scenario's exact height map for its footholds until
-    blind is measured as good (perception.terrain=blind to run it).
+    Blind is the paper's (footholds on the ground the feet found, touch-down by contact) and the
+    default of `quadflock eval` (--perception blind; session 16: 29 / 30 team worlds, the one
+    failure an arrival timeout, intersect and walk_rough blind reach, docs/notes/blind.md). `run`,
+    `up` and the tests keep `map` (the scenario's exact height map for footholds) because the
+    four-agent and corridor sweeps of the locomotion issue were measured on it; set
+    perception.terrain=blind to run blind.
   model.srb_mass: >-
     The URDF (example-robot-data) sums to 13.74 kg, the paper's A1 to 12.45 kg; the SRB model uses
     the URDF's mass, the one MuJoCo simulates, with the URDF's locked inertia (the paper gives none).
@@ -222,7 +223,7 @@ gait:
                            # robot 1 fell at 4.15 s; with 0.25 both reach, tilt <= 0.35 rad)
 perception:
   terrain: map             # paper: blind (proprioception only). blind | map; map hands the agent the scenario's exact
-                           # height map for footholds (see deviations: blind is marginal on 5 cm blocks yet)
+                           # height map for footholds (see deviations: eval runs blind by default, run and tests map)
 hocbf:
   d_th: 0.6                # paper V-A
   alpha1: 0.1              # paper V-A: alpha_1(s) = 0.1 s
@@ -268,8 +269,8 @@ deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how n
   still_mps: null          # ours: a neighbour slower than this is passed like an obstacle (null: all to the right)
   approach: false          # ours: a robot walking back to a standing reference (its plan ended or held short of the
                            # goal) is bent with its walk-back velocity (false: the reference's, zero). Team seed 4
-                           # blind: robot 1 pressed against robot 2 standing in its way walks with it (not a default
-                           # until the sweeps have run it)
+                           # blind, four-agent corridor seeds 5, 7, 9 and two-agent seed 42 walk with it (not a
+                           # default until the sweeps have run it: docs/notes/reference.md)
   return_mps: 0.15         # ours: once clear, the offset returns at most this fast
   max_offset_m: 1.5
   obstacles: true
