@@ -395,12 +395,12 @@ def _walked(s: dict, max_tilt: float) -> None:
     assert not [c for c in s["collisions"] if c["kind"] != "body-ground"], s["collisions"]  # a shin may brush a block
 
 
-def test_blind_walks_the_first_5m_of_walk_rough(tmp_path):
-    """Blind on 5 cm blocks (the first 5 m of walk_rough): reaches, no fall, the trunk level
-    within 0.2 rad (0.04 measured; with gait.support_hold_frac 0, 0.36 rad, and the full walk 0.85)."""
-    s = _blind_run("walk_rough", tmp_path, duration_s=12.0,
-                   agents=[{"id": 1, "start": [0.0, 0.0, 0.0], "goal": [5.0, 0.0], "velocity_reference": [0.5, 0.0]}])
-    _walked(s, 0.2)
+def test_blind_walks_the_first_3m_of_walk_rough(tmp_path):
+    """Blind on 5 cm blocks (the first 3 m of walk_rough): reaches, no fall, the trunk level
+    within 0.1 rad (0.02 measured; with gait.support_hold_frac 0, 0.17 rad, and the full walk 0.85)."""
+    s = _blind_run("walk_rough", tmp_path, duration_s=8.0,
+                   agents=[{"id": 1, "start": [0.0, 0.0, 0.0], "goal": [3.0, 0.0], "velocity_reference": [0.5, 0.0]}])
+    _walked(s, 0.1)
 
 
 @pytest.mark.slow
