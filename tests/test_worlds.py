@@ -141,17 +141,23 @@ def test_eval_perception_blind_by_default_map_to_compare(tmp_path):
     E._check_params(tmp_path, E.EvalSpec(perception="map"))
     with pytest.raises(E.EvalError, match="perception='map', not 'blind'"):
         E._check_params(tmp_path, E.EvalSpec(perception="blind"))
-    old = tmp_path / "old"  # a folder from before --perception: map (a1.yaml's), or its --set's
-    old.mkdir()
-    world = E.EvalSpec(perception="map").world()
-    del world["perception"]
-    (old / E.PARAMS).write_text(json.dumps(world))
+    old = _old_folder(tmp_path, E.EvalSpec(perception="map"), "perception")  # map (a1.yaml's), or its --set's
     E._check_params(old, E.EvalSpec(perception="map"))
     with pytest.raises(E.EvalError, match="perception='map'"):
         E._check_params(old, E.EvalSpec(perception="blind"))
-    world["robot_overrides"] = {"perception": {"terrain": "blind"}}
+    blind = _old_folder(tmp_path / "b", E.EvalSpec(robot_overrides=(parse_override("perception.terrain=blind"),)),
+                        "perception")
+    E._check_params(blind, E.EvalSpec(robot_overrides=(parse_override("perception.terrain=blind"),)))
+
+
+def _old_folder(tmp_path, spec, key: str):
+    """A results folder whose eval.json is ``spec``'s from before ``key`` was recorded."""
+    old = tmp_path / "old"
+    old.mkdir(parents=True)
+    world = spec.world()
+    del world[key]
     (old / E.PARAMS).write_text(json.dumps(world))
-    E._check_params(old, E.EvalSpec(robot_overrides=(parse_override("perception.terrain=blind"),)))
+    return old
 
 
 def test_a_folder_binds_its_family(tmp_path):
@@ -161,11 +167,7 @@ def test_a_folder_binds_its_family(tmp_path):
     assert json.loads((tmp_path / E.PARAMS).read_text())["family"] == "team"
     with pytest.raises(E.EvalError, match="family='team'"):
         E._check_params(tmp_path, E.EvalSpec(family="corridor"))
-    old = tmp_path / "old"
-    old.mkdir()
-    world = E.EvalSpec(family="corridor").world()
-    del world["family"]
-    (old / E.PARAMS).write_text(json.dumps(world))
+    old = _old_folder(tmp_path, E.EvalSpec(family="corridor"), "family")
     E._check_params(old, E.EvalSpec(family="corridor"))
     with pytest.raises(E.EvalError, match="family='corridor'"):
         E._check_params(old, E.EvalSpec(family="team"))
