@@ -40,11 +40,12 @@ def trapezoid(distance: float, speed: float, accel: float, tau: float) -> tuple[
 
 
 ARRIVE_M = 0.2  # a robot farther than half of this from a standing reference walks to it
+APPROACH_STILL_MPS = 0.05  # m/s: a reference slower than this stands still (approach, the rule's walk-back)
 APPROACH_GAIN = 1.0  # 1/s: a standing reference d away is approached at min(speed, gain d)
 
 
 def approach(x_ref: np.ndarray, x0: np.ndarray, dt: float, speed: float, gain: float = APPROACH_GAIN,
-             still_mps: float = 0.05) -> bool:
+             still_mps: float = APPROACH_STILL_MPS) -> bool:
     """A robot away from a reference that stands still (at its goal, after being pushed or
     bent round a neighbour) walks back to it: the horizon's xy becomes a ramp from the robot
     toward the standing point at min(speed, gain d), its velocity that speed (why:

@@ -40,7 +40,7 @@ from ..common.config import AgentCfg, RobotConfig
 from ..common.robot_model import robot_model
 from . import footsteps as fs
 from . import slots
-from .command import APPROACH_GAIN, ARRIVE_M, CommandReference, PlannedReference, approach
+from .command import APPROACH_GAIN, APPROACH_STILL_MPS, ARRIVE_M, CommandReference, PlannedReference, approach
 from .cbf import body_margin
 from .controller import JointCommand, PlanContext, PlanResult
 from .deadlock import ReferenceOffset, closing_for, right_hand_bias
@@ -51,7 +51,6 @@ from .state import Measurement, quat_to_rot
 from .swing import SwingLegs, late_extension
 from .wbc import Wbc, WbcReference, reference_from_plan, wire_to_pin
 
-APPROACH_STILL_MPS = 0.05  # command.approach's: a reference slower than this stands still
 GROUND_FILTER = 0.2  # per NMPC step: the ground estimate settles over ~50 ms
 _STATUS = {"OK": "STATUS_OPTIMAL", MAX_ITER: "STATUS_ACCEPTABLE", FALLBACK: "STATUS_FALLBACK"}
 
