@@ -394,10 +394,11 @@ def test_baseline_pair_walks_to_the_goals(controller, tmp_path):
     """Two A1s side by side on the planner's references past two obstacles: both reach their goals
     and nobody falls. (Whether they touch or deadlock is the evaluation's measure, not this test's.)"""
     scn = _scenario("uncertain_obstacles", controller=controller, **PAIR)
-    s = run_inprocess(scn, robot_for(scn), tmp_path / controller)
+    s = run_inprocess(scn, robot_for(scn), tmp_path / controller, stop_when_decided=True)  # ends when both reach
+    assert s["stop_reason"] == "decided: goals reached", s["stop_reason"]
     for i, a in s["agents"].items():
         assert a["reached"] and not a["fell"], (i, a)
-        assert a["controller"] == controller and a["nmpc_solve_ms"]["count"] >= 700
+        assert a["controller"] == controller and a["nmpc_solve_ms"]["count"] >= 500
     assert not [c for c in s["collisions"] if c["kind"] == "trunk-ground"]
     assert s["min_robot_robot_distance_m"] >= ROBOT.hocbf.d_th - 0.05
     print(controller, "nmpc_solve_ms", {i: a["nmpc_solve_ms"] for i, a in s["agents"].items()},

@@ -82,6 +82,28 @@ def test_short_eval_writes_results_summary_and_figure(short_eval):
     assert rule["below_d_th"] == sum(not r["clear_of_d_th"] for r in rows)
     digest = (out / E.DIGEST).read_text()
     assert f"| hocbf_dnmpc | {k} / {N} |" in digest and "distance rule" in digest
+    # where the rows ran: eval.json's one environment, named by every row
+    envs = json.loads((out / E.PARAMS).read_text())["environments"]
+    assert len(envs) == 1 and {r["environment_id"] for r in rows} == set(envs)
+    env = next(iter(envs.values()))
+    assert env["versions"]["numpy"] and env["cpu"]["cores"] >= 1
+
+
+def test_a_folder_resumed_in_another_environment_says_so_and_keeps_both(tmp_path, monkeypatch, capsys):
+    """Rows are bit-reproducible within one environment only (ops/provenance.py): resuming a
+    folder elsewhere warns in one line naming what differs, and eval.json keeps both."""
+    from quadflock.ops import provenance
+
+    spec = E.EvalSpec(**SHORT)
+    first = E._check_params(tmp_path, spec)
+    assert E._check_params(tmp_path, spec) == first and capsys.readouterr().err == ""
+    other = provenance.environment()
+    other["versions"] = {**other["versions"], "numpy": "0.0.1"}
+    monkeypatch.setattr(provenance, "environment", lambda: other)
+    second = E._check_params(tmp_path, spec)
+    err = capsys.readouterr().err
+    assert second != first and "another environment" in err and "versions.numpy" in err and err.count("\n") == 1
+    assert set(json.loads((tmp_path / E.PARAMS).read_text())["environments"]) == {first, second}
 
 
 def test_resume_runs_only_the_missing_episode(short_eval, tmp_path):

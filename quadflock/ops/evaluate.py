@@ -12,7 +12,9 @@ Outputs, in ``out_dir``:
   there are skipped on a rerun, so an interrupted eval continues where it stopped.
 * ``summary.json``: per controller, success rate with a 95 % Wilson interval, failure reasons.
 * ``success_vs_distance.png``: the paper's Fig. 7.
-* ``eval.json``: the world parameters, the preset and the robot config overrides, and the
+* ``eval.json``: the world parameters, the preset and the robot config overrides, the
+  environments its rows ran in (``environments``: revision, versions, CPU; each row names its
+  own by ``environment_id``, ops/provenance.py), and the
   deviations from the paper in force (``RobotConfig.paper_deviations``); a rerun with other
   ones is refused (one line).
 
@@ -42,12 +44,14 @@ import json
 import math
 import os
 import signal
+import sys
 import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from . import provenance
 from .procs import THREAD_ENV
 
 FAILURES = ("robot-robot collision", "robot-obstacle collision", "fall", "timeout", "error")
@@ -380,10 +384,15 @@ def _old_perception(old: dict[str, Any]) -> str:
     return terrain or ("blind" if old.get("preset") == "paper" else "map")
 
 
-def _check_params(out: Path, spec: EvalSpec) -> None:
+def _check_params(out: Path, spec: EvalSpec) -> str:
+    """Refuse a folder that holds another eval (one line); write or extend its eval.json. Returns
+    this run's ``environment_id`` (ops/provenance.py), added to eval.json's ``environments``; a
+    folder whose rows came from another environment gets a one-line warning on stderr."""
     p = out / PARAMS
     world = spec.world()
     record = spec.robot_record()
+    env = provenance.environment()
+    env_id = provenance.environment_id(env)
     if p.exists():
         old = json.loads(p.read_text())
         for k, v in world.items():
@@ -398,8 +407,17 @@ def _check_params(out: Path, spec: EvalSpec) -> None:
             key = min(k for k in o.keys() | n.keys() if o.get(k) != n.get(k))
             raise EvalError(f"{out}: holds an eval with other deviations from the paper in force ({key}: "
                             f"{o.get(key)!r}, not {n.get(key)!r}): the robot config changed; use another --out")
+        envs = old.get("environments", {})
+        if env_id not in envs:
+            if envs:
+                diff = sorted({d for e in envs.values() for d in provenance.differences(e, env)})
+                print(f"eval: {out} holds rows from another environment (differs in {', '.join(diff)}): rows are "
+                      "reproducible within one only; each row's environment_id says where it ran", file=sys.stderr)
+            old["environments"] = {**envs, env_id: env}
+            p.write_text(json.dumps(old, indent=2) + "\n")
     else:
-        p.write_text(json.dumps({**world, **record}, indent=2) + "\n")
+        p.write_text(json.dumps({**world, **record, "environments": {env_id: env}}, indent=2) + "\n")
+    return env_id
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -671,7 +689,7 @@ def evaluate(spec: EvalSpec, out_dir: str | Path, *, workers: int = 2, backend: 
         raise EvalError("--address: only with --backend ray")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    _check_params(out, spec)
+    env_id = _check_params(out, spec)
     results = out / RESULTS
     rows = load_rows(results)
     done = {(r["seed"], r["controller"]) for r in rows}
@@ -683,6 +701,7 @@ def evaluate(spec: EvalSpec, out_dir: str | Path, *, workers: int = 2, backend: 
     try:
         with bar, open(results, "a") as f:
             for row in (stream if todo else ()):
+                row["environment_id"] = env_id
                 f.write(json.dumps(row) + "\n")
                 f.flush()
                 os.fsync(f.fileno())

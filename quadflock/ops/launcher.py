@@ -30,7 +30,6 @@ service a client with its own identity (``--zenoh-config``), the launcher's obse
 from __future__ import annotations
 
 import datetime as _dt
-import functools
 import json
 import os
 import re
@@ -41,7 +40,6 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import IO
 
@@ -53,6 +51,7 @@ from rich.text import Text
 from ..common.config import ScenarioConfig, ZenohCfg, load_scenario
 from ..common.keys import Keys, parse_alive
 from ..common.transport import ZenohTransport
+from . import provenance
 from .compose import ComposeConfig, ServiceCfg, load_compose, resolve_scenario_path
 from .procs import THREAD_ENV
 
@@ -167,33 +166,6 @@ def start_order(compose: ComposeConfig) -> list[str]:
     for n in compose.services:
         visit(n, ())
     return order
-
-
-@functools.lru_cache(maxsize=1)
-def _git_rev() -> str | None:
-    try:
-        root = Path(__file__).resolve().parents[2]
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
-        if out.returncode != 0:
-            return None
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5).stdout.strip()
-        return out.stdout.strip() + ("-dirty" if dirty else "")
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-
-
-def _versions() -> dict[str, str]:
-    names = ("quadflock", "eclipse-zenoh", "mujoco", "pin", "casadi", "proxsuite", "mcap", "mcap-ros2-support",
-             "rerun-sdk", "rosbags", "numpy", "example-robot-data")
-    out = {}
-    for n in names:
-        try:
-            out[n] = metadata.version(n)
-        except metadata.PackageNotFoundError:
-            pass
-    out["python"] = sys.version.split()[0]
-    return out
 
 
 def new_run_dir(root: Path, name: str) -> Path:
@@ -350,7 +322,8 @@ class Launcher:
         if self._meta is None:
             (self.run_dir / "compose.yaml").write_text(self.compose_text)
             self._meta = {"compose": self.compose_source, "project": self.compose.name, "team": self.compose.team,
-                          "git_revision": _git_rev(), "versions": _versions(),
+                          "git_revision": provenance.git_revision(), "versions": provenance.versions(),
+                          "cpu": provenance.cpu(),
                           "started": _dt.datetime.now().isoformat(), "host": os.uname().nodename,
                           "launcher_pid": os.getpid(), "launcher_create_time": psutil.Process().create_time()}
         services = {}
