@@ -181,3 +181,24 @@ def test_approach_a_robot_walking_back_to_its_goal_is_bent_round_a_neighbour_sta
     at_goal = x0.copy()
     at_goal[:2] = [0.0, -1.25]
     np.testing.assert_array_equal(plan["on"]._rule_velocity(t, at_goal), [0.0, 0.0])  # within ARRIVE_M / 2
+
+
+def test_step_when_bent_a_standing_robot_whose_reference_is_bent_trots():
+    """deadlock.step_when_bent: a robot standing at its goal whose reference the rule bends faster
+    than a standing one (four agents seed 19: it leaned after the bent reference and tipped)
+    trots; off, or bent slower than APPROACH_STILL_MPS, it stands."""
+    from quadflock.agent.command import APPROACH_STILL_MPS
+    from quadflock.agent.locomotion import LocomotionController
+    from quadflock.common import a1
+    from quadflock.common.config import AgentCfg, load_robot
+
+    robot = load_robot("a1")
+    on = robot.model_copy(update={"deadlock": robot.deadlock.model_copy(update={"step_when_bent": True})})
+    plan = {k: LocomotionController(r, a1.srb_params(r), AgentCfg(id=1, start=[0.0, 0.0, 0.0], goal=[0.0, 0.0],
+                                                                  velocity_reference=[0.0, 0.0])).planner
+            for k, r in (("off", robot), ("on", on))}
+    for p in plan.values():
+        p._bias[:] = [0.0, -0.2]  # the rule bending the reference at 0.2 m/s
+    assert plan["on"]._stepping_bent() and not plan["off"]._stepping_bent()
+    plan["on"]._bias[:] = [0.0, -0.9 * APPROACH_STILL_MPS]
+    assert not plan["on"]._stepping_bent()

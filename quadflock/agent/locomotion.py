@@ -168,7 +168,7 @@ class LocomotionPlanner:
         x_ref, gain_xy = self._reference(t, x0, ctx)
         approach(x_ref, x0, self.ts, self.approach_speed)
         trotting = self.gait.active is self.gait.trot
-        walk = cmd.active(t) or self._off_away
+        walk = cmd.active(t) or self._off_away or self._stepping_bent()
         self.consensus_gain = self._lj_gain(t, gain_xy, walk, trotting)
         if walk and not trotting:
             self.gait.request("trot", t)
@@ -261,6 +261,11 @@ class LocomotionPlanner:
         away = float(np.hypot(*(x_ref[0, 0:2] - x0[:2])))
         self._off_away = away > (0.5 * ARRIVE_M if not self._off_away else 0.25 * ARRIVE_M)
         return x_ref, gain_xy
+
+    def _stepping_bent(self) -> bool:
+        """``deadlock.step_when_bent``: the rule bends the reference faster than a standing one
+        (APPROACH_STILL_MPS), so the robot trots to follow it instead of leaning after it."""
+        return self.deadlock.step_when_bent and math.hypot(self._bias[0], self._bias[1]) > APPROACH_STILL_MPS
 
     def _rule_velocity(self, t: float, x0: np.ndarray) -> np.ndarray:
         """The reference velocity the right-hand rule weighs: the command's (plan's), or with

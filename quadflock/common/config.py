@@ -232,6 +232,10 @@ class DeadlockCfg(_Strict):
     # the reference's, so a robot pressed against a neighbour standing between it and its goal
     # is bent round it; false: the reference's own (zero: no bend, the pair stays pressed)
     approach: bool = False
+    # a robot standing (arrived, its command done) whose reference the rule bends at more than
+    # command.APPROACH_STILL_MPS trots to follow it: standing, it followed the moving reference by
+    # leaning over its feet until it tipped (four agents seed 19); false: it stands while bent
+    step_when_bent: bool = False
     return_mps: Pos = 0.15  # once clear, the offset returns at most this fast
     max_offset_m: Pos = 1.5
     obstacles: bool = True  # also bend round obstacles the reference drives into

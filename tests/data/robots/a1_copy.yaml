@@ -271,6 +271,9 @@ deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how n
                            # goal) is bent with its walk-back velocity (false: the reference's, zero). Team seed 4
                            # blind, four-agent corridor seeds 5, 7, 9 and two-agent seed 42 walk with it (not a
                            # default until the sweeps have run it: docs/notes/reference.md)
+  step_when_bent: false    # ours: a standing robot whose reference the rule bends (faster than 0.05 m/s) trots to
+                           # follow it; standing, it leaned after the bent reference and tipped (four agents seed 19
+                           # with approach). Not a default until the sweeps have run it (docs/notes/reference.md)
   return_mps: 0.15         # ours: once clear, the offset returns at most this fast
   max_offset_m: 1.5
   obstacles: true
