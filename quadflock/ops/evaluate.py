@@ -104,16 +104,17 @@ class EvalSpec:
             out.setdefault(section, {})[field] = value
         return out
 
-    def world(self) -> dict[str, Any]:
+    def world(self, robot=None) -> dict[str, Any]:
         """eval.json's world part: ``robot_overrides`` are ``--set``'s, ``perception`` the one in
-        use (``--perception``, the preset's, ``--set``'s or a1.yaml's)."""
+        use (``--perception``, the preset's, ``--set``'s or a1.yaml's). ``robot``: ``self.robot()``
+        when the caller has it already (each call otherwise loads a1.yaml)."""
         sets: dict[str, dict[str, Any]] = {}
         for section, field, value in self.robot_overrides:
             sets.setdefault(section, {})[field] = value
         return {"agents": self.agents, "obstacles": self.obstacles, "distance": self.distance,
                 "terrain": self.terrain, "max_height": self.max_height, "zenoh": self.zenoh,
                 "robot_overrides": sets, "family": self.family, "preset": self.preset,
-                "perception": self.robot().perception.terrain}
+                "perception": (robot or self.robot()).perception.terrain}
 
     def robot(self):
         """The robot config of every episode: a1, the preset's overrides, then ``--set``'s; a bad
@@ -125,12 +126,12 @@ class EvalSpec:
             robot = apply_robot_overrides(robot, preset_overrides(robot, self.preset)[0], f"--preset {self.preset}")
         return apply_robot_overrides(robot, self.overrides(), "--set")
 
-    def robot_record(self) -> dict[str, Any]:
+    def robot_record(self, robot=None) -> dict[str, Any]:
         """What eval.json keeps of the robot config: the deviations from the paper in force
         ("section.field": [paper, in use]) and the preset's fields that cannot run as written."""
         from ..common.config import preset_overrides
 
-        robot = self.robot()
+        robot = robot or self.robot()
         kept = preset_overrides(robot, self.preset)[1] if self.preset is not None else {}
         return json.loads(json.dumps({"deviations": {k: list(v) for k, v in robot.paper_deviations().items()},
                                       "preset_not_runnable": kept}))
@@ -389,8 +390,8 @@ def _check_params(out: Path, spec: EvalSpec) -> str:
     this run's ``environment_id`` (ops/provenance.py), added to eval.json's ``environments``; a
     folder whose rows came from another environment gets a one-line warning on stderr."""
     p = out / PARAMS
-    world = spec.world()
-    record = spec.robot_record()
+    robot = spec.robot()
+    world, record = spec.world(robot), spec.robot_record(robot)
     env = provenance.environment()
     env_id = provenance.environment_id(env)
     if p.exists():
@@ -454,7 +455,8 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
             "interaction": interaction_summary(rs),
             "distance_rule": distance_rule(rs),
         }
-    out = {"world": spec.world(), **spec.robot_record(), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
+    robot = spec.robot()
+    out = {"world": spec.world(robot), **spec.robot_record(robot), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
            "episodes": len(rows)}
     if session_wall_s:
         # the machine's load says how far episodes/hour is this eval's alone (others' work slows it)
