@@ -87,6 +87,10 @@ def test_short_eval_writes_results_summary_and_figure(short_eval):
     assert len(envs) == 1 and {r["environment_id"] for r in rows} == set(envs)
     env = next(iter(envs.values()))
     assert env["versions"]["numpy"] and env["cpu"]["cores"] >= 1
+    (env_id,) = envs
+    assert summary["environments"] == [{"environment_id": env_id, "rows": N, "git_revision": env["git_revision"],
+                                        "cpu": env["cpu"]["model"], "simd": env["cpu"]["simd"]}]
+    assert f"{N} in `{env_id}`" in digest
 
 
 def test_a_folder_resumed_in_another_environment_says_so_and_keeps_both(tmp_path, monkeypatch, capsys):
@@ -359,3 +363,13 @@ def test_a_folder_joined_by_several_runs_plots_and_summarises_every_controller(t
     assert summary["controllers"]["hocbf_dnmpc"]["successes"] == 3
     labels = E.plot(rows, spec, tmp_path / E.FIGURE)
     assert labels == ["wbc_cbf (66.7 %, n=3)", "hocbf_dnmpc (100.0 %, n=3)"]  # euclid_lip: no rows, no curve
+
+
+def test_rows_are_counted_by_environment_and_old_rows_as_unrecorded():
+    known = {"abc": {"git_revision": "f" * 40, "cpu": {"model": "CPU X", "simd": ["avx2"]}}}
+    envs = E.environments_of([{"environment_id": "abc"}, {"environment_id": "abc"}, {}], known)
+    assert envs == [{"environment_id": "abc", "rows": 2, "git_revision": "f" * 40, "cpu": "CPU X", "simd": ["avx2"]},
+                    {"environment_id": None, "rows": 1, "git_revision": None, "cpu": None, "simd": None}]
+    text = E.digest({"world": {"agents": 2, "obstacles": 0, "terrain": "flat"}, "episodes": 3, "seed": 0,
+                     "controllers": {}, "environments": envs})
+    assert "2 in `abc` (revision fffffff, CPU X, avx2); 1 unrecorded" in text

@@ -542,8 +542,27 @@ def plot(rows: list[dict[str, Any]], spec: EvalSpec, path: Path) -> list[str]:
     return labels
 
 
+def environments_of(rows: list[dict[str, Any]], known: dict[str, Any]) -> list[dict[str, Any]]:
+    """Which environments the rows ran in (ops/provenance.py): per ``environment_id`` its row count,
+    revision and CPU from eval.json's ``environments`` (``known``); rows from before the record
+    count under ``None``."""
+    counts: dict[str | None, int] = {}
+    for r in rows:
+        counts[r.get("environment_id")] = counts.get(r.get("environment_id"), 0) + 1
+    out = []
+    for env_id, n in counts.items():
+        env = known.get(env_id) or {}
+        cpu = env.get("cpu") or {}
+        out.append({"environment_id": env_id, "rows": n, "git_revision": env.get("git_revision"),
+                    "cpu": cpu.get("model"), "simd": cpu.get("simd")})
+    return out
+
+
 def write_outputs(out: Path, rows: list[dict[str, Any]], spec: EvalSpec, **session) -> dict[str, Any]:
     summary = summarise(rows, spec, **session)
+    params = out / PARAMS
+    known = json.loads(params.read_text()).get("environments", {}) if params.exists() else {}
+    summary["environments"] = environments_of(rows, known)
     tmp = out / (SUMMARY + ".tmp")
     tmp.write_text(json.dumps(summary, indent=2) + "\n")
     tmp.replace(out / SUMMARY)
@@ -591,6 +610,13 @@ def digest(summary: dict[str, Any]) -> str:
     lines += ["", "Interaction columns are medians over episodes (references: the fraction of worlds). "
               "Success is the contact rule (no robot-robot or robot-obstacle contact, no fall, every goal "
               "reached); the distance rule also needs every COM distance >= d_th."]
+    envs = summary.get("environments") or []
+    if envs:
+        lines += ["", "Rows by environment (reproducible within one; docs/notes/reproducibility.md): " + "; ".join(
+            f"{e['rows']} unrecorded (from before the record)" if e["environment_id"] is None else
+            f"{e['rows']} in `{e['environment_id']}` (revision {(e['git_revision'] or '?')[:7]}"
+            f"{'-dirty' if (e['git_revision'] or '').endswith('-dirty') else ''}, {e['cpu'] or '?'}, "
+            f"{'/'.join(e['simd'] or []) or 'no SIMD flags read'})" for e in envs) + "."]
     if summary.get("session"):
         ses = summary["session"]
         lines += ["", f"This session: {ses['episodes']} episodes in {ses['wall_s']} s "
