@@ -108,6 +108,12 @@ def test_a_folder_resumed_in_another_environment_says_so_and_keeps_both(tmp_path
     err = capsys.readouterr().err
     assert second != first and "another environment" in err and "versions.numpy" in err and err.count("\n") == 1
     assert set(json.loads((tmp_path / E.PARAMS).read_text())["environments"]) == {first, second}
+    # a well-formed lie in eval.json's environments: refused in one line, not a traceback
+    params = json.loads((tmp_path / E.PARAMS).read_text())
+    params["environments"] = {first: "a string, not an environment"}
+    (tmp_path / E.PARAMS).write_text(json.dumps(params))
+    with pytest.raises(E.EvalError, match="'environments' must map environment ids to objects"):
+        E._check_params(tmp_path, spec)
 
 
 def test_resume_runs_only_the_missing_episode(short_eval, tmp_path):

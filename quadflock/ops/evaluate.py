@@ -409,6 +409,9 @@ def _check_params(out: Path, spec: EvalSpec) -> str:
             raise EvalError(f"{out}: holds an eval with other deviations from the paper in force ({key}: "
                             f"{o.get(key)!r}, not {n.get(key)!r}): the robot config changed; use another --out")
         envs = old.get("environments", {})
+        if not isinstance(envs, dict) or not all(isinstance(e, dict) for e in envs.values()):
+            raise EvalError(f"{p}: 'environments' must map environment ids to objects (ops/provenance.py); "
+                            "the file was edited or is damaged: use another --out")
         if env_id not in envs:
             if envs:
                 diff = sorted({d for e in envs.values() for d in provenance.differences(e, env)})
