@@ -587,6 +587,15 @@ def _kept(summary: dict[str, Any]) -> str:
     return f" (cannot run as written, ours kept: {', '.join(kept)})" if kept else ""
 
 
+def _env_text(e: dict[str, Any]) -> str:
+    """One ``environments_of`` entry as SUMMARY.md says it."""
+    if e["environment_id"] is None:
+        return f"{e['rows']} unrecorded (from before the record)"
+    rev = e["git_revision"] or "?"
+    rev = rev[:7] + ("-dirty" if rev.endswith("-dirty") else "")
+    return f"{e['rows']} in `{e['environment_id']}` (revision {rev}, {e['cpu'] or '?'}, {'/'.join(e['simd'] or []) or 'no SIMD flags read'})"
+
+
 def digest(summary: dict[str, Any]) -> str:
     """SUMMARY.md: per controller, success (Wilson 95 %), failures, the distance rule, and how
     hard the worlds were (the interaction figures), from summary.json alone."""
@@ -615,11 +624,8 @@ def digest(summary: dict[str, Any]) -> str:
               "reached); the distance rule also needs every COM distance >= d_th."]
     envs = summary.get("environments") or []
     if envs:
-        lines += ["", "Rows by environment (reproducible within one; docs/notes/reproducibility.md): " + "; ".join(
-            f"{e['rows']} unrecorded (from before the record)" if e["environment_id"] is None else
-            f"{e['rows']} in `{e['environment_id']}` (revision {(e['git_revision'] or '?')[:7]}"
-            f"{'-dirty' if (e['git_revision'] or '').endswith('-dirty') else ''}, {e['cpu'] or '?'}, "
-            f"{'/'.join(e['simd'] or []) or 'no SIMD flags read'})" for e in envs) + "."]
+        lines += ["", "Rows by environment (reproducible within one; docs/notes/reproducibility.md): "
+                  + "; ".join(map(_env_text, envs)) + "."]
     if summary.get("session"):
         ses = summary["session"]
         lines += ["", f"This session: {ses['episodes']} episodes in {ses['wall_s']} s "

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 PACKAGES = ("quadflock", "eclipse-zenoh", "mujoco", "pin", "casadi", "proxsuite", "mcap", "mcap-ros2-support",
-            "rerun-sdk", "rosbags", "numpy", "scipy-openblas64", "example-robot-data")
+            "rerun-sdk", "rosbags", "numpy", "example-robot-data")
 # the instruction sets that decide which kernels numpy, OpenBLAS and MuJoCo run
 SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512vl", "avx512_bf16")
 
