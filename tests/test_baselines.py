@@ -313,7 +313,7 @@ def test_baseline_controller_halves(controller):
     r = ctl.plan(_measurement(), _context())
     assert r.x.shape == (ROBOT.baselines.euclid_lip.horizon + 1 if controller == "euclid_lip"
                          else ROBOT.nmpc.horizon + 1, 12) and np.isfinite(r.u).all()
-    pk = ctl._packet
+    pk = ctl.packet
     if controller == "wbc_cbf":
         pts, vel, thr, act = pk.cbf
         np.testing.assert_allclose(pts[0], [0.5, 0.0])  # the neighbour's estimate at t0
@@ -347,7 +347,7 @@ def test_baselines_read_hocbf_obstacle_radius(controller):
     ctl = LocomotionController(robot, a1.srb_params(robot), agent, name=controller, n_neighbours=1, n_obstacles=2)
     ctl.plan(_measurement(), _context())
     if controller == "wbc_cbf":
-        np.testing.assert_allclose(ctl._packet.cbf[2], [0.6, 0.6, 0.6])
+        np.testing.assert_allclose(ctl.packet.cbf[2], [0.6, 0.6, 0.6])
     else:
         obs = ctl.planner.nmpc._slots(np.zeros(12), None, _context().obstacles, None)[2]
         np.testing.assert_allclose(obs[0], [0.0, 1.0, 0.6])  # the near obstacle: d_th, its radius left out
@@ -367,7 +367,7 @@ def test_baseline_plan_half_in_the_nmpc_child_process(controller, tmp_path):
         ctl = core.controller
         r = ctl.plan(_measurement(0.0, 0.5), _context())
         assert np.isfinite(r.x).all() and r.solver == ("ipopt_lip" if controller == "euclid_lip" else "sqp_hpipm")
-        assert (ctl._packet.cbf is not None) == (controller == "wbc_cbf")
+        assert (ctl.packet.cbf is not None) == (controller == "wbc_cbf")
         assert np.isfinite(ctl.command(_measurement(0.0, 0.5)).tau).all()
     finally:
         ctl.close()

@@ -362,7 +362,7 @@ def test_on_the_map_gait_touchdown_decides_whether_a_late_foot_is_a_contact(touc
     m = _measurement(k * 1e-3, [0.0, 40.0, 40.0, 40.0])  # RR down, FL late
     ctl.plan(m)
     ctl.command(m)
-    fz0 = ctl._packet.u[0].reshape(4, 3)[:, 2]
+    fz0 = ctl.packet.u[0].reshape(4, 3)[:, 2]
     # FR, RL lifted at FL's scheduled touch-down; RR is down
     if touchdown == "contact" and hold:
         assert ctl.wbc.last.contact.tolist() == [False, True, True, True]  # FL late: FR, RL held down

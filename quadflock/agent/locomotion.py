@@ -440,10 +440,20 @@ class LocomotionController:
         p = self._packet
         return p.mode if p is not None else "stand"
 
-    def plan(self, m: Measurement, ctx: PlanContext | None = None) -> PlanResult:
-        pk = self.planner.plan(m, ctx)
+    @property
+    def packet(self) -> PlanPacket | None:
+        """The plan the 1 kHz half tracks now (None before the first)."""
+        return self._packet
+
+    def take_plan(self, pk: PlanPacket) -> None:
+        """Hand the 1 kHz half a new plan (what ``plan`` does with the planner's; ``bench wbc --replay``
+        hands it recorded ones)."""
         with self._lock:
             self._packet = pk
+
+    def plan(self, m: Measurement, ctx: PlanContext | None = None) -> PlanResult:
+        pk = self.planner.plan(m, ctx)
+        self.take_plan(pk)
         return PlanResult(pk.x, pk.u, pk.status, pk.solver, consensus_gain=pk.consensus_gain,
                           accel_released=pk.accel_released, message=pk.message)
 

@@ -495,14 +495,42 @@ def bench_nmpc(seconds: float = typer.Option(10.0, "--seconds", help="simulated 
 
 
 @bench_app.command("wbc")
-def bench_wbc(seconds: float = typer.Option(5.0, "--seconds"),
+def bench_wbc(seconds: float = typer.Option(5.0, "--seconds", help="simulated seconds (trot, or recorded with --replay)"),
               robot: str = typer.Option("a1", "--robot"),
+              replay: bool = typer.Option(False, "--replay", help="an eval world's closed-loop ticks, recorded and "
+                                          "replayed: CPU ms per tick and a bit-for-bit check of the torques"),
+              seed: int = typer.Option(0, "--seed", help="with --replay: the eval's world of this seed"),
+              controller: str = typer.Option("hocbf_dnmpc", "--controller", help="with --replay"),
+              agents: int = typer.Option(2, "--agents", min=1, help="with --replay"),
+              obstacles: int = typer.Option(20, "--obstacles", min=0, help="with --replay"),
+              family: str = typer.Option("corridor", "--family", help="with --replay: ops/worlds family"),
+              perception: str = typer.Option("map", "--perception", help="with --replay: blind | map"),
+              repeats: int = typer.Option(3, "--repeats", min=1, help="with --replay: replays of the one recording"),
+              overrides: list[str] = typer.Option([], "--set", help="with --replay: robot config override "
+                                                  "SECTION.FIELD=VALUE (repeatable)"),
               out: Optional[Path] = typer.Option(None, "--out", help="write the report as JSON")) -> None:
-    """WBC tick time (model update + QP build + solve) during a MuJoCo trot in place."""
-    from ..bench import wbc as wbc_bench
+    """WBC tick time (model update + QP build + solve) during a MuJoCo trot in place; with --replay, the
+    locomotion controller's whole tick on one eval world's recorded inputs (agent 1), each replayed tick's
+    torques checked bit for bit against the episode's."""
     from .bench import print_report
 
     try:
+        if replay:
+            from ..bench import wbc_replay
+            from ..common.config import robot_for
+            from .evaluate import EvalSpec, episode_scenario
+
+            spec = EvalSpec(controllers=(controller,), agents=agents, obstacles=obstacles, family=family,
+                            perception=perception, robot_overrides=tuple(
+                                (sec, fld, val) for sec, d in _sets(overrides).items() for fld, val in d.items()))
+            scn = episode_scenario(seed, controller, spec)
+            report = wbc_replay.run(scn, robot_for(scn), seconds, repeats)
+            print_report("WBC tick, replayed", report, out)
+            if report["mismatched_ticks"]:
+                raise typer.Exit(1)
+            return
+        from ..bench import wbc as wbc_bench
+
         report = wbc_bench.run(load_robot(robot), seconds)
     except (ConfigError, ValueError) as exc:
         _fail(str(exc))

@@ -6,7 +6,7 @@ fast path for Monte-Carlo evaluation and gives the same trajectories as over Zen
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from ..agent.main import make_core
 from ..agent.runtime import AgentRuntime
@@ -39,12 +39,13 @@ def plan_for(scenario: ScenarioConfig, robot: RobotConfig, *, perceived: bool = 
 
 def run_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | Path | None, *,
                   team: str = "inproc", record: bool = True, bus: InprocBus | None = None,
-                  stop_when_decided: bool = False) -> dict[str, Any]:
+                  stop_when_decided: bool = False, core_hook: Callable[[Any], None] | None = None) -> dict[str, Any]:
     """Run one lockstep episode; writes log.mcap and summary.json to ``out_dir`` when given.
     ``bus``: a bus of the caller's (e.g. to inject samples in a test). The scenario's network
     ``faults`` (if any) sit in every agent's transport; the summary then gains
     ``fault_injections`` (per agent, samples hit by kind) and ``late_neighbour_plans``.
-    ``stop_when_decided``: end the episode once its result is decided (SimOptions)."""
+    ``stop_when_decided``: end the episode once its result is decided (SimOptions). ``core_hook``: called
+    with each agent's ``AgentCore`` before its runtime starts (``bench wbc --replay`` wraps one's controller)."""
     bus = bus if bus is not None else InprocBus()
     keys = Keys(team)
     sim_tx = InprocTransport(bus)
@@ -60,7 +61,10 @@ def run_inprocess(scenario: ScenarioConfig, robot: RobotConfig, out_dir: str | P
     agents = []
     for a in scenario.agents:
         tx = InprocTransport(bus)
-        rt = AgentRuntime(make_core(a.id, scenario, robot, plan=plan), tx, keys, threaded=False, lockstep=True,
+        core = make_core(a.id, scenario, robot, plan=plan)
+        if core_hook is not None:
+            core_hook(core)
+        rt = AgentRuntime(core, tx, keys, threaded=False, lockstep=True,
                           faults=scenario.faults, fault_seed=scenario.seed)
         rt.start()
         agents.append((rt, tx))
