@@ -336,6 +336,26 @@ def test_nmpc_stall_finds_the_spawned_child():
         p.join()
 
 
+def test_an_nmpc_fault_asks_for_that_agents_nmpc_child_and_lockstep_agents_default_to_a_thread():
+    """A lockstep agent runs its NMPC in a thread unless told (agent/main.py ``nmpc_in_child``); a realtime
+    one in a child. An ``nmpc:I`` fault's compose gives agent I ``--nmpc-process`` (its child is the
+    target), and no other agent."""
+    from conftest import scenario_dict
+
+    from quadflock.agent.main import nmpc_in_child
+    from quadflock.ops.chaos import with_nmpc_children
+    from quadflock.ops.compose import generated_compose
+
+    assert nmpc_in_child(lockstep=True) is False and nmpc_in_child(lockstep=False) is True
+    assert nmpc_in_child(True, True) is True and nmpc_in_child(False, False) is False
+    scn = parse(scenario_dict(2.0), ScenarioConfig, "test")
+    compose = generated_compose(scn, "lockstep")
+    out = with_nmpc_children(compose, {"agent1"})
+    assert out.services["agent1"].args == [*compose.services["agent1"].args, "--nmpc-process"]
+    assert out.services["agent2"].args == compose.services["agent2"].args
+    assert with_nmpc_children(compose, set()) is compose
+
+
 # --------------------------------------------------------------------------- a silent agent
 def test_shim_damps_a_live_agent_whose_commands_stopped():
     """A live agent whose newest command is > 50 ticks old (stalled, cut off, dropped): damping."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 import logging
 import signal
 import sys
+from typing import Optional
 
 import numpy as np
 import typer
@@ -77,6 +78,15 @@ def ros2_plans(agent_id: int, transport: Transport, keys: Keys, cfg: Ros2Cfg, ev
     return node
 
 
+def nmpc_in_child(lockstep: bool, flag: bool | None = None) -> bool:
+    """Where the multi-process agent runs its NMPC: ``flag`` (``--nmpc-process`` True, ``--nmpc-thread``
+    False) if given; else a child process in realtime, where a solve must not hold the interpreter lock
+    the 1 kHz WBC needs, and a thread of the agent in lockstep, where the WBC waits for each plan anyway:
+    the child's hand-off (pickled inputs and plans, a fifth process waking every 10 ms) then buys nothing
+    and costs ~15 % of the stack's CPU (docs/notes/cpu_budget.md, session 18); the plans are the same."""
+    return (not lockstep) if flag is None else bool(flag)
+
+
 def run_agent(agent_id: int, scenario: ScenarioConfig, robot: RobotConfig, transport: Transport, team: str,
               lockstep: bool, nmpc_process: bool = True, plan_path: str | None = None,
               ros2_cfg: Ros2Cfg | None = None) -> int:
@@ -116,8 +126,9 @@ def cli(
     zenoh_config: str = typer.Option("", "--zenoh-config", help="Zenoh json5 config file read first "
                                                                   "(the launcher's security config)"),
     plan: str = typer.Option("", "--plan", help="plan file of quadflock plan (agents with a goal, no velocity reference)"),
-    nmpc_process: bool = typer.Option(True, "--nmpc-process/--nmpc-thread",
-                                      help="the NMPC in a child process (default) or a thread of this one"),
+    nmpc_process: Optional[bool] = typer.Option(None, "--nmpc-process/--nmpc-thread",
+                                                help="the NMPC in a child process or a thread of this one (default: "
+                                                     "a child in realtime, a thread in lockstep)"),
     ros2: bool = typer.Option(False, "--ros2/--no-ros2", help="publish the planned path under rmw_zenoh's names"),
     ros2_domain: int = typer.Option(-1, "--ros2-domain", help="ROS domain id (default $ROS_DOMAIN_ID or 0)"),
     ros2_namespace: str = typer.Option("", "--ros2-namespace", help="topic namespace (default: the team; / for none)"),
@@ -132,7 +143,8 @@ def cli(
         raise typer.Exit(2)
     tx = ZenohTransport(zc)
     try:
-        code = run_agent(id, scn, rob, tx, team, lockstep=(mode == "lockstep"), nmpc_process=nmpc_process,
+        lockstep = mode == "lockstep"
+        code = run_agent(id, scn, rob, tx, team, lockstep=lockstep, nmpc_process=nmpc_in_child(lockstep, nmpc_process),
                          plan_path=plan or None, ros2_cfg=ros2_cfg)
     finally:
         tx.close()

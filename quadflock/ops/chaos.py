@@ -238,6 +238,22 @@ def with_recorder_service(compose):
     return parse(data, ComposeConfig, "<generated compose with a recorder>")
 
 
+def with_nmpc_children(compose, agents: set[str]):
+    """The compose with each of ``agents``' (service names) NMPC in a child process (``--nmpc-process``):
+    an ``nmpc:I`` fault signals that child, which a lockstep agent does not start by default
+    (agent/main.py ``nmpc_in_child``)."""
+    from .compose import ComposeConfig
+
+    if not agents:
+        return compose
+    data = compose.model_dump()
+    for name in agents:
+        args = data["services"][name]["args"]
+        if "--nmpc-process" not in args:
+            data["services"][name]["args"] = [*args, "--nmpc-process"]
+    return parse(data, ComposeConfig, "<generated compose with NMPC children>")
+
+
 # --------------------------------------------------------------------------- the command
 def check_process_faults(scn: ScenarioConfig, kill: list[str] = (), stall: list[str] = ()) -> None:
     """ConfigError (one line) for a bad --kill/--stall, before anything is started or written."""
@@ -273,6 +289,7 @@ def run_chaos(scn: ScenarioConfig, robot: RobotConfig, out_dir: Path, *, kill: l
     compose = generated_compose(scn, mode)
     if any(f.service == RECORDER for f in procs):
         compose = with_recorder_service(compose)
+    compose = with_nmpc_children(compose, {f.service for f in procs if f.nmpc_child})
     launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump(), sort_keys=False),
                         scenario_text=yaml.safe_dump(scn.model_dump(), sort_keys=False), out_dir=out_dir, quiet=quiet)
     keys = Keys(compose.team)

@@ -116,10 +116,13 @@ def soak(agents: int, duration_s: float, out_dir: Path, *, controller: str = "ho
     scn = soak_scenario(agents, duration_s, controller, spacing_m, fault_every_s=fault_every_s, drop_plan=drop_plan,
                         delay_ms=delay_ms)
     compose = generated_compose(scn, "lockstep")
+    d = compose.model_dump()
+    for s in d["services"].values():  # each agent's NMPC in its child, as deployed (realtime), under the watch
+        if s["role"] == "agent":
+            s["args"] = [*s["args"], "--nmpc-process"]
     if not record:
-        d = compose.model_dump()
         d["services"]["simhost"]["args"] = ["--no-record"]
-        compose = parse(d, type(compose), "soak")
+    compose = parse(d, type(compose), "soak")
     run_dir = Path(out_dir) / "run"
     launcher = Launcher(compose, scn, compose_text=yaml.safe_dump(compose.model_dump(), sort_keys=False),
                         scenario_text=yaml.safe_dump(scn.model_dump(), sort_keys=False), out_dir=run_dir, quiet=True)
