@@ -15,6 +15,10 @@ def test_cpu_budget_sums_processes_per_kind_and_keeps_the_remainder():
     assert list(res["cpu_by_kind"]) == ["simhost", "agent", "nmpc", "other"]  # the table's order
     assert res["cpu_by_process"]["agent2"] == {"kind": "agent", "cpu_s_per_sim_s": 0.5}
     assert res["cpu_attributed_s_per_sim_s"] == 4.0 and res["cpu_unattributed_s_per_sim_s"] == 0.5
+    assert res["cpu_by_thread"] == {}
+    th = _cpu_budget(by, 9.0, 2.0, {"agent1": {"Zenoh runtime": 0.4, "WBC loop": 1.2, "other Python": 0.2}})
+    assert th["cpu_by_thread"] == {"agent1": {"WBC loop": 0.6, "Zenoh runtime": 0.2, "other Python": 0.1}}
+    assert list(th["cpu_by_thread"]["agent1"]) == ["WBC loop", "Zenoh runtime", "other Python"]  # largest first
 
 
 @pytest.mark.zenoh
@@ -31,6 +35,11 @@ def test_bench_loop_reports_cpu_by_kind_and_by_process():
     assert procs["agent1"]["cpu_s_per_sim_s"] > 0 and procs["agent2"]["cpu_s_per_sim_s"] > 0
     assert sum(kinds.values()) == pytest.approx(res["cpu_s_per_sim_s"], rel=0.25), res
     assert res["agent_timing"]["agent1"]["wbc_tick_ms"]["count"] > 0
+    # each agent's threads: its 1 kHz loop (named qf-wbc-1 for the OS) and Zenoh's runtime are seen
+    threads = res["cpu_by_thread"]["agent1"]
+    assert threads["WBC loop"] > 0 and threads["Zenoh runtime"] > 0, threads
+    assert sum(threads.values()) == pytest.approx(procs["agent1"]["cpu_s_per_sim_s"], rel=0.25), (threads, procs)
+    assert "main" in res["cpu_by_thread"]["simhost"]
 
 
 def test_bench_loop_set_overrides_the_scenario_robot_and_refuses_an_undeclared_deviation():

@@ -25,6 +25,7 @@ from ..common.config import FaultsCfg, RobotConfig
 from ..common.faults import FaultyTransport
 from ..common.keys import Keys, parse_alive
 from ..common.ratelimit import IntakeBudget
+from ..common.threads import name_os_thread
 from ..common.timing import LoopTimer
 from ..common.transport import Transport
 from . import slots
@@ -463,6 +464,7 @@ class AgentRuntime:
 
     # -- threads -----------------------------------------------------------------------
     def _wbc_loop(self) -> None:
+        name_os_thread(f"qf-wbc-{self.core.id}")
         while not self.done.is_set():
             try:
                 kind, payload = self._q.get(timeout=self.idle_timeout_s if self._finish_pending is None
@@ -505,6 +507,7 @@ class AgentRuntime:
                 self._tick(ls, od)
 
     def _nmpc_loop(self) -> None:
+        name_os_thread(f"qf-nmpc-{self.core.id}")
         while True:
             item = self._nmpc_in.get()
             if item is None:

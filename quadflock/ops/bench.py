@@ -414,9 +414,11 @@ def loop_bench(duration_s: float, record: bool, rerun: str = "", scenario: Path 
                   else f"{res['worst_neighbour_plan_age_steps']} / {res['worst_neighbour_plan_age_s']:.3f}")
     console.print(table)
     if summary["sim_time_s"]:
-        res.update(_cpu_budget(sampler.by_process(), cpu_s, summary["sim_time_s"]))
+        res.update(_cpu_budget(sampler.by_process(), cpu_s, summary["sim_time_s"], sampler.by_thread()))
         res["agent_timing"] = _agent_timing(summary, compose)
         console.print(_budget_table(res))
+        if res["cpu_by_thread"]:
+            console.print(_thread_table(res))
     console.print(json.dumps(res))
     return res
 
@@ -426,15 +428,21 @@ KIND_LABEL = {"simhost": "sim-host", "agent": "agent", "nmpc": "NMPC child", "pl
               "recorder": "recorder", "other": "launcher / other"}
 
 
-def _cpu_budget(by_process: dict[str, tuple[str, float]], cpu_s: float, sim_s: float) -> dict:
+def _cpu_budget(by_process: dict[str, tuple[str, float]], cpu_s: float, sim_s: float,
+                by_thread: dict[str, dict[str, float]] | None = None) -> dict:
     """CPU s per simulated s per process (``CpuSampler.by_process``) and summed per kind, their sum, and
-    the remainder of the rusage total ``cpu_s`` that the samples missed (processes' last interval)."""
+    the remainder of the rusage total ``cpu_s`` that the samples missed (processes' last interval);
+    ``cpu_by_thread``: the same per thread group of each process that has them (``CpuSampler.by_thread``:
+    the WBC loop, the NMPC hand-off, Zenoh's runtime, ...), largest first."""
     procs = {n: {"kind": k, "cpu_s_per_sim_s": c / sim_s} for n, (k, c) in sorted(by_process.items())}
     kinds: dict[str, float] = {}
     for p in procs.values():
         kinds[p["kind"]] = kinds.get(p["kind"], 0.0) + p["cpu_s_per_sim_s"]
     attributed = sum(kinds.values())
+    threads = {n: {g: c / sim_s for g, c in sorted(groups.items(), key=lambda gc: -gc[1])}
+               for n, groups in sorted((by_thread or {}).items())}
     return {"cpu_by_kind": {k: kinds[k] for k in sorted(kinds, key=KIND_ORDER.index)}, "cpu_by_process": procs,
+            "cpu_by_thread": threads,
             "cpu_attributed_s_per_sim_s": attributed, "cpu_unattributed_s_per_sim_s": cpu_s / sim_s - attributed}
 
 
@@ -476,6 +484,21 @@ def _budget_table(res: dict) -> Table:
     table.add_row("sum over kinds", f"{att:.3f}", f"{att / total:.1%}", *[""] * 4)
     table.add_row("total (rusage)", f"{total:.3f}", "100.0%", *[""] * 4)
     table.add_row("unattributed", f"{rest:.3f}", f"{rest / total:.1%}", *[""] * 4)
+    return table
+
+
+def _thread_table(res: dict) -> Table:
+    """``loop_bench``'s CPU per thread group of each process: what of an agent is its 1 kHz loop, what
+    the NMPC hand-off, what Zenoh's runtime and the Python callbacks it makes (the transport)."""
+    table = Table(title="CPU per thread group: CPU s per simulated s, and share of the process")
+    table.add_column("process / thread group")
+    for c in ("CPU s / sim s", "share"):
+        table.add_column(c, justify="right")
+    for name, groups in res["cpu_by_thread"].items():
+        total = sum(groups.values())
+        table.add_row(name, f"{total:.3f}", "", style="bold")
+        for g, c in groups.items():
+            table.add_row(f"  {g}", f"{c:.3f}", f"{c / total:.1%}" if total else "-")
     return table
 
 

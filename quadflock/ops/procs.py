@@ -8,8 +8,10 @@ as ``launcher/<executable>:<pid>``. ``quadflock bench soak`` and ``bench loop`` 
 from __future__ import annotations
 
 import json
+import os
+import re
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import psutil
@@ -79,14 +81,58 @@ def process_kind(name: str, roles: dict[str, str], proc: psutil.Process) -> str:
     return "other"
 
 
+# A thread's group, by the name the OS has for it (common/threads.py names ours): the agent's 1 kHz loop
+# and NMPC hand-off, the recorder's writer, Zenoh's runtime (its Rust threads name themselves tx-0,
+# rx-1, net-0, acc-0, app-0, ...), the process's main thread (the sim-host's step loop), and the rest
+# (Zenoh's callbacks into Python, the status and other Python threads: all "python" to the OS)
+THREAD_GROUPS = (("qf-wbc", "WBC loop"), ("qf-nmpc", "NMPC hand-off"), ("qf-recorder", "recorder"))
+_ZENOH_THREAD = re.compile(r"^(tx|rx|net|acc|app|zenoh)[-_]")
+_CLK_TCK = float(os.sysconf("SC_CLK_TCK")) if hasattr(os, "sysconf") else 100.0
+
+
+def thread_group(comm: str, main: bool) -> str:
+    """The group of a thread named ``comm`` by the OS (``main``: the process's first thread)."""
+    for prefix, group in THREAD_GROUPS:
+        if comm.startswith(prefix):
+            return group
+    if _ZENOH_THREAD.match(comm):
+        return "Zenoh runtime"
+    return "main" if main else "other Python"
+
+
+def thread_cpu(pid: int) -> dict[int, tuple[str, float]]:
+    """Each live thread of process ``pid``: tid -> (group, CPU s user + sys), from /proc (Linux; {} where
+    there is none or the process is gone)."""
+    out: dict[int, tuple[str, float]] = {}
+    base = Path(f"/proc/{pid}/task")
+    try:
+        tids = [int(t) for t in os.listdir(base)]
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            comm = (base / str(tid) / "comm").read_text().strip()
+            stat = (base / str(tid) / "stat").read_text()
+        except OSError:
+            continue
+        f = stat[stat.rfind(")") + 2:].split()  # fields after the (comm): state is field 3, utime 14, stime 15
+        out[tid] = (thread_group(comm, tid == pid), (int(f[11]) + int(f[12])) / _CLK_TCK)
+    return out
+
+
+THREADED_KINDS = ("simhost", "agent", "nmpc", "recorder")  # kinds whose threads the sampler splits
+
+
 @dataclass
 class ProcCpu:
-    """One process's CPU as the sampler saw it."""
+    """One process's CPU as the sampler saw it, and (THREADED_KINDS) each thread's: tid -> (group, CPU s)
+    at the last sample that found it."""
 
     name: str
     kind: str
     base_s: float  # CPU s (user + sys) when the sampler was made: the launcher's, which ran before; else 0
     last_s: float  # CPU s at the last sample that found the process
+    threads: dict[int, tuple[str, float]] = field(default_factory=dict)
 
 
 class CpuSampler(threading.Thread):
@@ -116,10 +162,12 @@ class CpuSampler(threading.Thread):
                 continue
             tr = self.procs.get(key)
             if tr is None or tr.name != name:  # first seen, or named by run.json since
-                self.procs[key] = ProcCpu(name, process_kind(name, self.roles, p), self._base.get(key, 0.0),
-                                          t.user + t.system)
+                tr = self.procs[key] = ProcCpu(name, process_kind(name, self.roles, p), self._base.get(key, 0.0),
+                                               t.user + t.system, {} if tr is None else tr.threads)
             else:
                 tr.last_s = t.user + t.system
+            if tr.kind in THREADED_KINDS:
+                tr.threads.update(thread_cpu(p.pid))
 
     def run(self) -> None:
         while not self._done.wait(self.period_s):
@@ -130,6 +178,17 @@ class CpuSampler(threading.Thread):
         self._done.set()
         self.join()
         self.sample()
+
+    def by_thread(self) -> dict[str, dict[str, float]]:
+        """name -> {thread group: CPU s} (THREADED_KINDS' processes; a thread counts with its last sample)."""
+        out: dict[str, dict[str, float]] = {}
+        for tr in self.procs.values():
+            if not tr.threads:
+                continue
+            groups = out.setdefault(tr.name, {})
+            for group, s in tr.threads.values():
+                groups[group] = groups.get(group, 0.0) + s
+        return out
 
     def by_process(self) -> dict[str, tuple[str, float]]:
         """name -> (kind, CPU s since the sampler was made), summed over a name's processes (a restarted service's)."""

@@ -25,6 +25,7 @@ from mcap.writer import CompressionType, Writer
 
 from ..common import msgs, ros2
 from ..common.keys import Keys
+from ..common.threads import name_os_thread
 
 _STOP = object()
 BATCH_S = 0.005
@@ -102,6 +103,7 @@ class Recorder:
         return ch
 
     def _run(self) -> None:
+        name_os_thread("qf-recorder")
         # Batches: wake, write everything queued, sleep BATCH_S. Waking per sample (6 per
         # tick at 1 kHz) cost the sim loop more in GIL hand-offs than the writing itself.
         get, get_nowait = self._q.get, self._q.get_nowait
