@@ -86,3 +86,52 @@ def test_the_circular_cone_is_the_nmpcs_only():
     assert cone.shape == "cone" and cone.rows_per_leg == 1
     with pytest.raises(ConfigError, match="wbc_cone"):
         apply_robot_overrides(rc, {"contact": {"wbc_cone": "cone"}}, "--set")
+
+
+def test_an_nmpc_normal_force_floor_bounds_projects_and_counts_stance_feet_only():
+    """contact.nmpc_fz_min_n = 15: the NMPC's cone bounds each stance foot's f_z to [15, fz_max], the
+    projection lifts a lighter one to 15, a 10 N stance foot is a 5 N fz_bounds violation; swing legs
+    stay 0 and the WBC's cone keeps its floor at 0. An RTI solve of a trot plans every stance foot
+    at >= 15 N where the default plans some under it."""
+    from quadflock.common.config import apply_robot_overrides
+
+    rc = apply_robot_overrides(load_robot("a1"), {"contact": {"nmpc_fz_min_n": 15.0}}, "test")
+    nm, wb = FrictionCone.from_config(rc.contact, "nmpc"), FrictionCone.from_config(rc.contact, "wbc")
+    assert (nm.fz_min, wb.fz_min, FrictionCone.from_config(load_robot("a1").contact, "nmpc").fz_min) == (15.0, 0.0, 0.0)
+    c = np.array([[True, False, True, False]])
+    lb, ub = nm.bounds(c)
+    assert lb.reshape(4, 3)[:, 2].tolist() == [15.0, 0.0, 15.0, 0.0] and ub.reshape(4, 3)[:, 2].tolist() == [250.0, 0, 250.0, 0]
+    u = np.array([[0.0, 0.0, 10.0, 1.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0]])
+    assert nm.violation(u, c)["fz_bounds"] == pytest.approx(5.0) and wb.violation(u, c)["fz_bounds"] == 0.0
+    p = nm.project(u, c).reshape(4, 3)
+    assert p[:, 2].tolist() == [15.0, 0.0, 20.0, 0.0] and not p[1].any()
+    with pytest.raises(ValueError, match="fz_min"):
+        FrictionCone("box", MU, FZ, fz_min=FZ)
+
+
+def test_the_normal_force_floor_holds_in_the_rti_plans_of_a_trot():
+    from quadflock.bench.nmpc import run_team
+    from quadflock.common.config import apply_robot_overrides
+
+    def least_stance_fz(robot):
+        import quadflock.agent.nmpc.facade as F
+
+        seen = []
+        orig = F.Nmpc._answer
+
+        def answer(self, t0, out, args):
+            f, c = np.asarray(out.u).reshape(-1, 4, 3)[..., 2], np.asarray(args[2], bool)
+            seen.append(float(f[c].min()) if c.any() else np.inf)
+            return orig(self, t0, out, args)
+
+        F.Nmpc._answer = answer
+        try:
+            run_team(robot, [(0.0, 0.0, 0.0)], [(0.5, 0.2, 0.0)], seconds=1.0, solver="sqp_hpipm")
+        finally:
+            F.Nmpc._answer = orig
+        return min(seen)
+
+    base = load_robot("a1")
+    floor = apply_robot_overrides(base, {"contact": {"nmpc_fz_min_n": 15.0}}, "test")
+    assert least_stance_fz(base) < 15.0 - 1e-3  # the default does plan lighter stance feet
+    assert least_stance_fz(floor) >= 15.0 - 1e-3

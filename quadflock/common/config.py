@@ -147,6 +147,9 @@ class ContactCfg(_Strict):
     # mu f_z (MuJoCo's pyramidal cone, inside it)
     nmpc_cone: Literal["box", "diamond", "cone"] = "box"
     wbc_cone: Literal["box", "diamond"] = "diamond"
+    # the least normal force the NMPC may plan on a stance foot (N; 0: none): plans that put a trot's
+    # weight on one foot of its diagonal pair (the other at 0 N) are the ones robots tipped over from
+    nmpc_fz_min_n: Annotated[float, Field(ge=0.0, le=50.0)] = 0.0
 
 
 class GaitCfg(_Strict):

@@ -31,17 +31,21 @@ _TANGENTS = {"box": ((1.0, 0.0), (0.0, 1.0)), "diamond": ((1.0, 1.0), (1.0, -1.0
 @dataclass(frozen=True)
 class FrictionCone:
     """The friction cone of ``shape`` ("box" | "diamond" | "cone"), coefficient ``mu``, normal
-    force cap ``fz_max`` (N)."""
+    force cap ``fz_max`` (N) and floor ``fz_min`` (N, 0 <= fz_min < fz_max: the least a stance
+    foot carries; the NMPC's ``contact.nmpc_fz_min_n``, the WBC's always 0)."""
 
     shape: str
     mu: float
     fz_max: float
+    fz_min: float = 0.0
 
     def __post_init__(self):
         if self.shape not in SHAPES:
             raise ValueError(f"contact: cone shape {self.shape!r} is not one of {SHAPES}")
         if not (self.mu > 0 and self.fz_max > 0):
             raise ValueError(f"contact: mu and fz_max must be > 0, got {self.mu!r}, {self.fz_max!r}")
+        if not 0.0 <= self.fz_min < self.fz_max:
+            raise ValueError(f"contact: fz_min must be in [0, fz_max), got {self.fz_min!r}")
 
     @classmethod
     def from_config(cls, contact_cfg, user: str) -> "FrictionCone":
@@ -51,7 +55,8 @@ class FrictionCone:
         shape = getattr(contact_cfg, f"{user}_cone")
         if user == "wbc" and shape not in LINEAR_SHAPES:
             raise ValueError(f"contact.wbc_cone: {shape!r}: the WBC's QP takes linear rows ({', '.join(LINEAR_SHAPES)})")
-        return cls(shape, float(contact_cfg.mu), float(contact_cfg.fz_max_n))
+        fz_min = float(getattr(contact_cfg, "nmpc_fz_min_n", 0.0)) if user == "nmpc" else 0.0
+        return cls(shape, float(contact_cfg.mu), float(contact_cfg.fz_max_n), fz_min)
 
     @property
     def rows_per_leg(self) -> int:
@@ -79,9 +84,9 @@ class FrictionCone:
 
     def stage_limits(self) -> tuple[np.ndarray, np.ndarray]:
         """(lb magnitudes, ub) (12,) of one stance stage's box: |f_x|, |f_y| <= mu fz_max (the
-        cone rows do the rest), 0 <= f_z <= fz_max; the lower bound is minus the first."""
+        cone rows do the rest), fz_min <= f_z <= fz_max; the lower bound is minus the first."""
         mf = self.mu * self.fz_max
-        return np.tile([mf, mf, 0.0], N_LEGS), np.tile([mf, mf, self.fz_max], N_LEGS)
+        return np.tile([mf, mf, -self.fz_min], N_LEGS), np.tile([mf, mf, self.fz_max], N_LEGS)
 
     def bounds(self, contacts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Box bounds (lb, ub) (n, 12) on the GRFs for a contact schedule (n, 4): stance legs
@@ -103,12 +108,12 @@ class FrictionCone:
 
     def violation(self, u: np.ndarray, contacts: np.ndarray) -> dict:
         """Worst violations (N, >= 0) of a GRF plan u (n, 12) under contacts (n, 4): the cone
-        ("pyramid"), 0 <= f_z <= fz_max ("fz_bounds"), swing f = 0 ("swing")."""
+        ("pyramid"), fz_min <= f_z <= fz_max ("fz_bounds"), swing f = 0 ("swing")."""
         f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3)
         c = np.asarray(contacts, dtype=bool)[: f.shape[0]]
         fz = f[..., 2]
         pyr = self.tangential_excess(f)
-        bnd = np.maximum(-fz, fz - self.fz_max)
+        bnd = np.maximum(self.fz_min - fz, fz - self.fz_max)
         swing = np.abs(f).max(axis=-1)
         z = np.zeros(1)
         return {
@@ -118,11 +123,11 @@ class FrictionCone:
         }
 
     def project(self, u: np.ndarray, contacts: np.ndarray) -> np.ndarray:
-        """u (n, 12) into the cone: f_z clipped to [0, fz_max], the tangential force clipped (box)
+        """u (n, 12) into the cone: f_z clipped to [fz_min, fz_max], the tangential force clipped (box)
         or scaled (diamond, cone) into it, swing legs 0."""
         f = np.asarray(u, dtype=float).reshape(-1, N_LEGS, 3).copy()
         c = np.asarray(contacts, dtype=bool)
-        f[..., 2] = np.clip(f[..., 2], 0.0, self.fz_max)
+        f[..., 2] = np.clip(f[..., 2], self.fz_min, self.fz_max)
         lim = self.mu * f[..., 2]
         if self.shape in ("diamond", "cone"):  # scale the tangential force into the cone
             t = np.abs(f[..., 0]) + np.abs(f[..., 1]) if self.shape == "diamond" else np.hypot(f[..., 0], f[..., 1])

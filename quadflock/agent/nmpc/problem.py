@@ -334,7 +334,7 @@ class SrbOcp:
         c = np.asarray(contacts, dtype=bool)[:f.shape[0]]
         fz = f[..., 2]
         legs = np.maximum(np.where(c, self.cone.tangential_excess(f), 0.0).max(axis=0), 0.0)
-        bnd = np.where(c, np.maximum(-fz, fz - self.cone.fz_max), 0.0).max()
+        bnd = np.where(c, np.maximum(self.cone.fz_min - fz, fz - self.cone.fz_max), 0.0).max()
         swing = np.where(c, 0.0, np.abs(f).max(axis=-1)).max()
         out = {"dynamics": float(defect)}
         out.update(zip(self._leg_names, legs.tolist()))
