@@ -207,6 +207,8 @@ contact:                   # the friction cone of paper eq. 14's FC, read by the
   fz_max_n: 250.0          # paper: not given
   nmpc_cone: box           # paper eq. 14 FC (cone: the circular cone). Deviation: |f_x|, |f_y| <= mu f_z, linear rows; diamond = |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone)
   wbc_cone: diamond        # ours: the shape of MuJoCo's pyramidal cone (the box slid a braking foot: docs/notes/contact.md)
+  nmpc_fz_min_n: 0.0       # paper: not given (0: a stance foot may carry nothing). Ours, off until swept: the least
+                           # normal force the NMPC plans on a stance foot (docs/notes/lateral.md, session 18)
 gait:
   step_time_s: 0.18        # paper V-A: trot, 180 ms steps
   swing_apex_m: 0.08       # paper: not given
