@@ -118,8 +118,12 @@ def test_up_exits_zero_with_four_processes(demo_up):
     pids = {name: pr["pid"] for name, pr in summary["processes"].items()}
     assert set(pids) == {"simhost", "agent1", "agent2"}
     assert len(set(pids.values())) == 3 and p.popen.pid not in pids.values()
-    # (the launcher's own helpers aside: git rev-parse / status for run.json's git_revision)
-    children = {pid: " ".join(argv) for pid, argv in p.direct_children().items() if argv[:1] != ["git"]}
+    # (the launcher's own helpers aside: git rev-parse / status for run.json's git_revision, seen as git
+    # or, when a poll caught one between its fork and its exec and it was gone by the next, with the
+    # launcher's own command line)
+    launcher_argv = [str(a) for a in p.argv]  # the script's; its command line has the interpreter before it
+    children = {pid: " ".join(argv) for pid, argv in p.direct_children().items()
+                if argv[:1] != ["git"] and argv[-len(launcher_argv):] != launcher_argv}
     assert set(children) == set(pids.values()), children  # the launcher started these three and nothing else
     assert "-m quadflock.ops.simhost_main" in children[pids["simhost"]]
     assert "-m quadflock.agent --id 1" in children[pids["agent1"]]
