@@ -107,6 +107,10 @@ def test_an_nmpc_normal_force_floor_bounds_projects_and_counts_stance_feet_only(
     assert p[:, 2].tolist() == [15.0, 0.0, 20.0, 0.0] and not p[1].any()
     with pytest.raises(ValueError, match="fz_min"):
         FrictionCone("box", MU, FZ, fz_min=FZ)
+    from quadflock.common.config import ConfigError
+
+    with pytest.raises(ConfigError, match="nmpc_fz_min_n"):  # a well-formed number no stance foot could carry
+        apply_robot_overrides(load_robot("a1"), {"contact": {"nmpc_fz_min_n": 120.0}}, "test")
 
 
 def test_the_normal_force_floor_holds_in_the_rti_plans_of_a_trot():

@@ -126,8 +126,7 @@ def run(scenario, robot: RobotConfig, seconds: float = 6.0, repeats: int = 3,
 
 
 def _stats(ms: np.ndarray) -> dict[str, float]:
-    if not len(ms):
-        return {"median": float("nan"), "p95": float("nan"), "p99": float("nan"), "max": float("nan"),
-                "mean": float("nan")}
-    return {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)),
-            "p99": float(np.percentile(ms, 99)), "max": float(ms.max()), "mean": float(ms.mean())}
+    """bench/nmpc.py's median / p95 / p99 / max / mean, NaN for no ticks."""
+    from .nmpc import _stats as stats
+
+    return stats(ms) if len(ms) else dict.fromkeys(("median", "p95", "p99", "max", "mean"), float("nan"))
