@@ -126,7 +126,8 @@ def test_lead_is_along_the_tangent(straight_plan):
 
 def test_approach_walks_back_to_a_standing_reference():
     """command.approach: a still reference 0.4 m away becomes a ramp from the robot to it at
-    min(speed, gain d); a moving reference, or one within ARRIVE_M / 2, is left alone."""
+    min(speed, gain d); a moving reference, or one within ARRIVE_M / 2 (``stop_m``; ARRIVE_M / 4 for a
+    walking robot with reference.approach_to_stand), is left alone."""
     from quadflock.agent.command import ARRIVE_M, approach
 
     n, dt = 11, 0.01
@@ -142,6 +143,12 @@ def test_approach_walks_back_to_a_standing_reference():
     near = ref.copy()
     x0[:2] = [1.0 - 0.4 * ARRIVE_M, 2.0]
     assert not approach(near, x0, dt, speed=0.3) and np.array_equal(near, ref)
+    # reference.approach_to_stand: a walking robot is brought on to within 0.25 ARRIVE_M, where its gait stops
+    assert approach(near, x0, dt, speed=0.3, stop_m=0.25 * ARRIVE_M)
+    np.testing.assert_allclose(near[:, 3], 0.4 * ARRIVE_M)  # gain d: it slows as it arrives
+    near = ref.copy()
+    x0[:2] = [1.0 - 0.2 * ARRIVE_M, 2.0]
+    assert not approach(near, x0, dt, speed=0.3, stop_m=0.25 * ARRIVE_M) and np.array_equal(near, ref)
     moving = ref.copy()
     moving[:, 3] = 0.4
     x0[:2] = [0.0, 0.0]

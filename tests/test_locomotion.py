@@ -327,3 +327,43 @@ def test_wbc_hold_ticks_solves_every_nth_tick_and_holds_its_command_between():
 
     core = AgentCore(1, robot, ctl, srb.com_offset_body, ticks_per_step=10)
     assert msgs.decode(core.status(0.01), "AgentStatus").wbc_held_ticks == 2
+
+
+@pytest.mark.parametrize("to_stand", [True, pytest.param(False, marks=pytest.mark.slow)], ids=["on", "off"])
+def test_approach_to_stand_a_pushed_robot_walks_back_and_stands(tmp_path, to_stand):
+    """reference.approach_to_stand: a robot standing at its goal, pushed 0.5-0.8 m off it (120 N
+    for 0.2 s, sideways), walks back and stands within 0.25 ARRIVE_M (where its gait stops); off,
+    its approach ends at 0.5 ARRIVE_M and it trots on the spot 0.05-0.1 m from the goal to the end
+    (intersect's robots did; in realtime that is where they fell: docs/notes/reference.md)."""
+    from quadflock.agent.command import ARRIVE_M
+    goal = np.array([0.6, 0.0])
+    scn = parse({"name": "pushed-at-goal", "duration_s": 12.0, "controller": "hocbf_dnmpc",
+                 "agents": [{"id": 1, "start": [0.0, 0.0, 0.0], "goal": goal.tolist(), "velocity_reference": [0.3, 0.0]}],
+                 "disturbances": [{"agent": 1, "t": 4.5, "force": [0.0, 120.0, 0.0], "duration_s": 0.2}]},
+                ScenarioConfig, "pushed-at-goal")
+    robot = ROBOT.model_copy(update={"reference": ROBOT.reference.model_copy(update={"approach_to_stand": to_stand})})
+    modes: list[tuple[float, str]] = []
+
+    def hook(core):
+        planner = core.controller.planner
+        plan = planner.plan
+
+        def logged(m, ctx=None):
+            out = plan(m, ctx)
+            modes.append((m.t, planner.mode))
+            return out
+        planner.plan = logged
+
+    out = tmp_path / "run"
+    s = run_inprocess(scn, robot, out, core_hook=hook)
+    assert s["success"] and not s["agents"]["1"]["fell"], s
+    d = odom_tracks(out / "log.mcap")[1]
+    off_goal = np.hypot(*(d["pos"][:, :2] - goal).T)
+    assert off_goal[(d["t"] > 4.5) & (d["t"] < 6.5)].max() > 0.4  # the push took it well off its goal
+    last = d["t"] > 11.0
+    tail_modes = {mode for t, mode in modes if t > 11.0}
+    if to_stand:
+        assert tail_modes == {"stand"} and off_goal[last].max() <= 0.25 * ARRIVE_M, (tail_modes, off_goal[last].max())
+    else:
+        assert tail_modes == {"trot"}
+        assert 0.25 * ARRIVE_M < off_goal[last].min() and off_goal[last].max() <= 0.5 * ARRIVE_M + 0.02

@@ -45,18 +45,19 @@ APPROACH_GAIN = 1.0  # 1/s: a standing reference d away is approached at min(spe
 
 
 def approach(x_ref: np.ndarray, x0: np.ndarray, dt: float, speed: float, gain: float = APPROACH_GAIN,
-             still_mps: float = APPROACH_STILL_MPS) -> bool:
-    """A robot away from a reference that stands still (at its goal, after being pushed or
-    bent round a neighbour) walks back to it: the horizon's xy becomes a ramp from the robot
-    toward the standing point at min(speed, gain d), its velocity that speed (why:
-    docs/notes/reference.md, "Approach"). In place; True when it applied."""
+             still_mps: float = APPROACH_STILL_MPS, stop_m: float = 0.5 * ARRIVE_M) -> bool:
+    """A robot more than ``stop_m`` from a reference that stands still (at its goal, after being
+    pushed or bent round a neighbour) walks back to it: the horizon's xy becomes a ramp from the
+    robot toward the standing point at min(speed, gain d), its velocity that speed (why:
+    docs/notes/reference.md, "Approach"; ``reference.approach_to_stand`` passes 0.25 ARRIVE_M for a
+    walking robot, where its gait stops). In place; True when it applied."""
     x0 = np.asarray(x0, float)
     if np.abs(x_ref[:, 3:5]).max() > still_mps:
         return False
     target = x_ref[-1, 0:2].copy()
     e = target - x0[:2]
     d = float(np.hypot(*e))
-    if d <= 0.5 * ARRIVE_M or not math.isfinite(d):
+    if d <= stop_m or not math.isfinite(d):
         return False
     u = e / d
     v = min(speed, gain * d)

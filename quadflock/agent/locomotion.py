@@ -129,6 +129,7 @@ class LocomotionPlanner:
         self._bias = np.zeros(2)
         self.goal = None if agent.goal is None else np.asarray(agent.goal, float)
         self.approach_speed = 0.3  # m/s: back to a standing reference (command.approach)
+        self.approach_to_stand = robot.reference.approach_to_stand
         self.goal_fade_m = robot.consensus.goal_fade_m
         self.lj_while_standing = robot.consensus.while_standing
         self.consensus_gain = 1.0  # this step's LJ weight factor (consensus.goal_fade_m)
@@ -166,9 +167,11 @@ class LocomotionPlanner:
             stance_now, _, t_left = self.gait.leg_phase(t)
             self._ground_update(feet_now, stance_now)
         x_ref, gain_xy = self._reference(t, x0, ctx)
-        approach(x_ref, x0, self.ts, self.approach_speed)
         trotting = self.gait.active is self.gait.trot
         walk = cmd.active(t) or self._off_away or self._stepping_bent()
+        # reference.approach_to_stand: a walking robot is brought on to where its gait stops
+        approach(x_ref, x0, self.ts, self.approach_speed,
+                 stop_m=(0.25 if walk and self.approach_to_stand else 0.5) * ARRIVE_M)
         self.consensus_gain = self._lj_gain(t, gain_xy, walk, trotting)
         if walk and not trotting:
             self.gait.request("trot", t)

@@ -272,6 +272,10 @@ class ReferenceCfg(_Strict):
     # a velocity command's anchor is turned back while its yaw leads the robot's by more than
     # this (rad); None: never turned back
     max_lead_yaw_rad: Pos | None = 0.35
+    # a walking robot's approach to a standing reference (command.approach) runs on to where its
+    # gait comes to a stand (0.25 ARRIVE_M, the arrival hysteresis); false: it ends at 0.5 ARRIVE_M
+    # and a robot parked between the two trots on the spot until the run ends
+    approach_to_stand: bool = False
 
 
 class SimulatorCfg(_Strict):
