@@ -427,6 +427,27 @@ def test_named_constraints_are_reported_by_name(formulation, robot, srb):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
+def test_a_plans_evaluation_read_late_is_the_one_read_at_once(solver, robot, srb):
+    """``NmpcResult``'s cost and named violations are worked out on first read, from copies: read
+    after two more solves on the same Nmpc (its buffers and warm start reused, the returned arrays
+    overwritten), they are the ones an identical Nmpc gives when read at once."""
+    x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
+    now, late = (Nmpc(robot, srb, solver=solver, n_neighbours=1, n_obstacles=1) for _ in range(2))
+    k = np.arange(now.N + 1)
+    ahead = np.column_stack([0.62 - 0.5 * now.dt * k, np.zeros(k.size)])[:, None, :]
+    kw = dict(neighbours=ahead, obstacles=np.array([[1.5, 0.3, 0.1]]))
+    first = now.solve(x0, x_ref.copy(), contacts, feet, **kw)
+    read = (first.cost, first.psi2_violation, dict(first.violations))
+    held = late.solve(x0, x_ref.copy(), contacts, feet, **kw)
+    for t in (0.06, 0.07):
+        x0b, x_refb, cb, fb = _problem(robot, srb, t=t)
+        late.solve(x0b, x_refb, cb, fb, **kw)
+        held.x[:] = 0.0  # a caller may scribble on the arrays it was given
+    assert np.isfinite(read[0]) and set(read[2]) >= set(now.problem.constraints)
+    assert (held.cost, held.psi2_violation, held.violations) == read
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
 def test_trunk_frame_acceleration_bound_binds_by_name(solver, robot, srb):
     """nmpc.accel_lon/lat_max_mps2 (ours; 6 m/s^2 by default): a reference that asks a standing
     trunk, yawed 0.8 rad, for 1 m/s sideways plans more lateral acceleration than 2 m/s^2 unbounded;

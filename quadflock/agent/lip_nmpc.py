@@ -49,7 +49,7 @@ import numpy as np
 from ..common.a1 import SrbParams
 from ..common.config import RobotConfig
 from . import slots
-from .nmpc import FALLBACK, MAX_ITER, OK, NmpcResult
+from .nmpc import FALLBACK, MAX_ITER, OK, NmpcResult, PlanEvaluation
 from .srb import G0, NX, N_LEGS
 
 _YAW = 8
@@ -348,7 +348,7 @@ class LipNmpc:
         msg = self._message(msg, status, x, neighbours, obstacles, neighbour_margins)
         nu, nd, ou, od = self._sel
         res = NmpcResult(x=x, u=u, status=status, solve_ms=(time.perf_counter() - t0) * 1e3, iterations=iters,
-                         solver=self.solver, cost=float(sol["f"]), defect=0.0, message=msg,
+                         solver=self.solver, evaluation=PlanEvaluation(cost=float(sol["f"])), defect=0.0, message=msg,
                          neighbours_used=nu, neighbours_dropped=nd, obstacles_used=ou, obstacles_dropped=od)
         self._prev = res
         return res

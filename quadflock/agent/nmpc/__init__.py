@@ -11,7 +11,7 @@ as problem + solver + data (after Crocoddyl and acados):
 
 The design and its measurements: docs/notes/nmpc.md.
 """
-from .data import FALLBACK, MAX_ITER, OK, NmpcData, NmpcResult, RawSolution
+from .data import FALLBACK, MAX_ITER, OK, NmpcData, NmpcResult, PlanEvaluation, RawSolution
 from .facade import ACCEPT_VIOLATION_N, BACKENDS, SOLVERS, Nmpc
 from .problem import FORMULATIONS, H_PARKED, PARK_M, SrbOcp, cost_weights
 from .rti_hpipm import PSI2_ROW_SCALE
@@ -30,6 +30,6 @@ def force_violation(u, contacts, mu: float, fz_max: float, friction: str = "box"
     return FrictionCone(friction, mu, fz_max).violation(u, contacts)
 
 
-__all__ = ["OK", "MAX_ITER", "FALLBACK", "NmpcResult", "NmpcData", "RawSolution", "Nmpc", "SOLVERS", "BACKENDS",
+__all__ = ["OK", "MAX_ITER", "FALLBACK", "NmpcResult", "PlanEvaluation", "NmpcData", "RawSolution", "Nmpc", "SOLVERS", "BACKENDS",
            "ACCEPT_VIOLATION_N", "FORMULATIONS", "H_PARKED", "PARK_M", "PSI2_ROW_SCALE", "SrbOcp", "cost_weights",
            "force_bounds", "force_violation"]

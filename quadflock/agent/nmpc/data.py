@@ -4,6 +4,7 @@ multipliers, the RTI's barrier history states, the last slot counts)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -14,9 +15,25 @@ _TWO_PI = 2.0 * np.pi
 
 
 @dataclass(frozen=True)
+class PlanEvaluation:
+    """A returned plan evaluated: its cost and how far it is from each named constraint."""
+
+    cost: float = math.nan  # paper units, of the returned (x, u)
+    psi2_violation: float = 0.0  # max(0, -psi_2) over the returned plan's HOCBF rows (nonlinear, m)
+    # worst violation per named constraint (SrbOcp.violations; empty for a fallback)
+    violations: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class NmpcResult:
     """One NMPC answer. ``x`` (N+1, 12): predicted states, x[0] = the x0 given; ``u`` (N, 12):
-    world-frame GRFs on the robot, legs FL, FR, RL, RR, (x, y, z) each; u[0] is for now."""
+    world-frame GRFs on the robot, legs FL, FR, RL, RR, (x, y, z) each; u[0] is for now.
+
+    ``cost``, ``psi2_violation`` and ``violations`` are the plan's ``evaluation``: a
+    ``PlanEvaluation``, or a function that works it out on first access and is then replaced by
+    its answer (``Nmpc``'s: the numpy evaluation of the plan costs about a quarter of an RTI step,
+    and nothing in the closed loop reads it; the safety checks that decide whether a plan is used
+    run in ``Nmpc.solve`` itself)."""
 
     x: np.ndarray
     u: np.ndarray
@@ -24,18 +41,35 @@ class NmpcResult:
     solve_ms: float
     iterations: int  # IPOPT iterations, or HPIPM interior-point iterations of the one QP
     solver: str
-    cost: float = math.nan  # paper units, of the returned (x, u)
     defect: float = math.nan  # max |x_{k+1} - f(x_k, u_k)| of the returned plan, nonlinear model
     message: str = ""
-    psi2_violation: float = 0.0  # max(0, -psi_2) over the returned plan's HOCBF rows (nonlinear, m)
     # range cut and slots: how many were put in the problem, and how many were in range without a slot
     neighbours_used: int = 0
     neighbours_dropped: int = 0
     obstacles_used: int = 0
     obstacles_dropped: int = 0
-    # worst violation per named constraint (SrbOcp.violations; empty for a fallback)
-    violations: dict = field(default_factory=dict)
     accel_released: bool = False  # solved without the acceleration bound (the HOCBF needed more)
+    evaluation: PlanEvaluation | Callable[[], PlanEvaluation] = field(default_factory=PlanEvaluation,
+                                                                      repr=False, compare=False)
+
+    def _evaluated(self) -> PlanEvaluation:
+        e = self.evaluation
+        if not isinstance(e, PlanEvaluation):
+            e = e()
+            object.__setattr__(self, "evaluation", e)  # once: the answer replaces the function
+        return e
+
+    @property
+    def cost(self) -> float:
+        return self._evaluated().cost
+
+    @property
+    def psi2_violation(self) -> float:
+        return self._evaluated().psi2_violation
+
+    @property
+    def violations(self) -> dict:
+        return self._evaluated().violations
 
 
 @dataclass

@@ -14,7 +14,7 @@ import numpy as np
 from ...common.a1 import SrbParams
 from ...common.config import RobotConfig
 from ..srb import NX, N_LEGS
-from .data import FALLBACK, MAX_ITER, NmpcResult, RawSolution
+from .data import FALLBACK, MAX_ITER, NmpcResult, PlanEvaluation, RawSolution
 from .ipopt import IpoptSolver
 from .problem import SrbOcp
 from .rti_hpipm import RtiHpipmSolver
@@ -177,24 +177,35 @@ class Nmpc:
             return False
         return pb.psi2_violation(out.x, *team) > RELEASE_PSI2_M
 
-    def _answer(self, t0: float, out, args) -> NmpcResult:
-        """The accepted plan with its cost (paper units), named violations and slot counts."""
-        x0, x_ref, contacts = args[:3]
-        team = args[4:7]
+    def _evaluation(self, out: RawSolution, x_ref: np.ndarray, contacts: np.ndarray, team) -> PlanEvaluation:
+        """The accepted plan's cost (paper units: eq. 15's tracking, terminal and, with consensus, w U
+        terms) and its worst violation per named constraint (``SrbOcp.violations``)."""
         viol = self.problem.violations(out.x, out.u, contacts, out.defect, team)
         psi2_viol = max((v for k, v in viol.items() if k.startswith("hocbf/")), default=0.0)
         cost = self.problem.tracking_cost(out.x, out.u, x_ref)
         if self.consensus:  # eq. 15's w U, with the slots of this solve
             cost += self.problem.consensus_value(out.x, team[0], team[2])
+        return PlanEvaluation(cost=cost, psi2_violation=psi2_viol, violations=viol)
+
+    def _answer(self, t0: float, out, args) -> NmpcResult:
+        """The accepted plan with its slot counts; its evaluation (cost, named violations) is worked
+        out when first read (``NmpcResult.evaluation``), from copies of this solve's plan and inputs,
+        in the reader's thread (it uses this Nmpc's scratch buffers: read it where the Nmpc solves)."""
+        x0, x_ref, contacts = args[:3]
+        team = args[4:7]
+        # the caller's schedule and the returned arrays may be reused or changed; x_ref and team are this call's
+        plan = RawSolution(out.x.copy(), out.u.copy(), out.status, out.iterations, out.defect, out.message)
+        contacts = np.array(contacts, dtype=bool)
         msg = out.message
         nu, nd, ou, od = self.data.sel
         if nd or od:
             cut = f"range cut: {nd} neighbour(s), {od} obstacle(s) in range without a slot"
             msg = f"{msg}; {cut}" if msg else cut
         res = NmpcResult(x=out.x, u=out.u, status=out.status, solve_ms=(time.perf_counter() - t0) * 1e3,
-                         iterations=out.iterations, solver=self.solver, cost=cost, defect=out.defect, message=msg,
-                         psi2_violation=psi2_viol, neighbours_used=nu, neighbours_dropped=nd, obstacles_used=ou,
-                         obstacles_dropped=od, violations=viol, accel_released=out.accel_released)
+                         iterations=out.iterations, solver=self.solver, defect=out.defect, message=msg,
+                         neighbours_used=nu, neighbours_dropped=nd, obstacles_used=ou, obstacles_dropped=od,
+                         accel_released=out.accel_released,
+                         evaluation=lambda: self._evaluation(plan, x_ref, contacts, team))
         self.data.prev, self.data.prev_contacts = res, contacts
         return res
 
