@@ -92,12 +92,13 @@ def test_an_nmpc_normal_force_floor_bounds_projects_and_counts_stance_feet_only(
     """contact.nmpc_fz_min_n = 15: the NMPC's cone bounds each stance foot's f_z to [15, fz_max], the
     projection lifts a lighter one to 15, a 10 N stance foot is a 5 N fz_bounds violation; swing legs
     stay 0 and the WBC's cone keeps its floor at 0. An RTI solve of a trot plans every stance foot
-    at >= 15 N where the default plans some under it."""
+    at >= 15 N where 0 (off) plans some under it."""
     from quadflock.common.config import apply_robot_overrides
 
     rc = apply_robot_overrides(load_robot("a1"), {"contact": {"nmpc_fz_min_n": 15.0}}, "test")
     nm, wb = FrictionCone.from_config(rc.contact, "nmpc"), FrictionCone.from_config(rc.contact, "wbc")
-    assert (nm.fz_min, wb.fz_min, FrictionCone.from_config(load_robot("a1").contact, "nmpc").fz_min) == (15.0, 0.0, 0.0)
+    off = apply_robot_overrides(load_robot("a1"), {"contact": {"nmpc_fz_min_n": 0.0}}, "test")
+    assert (nm.fz_min, wb.fz_min, FrictionCone.from_config(off.contact, "nmpc").fz_min) == (15.0, 0.0, 0.0)
     c = np.array([[True, False, True, False]])
     lb, ub = nm.bounds(c)
     assert lb.reshape(4, 3)[:, 2].tolist() == [15.0, 0.0, 15.0, 0.0] and ub.reshape(4, 3)[:, 2].tolist() == [250.0, 0, 250.0, 0]
@@ -135,7 +136,7 @@ def test_the_normal_force_floor_holds_in_the_rti_plans_of_a_trot():
             F.Nmpc._answer = orig
         return min(seen)
 
-    base = load_robot("a1")
-    floor = apply_robot_overrides(base, {"contact": {"nmpc_fz_min_n": 15.0}}, "test")
-    assert least_stance_fz(base) < 15.0 - 1e-3  # the default does plan lighter stance feet
+    base = apply_robot_overrides(load_robot("a1"), {"contact": {"nmpc_fz_min_n": 0.0}}, "test")
+    floor = apply_robot_overrides(load_robot("a1"), {"contact": {"nmpc_fz_min_n": 15.0}}, "test")
+    assert least_stance_fz(base) < 15.0 - 1e-3  # without the floor it does plan lighter stance feet
     assert least_stance_fz(floor) >= 15.0 - 1e-3

@@ -164,8 +164,9 @@ def test_approach_a_robot_walking_back_to_its_goal_is_bent_round_a_neighbour_sta
     from quadflock.common import a1
     from quadflock.common.config import AgentCfg, load_robot
 
-    robot = load_robot("a1")
-    on = robot.model_copy(update={"deadlock": robot.deadlock.model_copy(update={"approach": True})})
+    base = load_robot("a1")
+    robot, on = (base.model_copy(update={"deadlock": base.deadlock.model_copy(update={"approach": v})})
+                 for v in (False, True))
     start, goal = [0.0, 0.0, 0.0], [0.0, -1.3]
     plan = {k: LocomotionController(r, a1.srb_params(r), AgentCfg(id=1, start=start, goal=goal,
                                                                   velocity_reference=[0.0, 0.0])).planner
@@ -192,8 +193,9 @@ def test_step_when_bent_a_standing_robot_whose_reference_is_bent_trots():
     from quadflock.common import a1
     from quadflock.common.config import AgentCfg, load_robot
 
-    robot = load_robot("a1")
-    on = robot.model_copy(update={"deadlock": robot.deadlock.model_copy(update={"step_when_bent": True})})
+    base = load_robot("a1")
+    robot, on = (base.model_copy(update={"deadlock": base.deadlock.model_copy(update={"step_when_bent": v})})
+                 for v in (False, True))
     plan = {k: LocomotionController(r, a1.srb_params(r), AgentCfg(id=1, start=[0.0, 0.0, 0.0], goal=[0.0, 0.0],
                                                                   velocity_reference=[0.0, 0.0])).planner
             for k, r in (("off", robot), ("on", on))}

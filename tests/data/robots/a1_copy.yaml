@@ -48,6 +48,7 @@ paper:
     foot_edge_search_m: 0.0  # no foothold levelling
   contact:
     nmpc_cone: cone          # eq. 14's u in FC: the friction cone, sqrt(f_x^2 + f_y^2) <= mu f_z
+    nmpc_fz_min_n: 0.0       # eq. 14's FC: a stance foot's f_z >= 0
   perception:
     terrain: blind           # proprioception only
   model:
@@ -91,6 +92,12 @@ deviations:
     (contact.nmpc_cone=cone, --preset paper) is one smooth row per leg, exact in IPOPT and
     linearised each step by the RTI; it has not yet been measured against the box in MuJoCo
     episodes.
+  contact.nmpc_fz_min_n: >-
+    Ours (issue 19): the NMPC plans at least 15 N on each stance foot, so the SRB, which cannot tell
+    two feet sharing a load from one carrying it, does not put a trot's weight on one foot of its
+    diagonal pair (four agents seed 15: f_z = (0, 250, 0, 0) N before a roll-over). The WBC's cone
+    keeps 0. With deadlock.approach and step_when_bent: hocbf_dnmpc's two-agent corridor 50 walks
+    50 / 50 (49 before), the four-agent 20 19 / 20 with no fall (docs/notes/lateral.md, session 20).
   hocbf.obstacle_radius: >-
     The scenarios' obstacles are cylinders of radius r_l, not points: the obstacle's radius widens
     d_th in h^{i,l} (||g(x^i) - o^l|| - d_th - r_l) so that d_th is kept to its surface. The
@@ -207,8 +214,8 @@ contact:                   # the friction cone of paper eq. 14's FC, read by the
   fz_max_n: 250.0          # paper: not given
   nmpc_cone: box           # paper eq. 14 FC (cone: the circular cone). Deviation: |f_x|, |f_y| <= mu f_z, linear rows; diamond = |f_x| + |f_y| <= mu f_z (MuJoCo's pyramidal cone)
   wbc_cone: diamond        # ours: the shape of MuJoCo's pyramidal cone (the box slid a braking foot: docs/notes/contact.md)
-  nmpc_fz_min_n: 0.0       # paper: not given (0: a stance foot may carry nothing). Ours, off until swept: the least
-                           # normal force the NMPC plans on a stance foot (docs/notes/lateral.md, session 18)
+  nmpc_fz_min_n: 15.0      # paper: eq. 14's FC, f_z >= 0. Deviation: the least normal force the NMPC plans on a
+                           # stance foot, so a trot's diagonal pair shares its load (0: off; see deviations)
 gait:
   step_time_s: 0.18        # paper V-A: trot, 180 ms steps
   swing_apex_m: 0.08       # paper: not given
@@ -269,13 +276,13 @@ deadlock:                  # paper: none (agent/deadlock.py). The CBFs say how n
                            # own_after_plan (the pair's until the agent's plan ends); tried on the four-agent
                            # worlds, neither beats relative yet (docs/notes/reference.md, "Arrival in a crowd")
   still_mps: null          # ours: a neighbour slower than this is passed like an obstacle (null: all to the right)
-  approach: false          # ours: a robot walking back to a standing reference (its plan ended or held short of the
+  approach: true           # ours: a robot walking back to a standing reference (its plan ended or held short of the
                            # goal) is bent with its walk-back velocity (false: the reference's, zero). Team seed 4
-                           # blind, four-agent corridor seeds 5, 7, 9 and two-agent seed 42 walk with it (not a
-                           # default until the sweeps have run it: docs/notes/reference.md)
-  step_when_bent: false    # ours: a standing robot whose reference the rule bends (faster than 0.05 m/s) trots to
-                           # follow it; standing, it leaned after the bent reference and tipped (four agents seed 19
-                           # with approach). Not a default until the sweeps have run it (docs/notes/reference.md)
+                           # blind, four-agent corridor seeds 5, 7, 9 and two-agent seed 42 walk with it
+                           # (docs/notes/reference.md; the sweeps with it: docs/notes/lateral.md)
+  step_when_bent: true     # ours: a standing robot whose reference the rule bends (faster than 0.05 m/s) trots to
+                           # follow it (false: it stands); standing, it leaned after the bent reference and tipped
+                           # (four agents seed 19 with approach; docs/notes/reference.md)
   return_mps: 0.15         # ours: once clear, the offset returns at most this fast
   max_offset_m: 1.5
   obstacles: true
