@@ -53,3 +53,14 @@ KNOWN: dict[str, str] = {}
 def test_stress_scenario_every_robot_reaches_clear_of_d_th(name):
     row = stress.run_one(name)
     assert row["passed"], row
+
+
+def test_a_reports_list_of_runs_prints_one_row_per_figure_named_by_its_scenario():
+    """bench stress's report (a list of per-scenario dicts) is flattened for the table item by item,
+    each named by its scenario (or its index), not printed as one cell holding the list."""
+    from quadflock.ops.bench import _flat
+
+    report = {"runs": [{"scenario": "swap_circle", "passed": True, "min_robot_robot_m": 0.8639931},
+                       {"passed": False}], "passed": 1, "of": 2}
+    assert _flat(report) == [("runs.swap_circle.passed", "True"), ("runs.swap_circle.min_robot_robot_m", "0.864"),
+                             ("runs.1.passed", "False"), ("passed", "1"), ("of", "2")]

@@ -294,12 +294,22 @@ def security_bench(samples: int, rate_hz: float = 1000.0) -> dict:
     return out
 
 
+_ITEM_KEYS = ("scenario", "name", "controller", "solver")
+
+
 def _flat(d: dict, prefix: str = "") -> list[tuple[str, str]]:
+    """A nested report's rows as (dotted name, value); a list of dicts (one per scenario, run, ...) is
+    flattened item by item, each named by its ``scenario`` / ``name`` / ... field or its index."""
     rows = []
     for k, v in d.items():
         name = f"{prefix}{k}"
         if isinstance(v, dict):
             rows += _flat(v, name + ".")
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            for i, item in enumerate(v):
+                key = next((f for f in _ITEM_KEYS if f in item), None)
+                label = str(i) if key is None else str(item[key])
+                rows += _flat({f: x for f, x in item.items() if f != key}, f"{name}.{label}.")
         elif isinstance(v, float):
             rows.append((name, f"{v:.4g}"))
         else:
