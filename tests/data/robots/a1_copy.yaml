@@ -97,7 +97,8 @@ deviations:
     two feet sharing a load from one carrying it, does not put a trot's weight on one foot of its
     diagonal pair (four agents seed 15: f_z = (0, 250, 0, 0) N before a roll-over). The WBC's cone
     keeps 0. With deadlock.approach and step_when_bent: hocbf_dnmpc's two-agent corridor 50 walks
-    50 / 50 (49 before), the four-agent 20 19 / 20 with no fall (docs/notes/lateral.md, session 20).
+    50 / 50 (49 before), the four-agent corridor 20 19 / 20 with no fall, the four-agent team 20
+    (blind) 13 / 20 against 8 / 20 (docs/notes/lateral.md, session 20).
   hocbf.obstacle_radius: >-
     The scenarios' obstacles are cylinders of radius r_l, not points: the obstacle's radius widens
     d_th in h^{i,l} (||g(x^i) - o^l|| - d_th - r_l) so that d_th is kept to its surface. The
