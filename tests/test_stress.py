@@ -64,3 +64,15 @@ def test_a_reports_list_of_runs_prints_one_row_per_figure_named_by_its_scenario(
                        {"passed": False}], "passed": 1, "of": 2}
     assert _flat(report) == [("runs.swap_circle.passed", "True"), ("runs.swap_circle.min_robot_robot_m", "0.864"),
                              ("runs.1.passed", "False"), ("passed", "1"), ("of", "2")]
+
+
+def test_the_report_names_the_environment_it_ran_in(monkeypatch):
+    """bench stress's report carries the revision, versions and CPU (ops/provenance.py) and their id,
+    as an eval row does, so a stress folder says where its figures came from."""
+    from quadflock.ops import provenance
+
+    monkeypatch.setattr(stress, "run_one", lambda name, robot=None: {"scenario": name, "passed": True})
+    report = stress.run(("swap_circle",))
+    env = provenance.environment()
+    assert report["environment"] == env and report["environment_id"] == provenance.environment_id(env)
+    assert (report["passed"], report["of"]) == (1, 1)

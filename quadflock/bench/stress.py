@@ -55,7 +55,10 @@ def run_one(name: str, robot: RobotConfig | None = None) -> dict:
 
 
 def run(names: tuple[str, ...] = SCENARIOS, overrides: dict | None = None) -> dict:
-    """Every named stress scenario's row, and how many passed."""
+    """Every named stress scenario's row, how many passed, and the environment they ran in (revision,
+    versions, CPU: ops/provenance.py, as an eval row names its own)."""
+    from ..ops import provenance
+
     unknown = [n for n in names if not (CONFIG_DIR / "scenarios" / f"{n}.yaml").is_file()]
     if unknown:
         raise ValueError(f"bench stress: no scenario {unknown[0]!r} in {CONFIG_DIR / 'scenarios'}")
@@ -63,4 +66,6 @@ def run(names: tuple[str, ...] = SCENARIOS, overrides: dict | None = None) -> di
     if overrides:
         robot = apply_robot_overrides(load_robot("a1"), overrides, "bench stress --set")
     rows = [run_one(n, robot) for n in names]
-    return {"runs": rows, "passed": sum(r["passed"] for r in rows), "of": len(rows)}
+    env = provenance.environment()
+    return {"runs": rows, "passed": sum(r["passed"] for r in rows), "of": len(rows),
+            "environment_id": provenance.environment_id(env), "environment": env}
