@@ -76,3 +76,13 @@ def test_the_report_names_the_environment_it_ran_in(monkeypatch):
     env = provenance.environment()
     assert report["environment"] == env and report["environment_id"] == provenance.environment_id(env)
     assert (report["passed"], report["of"]) == (1, 1)
+
+
+def test_runs_a_field_does_not_name_apart_are_named_by_index():
+    """bench nmpc's runs share a solver name across configurations: each is then named by its index,
+    its solver kept among its rows, so no two rows of the table have one name."""
+    from quadflock.ops.bench import _flat
+
+    rows = _flat({"runs": [{"solver": "ipopt", "agents": 2}, {"solver": "ipopt", "agents": 4}]})
+    assert rows == [("runs.0.solver", "ipopt"), ("runs.0.agents", "2"), ("runs.1.solver", "ipopt"),
+                    ("runs.1.agents", "4")]

@@ -297,19 +297,27 @@ def security_bench(samples: int, rate_hz: float = 1000.0) -> dict:
 _ITEM_KEYS = ("scenario", "name", "controller", "solver")
 
 
+def _items(items: list[dict]) -> list[tuple[str, dict]]:
+    """Each item's label and the fields left to print under it (``_flat``)."""
+    key = next((f for f in _ITEM_KEYS if any(f in x for x in items)), None)
+    labels = [str(x[key]) if key in x else str(i) for i, x in enumerate(items)]
+    if key is None or len(set(labels)) < len(labels):
+        return [(str(i), x) for i, x in enumerate(items)]
+    return [(lb, {f: v for f, v in x.items() if f != key}) for lb, x in zip(labels, items)]
+
+
 def _flat(d: dict, prefix: str = "") -> list[tuple[str, str]]:
     """A nested report's rows as (dotted name, value); a list of dicts (one per scenario, run, ...) is
-    flattened item by item, each named by its ``scenario`` / ``name`` / ... field or its index."""
+    flattened item by item, each named by its ``scenario`` / ``name`` / ... field (an item without it by
+    its index; every item by its index, the field kept among its rows, where two share a name)."""
     rows = []
     for k, v in d.items():
         name = f"{prefix}{k}"
         if isinstance(v, dict):
             rows += _flat(v, name + ".")
         elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-            for i, item in enumerate(v):
-                key = next((f for f in _ITEM_KEYS if f in item), None)
-                label = str(i) if key is None else str(item[key])
-                rows += _flat({f: x for f, x in item.items() if f != key}, f"{name}.{label}.")
+            for label, item in _items(v):
+                rows += _flat(item, f"{name}.{label}.")
         elif isinstance(v, float):
             rows.append((name, f"{v:.4g}"))
         else:
