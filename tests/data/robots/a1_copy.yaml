@@ -293,7 +293,8 @@ reference:                 # how the NMPC's reference follows the command (agent
   max_lead_yaw_rad: 0.35   # paper: none. Deviation: a velocity command's yaw anchor turned back beyond this lead
   approach_to_stand: false # ours: a walking robot's approach to a standing reference runs on to 0.25 ARRIVE_M, where
                            # its gait stops (false: to 0.5 ARRIVE_M; between the two it trots on the spot, where
-                           # realtime runs lost robots). Not a default until swept (docs/notes/reference.md)
+                           # realtime runs lost robots). Off: realtime intersect 0 / 3 with it, 2 / 6 without
+                           # (docs/notes/reference.md)
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
   hold_ticks: 1            # paper: a QP every tick. 2: a 500 Hz WBC, its torques held for two ticks (realtime on
