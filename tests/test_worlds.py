@@ -67,6 +67,47 @@ def test_team_references_alone_violate_d_th(team3):
     assert ri["ref_min_robot_obstacle_m"] > 0.6 + PLAN_MARGIN_M
 
 
+@pytest.fixture(scope="module")
+def field0():
+    scn = W.field_scenario(0)
+    return scn, plan_for(scn, robot_for(scn))
+
+
+def test_field_world_is_reproducible_and_the_same_for_every_controller(field0):
+    scn, _ = field0
+    again = W.field_scenario(0, controller="wbc_cbf")
+    assert world_key(again) == world_key(scn) and again.controller == "wbc_cbf"
+    assert world_key(W.field_scenario(1)) != world_key(scn)
+    assert world_key(W.world("field", 0)) == world_key(scn)
+
+
+def test_field_world_two_teams_cross_at_the_centre(field0):
+    """Eight robots: four west -> east, four south -> north, each team 1 m apart, 20 obstacles
+    between the start lines and clear of every start and goal; the references alone meet."""
+    scn, plan = field0
+    robot = robot_for(scn)
+    west = [a for a in scn.agents if a.start[2] == 0.0]
+    south = [a for a in scn.agents if a.start[2] != 0.0]
+    assert [a.id for a in west] == [1, 2, 3, 4] and [a.id for a in south] == [5, 6, 7, 8]
+    for a in west:
+        assert a.start[0] == -5.0 and a.goal[0] == 5.0
+    for a in south:
+        assert a.start[1] == -5.0 and a.goal[1] == 5.0 and a.start[2] == pytest.approx(np.pi / 2)
+    assert np.diff(sorted(a.start[1] for a in west)) == pytest.approx([1.0] * 3)
+    assert np.diff(sorted(a.start[0] for a in south)) == pytest.approx([1.0] * 3)
+    xy = obstacle_xy(scn)
+    assert len(xy) == 20 and np.all(np.abs(xy) <= 5.0 - 1.5)
+    ends = np.array([a.start[:2] for a in scn.agents] + [a.goal for a in scn.agents])
+    assert np.min(np.hypot(*(ends[:, None, :] - xy[None]).transpose(2, 0, 1))) > robot.hocbf.d_th + PLAN_MARGIN_M
+    assert scn.terrain.size_m == [16.0, 16.0] and walk_area(scn) == pytest.approx([-8.0, -8.0, 8.0, 8.0])
+    ri = W.reference_interaction(plan, xy, robot.hocbf.d_th)
+    assert ri["ref_violates_d_th"] and ri["ref_min_robot_robot_m"] < 0.6
+    assert ri["ref_min_robot_obstacle_m"] > 0.6 + PLAN_MARGIN_M
+    # a team of two crosses too: one robot each way
+    two = W.field_scenario(0, agents=2)
+    assert [(a.start[2], a.goal) for a in two.agents][0][0] == 0.0 and two.agents[1].start[2] == pytest.approx(np.pi / 2)
+
+
 def _plan(tracks: dict[int, np.ndarray]) -> Plan:
     plan = Plan(scenario="t", dt=0.01, speed_mps=0.5, height_m=0.3, start_time_s=0.0, d_th=0.6,
                 params=PlannerParams(), grid={}, obstacles=np.zeros((0, 2)), keepout_m=np.zeros(0))

@@ -381,7 +381,8 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
              overrides: list[str] = typer.Option([], "--set", help="robot config override for every episode, "
                                                  "SECTION.FIELD=VALUE, e.g. deadlock.rule=none (repeatable)"),
              family: str = typer.Option("team", "--family", help="world family: team (the team must pass one gate "
-                                        "together) | corridor (the first 3 x 200 sweep's worlds)"),
+                                        "together) | field (two teams cross on a 16 x 16 m field: --agents 8) | "
+                                        "corridor (the first 3 x 200 sweep's worlds)"),
              preset: Optional[str] = typer.Option(None, "--preset", help="paper: every field of a1.yaml's paper: "
                                                   "section at the paper's value, every controller (--set on top)"),
              perception: str = typer.Option("blind", "--perception", help="blind (the paper's robots: footholds "

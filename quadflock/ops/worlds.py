@@ -14,6 +14,13 @@ Families (``quadflock eval --family NAME``; ``eval.json`` binds a folder to one)
   not for two abreast at d_th plus the planner's margin), so independently planned
   references converge on the same gap at about the same time; the remaining obstacles are
   scattered as in ``corridor``. Blocks cover the whole area the planner may use.
+- ``field``: two teams cross on a square field (issue 20's eight robots: ``--agents 8``). The
+  first ceil(n / 2) agents start side by side on the field's west line walking east, the others
+  on its south line walking north, each team at the LJ-like spacing, its lanes shifted sideways
+  and, in about half the worlds, crossed; both teams reach the field's centre at the same time,
+  so every robot's reference meets the other team's there. The obstacles are scattered over the
+  square between the start lines (``corridor``'s density at 10 m), clear of starts and goals.
+  The field is ``distance`` + 2 x FIELD_MARGIN_M wide (16 x 16 m at 10 m); blocks cover it.
 
 ``reference_interaction`` checks the planner's output alone, without the middle layer: the
 nearest the agents' references come to each other (time-aligned) and to an obstacle's
@@ -42,6 +49,8 @@ GATE_HALF_WIDTH_M = 3.0  # the wall spans |y - gap| up to this beyond the gap's 
 GOAL_SHIFT_M = 1.5  # the team's goal line is shifted sideways by up to this (uniform)
 CROSS_PROBABILITY = 0.5  # lanes crossed (goal order reversed)
 TEAM_WIDTH_M = 6.0  # the scattered obstacles' band |y| <= width / 2 (as corridor's)
+FIELD_MARGIN_M = 3.0  # the field's edge beyond each start and goal line
+FIELD_SHIFT_M = 1.0  # each team's lanes shifted sideways by up to this (uniform)
 WALKING_WITHIN_M = 1.5  # the team counts as "together" when a pair is within this
 
 
@@ -146,13 +155,80 @@ def _polyline_distance(line: np.ndarray, p: list[float]) -> float:
     return best
 
 
+def field_scenario(seed: int, agents: int = 8, obstacles: int = 20, terrain: str = "blocks", max_height: float = 0.05,
+                   distance: float = 10.0, controller: str = "hocbf_dnmpc", *, radius: float = sg.OBSTACLE_RADIUS_M,
+                   uncertainty: float = 0.0) -> ScenarioConfig:
+    """The ``field`` family's world of ``seed`` (every controller gets the same one): two teams
+    crossing at the field's centre; raises GenerationError when no reachable world is drawn in
+    ``scenario_gen.MAX_ATTEMPTS``."""
+    from ..common.config import robot_for
+    from ..common.planfile import PlanningError
+    from .inprocess import PLAN_MARGIN_M, plan_for
+
+    sg.check_world_args(distance, agents, obstacles)
+    half = distance / 2.0
+    end = min(sg.END_ZONE_M, 0.25 * distance)
+    size = distance + 2.0 * FIELD_MARGIN_M
+    last = ""
+    for attempt in range(sg.MAX_ATTEMPTS):
+        rng = np.random.default_rng([int(seed), 2000 + attempt])  # streams apart from the other families'
+        lines = _field_lines(rng, agents, half)
+        base = {"name": f"field-{seed}", "seed": int(seed), "duration_s": sg.episode_duration(distance),
+                "terrain": {"type": terrain, "max_height_m": float(max_height), "seed": int(seed), "block_size_m": 0.4,
+                            "size_m": [size, size], "area_m": [-size / 2, -size / 2, size / 2, size / 2]},
+                "obstacle_uncertainty_m": float(uncertainty), "agents": lines, "controller": "hocbf_dnmpc"}
+        probe = parse(base, ScenarioConfig, f"field_scenario(seed={seed})")
+        robot = robot_for(probe)
+        clear = sg._keepout(robot.hocbf.d_th, PLAN_MARGIN_M + uncertainty, radius)
+        points = np.array([a["start"][:2] for a in lines] + [a["goal"] for a in lines], float)
+        try:
+            xy = sg._draw_obstacles(rng, obstacles, (-half + end, -half + end, half - end, half - end), points, clear)
+        except sg.GenerationError as exc:
+            last = str(exc)
+            continue
+        scn = parse({**base, "obstacles": [{"x": x, "y": y, "radius": float(radius)} for x, y in xy]},
+                    ScenarioConfig, f"field_scenario(seed={seed})")
+        try:
+            plan = plan_for(scn, robot, speed=sg.COMMAND_SPEED_MPS)
+        except PlanningError as exc:
+            last = str(exc)
+            continue
+        longest = max([distance] + [a.path_length_m for a in plan.agents.values()])
+        return parse({**scn.model_dump(), "duration_s": sg.episode_duration(longest), "controller": controller},
+                     ScenarioConfig, f"field_scenario(seed={seed})")
+    raise sg.GenerationError(f"seed {seed}: no reachable field world in {sg.MAX_ATTEMPTS} draws (last: {last})")
+
+
+def _field_lines(rng: np.random.Generator, agents: int, half: float) -> list[dict[str, Any]]:
+    """Team W (the first ceil(n / 2) ids) from x = -half to x = +half, team S from y = -half to
+    y = +half; each side by side at AGENT_SPACING_M, shifted, its goal order maybe permuted."""
+    out: list[dict[str, Any]] = []
+    for team, n in enumerate((agents - agents // 2, agents // 2)):
+        if n == 0:
+            continue
+        offsets = [(k - (n - 1) / 2) * sg.AGENT_SPACING_M for k in range(n)]
+        shift = float(rng.uniform(-FIELD_SHIFT_M, FIELD_SHIFT_M))
+        goals = list(offsets)
+        if n > 1 and rng.uniform() < CROSS_PROBABILITY:
+            goals = goals[::-1] if n == 2 else [goals[k] for k in rng.permutation(n)]
+        for s, g in zip(offsets, goals):
+            aid = len(out) + 1
+            if team == 0:  # west -> east, id 1 on the left (largest y) as agent_lines
+                s, g = -s, -g
+                out.append({"id": aid, "start": [-half, s + shift, 0.0], "goal": [half, g + shift]})
+            else:  # south -> north, the first of the team on the left (smallest x)
+                out.append({"id": aid, "start": [s + shift, -half, math.pi / 2], "goal": [g + shift, half]})
+    return out
+
+
 def corridor_scenario(seed: int, agents: int = 2, obstacles: int = 20, terrain: str = "blocks", max_height: float = 0.05,
                       distance: float = 10.0, controller: str = "hocbf_dnmpc") -> ScenarioConfig:
     return sg.random_scenario(seed, agents=agents, obstacles=obstacles, terrain=terrain, max_height=max_height,
                               distance=distance, controller=controller)
 
 
-FAMILIES: dict[str, Callable[..., ScenarioConfig]] = {"corridor": corridor_scenario, "team": team_scenario}
+FAMILIES: dict[str, Callable[..., ScenarioConfig]] = {"corridor": corridor_scenario, "team": team_scenario,
+                                                     "field": field_scenario}
 
 
 def world(family: str, seed: int, **kw: Any) -> ScenarioConfig:
@@ -164,5 +240,5 @@ def world(family: str, seed: int, **kw: Any) -> ScenarioConfig:
     return make(seed, **kw)
 
 
-__all__ = ["FAMILIES", "world", "team_scenario", "corridor_scenario", "reference_interaction", "aligned_references",
+__all__ = ["FAMILIES", "world", "team_scenario", "field_scenario", "corridor_scenario", "reference_interaction", "aligned_references",
            "WALKING_WITHIN_M"]
