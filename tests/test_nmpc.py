@@ -133,6 +133,11 @@ def test_non_finite_input_gives_a_finite_fallback(solver, nmpcs, robot, srb):
     assert res.status == FALLBACK and "shifted previous" in res.message
     assert np.isfinite(res.x).all() and np.isfinite(res.u).all()
     np.testing.assert_array_equal(res.x[:-1], good.x[1:])
+    # the last knot moves on at its own velocity (a repeated knot is a kink neighbours' HOCBF rows read)
+    dt = robot.nmpc.ts_s
+    np.testing.assert_allclose(res.x[-1, :3], good.x[-1, :3] + dt * good.x[-1, 3:6], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(res.x[-1, 3:], good.x[-1, 3:])
+    np.testing.assert_allclose(np.diff(res.x[-3:, :2], axis=0)[-1], dt * good.x[-1, 3:5], rtol=0, atol=1e-12)
     assert max(force_violation(res.u, contacts, robot.contact.mu, robot.contact.fz_max_n).values()) <= TOL_N
     for what in ("x_ref", "feet"):
         args = {"x0": x0, "x_ref": x_ref.copy(), "contacts": contacts, "feet": feet.copy()}

@@ -105,12 +105,19 @@ class NmpcData:
         self.sel = (0, 0, 0, 0)
         self.accel_released = False
 
-    def shifted(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The previous plan shifted by one step (last knot repeated), or None."""
+    def shifted(self, ts: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The previous plan shifted by one step, or None. The new last knot is the old one
+        moved on for ``ts`` at its own COM velocity (its velocities, attitude and rates kept;
+        its input repeated): the plan stays a trajectory its neighbours can read. Repeating
+        the knot instead stops the COM dead for the last step, a kink that a neighbour's
+        HOCBF row reads as ts-scale relative acceleration (psi_2 ~ the second difference of
+        h): it made their QP infeasible and their plans leap (docs/notes/nmpc.md)."""
         if self.prev is None:
             return None
         x, u = self.prev.x, self.prev.u
-        return np.vstack([x[1:], x[-1:]]), np.vstack([u[1:], u[-1:]])
+        last = x[-1:].copy()
+        last[0, 0:3] += ts * last[0, 3:6]
+        return np.vstack([x[1:], last]), np.vstack([u[1:], u[-1:]])
 
     def guess(self, problem, x0, x_ref, contacts, *, project: bool) -> tuple[np.ndarray, np.ndarray]:
         """The shifted previous solution (yaw moved by whole turns next to x0's), x_0 = x0; at the

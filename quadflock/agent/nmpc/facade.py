@@ -210,7 +210,7 @@ class Nmpc:
         return res
 
     def _fallback(self, t0: float, why: str, x0, x_ref, contacts) -> NmpcResult:
-        sh = self.data.shifted()
+        sh = self.data.shifted(self.problem.dt)
         c_ok = contacts is not None and np.all(np.isfinite(contacts))
         cont = np.asarray(contacts, dtype=bool) if c_ok else np.ones((self.N, N_LEGS), bool)
         if sh is not None:
