@@ -379,3 +379,32 @@ def test_rows_are_counted_by_environment_and_old_rows_as_unrecorded():
     text = E.digest({"world": {"agents": 2, "obstacles": 0, "terrain": "flat"}, "episodes": 3, "seed": 0,
                      "controllers": {}, "environments": envs})
     assert "2 in `abc` (revision fffffff, CPU X, avx2); 1 unrecorded" in text
+
+
+def test_mcnemar_exact_p_values():
+    assert E.mcnemar_p(0, 0) == 1.0
+    assert E.mcnemar_p(3, 3) == 1.0
+    assert E.mcnemar_p(0, 6) == pytest.approx(2 / 64)  # every discordant world one way: 2 x (1/2)^6
+    assert E.mcnemar_p(1, 9) == pytest.approx(2 * 11 / 1024)  # (C(10,0) + C(10,1)) / 2^10, both tails
+    assert E.mcnemar_p(9, 1) == E.mcnemar_p(1, 9)
+
+
+def test_paired_comparison_and_timing_in_the_summary(tmp_path):
+    """Pairs count only the seeds both controllers ran; SUMMARY.md prints them and the timing."""
+    outcome = {"hocbf_dnmpc": [True] * 10, "wbc_cbf": [True, False, False, True, False, True, False, True, False, True]}
+    rows = [{"seed": s, "controller": c, "success": ok, "failure": None if ok else "fall",
+             "min_progress_m": 10.0, "wall_time_s": 60.0, "nmpc_fallbacks": s % 3 == 0 and c == "wbc_cbf",
+             "nmpc_solve_ms": {"median": 1.0 + s, "p95": 2.0, "p99": 3.0}, "wbc_tick_ms": {"median": 0.5, "p95": 0.6, "p99": 0.9}}
+            for c, oks in outcome.items() for s, ok in enumerate(oks)]
+    rows.append({**rows[-1], "seed": 99, "controller": "hocbf_dnmpc"})  # a seed wbc_cbf has not run
+    spec = E.EvalSpec(controllers=("hocbf_dnmpc", "wbc_cbf"), episodes=10)
+    summary = E.write_outputs(tmp_path, rows, spec)
+    (pair,) = summary["paired"]
+    assert pair == {"a": "hocbf_dnmpc", "b": "wbc_cbf", "seeds": 10, "both": 5, "only_a": 5, "only_b": 0,
+                    "neither": 0, "mcnemar_p": round(E.mcnemar_p(5, 0), 6)}
+    t = summary["controllers"]["hocbf_dnmpc"]["timing"]
+    assert t["nmpc_solve_ms"]["median"] == pytest.approx(6.0)  # 1 .. 10 and seed 99's 10 and t["wbc_tick_ms"]["p99"] == 0.9
+    assert summary["controllers"]["wbc_cbf"]["timing"]["nmpc_fallbacks"] == {"episodes": 10, "total": 4, "episodes_with": 4}
+    text = (tmp_path / E.DIGEST).read_text()
+    assert "| hocbf_dnmpc | wbc_cbf | 10 | 5 | 5 | 0 | 0 | 0.0625 |" in text
+    assert "| wbc_cbf | 5.500 / 2.000 / 3.000 | 0.500 / 0.600 / 0.900 | 4 / 4 |" in text

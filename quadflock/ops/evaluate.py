@@ -460,15 +460,59 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
             "interaction": interaction_summary(rs),
             "distance_rule": distance_rule(rs),
         }
+        per[c]["timing"] = timing_summary(rs)
     robot = spec.robot()
     out = {"world": spec.world(robot), **spec.robot_record(robot), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
-           "episodes": len(rows)}
+           "episodes": len(rows), "paired": paired(rows, list(per))}
     if session_wall_s:
         # the machine's load says how far episodes/hour is this eval's alone (others' work slows it)
         out["session"] = {"episodes": session_episodes, "wall_s": round(session_wall_s, 1),
                           "episodes_per_hour": round(3600 * session_episodes / session_wall_s, 1),
                           "cpus": os.cpu_count(), "load_average_1_5_15": [round(v, 2) for v in os.getloadavg()]}
     return out
+
+
+def mcnemar_p(b: int, c: int) -> float:
+    """Exact two-sided McNemar p-value of b against c discordant pairs (a binomial test with
+    p = 1/2 on b + c): how likely a split this uneven is when both controllers are equally good."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
+
+
+def paired(rows: list[dict[str, Any]], controllers: list[str]) -> list[dict[str, Any]]:
+    """Per pair of controllers, over the seeds both ran (the same world for both): how many both
+    passed, only one passed, neither; and the exact McNemar p-value of the split."""
+    by = {c: {r["seed"]: bool(r["success"]) for r in rows if r["controller"] == c} for c in controllers}
+    out = []
+    for i, a in enumerate(controllers):
+        for b in controllers[i + 1:]:
+            seeds = sorted(set(by[a]) & set(by[b]))
+            if not seeds:
+                continue
+            only_a = sum(1 for s in seeds if by[a][s] and not by[b][s])
+            only_b = sum(1 for s in seeds if by[b][s] and not by[a][s])
+            both = sum(1 for s in seeds if by[a][s] and by[b][s])
+            out.append({"a": a, "b": b, "seeds": len(seeds), "both": both, "only_a": only_a, "only_b": only_b,
+                        "neither": len(seeds) - both - only_a - only_b,
+                        "mcnemar_p": round(mcnemar_p(only_a, only_b), 6)})
+    return out
+
+
+def timing_summary(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The medians over episodes of each row's NMPC solve and WBC tick figures (ms: each row's
+    median, p95, p99 over its own ticks), and the NMPC fallbacks summed (rows that record them)."""
+    out: dict[str, Any] = {}
+    for key in ("nmpc_solve_ms", "wbc_tick_ms"):
+        vals = [r[key] for r in rows if isinstance(r.get(key), dict)]
+        if vals:
+            out[key] = {q: _median([v.get(q) for v in vals]) for q in ("median", "p95", "p99")}
+    fb = [r["nmpc_fallbacks"] for r in rows if r.get("nmpc_fallbacks") is not None]
+    if fb:
+        out["nmpc_fallbacks"] = {"episodes": len(fb), "total": sum(fb), "episodes_with": sum(1 for v in fb if v)}
+    return out or None
 
 
 def distance_rule(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -624,6 +668,22 @@ def digest(summary: dict[str, Any]) -> str:
     lines += ["", "Interaction columns are medians over episodes (references: the fraction of worlds). "
               "Success is the contact rule (no robot-robot or robot-obstacle contact, no fall, every goal "
               "reached); the distance rule also needs every COM distance >= d_th."]
+    pairs = summary.get("paired") or []
+    if pairs:
+        lines += ["", "Paired on the same worlds (exact McNemar test on the worlds only one passed):", "",
+                  "| A | B | worlds | both pass | only A | only B | neither | McNemar p |", "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {p['a']} | {p['b']} | {p['seeds']} | {p['both']} | {p['only_a']} | {p['only_b']} | "
+                  f"{p['neither']} | {p['mcnemar_p']:.3g} |" for p in pairs]
+    timing = [(c, s["timing"]) for c, s in summary["controllers"].items() if s.get("timing")]
+    if timing:
+        lines += ["", "Timing (ms; medians over episodes of each episode's median / p95 / p99) and NMPC fallbacks:", "",
+                  "| controller | NMPC solve | WBC tick | NMPC fallbacks (episodes with / total) |", "|---|---|---|---|"]
+        for c, t in timing:
+            cell = {k: " / ".join(_m(t[k].get(q)) for q in ("median", "p95", "p99")) if k in t else "-"
+                    for k in ("nmpc_solve_ms", "wbc_tick_ms")}
+            fb = t.get("nmpc_fallbacks")
+            lines.append(f"| {c} | {cell['nmpc_solve_ms']} | {cell['wbc_tick_ms']} | "
+                         f"{'-' if not fb else str(fb['episodes_with']) + ' / ' + str(fb['total'])} |")
     envs = summary.get("environments") or []
     if envs:
         lines += ["", "Rows by environment (reproducible within one; docs/notes/reproducibility.md): "
