@@ -61,7 +61,7 @@ def team_scenario(seed: int, agents: int = 2, obstacles: int = 20, terrain: str 
     GenerationError when no reachable world is drawn in ``scenario_gen.MAX_ATTEMPTS``."""
     from ..common.config import robot_for
     from ..common.planfile import PlanningError
-    from .inprocess import PLAN_MARGIN_M, plan_for
+    from .inprocess import PLAN_MARGIN_M
 
     sg.check_world_args(distance, agents, obstacles)
     last = ""
@@ -80,14 +80,11 @@ def team_scenario(seed: int, agents: int = 2, obstacles: int = 20, terrain: str 
             last = str(exc)
             continue
         xy = [p for p in xy if np.min(np.hypot(*(points - np.array(p)).T)) > clear]  # starts and goals stay free
-        scn = parse({**base, "obstacles": [{"x": x, "y": y, "radius": float(radius)} for x, y in xy]},
-                    ScenarioConfig, f"team_scenario(seed={seed})")
         try:
-            plan = plan_for(scn, robot, speed=sg.COMMAND_SPEED_MPS)
+            scn, plan, longest = _reachable(base, xy, radius, robot, distance, f"team_scenario(seed={seed})")
         except PlanningError as exc:
             last = str(exc)
             continue
-        longest = max([distance] + [a.path_length_m for a in plan.agents.values()])
         x0, y0, x1, y1 = (float(v) for v in plan.grid["bbox"])
         data = scn.model_dump()
         data["terrain"] = {**data["terrain"], "area_m": [x0, y0, x1, y1],
@@ -95,6 +92,16 @@ def team_scenario(seed: int, agents: int = 2, obstacles: int = 20, terrain: str 
         return parse({**data, "duration_s": sg.episode_duration(longest), "controller": controller},
                      ScenarioConfig, f"team_scenario(seed={seed})")
     raise sg.GenerationError(f"seed {seed}: no reachable team world in {sg.MAX_ATTEMPTS} draws (last: {last})")
+
+
+def _reachable(base: dict[str, Any], xy, radius: float, robot, distance: float, where: str):
+    """The world ``base`` with obstacles at ``xy``, planned: (scenario, plan, the longest path or
+    ``distance``); raises PlanningError when some agent has no path."""
+    from .inprocess import plan_for
+
+    scn = parse({**base, "obstacles": [{"x": x, "y": y, "radius": float(radius)} for x, y in xy]}, ScenarioConfig, where)
+    plan = plan_for(scn, robot, speed=sg.COMMAND_SPEED_MPS)
+    return scn, plan, max([distance] + [a.path_length_m for a in plan.agents.values()])
 
 
 def _team_base(seed: int, rng: np.random.Generator, agents: int, terrain: str, max_height: float, distance: float,
@@ -163,7 +170,7 @@ def field_scenario(seed: int, agents: int = 8, obstacles: int = 20, terrain: str
     ``scenario_gen.MAX_ATTEMPTS``."""
     from ..common.config import robot_for
     from ..common.planfile import PlanningError
-    from .inprocess import PLAN_MARGIN_M, plan_for
+    from .inprocess import PLAN_MARGIN_M
 
     sg.check_world_args(distance, agents, obstacles)
     half = distance / 2.0
@@ -186,14 +193,11 @@ def field_scenario(seed: int, agents: int = 8, obstacles: int = 20, terrain: str
         except sg.GenerationError as exc:
             last = str(exc)
             continue
-        scn = parse({**base, "obstacles": [{"x": x, "y": y, "radius": float(radius)} for x, y in xy]},
-                    ScenarioConfig, f"field_scenario(seed={seed})")
         try:
-            plan = plan_for(scn, robot, speed=sg.COMMAND_SPEED_MPS)
+            scn, _plan, longest = _reachable(base, xy, radius, robot, distance, f"field_scenario(seed={seed})")
         except PlanningError as exc:
             last = str(exc)
             continue
-        longest = max([distance] + [a.path_length_m for a in plan.agents.values()])
         return parse({**scn.model_dump(), "duration_s": sg.episode_duration(longest), "controller": controller},
                      ScenarioConfig, f"field_scenario(seed={seed})")
     raise sg.GenerationError(f"seed {seed}: no reachable field world in {sg.MAX_ATTEMPTS} draws (last: {last})")
