@@ -411,3 +411,58 @@ def test_blind_scenarios_succeed(tmp_path, name):
     _walked(s, 0.5)
     if name == "intersect":
         assert s["min_robot_robot_distance_m"] >= s["d_th_m"]
+
+
+def test_gait_pause_holds_every_phase_and_a_pending_stop():
+    from quadflock.agent.gait import GaitScheduler
+
+    g = GaitScheduler(0.18)
+    g.pause(0.05)  # standing: nothing to hold
+    assert g.state() == (False, 0.0, None)
+    g.request("trot", 1.0)
+    before = [x.copy() for x in g.leg_phase(1.3)]
+    g.pause(0.02)
+    for now, then in zip(g.leg_phase(1.32), before):
+        np.testing.assert_allclose(now, then, atol=1e-9)  # the phase at t + dt is the one it had at t
+    g.request("stand", 1.4)
+    stop = g.state()[2]
+    g.pause(0.03)
+    assert g.state()[2] == pytest.approx(stop + 0.03)  # a stop still falls on a step boundary
+
+
+@pytest.mark.parametrize("wait", [0.0, 0.02, 0.1])
+def test_late_wait_holds_the_trot_clock_while_a_foot_is_late(wait):
+    """gait.late_wait_s: at the trot's switch with FL and RR late (unloaded), the planner holds the
+    trot's clock for every NMPC step that starts with a late foot, at most late_wait_s in all (the
+    legs lifting stay early in their swing, inside the support hold); once no foot is late the
+    clock runs again and the wait is reset. 0 (the default): the clock never stops. (Here the late
+    feet count as down after ~40 ms: standing still above their descending reference, blocked.)"""
+    robot = BLIND.model_copy(update={"gait": BLIND.gait.model_copy(update={"late_wait_s": wait})})
+    ctl = LocomotionController(robot, a1.srb_params(robot), AgentCfg(id=1, start=[0.0, 0.0, 0.0],
+                                                                     velocity_reference=[0.5, 0.0]))
+    pl = ctl.planner
+    load = np.full(4, 40.0)
+    k = 0
+    while ctl.gait.active is not ctl.gait.trot:
+        k += 1
+        _tick(ctl, k, load)
+        assert k < 2000
+    while ctl.gait.leg_phase(k * 1e-3)[0][0]:  # to FL's swing ...
+        k += 1
+        _tick(ctl, k, load)
+    while not ctl.gait.leg_phase(k * 1e-3)[0][0]:  # ... through it, FL and RR in the air
+        k += 1
+        _tick(ctl, k, [0.0, 40.0, 40.0, 0.0])
+    anchor = pl.gait.state()[1]
+    late_steps = 0
+    for _ in range(150):  # FL, RR unloaded for 150 ms; FR, RL pressed
+        k += 1
+        if k % 10 == 0 and pl.touch.late().any():
+            late_steps += 1  # this step starts with a late foot
+        _tick(ctl, k, [0.0, 40.0, 40.0, 0.0])
+        if k % 10 == 0:
+            assert ctl.gait.state() == pl.gait.state()  # the WBC mirrors the planner's clock with each plan
+    held = pl.gait.state()[1] - anchor
+    assert late_steps >= 3
+    assert held == pytest.approx(min(late_steps * pl.ts, wait), abs=1e-9)
+    assert pl._waited == 0.0  # no foot late any more: the wait is reset

@@ -227,6 +227,8 @@ gait:
                            # down until it lands, for at most this fraction of their swing (0: lift on schedule).
                            # Without it a late foot left the trunk unsupported 50-70 ms a step (intersect blind:
                            # robot 1 fell at 4.15 s; with 0.25 both reach, tilt <= 0.35 rad)
+  late_wait_s: 0.0         # ours (touch-down by contact): while a stance leg is late, the trot's clock waits, one
+                           # NMPC step at a time, at most this long per late touch-down (0: off; docs/notes/blind.md)
 perception:
   terrain: map             # paper: blind (proprioception only). blind | map; map hands the agent the scenario's exact
                            # height map for footholds (see deviations: eval runs blind by default, run and tests map)

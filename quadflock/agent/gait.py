@@ -120,6 +120,14 @@ class GaitScheduler:
         else:
             raise ValueError(f"gait: unknown gait {name!r} (expected 'trot' or 'stand')")
 
+    def pause(self, dt: float) -> None:
+        """Hold the trot's clock for ``dt`` (its anchor, and a pending stop, move on by ``dt``):
+        every leg's phase at t is then the one it had at t - dt. Standing: nothing to hold."""
+        if self.active is self.trot:
+            self._anchor += dt
+            if self._stop_at is not None:
+                self._stop_at += dt
+
     def _gait_at(self, t: float) -> Gait:
         if self._stop_at is not None and t >= self._stop_at:
             return STAND

@@ -141,6 +141,8 @@ class LocomotionPlanner:
         self.touch = TouchDown(hold_frac=robot.gait.support_hold_frac) \
             if self.blind or robot.gait.touchdown == "contact" else None
         self._holds = None  # touch-down by contact: the last plan's footholds (gait.stubbed)
+        self.late_wait_s = robot.gait.late_wait_s if self.touch is not None else 0.0
+        self._waited = 0.0  # the trot's clock held for the present late touch-down so far (s)
         self.foot_radius = robot.model.foot_radius_m
         self.fh_params = fs.FootholdParams.from_gait(robot.gait, self.foot_radius)
         rm = robot_model(robot)
@@ -179,6 +181,7 @@ class LocomotionPlanner:
         elif trotting and not walk:
             self.gait.request("stand", t)  # at the goal: stop at the next step boundary
             self.mode = "stand"
+        self._wait_for_late()
         self.gait.update(t)
         contacts = self.gait.schedule(t, self.N, self.ts)
         stance_now, progress, t_left = self.gait.leg_phase(t)
@@ -211,6 +214,18 @@ class LocomotionPlanner:
         return PlanPacket(t, res.x, res.u, holds, self.gait.state(), int(getattr(self._Plan, _STATUS[res.status])),
                           res.solver, self.mode, res.message, self._cbf_points(x0, ctx) if self.cbf_rows else None,
                           self.consensus_gain, bool(getattr(res, "accel_released", False)))
+
+    def _wait_for_late(self) -> None:
+        """``gait.late_wait_s``: while a stance leg was late at the last step, hold the trot's
+        clock for this step (the WBC mirrors it with the plan), up to late_wait_s per late
+        touch-down; the clock runs again once none is late."""
+        if self.late_wait_s <= 0.0:
+            return
+        if self.touch.late().any() and self._waited + 0.5 * self.ts < self.late_wait_s:
+            self.gait.pause(self.ts)
+            self._waited += self.ts
+        elif not self.touch.late().any():
+            self._waited = 0.0
 
     def _blocked(self, t: float, feet_now: np.ndarray) -> np.ndarray:
         """(4,) bool: the late legs held up above their descending reference (``gait.blocked``,

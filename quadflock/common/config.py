@@ -168,6 +168,11 @@ class GaitCfg(_Strict):
     # the legs just lifting stay on the ground until it is down, for at most this fraction of their
     # swing, then swing in the time left (agent/gait.touchdown_step; 0: off, they lift on schedule)
     support_hold_frac: Annotated[float, Field(ge=0.0, lt=0.5)] = 0.25
+    # ours (touch-down by contact only): while a stance leg is late, the planner holds the trot's
+    # clock, one NMPC step at a time, for at most this long per late touch-down (the legs lifting
+    # stay in their first part of the swing, inside the support hold, and swing in full once the
+    # late foot is down; agent/locomotion.LocomotionPlanner, GaitScheduler.pause; 0: off)
+    late_wait_s: Annotated[float, Field(ge=0.0, le=0.5)] = 0.0
 
 
 class PerceptionCfg(_Strict):
