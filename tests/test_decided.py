@@ -96,3 +96,16 @@ def test_a_timeout_is_a_failure_and_reaching_is_success_after_settling(walk):
     # a fall after arriving still fails the episode
     m.update(31.6, ids, goals, z, np.array([2.0, 0.0]), [])
     assert m.decided(31.6, SETTLE_S) == f"fall: robot {ids[0]}"
+
+
+def test_a_row_names_each_robots_latest_nmpc_fallback(walk):
+    """Rows carry the count of NMPC fallbacks and, per robot that had one, its latest reason."""
+    scn, m, ids, xy, z, tilt = walk
+    summary, row = _row(scn, m, 0.2)
+    assert row["nmpc_fallback_reasons"] == {}
+    a = summary["agents"][str(ids[1])] if str(ids[1]) in summary["agents"] else summary["agents"][ids[1]]
+    a["nmpc_fallbacks"], a["nmpc_fallback_reason"] = 2, "10.130 s: hpipm: return status 2"
+    spec = E.EvalSpec(controllers=("hocbf_dnmpc",), episodes=1, agents=2, obstacles=20, seed=3, distance=10.0,
+                      family="team")
+    row = E.row_from_summary(3, "hocbf_dnmpc", spec, summary, 1.0)
+    assert list(row["nmpc_fallback_reasons"].values()) == ["10.130 s: hpipm: return status 2"]

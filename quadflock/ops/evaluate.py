@@ -234,6 +234,9 @@ def row_from_summary(seed: int, controller: str, spec: EvalSpec, summary: dict[s
         "deadline_misses": summary.get("deadline_misses"),
         "nmpc_accel_releases": summary.get("nmpc_accel_releases"),
         "nmpc_fallbacks": summary.get("nmpc_fallbacks"),
+        # per robot with a fallback, the latest one's plan time and why (AgentStatus.nmpc_fallback_reason)
+        "nmpc_fallback_reasons": {i: a["nmpc_fallback_reason"] for i, a in agents.items()
+                                  if a.get("nmpc_fallbacks") and a.get("nmpc_fallback_reason")},
         "stop_reason": summary.get("stop_reason"),
         "sim_time_s": summary.get("sim_time_s"),
         "nmpc_solve_ms": summary.get("nmpc_solve_ms"), "wbc_tick_ms": summary.get("wbc_tick_ms"),
@@ -249,7 +252,7 @@ def error_row(seed: int, controller: str, spec: EvalSpec, detail: str, wall_s: f
             "min_robot_robot_distance_m": None, "min_robot_obstacle_distance_m": None, "min_h": None,
             "d_th_m": None, "clear_of_d_th": None,
             "body_ground_contacts": None, "deadline_misses": None, "nmpc_accel_releases": None,
-            "nmpc_fallbacks": None,
+            "nmpc_fallbacks": None, "nmpc_fallback_reasons": {},
             "stop_reason": None, "sim_time_s": None,
             "nmpc_solve_ms": None, "wbc_tick_ms": None, "wall_time_s": round(wall_s, 3), "worker": os.getpid()}
 
