@@ -203,6 +203,24 @@ def _tick(ctl, k: int, force) -> None:
     assert np.isfinite(ctl.command(m).tau).all()
 
 
+def _to_fl_touchdown(ctl) -> int:
+    """Ticks a trotting controller (all four feet loaded) to FL's swing and through it with FL and
+    RR unloaded, up to FL's scheduled touch-down; returns that tick."""
+    load = np.full(4, 40.0)
+    k = 0
+    while ctl.gait.active is not ctl.gait.trot:
+        k += 1
+        _tick(ctl, k, load)
+        assert k < 2000
+    while ctl.gait.leg_phase(k * 1e-3)[0][0]:  # to FL's swing ...
+        k += 1
+        _tick(ctl, k, load)
+    while not ctl.gait.leg_phase(k * 1e-3)[0][0]:  # ... and its scheduled touch-down, FL, RR unloaded
+        k += 1
+        _tick(ctl, k, [0.0, 40.0, 40.0, 0.0])
+    return k
+
+
 def test_blind_wbc_early_foot_is_stance_late_foot_is_not_and_descends():
     srb = a1.srb_params(BLIND)
     ctl = LocomotionController(BLIND, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
@@ -346,18 +364,7 @@ def test_on_the_map_gait_touchdown_decides_whether_a_late_foot_is_a_contact(touc
     assert robot.perception.terrain == "map"
     ctl = LocomotionController(robot, a1.srb_params(robot), AgentCfg(id=1, start=[0.0, 0.0, 0.0],
                                                                      velocity_reference=[0.5, 0.0]))
-    load = np.full(4, 40.0)
-    k = 0
-    while ctl.gait.active is not ctl.gait.trot:
-        k += 1
-        _tick(ctl, k, load)
-        assert k < 2000
-    while ctl.gait.leg_phase(k * 1e-3)[0][0]:  # to FL's swing ...
-        k += 1
-        _tick(ctl, k, load)
-    while not ctl.gait.leg_phase(k * 1e-3)[0][0]:  # ... and its scheduled touch-down, FL, RR unloaded
-        k += 1
-        _tick(ctl, k, [0.0, 40.0, 40.0, 0.0])
+    k = _to_fl_touchdown(ctl)
     k += 1 + (-(k + 1)) % 10  # a plan tick
     m = _measurement(k * 1e-3, [0.0, 40.0, 40.0, 40.0])  # RR down, FL late
     ctl.plan(m)
@@ -441,18 +448,7 @@ def test_late_wait_holds_the_trot_clock_while_a_foot_is_late(wait):
     ctl = LocomotionController(robot, a1.srb_params(robot), AgentCfg(id=1, start=[0.0, 0.0, 0.0],
                                                                      velocity_reference=[0.5, 0.0]))
     pl = ctl.planner
-    load = np.full(4, 40.0)
-    k = 0
-    while ctl.gait.active is not ctl.gait.trot:
-        k += 1
-        _tick(ctl, k, load)
-        assert k < 2000
-    while ctl.gait.leg_phase(k * 1e-3)[0][0]:  # to FL's swing ...
-        k += 1
-        _tick(ctl, k, load)
-    while not ctl.gait.leg_phase(k * 1e-3)[0][0]:  # ... through it, FL and RR in the air
-        k += 1
-        _tick(ctl, k, [0.0, 40.0, 40.0, 0.0])
+    k = _to_fl_touchdown(ctl)
     anchor = pl.gait.state()[1]
     late_steps = 0
     for _ in range(150):  # FL, RR unloaded for 150 ms; FR, RL pressed
