@@ -221,11 +221,11 @@ class LocomotionPlanner:
         touch-down; the clock runs again once none is late."""
         if self.late_wait_s <= 0.0:
             return
-        if self.touch.late().any() and self._waited + 0.5 * self.ts < self.late_wait_s:
+        if not self.touch.late().any():
+            self._waited = 0.0
+        elif self._waited + 0.5 * self.ts < self.late_wait_s:
             self.gait.pause(self.ts)
             self._waited += self.ts
-        elif not self.touch.late().any():
-            self._waited = 0.0
 
     def _blocked(self, t: float, feet_now: np.ndarray) -> np.ndarray:
         """(4,) bool: the late legs held up above their descending reference (``gait.blocked``,
