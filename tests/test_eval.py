@@ -408,3 +408,32 @@ def test_paired_comparison_and_timing_in_the_summary(tmp_path):
     text = (tmp_path / E.DIGEST).read_text()
     assert "| hocbf_dnmpc | wbc_cbf | 10 | 5 | 5 | 0 | 0 | 0.0625 |" in text
     assert "| wbc_cbf | 5.500 / 2.000 / 3.000 | 0.500 / 0.600 / 0.900 | 4 / 4 |" in text
+
+
+def test_a_falls_row_carries_its_context_and_summary_md_lists_every_failure(tmp_path):
+    """The row of a fall names the fallen robot's onset (simhost/metrics.py) and its class; the
+    summary counts the classes per controller and SUMMARY.md lists every failed episode."""
+    onset = {"t_s": 5.9, "tilt_rad": 0.41, "height_m": 0.28, "nearest_neighbour": 5, "nearest_neighbour_m": 0.81,
+             "neighbours_within_m": 1.5, "neighbours_within": 2, "nearest_obstacle_centre_m": 2.18, "speed_mps": 0.55}
+    agent = {"distance_traveled_m": 3.0, "progress_m": 2.0, "reached": False}
+    summary = {"success": False, "completed": True, "sim_time_s": 6.1, "collisions": [],
+               "agents": {"3": {**agent, "fell": True, "fell_at_s": 6.2, "fall_reason": "tilt 1.00 rad > 1.0 rad",
+                                "fall_onset": {**onset, "t_s": 6.0}},
+                          "4": {**agent, "fell": True, "fell_at_s": 6.045, "fall_reason": "tilt 1.00 rad > 1.0 rad",
+                                "fall_onset": onset},
+                          "5": {**agent, "fell": False, "fall_onset": None}}}
+    spec = E.EvalSpec(controllers=("hocbf_dnmpc",), episodes=2, agents=3)
+    row = E.row_from_summary(18, "hocbf_dnmpc", spec, summary, 90.0)
+    assert row["failure"] == "fall" and row["failed_at_s"] == 6.045
+    assert row["fall_context"] == {"robot": 4, "class": "crowd", **onset}
+    ok = {**row, "seed": 19, "success": True, "failure": None, "failure_detail": None, "failed_at_s": None,
+          "fall_context": None, "min_progress_m": 10.0}
+    old = {"seed": 20, "controller": "hocbf_dnmpc", "success": False, "failure": "timeout",
+           "min_progress_m": 9.0, "wall_time_s": 60.0}  # a row from before the field
+    summ = E.write_outputs(tmp_path, [row, ok, old], spec)
+    assert summ["controllers"]["hocbf_dnmpc"]["fall_classes"] == {"crowd": 1}
+    assert [f["seed"] for f in summ["failed_episodes"]] == [18, 20]
+    text = (tmp_path / E.DIGEST).read_text()
+    assert "| 18 | hocbf_dnmpc | fall | 6.045 | robot 4: tilt 1.00 rad > 1.0 rad | crowd | 5.900 | 0.810 | 2 | 2.180 | 0.550 |" in text
+    assert "| 20 | hocbf_dnmpc | timeout | - | - | - | - | - | - | - | - |" in text
+    assert "Falls by situation at their onset (`fall_class`): hocbf_dnmpc crowd 1." in text

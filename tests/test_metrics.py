@@ -159,3 +159,64 @@ def test_a_non_finite_obstacle_goes_numpys_way():
     assert m._obstacle_pts is None
     m.update(0.0, [a.id for a in scn.agents], np.array([[0.0, 0.0], [3.0, 0.0]]), np.full(2, 0.3), np.zeros(2), [])
     assert math.isinf(m.min_ro)  # numpy's min is nan there, and min(inf, nan) keeps inf
+
+
+def _walk_and_tip(m: EpisodeMetrics, ids, tilt_of, z_of=lambda k: 0.3, ticks=900):
+    """Robot ids[0] walks +x at 0.5 m/s from (0, 0); ids[1] stands 0.8 m to its left, ids[2] 1.2 m
+    to its right, ids[3] far away; tick k (1 ms) gives robot ids[0] tilt_of(k), the others 0.05 rad."""
+    for k in range(ticks):
+        t = k * 1e-3
+        xy = [(0.5 * t, 0.0), (0.5 * t, 0.8), (0.5 * t, -1.2), (9.0, 9.0)]
+        m.update(t, ids, xy, [z_of(k), 0.3, 0.3, 0.3], [tilt_of(k), 0.05, 0.05, 0.05], [])
+
+
+def test_a_falls_onset_says_where_the_robot_was():
+    """The onset is the last time the tilt rose past ONSET_TILT_RAD before the fall (an earlier
+    wobble that came back under ONSET_RESET_RAD does not count), with the neighbours, the nearest
+    obstacle centre and the speed there; summary.json carries it for the fallen robot."""
+    scn = random_scenario(3, agents=4, obstacles=2, distance=2.0)
+    robot = robot_for(scn)
+    ob = np.array([[0.5, -0.6], [5.0, 5.0]])
+    m = EpisodeMetrics(scn, robot, ob)
+    ids = [a.id for a in scn.agents]
+    wobble = lambda k: 0.45 if 200 <= k < 260 else 0.1 if k < 600 else 0.1 + (k - 600) * 0.004  # 0.4 at k = 675
+    _walk_and_tip(m, ids, wobble)
+    tr = m.tracks[ids[0]]
+    assert tr.fell and tr.fall_reason.startswith("tilt")
+    on = tr.onset
+    assert on["t_s"] == pytest.approx(0.676, abs=1e-3) and on["tilt_rad"] > M.ONSET_TILT_RAD
+    assert on["nearest_neighbour"] == ids[1] and on["nearest_neighbour_m"] == pytest.approx(0.8)
+    assert on["neighbours_within"] == 2  # 0.8 m and 1.2 m; the fourth is far
+    x = 0.5 * 0.676
+    assert on["nearest_obstacle_centre_m"] == pytest.approx(math.hypot(x - 0.5, 0.6), abs=1e-3)
+    assert on["speed_mps"] == pytest.approx(0.5, rel=1e-6)
+    assert M.fall_class(on) == "crowd+obstacle"
+    assert m.tracks[ids[1]].onset is None
+    from quadflock.simhost.metrics import build_summary
+    shims = {i: type("S", (), {"deadline_misses": 0, "late_commands": 0, "rejected": 0, "died_at": None,
+                               "damped_at": None})() for i in ids}
+    s = build_summary(m, sim_time=0.9, wall_time=1.0, completed=True, shims=shims, agent_status={})
+    assert s["agents"][str(ids[0])]["fall_onset"] == on and s["agents"][str(ids[1])]["fall_onset"] is None
+
+
+def test_a_fall_without_the_onset_tilt_has_the_falls_context():
+    scn = random_scenario(3, agents=4, obstacles=0, distance=2.0)
+    robot = robot_for(scn)
+    m = EpisodeMetrics(scn, robot, np.zeros((0, 2)))
+    ids = [a.id for a in scn.agents]
+    _walk_and_tip(m, ids, lambda k: 0.1, z_of=lambda k: 0.3 if k < 500 else 0.02)
+    tr = m.tracks[ids[0]]
+    assert tr.fell and tr.fall_reason.startswith("trunk height")
+    assert tr.onset["t_s"] == pytest.approx(0.5) and tr.onset["height_m"] == pytest.approx(0.02)
+    assert tr.onset["nearest_obstacle_centre_m"] is None  # no obstacle: inf, written as null
+
+
+@pytest.mark.parametrize("onset,cls", [
+    ({"neighbours_within": 3, "nearest_obstacle_centre_m": 2.0}, "crowd"),
+    ({"neighbours_within": 1, "nearest_obstacle_centre_m": 0.7}, "neighbour+obstacle"),
+    ({"neighbours_within": 1, "nearest_obstacle_centre_m": None}, "neighbour"),
+    ({"neighbours_within": 0, "nearest_obstacle_centre_m": 0.9}, "obstacle"),
+    ({"neighbours_within": 0, "nearest_obstacle_centre_m": 1.0}, "alone"),
+    (None, None)])
+def test_fall_class(onset, cls):
+    assert M.fall_class(onset) == cls

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from ..simhost.metrics import ONSET_TILT_RAD, TOGETHER_M, fall_class
 from . import provenance
 from .procs import THREAD_ENV
 
@@ -183,27 +184,31 @@ def episode_dir(out_dir: str | Path, controller: str, seed: int) -> Path:
     return Path(out_dir) / "episodes" / f"{controller}-{seed}"
 
 
-def _first_failure(summary: dict[str, Any]) -> tuple[str | None, str | None, float | None]:
-    """(reason, detail, time) of the earliest fall or robot-robot / robot-obstacle collision."""
+def _first_failure(summary: dict[str, Any]) -> tuple[str | None, str | None, float | None, dict | None]:
+    """(reason, detail, time, the fall's context) of the earliest fall or robot-robot / robot-obstacle
+    collision; the context (a fall's only): the fallen robot's id, ``fall_class`` and its onset
+    (simhost/metrics.py ``RobotTrack.onset``: neighbours, obstacle, speed where its tilt began)."""
     events = []
     for i, a in summary["agents"].items():
         if a.get("fell"):
-            events.append((a.get("fell_at_s") or 0.0, "fall", f"robot {i}: {a.get('fall_reason')}"))
+            onset = a.get("fall_onset")
+            ctx = {"robot": int(i), "class": fall_class(onset), **(onset or {})}
+            events.append((a.get("fell_at_s") or 0.0, "fall", f"robot {i}: {a.get('fall_reason')}", ctx))
     for c in summary.get("collisions", []):
         if c["kind"] in ("robot-robot", "robot-obstacle"):
             other = f"robot {c['b']}" if c["kind"] == "robot-robot" else f"obstacle {c['b']}"
-            events.append((c["t"], f"{c['kind']} collision", f"robot {c['a']} hit {other}"))
+            events.append((c["t"], f"{c['kind']} collision", f"robot {c['a']} hit {other}", None))
     if not events:
-        return None, None, None
-    t, reason, detail = min(events, key=lambda e: e[0])
-    return reason, detail, t
+        return None, None, None, None
+    t, reason, detail, ctx = min(events, key=lambda e: e[0])
+    return reason, detail, t, ctx
 
 
 def row_from_summary(seed: int, controller: str, spec: EvalSpec, summary: dict[str, Any], wall_s: float) -> dict[str, Any]:
-    reason, detail, failed_at = _first_failure(summary)
+    reason, detail, failed_at, fall_ctx = _first_failure(summary)
     agents = summary["agents"]
     if summary.get("success"):
-        reason = detail = None
+        reason = detail = fall_ctx = None
     elif reason is None:
         died = [i for i, a in agents.items() if a.get("agent_died_at_s") is not None]
         missed = [i for i, a in agents.items() if a.get("reached") is False]
@@ -219,6 +224,7 @@ def row_from_summary(seed: int, controller: str, spec: EvalSpec, summary: dict[s
     return {
         "seed": seed, "controller": controller, "success": bool(summary.get("success")) and reason is None,
         "failure": reason, "failure_detail": detail, "failed_at_s": failed_at,
+        "fall_context": fall_ctx,
         "agents": spec.agents, "obstacles": spec.obstacles, "distance_m": spec.distance,
         "transport": "zenoh" if spec.zenoh else "inprocess",
         "distance_traveled_m": dist, "min_distance_traveled_m": min(dist.values()),
@@ -246,7 +252,7 @@ def row_from_summary(seed: int, controller: str, spec: EvalSpec, summary: dict[s
 
 def error_row(seed: int, controller: str, spec: EvalSpec, detail: str, wall_s: float) -> dict[str, Any]:
     return {"seed": seed, "controller": controller, "success": False, "failure": "error", "failure_detail": detail,
-            "failed_at_s": None, "agents": spec.agents, "obstacles": spec.obstacles, "distance_m": spec.distance,
+            "failed_at_s": None, "fall_context": None, "agents": spec.agents, "obstacles": spec.obstacles, "distance_m": spec.distance,
             "transport": "zenoh" if spec.zenoh else "inprocess", "distance_traveled_m": {},
             "min_distance_traveled_m": None, "progress_m": {}, "min_progress_m": None, "reached": {},
             "min_robot_robot_distance_m": None, "min_robot_obstacle_distance_m": None, "min_h": None,
@@ -464,9 +470,14 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
             "distance_rule": distance_rule(rs),
         }
         per[c]["timing"] = timing_summary(rs)
+        classes = [r["fall_context"]["class"] for r in rs if r.get("fall_context")]
+        per[c]["fall_classes"] = {k: classes.count(k) for k in dict.fromkeys(sorted(classes))}
     robot = spec.robot()
+    failed = sorted((r for r in rows if not r["success"]), key=lambda r: (r["seed"], r["controller"]))
     out = {"world": spec.world(robot), **spec.robot_record(robot), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
-           "episodes": len(rows), "paired": paired(rows, list(per))}
+           "episodes": len(rows), "paired": paired(rows, list(per)),
+           "failed_episodes": [{k: r.get(k) for k in ("seed", "controller", "failure", "failure_detail", "failed_at_s",
+                                                      "fall_context")} for r in failed]}
     if session_wall_s:
         # the machine's load says how far episodes/hour is this eval's alone (others' work slows it)
         out["session"] = {"episodes": session_episodes, "wall_s": round(session_wall_s, 1),
@@ -668,6 +679,10 @@ def digest(summary: dict[str, Any]) -> str:
                      f"{fails} | {rule_txt} | {_pct(inter.get('reference_violates_d_th_fraction'))} | "
                      f"{_pct(inter.get('median_together_fraction'))} | {_m(inter.get('median_team_distance_m'))} | "
                      f"{_m(inter.get('median_lj_deviation_m'))} | {_pct(inter.get('median_near_active_fraction'))} |")
+    classes = [(c, s["fall_classes"]) for c, s in summary["controllers"].items() if s.get("fall_classes")]
+    if classes:
+        lines += ["", "Falls by situation at their onset (`fall_class`): " + "; ".join(
+            f"{c} " + ", ".join(f"{k} {n}" for k, n in fc.items()) for c, fc in classes) + "."]
     lines += ["", "Interaction columns are medians over episodes (references: the fraction of worlds). "
               "Success is the contact rule (no robot-robot or robot-obstacle contact, no fall, every goal "
               "reached); the distance rule also needs every COM distance >= d_th."]
@@ -687,6 +702,19 @@ def digest(summary: dict[str, Any]) -> str:
             fb = t.get("nmpc_fallbacks")
             lines.append(f"| {c} | {cell['nmpc_solve_ms']} | {cell['wbc_tick_ms']} | "
                          f"{'-' if not fb else str(fb['episodes_with']) + ' / ' + str(fb['total'])} |")
+    fails = summary.get("failed_episodes") or []
+    if fails:
+        lines += ["", "Every failure (a fall's situation where its tilt passed "
+                  f"{ONSET_TILT_RAD} rad: the neighbours within {TOGETHER_M} m, the nearest obstacle centre, the "
+                  "speed; simhost/metrics.py `fall_class`):", "",
+                  "| seed | controller | failure | at (s) | detail | situation | onset (s) | nearest neighbour (m) | "
+                  "neighbours within | nearest obstacle centre (m) | speed (m/s) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for f in fails:
+            ctx = f.get("fall_context") or {}
+            lines.append(f"| {f['seed']} | {f['controller']} | {f['failure']} | {_m(f.get('failed_at_s'))} | "
+                         f"{f.get('failure_detail') or '-'} | {ctx.get('class') or '-'} | {_m(ctx.get('t_s'))} | "
+                         f"{_m(ctx.get('nearest_neighbour_m'))} | {ctx.get('neighbours_within', '-')} | "
+                         f"{_m(ctx.get('nearest_obstacle_centre_m'))} | {_m(ctx.get('speed_mps'))} |")
     envs = summary.get("environments") or []
     if envs:
         lines += ["", "Rows by environment (reproducible within one; docs/notes/reproducibility.md): "

@@ -29,6 +29,12 @@ class RobotTrack:
     armed: bool = False  # fall checks start once the trunk has been up (a lying start is no fall)
     start: np.ndarray | None = None
     progress: float = 0.0  # the farthest the COM got along start -> goal (m), the corridor's distance
+    # a fall's onset (``fall_context``): where the robot was when its tilt last rose past ONSET_TILT_RAD
+    # (or, for a fall without that, when it fell); ``tilted`` is True from that crossing until the tilt
+    # is back under ONSET_RESET_RAD. ``samples``: (t, x, y) every SPEED_SAMPLE_S, the older and the newer
+    onset: dict[str, Any] | None = None
+    tilted: bool = False
+    samples: tuple | None = None
     # (start x, start y, goal - start x, y, its length, goal x, y) as Python floats, from goal and start
     # at construction (None: no goal)
     line: tuple[float, ...] | None = field(init=False, default=None, repr=False, compare=False)
@@ -40,6 +46,10 @@ class RobotTrack:
 
 
 TOGETHER_M = 1.5  # a pair counts as walking together within this (COM xy)
+ONSET_TILT_RAD = 0.4  # a fall's onset: the last time the trunk's tilt rose past this before the fall
+ONSET_RESET_RAD = 0.25  # ... after it had been back under this
+SPEED_SAMPLE_S = 0.05  # the onset's speed: the COM's xy displacement over the last one to two of these
+NEAR_OBSTACLE_M = 1.0  # fall_class: an obstacle centre nearer than this counts as beside the robot
 NEAR_ACTIVE_M = 0.05  # the barrier counts as near active when h is below this
 TEAM_SAMPLE_TICKS = 10  # the team's nearest-pair distance is kept every this many ticks (for its median)
 
@@ -149,6 +159,18 @@ class EpisodeMetrics:
                 tr.max_height = z
             if tl > tr.max_tilt:
                 tr.max_tilt = tl
+            sm = tr.samples
+            if sm is None:
+                tr.samples = ((t, x, y), (t, x, y))
+            elif t - sm[1][0] >= SPEED_SAMPLE_S:
+                tr.samples = (sm[1], (t, x, y))
+            if tl > ONSET_TILT_RAD:
+                if not tr.tilted:
+                    tr.tilted = True
+                    if not tr.fell:
+                        tr.onset = self._context(k, t, xy, ids, z, tl)
+            elif tl < ONSET_RESET_RAD:
+                tr.tilted = False
             if not tr.armed and z > 1.5 * fall_z:
                 tr.armed = True
             if tr.armed and not tr.fell:
@@ -156,6 +178,8 @@ class EpisodeMetrics:
                     self._fall(tr, t, f"trunk height {z:.3f} m < {fall_z} m")
                 elif tl > fall_tilt:
                     self._fall(tr, t, f"tilt {tl:.2f} rad > {fall_tilt} rad")
+                if tr.fell and not tr.tilted:  # fell without the onset's tilt: its context is the fall's
+                    tr.onset = self._context(k, t, xy, ids, z, tl)
             line = tr.line
             if line is not None:
                 sx, sy, gx, gy, glen, goal_x, goal_y = line
@@ -173,7 +197,11 @@ class EpisodeMetrics:
                 kind, a, b = ck
                 self.collisions.append({"t": round(t, 4), "kind": kind, "a": a, "b": b})
                 if kind == "trunk-ground" and not self.tracks[a].fell:
-                    self._fall(self.tracks[a], t, "trunk touched the ground")
+                    tr = self.tracks[a]
+                    self._fall(tr, t, "trunk touched the ground")
+                    if not tr.tilted and a in ids:
+                        k = ids.index(a)
+                        tr.onset = self._context(k, t, xy, ids, zs[k], tilts[k])
         self._active_contacts = active
 
     def decided(self, t: float, settle_s: float) -> str | None:
@@ -192,6 +220,24 @@ class EpisodeMetrics:
         if goals and all(tr.reached for tr in goals) and t - max(tr.reached_at for tr in goals) >= settle_s:
             return "goals reached"
         return None
+
+    def _context(self, k: int, t: float, xy: list, ids: list[int], z: float, tilt: float) -> dict[str, Any]:
+        """Where robot ``ids[k]`` is at ``t`` (a fall's onset): its nearest neighbour (COM distance, id),
+        how many neighbours are within TOGETHER_M, its nearest obstacle centre, its COM speed over the
+        last SPEED_SAMPLE_S or two, its trunk height and tilt. Called once per onset, not per tick."""
+        x, y = xy[k]
+        near = sorted((math.hypot(x - xy[j][0], y - xy[j][1]), ids[j]) for j in range(len(ids)) if j != k)
+        near = [(d, i) for d, i in near if math.isfinite(d)]
+        pts = [tuple(p) for p in np.asarray(self.obstacles_xy, float).reshape(-1, 2).tolist()]
+        d_ob = min((math.hypot(x - ox, y - oy) for ox, oy in pts), default=math.inf)
+        t0, x0, y0 = self.tracks[ids[k]].samples[0]
+        speed = math.hypot(x - x0, y - y0) / (t - t0) if t > t0 else None
+        return {"t_s": _num(t), "tilt_rad": _num(tilt), "height_m": _num(z),
+                "nearest_neighbour": near[0][1] if near else None,
+                "nearest_neighbour_m": _num(near[0][0]) if near else None,
+                "neighbours_within_m": TOGETHER_M,
+                "neighbours_within": sum(1 for d, _ in near if d <= TOGETHER_M),
+                "nearest_obstacle_centre_m": _num(d_ob), "speed_mps": _num(speed) if speed is not None else None}
 
     @staticmethod
     def _fall(tr: RobotTrack, t: float, reason: str) -> None:
@@ -259,6 +305,21 @@ def _sum_abs_dev(v: Sequence[float], c: float) -> float:
     return float(np.abs(np.asarray(v, float) - c).sum())
 
 
+def fall_class(onset: dict[str, Any] | None) -> str | None:
+    """A fall's situation from its onset context (``RobotTrack.onset``): ``crowd`` (two or more
+    neighbours within TOGETHER_M), ``neighbour`` (one), ``obstacle`` (none, an obstacle centre within
+    NEAR_OBSTACLE_M) or ``alone``; ``+obstacle`` added to the first two when one is that near."""
+    if not onset:
+        return None
+    n = onset.get("neighbours_within") or 0
+    d_ob = onset.get("nearest_obstacle_centre_m")
+    ob = d_ob is not None and d_ob < NEAR_OBSTACLE_M
+    base = "crowd" if n >= 2 else "neighbour" if n == 1 else None
+    if base is None:
+        return "obstacle" if ob else "alone"
+    return base + ("+obstacle" if ob else "")
+
+
 def _num(x: float) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), 6)
 
@@ -276,6 +337,7 @@ def build_summary(m: EpisodeMetrics, *, sim_time: float, wall_time: float, compl
             "fell": tr.fell,
             "fell_at_s": _num(tr.fell_at) if tr.fell_at is not None else None,
             "fall_reason": tr.fall_reason,
+            "fall_onset": tr.onset if tr.fell else None,
             "distance_traveled_m": _num(tr.distance),
             "progress_m": _num(tr.progress) if tr.goal is not None else None,
             "min_trunk_height_m": _num(tr.min_height),
