@@ -437,3 +437,39 @@ def test_a_falls_row_carries_its_context_and_summary_md_lists_every_failure(tmp_
     assert "| 18 | hocbf_dnmpc | fall | 6.045 | robot 4: tilt 1.00 rad > 1.0 rad | crowd | 5.900 | 0.810 | 2 | 2.180 | 0.550 |" in text
     assert "| 20 | hocbf_dnmpc | timeout | - | - | - | - | - | - | - | - |" in text
     assert "Falls by situation at their onset (`fall_class`): hocbf_dnmpc crowd 1." in text
+
+
+def test_seeds_runs_exactly_those_worlds(short_eval, tmp_path):
+    """``--seeds 1`` on a copy of the two-episode folder with its seed-1 row deleted runs that
+    world alone and gets the same row; SUMMARY.md names the seeds."""
+    out, _ = short_eval
+    work = tmp_path / "eval"
+    work.mkdir()
+    for name in (E.RESULTS, E.PARAMS):
+        (work / name).write_bytes((out / name).read_bytes())
+    lines = (work / E.RESULTS).read_text().splitlines()
+    gone = next(json.loads(ln) for ln in lines if json.loads(ln)["seed"] == 1)
+    (work / E.RESULTS).write_text("\n".join(ln for ln in lines if json.loads(ln)["seed"] != 1) + "\n")
+    args = [a for a in SHORT_ARGS]
+    k = args.index("--episodes")
+    del args[k:k + 2]
+    proc = subprocess.run([QUADFLOCK, "eval", *args, "--seeds", "1", "--out", str(work)], capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((work / E.SUMMARY).read_text())
+    assert summary["session"]["episodes"] == 1 and summary["seeds"] == [1] and summary["episodes_requested"] == 1
+    same_episode(gone, _rows(work)[(1, "hocbf_dnmpc")])
+    assert "episodes of seeds 1;" in (work / E.DIGEST).read_text()
+
+
+def test_seed_lists():
+    from quadflock.ops.cli import _seed_list
+
+    assert _seed_list("6,8,11-13") == (6, 8, 11, 12, 13)
+    assert E.EvalSpec(controllers=("a", "b"), seeds=(5, 3)).jobs() == [(5, "a"), (5, "b"), (3, "a"), (3, "b")]
+    assert E.EvalSpec(episodes=2, seed=7).jobs() == [(7, "hocbf_dnmpc"), (8, "hocbf_dnmpc")]
+    for bad, what in (((), "none"), ((1, 1), "1,1"), ((-1,), "-1")):
+        with pytest.raises(E.EvalError, match="--seeds"):
+            E.EvalSpec(seeds=bad).validate()
+    res = CliRunner().invoke(app, ["eval", "--seeds", "4,x", "--out", "/tmp/never"])
+    assert res.exit_code == 2 and "--seeds" in res.output and res.output.strip().count("\n") == 0

@@ -363,6 +363,18 @@ def report(run_dir: Path = typer.Argument(..., help="a run folder (log.mcap, sum
     typer.echo(f"report written to {page}")
 
 
+def _seed_list(text: str) -> tuple[int, ...]:
+    """``--seeds``: comma-separated seeds and inclusive ranges (``6,8,11-13``); a bad one fails in one line."""
+    out: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        lo, sep, hi = part.partition("-")
+        try:
+            out += list(range(int(lo), int(hi) + 1)) if sep else [int(part)]
+        except ValueError:
+            _fail(f"--seeds: expected seeds and ranges like 6,8,11-13, got {part!r} in {text!r}")
+    return tuple(out)
+
+
 @app.command("eval")
 def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", help=f"comma-separated, of {_CONTROLLERS}"),
              episodes: int = typer.Option(200, "--episodes", help="episodes per controller (seeds SEED .. SEED+N-1)"),
@@ -388,6 +400,8 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
              perception: str = typer.Option("blind", "--perception", help="blind (the paper's robots: footholds "
                                             "and touch-down by contact) | map (the world's exact height map, "
                                             "a1.yaml's for run); --set on top"),
+             seeds: Optional[str] = typer.Option(None, "--seeds", help="exactly these worlds instead of SEED .. "
+                                                 "SEED+N-1, e.g. 6,8,11-13 (a sweep's failing seeds, before and after a fix)"),
              quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar")) -> None:
     """Monte-Carlo comparison on random worlds (the paper's Fig. 7): results.jsonl, summary.json, success_vs_distance.png."""
     from ..common.config import parse_override
@@ -400,7 +414,7 @@ def eval_cmd(controllers: str = typer.Option("hocbf_dnmpc", "--controllers", hel
     spec = EvalSpec(controllers=tuple(c.strip() for c in controllers.split(",") if c.strip()), episodes=episodes,
                     agents=agents, obstacles=obstacles, seed=seed, distance=distance, terrain=terrain,
                     max_height=max_height, zenoh=zenoh, record=record, robot_overrides=sets, family=family,
-                    preset=preset, perception=perception)
+                    preset=preset, perception=perception, seeds=None if seeds is None else _seed_list(seeds))
     try:
         summary = evaluate(spec, out, workers=workers, backend=backend, address=address, progress=not quiet)
     except EvalError as exc:

@@ -94,6 +94,13 @@ class EvalSpec:
     # --perception: "blind" (the paper's robots; the CLI's default) or "map" for every episode, set
     # after the preset and before --set; None: the robot config's (a1.yaml's perception.terrain)
     perception: str | None = None
+    # --seeds: exactly these worlds (a sweep's failing seeds, rerun before and after a fix) instead of
+    # seed .. seed + episodes - 1; None: the range
+    seeds: tuple[int, ...] | None = None
+
+    def seed_list(self) -> list[int]:
+        """The worlds this eval runs: ``seeds``, or ``seed`` .. ``seed + episodes - 1``."""
+        return list(self.seeds) if self.seeds is not None else [self.seed + k for k in range(self.episodes)]
 
     def overrides(self) -> dict[str, dict[str, Any]]:
         """``perception`` and ``robot_overrides`` as a scenario's ``robot_overrides`` ({section:
@@ -154,6 +161,8 @@ class EvalSpec:
             raise EvalError(f"--obstacles: must be >= 0, got {self.obstacles}")
         if self.seed < 0:
             raise EvalError(f"--seed: must be >= 0, got {self.seed}")
+        if self.seeds is not None and (not self.seeds or min(self.seeds) < 0 or len(set(self.seeds)) != len(self.seeds)):
+            raise EvalError(f"--seeds: expected distinct seeds >= 0, got {','.join(map(str, self.seeds)) or 'none'}")
         if not (self.distance > 0 and math.isfinite(self.distance)):
             raise EvalError(f"--distance: must be a finite number > 0, got {self.distance}")
         from .worlds import FAMILIES
@@ -176,7 +185,7 @@ class EvalSpec:
 
     def jobs(self) -> list[tuple[int, str]]:
         """(seed, controller), controllers interleaved so running rates stay comparable."""
-        return [(self.seed + k, c) for k in range(self.episodes) for c in self.controllers]
+        return [(s, c) for s in self.seed_list() for c in self.controllers]
 
 
 # --------------------------------------------------------------------------- one episode
@@ -474,7 +483,9 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
         per[c]["fall_classes"] = {k: classes.count(k) for k in dict.fromkeys(sorted(classes))}
     robot = spec.robot()
     failed = sorted((r for r in rows if not r["success"]), key=lambda r: (r["seed"], r["controller"]))
-    out = {"world": spec.world(robot), **spec.robot_record(robot), "seed": spec.seed, "episodes_requested": spec.episodes, "controllers": per,
+    out = {"world": spec.world(robot), **spec.robot_record(robot), "seed": spec.seed,
+           "episodes_requested": len(spec.seed_list()), **({"seeds": list(spec.seeds)} if spec.seeds is not None else {}),
+           "controllers": per,
            "episodes": len(rows), "paired": paired(rows, list(per)),
            "failed_episodes": [{k: r.get(k) for k in ("seed", "controller", "failure", "failure_detail", "failed_at_s",
                                                       "fall_context")} for r in failed]}
@@ -662,7 +673,9 @@ def digest(summary: dict[str, Any]) -> str:
     w = summary["world"]
     lines = [f"# Evaluation: {w.get('family', 'corridor')} family, {w['agents']} agents, {w['obstacles']} obstacles, "
              f"{w['terrain']} terrain", "",
-             f"{summary['episodes']} episodes from seed {summary['seed']}; perception: "
+             f"{summary['episodes']} episodes "
+             f"{'of seeds ' + ', '.join(map(str, summary['seeds'])) if summary.get('seeds') else 'from seed ' + str(summary['seed'])}"
+             "; perception: "
              f"{w.get('perception') or _old_perception(w)}; robot overrides: "
              f"{w.get('robot_overrides') or 'none'}; preset: {w.get('preset') or 'none'}"
              f"{_kept(summary)}. Deviations from the paper in force: "
