@@ -158,3 +158,26 @@ def test_approach_walks_back_to_a_standing_reference():
     assert approach(slow, x0, 0.5, speed=0.3)
     np.testing.assert_allclose(slow[-1, 0:2], [1.0, 2.0])
     assert np.all(slow[2:, 4] == 0.0) and slow[0, 4] == pytest.approx(0.15)
+
+
+@pytest.mark.parametrize("held", ["moving", "still"])
+def test_a_held_clocks_horizon_moving_or_still(straight_plan, held):
+    """A robot standing still 1 m into the plan: once the clock is held, ``moving`` (today's) runs
+    the horizon on from the held point at the plan's speed; ``still`` stands it there at rest, with
+    velocity_world and yaw_rate 0, until the robot catches up and the clock runs again."""
+    ref = PlannedReference(straight_plan, 1, 0.3, 0.0, held_horizon=held)
+    x0 = np.zeros(12)
+    x0[:2] = straight_plan.reference(1, 2.0, 1)[0, :2]  # where the plan is at 2 s
+    for k in range(301):  # the plan's clock starts at 2 s: 3 s with the robot standing there
+        h = ref.horizon(2.0 + 0.01 * k, x0, 10, 0.01)
+    assert ref._held and ref._tau < 2.0 + 1.0
+    if held == "moving":
+        assert h[-1, 0] - h[0, 0] == pytest.approx(0.5 * 0.1, rel=0.05) and h[0, 3] == pytest.approx(0.5, rel=0.05)
+        assert ref.velocity_world(5.0)[0] == pytest.approx(0.5, rel=0.05)
+    else:
+        assert np.all(h[:, 0] == h[0, 0]) and np.all(h[:, 3:6] == 0.0) and np.all(h[:, 9:12] == 0.0)
+        assert h[0, 0] - x0[0] == pytest.approx(ref.max_lead_m, abs=0.01)
+        assert np.all(ref.velocity_world(5.0) == 0.0) and ref.yaw_rate(5.0) == 0.0
+    x0[:2] = h[0, :2]  # the robot catches up: the clock runs, the horizon moves on again
+    h = ref.horizon(5.01, x0, 10, 0.01)
+    assert not ref._held and h[-1, 0] > h[0, 0] and ref.velocity_world(5.01)[0] > 0.4

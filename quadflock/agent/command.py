@@ -187,9 +187,14 @@ class PlannedReference:
     height: float  # COM reference height above the ground (m)
     com_dz: float  # COM minus base height: the plan's height is the trunk's nominal one
     max_lead_m: float | None = 0.25  # reference.max_lead_m; None: the clock is never held
+    # reference.held_horizon (ours): "moving", a held clock's horizon runs on along the plan at its
+    # speed (the plan as it is from the held point); "still", it stands at the held point: every knot
+    # there at rest, and velocity_world / yaw_rate 0 while held (footholds for standing, not walking)
+    held_horizon: str = "moving"
     _tau: float | None = None  # the plan's clock
     _last_t: float | None = None
     _away: bool = False
+    _held: bool = False  # the last horizon's clock was held
 
     def _clock(self, t: float) -> float:
         return t if self._tau is None else self._tau
@@ -197,7 +202,12 @@ class PlannedReference:
     def active(self, t: float) -> bool:
         return self._clock(t) < self.plan.end_time(self.agent_id) or self._away
 
+    def _still(self) -> bool:
+        return self._held and self.held_horizon == "still"
+
     def velocity_world(self, t: float) -> np.ndarray:
+        if self._still():
+            return np.zeros(2)
         return self.plan.reference(self.agent_id, self._clock(t), 1)[0, 3:5].copy()
 
     def finished(self, t: float) -> bool:
@@ -205,6 +215,8 @@ class PlannedReference:
         return self._clock(t) >= self.plan.end_time(self.agent_id)
 
     def yaw_rate(self, t: float) -> float:
+        if self._still():
+            return 0.0
         return float(self.plan.reference(self.agent_id, self._clock(t), 1)[0, 11])
 
     def nominal_xy(self, t: float) -> np.ndarray:
@@ -230,7 +242,15 @@ class PlannedReference:
         self._last_t = t
         if step == 0.0 or self.max_lead_m is None or self.lead(self._tau + step, x0) <= self.max_lead_m:
             self._tau += step  # the plan's clock runs while the robot keeps up
-        ref = self.plan.reference(self.agent_id, self._tau, n + 1, dt)
+            self._held = self._held and step == 0.0
+        else:
+            self._held = True
+        if self._still():  # the held point, at rest over the whole horizon
+            ref = np.repeat(self.plan.reference(self.agent_id, self._tau, 1), n + 1, axis=0)
+            ref[:, 3:6] = 0.0
+            ref[:, 9:12] = 0.0
+        else:
+            ref = self.plan.reference(self.agent_id, self._tau, n + 1, dt)
         ref[:, 2] = ground + self.height
         off = float(np.hypot(*(ref[0, 0:2] - np.asarray(x0)[:2])))
         self._away = off > (0.5 * ARRIVE_M if not self._away else 0.25 * ARRIVE_M)

@@ -120,7 +120,8 @@ class LocomotionPlanner:
                 raise ValueError(f"agent {agent.id}: has a goal and no velocity_reference, but no plan was given "
                                  "(quadflock plan SCENARIO -o FILE; quadflock-agent --plan FILE)")
             self.command_ref = PlannedReference(plan, agent.id, com_height, float(srb.com_offset_body[2]),
-                                                max_lead_m=robot.reference.max_lead_m)
+                                                max_lead_m=robot.reference.max_lead_m,
+                                                held_horizon=robot.reference.held_horizon)
         else:
             self.command_ref = CommandReference.from_agent(agent, com_height, robot.reference.max_lead_m,
                                                            robot.reference.max_lead_yaw_rad)

@@ -281,6 +281,10 @@ class ReferenceCfg(_Strict):
     # gait comes to a stand (0.25 ARRIVE_M, the arrival hysteresis); false: it ends at 0.5 ARRIVE_M
     # and a robot parked between the two trots on the spot until the run ends
     approach_to_stand: bool = False
+    # while the plan's clock is held (max_lead_m): "moving", the horizon runs on along the plan from
+    # the held point at the plan's speed; "still", it stands at the held point at rest and the
+    # footholds are a standing robot's (agent/command.py PlannedReference)
+    held_horizon: Literal["moving", "still"] = "moving"
 
 
 class SimulatorCfg(_Strict):
