@@ -160,18 +160,26 @@ def test_approach_walks_back_to_a_standing_reference():
     assert np.all(slow[2:, 4] == 0.0) and slow[0, 4] == pytest.approx(0.15)
 
 
-@pytest.mark.parametrize("held", ["moving", "still"])
-def test_a_held_clocks_horizon_moving_or_still(straight_plan, held):
-    """A robot standing still 1 m into the plan: once the clock is held, ``moving`` (today's) runs
-    the horizon on from the held point at the plan's speed; ``still`` stands it there at rest, with
-    velocity_world and yaw_rate 0, until the robot catches up and the clock runs again."""
-    ref = PlannedReference(straight_plan, 1, 0.3, 0.0, held_horizon=held)
+@pytest.mark.parametrize("still_s", [None, 0.0, 0.5])
+def test_a_held_clocks_horizon_runs_on_or_stands_still(straight_plan, still_s):
+    """A robot standing still 1 m into the plan: once the clock is held, ``held_still_s=None``
+    (today's) runs the horizon on from the held point at the plan's speed; a number stands it there
+    at rest, with velocity_world and yaw_rate 0, once the clock has been held that long, until the
+    robot catches up and the clock runs again."""
+    ref = PlannedReference(straight_plan, 1, 0.3, 0.0, held_still_s=still_s)
     x0 = np.zeros(12)
     x0[:2] = straight_plan.reference(1, 2.0, 1)[0, :2]  # where the plan is at 2 s
+    held_at = None
     for k in range(301):  # the plan's clock starts at 2 s: 3 s with the robot standing there
-        h = ref.horizon(2.0 + 0.01 * k, x0, 10, 0.01)
-    assert ref._held and ref._tau < 2.0 + 1.0
-    if held == "moving":
+        t = 2.0 + 0.01 * k
+        tau = ref._tau
+        h = ref.horizon(t, x0, 10, 0.01)
+        if held_at is None and tau is not None and ref._tau == tau:
+            held_at = t
+        if still_s is not None and held_at is not None:
+            assert ref._still_now == (t - held_at >= still_s - 1e-9), t
+    assert ref._tau < 2.0 + 1.0 and held_at is not None
+    if still_s is None:
         assert h[-1, 0] - h[0, 0] == pytest.approx(0.5 * 0.1, rel=0.05) and h[0, 3] == pytest.approx(0.5, rel=0.05)
         assert ref.velocity_world(5.0)[0] == pytest.approx(0.5, rel=0.05)
     else:
@@ -180,4 +188,4 @@ def test_a_held_clocks_horizon_moving_or_still(straight_plan, held):
         assert np.all(ref.velocity_world(5.0) == 0.0) and ref.yaw_rate(5.0) == 0.0
     x0[:2] = h[0, :2]  # the robot catches up: the clock runs, the horizon moves on again
     h = ref.horizon(5.01, x0, 10, 0.01)
-    assert not ref._held and h[-1, 0] > h[0, 0] and ref.velocity_world(5.01)[0] > 0.4
+    assert not ref._still_now and h[-1, 0] > h[0, 0] and ref.velocity_world(5.01)[0] > 0.4

@@ -187,14 +187,15 @@ class PlannedReference:
     height: float  # COM reference height above the ground (m)
     com_dz: float  # COM minus base height: the plan's height is the trunk's nominal one
     max_lead_m: float | None = 0.25  # reference.max_lead_m; None: the clock is never held
-    # reference.held_horizon (ours): "moving", a held clock's horizon runs on along the plan at its
-    # speed (the plan as it is from the held point); "still", it stands at the held point: every knot
-    # there at rest, and velocity_world / yaw_rate 0 while held (footholds for standing, not walking)
-    held_horizon: str = "moving"
+    # reference.held_still_s (ours): a clock held this long stands its horizon at the held point, every
+    # knot there at rest, and velocity_world / yaw_rate are 0 (footholds for standing, not walking)
+    # until the clock runs again; None: a held clock's horizon runs on along the plan at its speed
+    held_still_s: float | None = None
     _tau: float | None = None  # the plan's clock
     _last_t: float | None = None
     _away: bool = False
-    _held: bool = False  # the last horizon's clock was held
+    _held_since: float | None = None  # when the clock was last held after running (None: it runs)
+    _still_now: bool = False  # the last horizon stood still
 
     def _clock(self, t: float) -> float:
         return t if self._tau is None else self._tau
@@ -203,7 +204,7 @@ class PlannedReference:
         return self._clock(t) < self.plan.end_time(self.agent_id) or self._away
 
     def _still(self) -> bool:
-        return self._held and self.held_horizon == "still"
+        return self._still_now
 
     def velocity_world(self, t: float) -> np.ndarray:
         if self._still():
@@ -242,10 +243,13 @@ class PlannedReference:
         self._last_t = t
         if step == 0.0 or self.max_lead_m is None or self.lead(self._tau + step, x0) <= self.max_lead_m:
             self._tau += step  # the plan's clock runs while the robot keeps up
-            self._held = self._held and step == 0.0
-        else:
-            self._held = True
-        if self._still():  # the held point, at rest over the whole horizon
+            if step > 0.0:
+                self._held_since = None
+        elif self._held_since is None:
+            self._held_since = t
+        self._still_now = (self.held_still_s is not None and self._held_since is not None
+                           and t - self._held_since >= self.held_still_s)
+        if self._still_now:  # the held point, at rest over the whole horizon
             ref = np.repeat(self.plan.reference(self.agent_id, self._tau, 1), n + 1, axis=0)
             ref[:, 3:6] = 0.0
             ref[:, 9:12] = 0.0

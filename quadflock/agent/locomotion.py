@@ -121,7 +121,7 @@ class LocomotionPlanner:
                                  "(quadflock plan SCENARIO -o FILE; quadflock-agent --plan FILE)")
             self.command_ref = PlannedReference(plan, agent.id, com_height, float(srb.com_offset_body[2]),
                                                 max_lead_m=robot.reference.max_lead_m,
-                                                held_horizon=robot.reference.held_horizon)
+                                                held_still_s=robot.reference.held_still_s)
         else:
             self.command_ref = CommandReference.from_agent(agent, com_height, robot.reference.max_lead_m,
                                                            robot.reference.max_lead_yaw_rad)

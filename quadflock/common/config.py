@@ -281,10 +281,10 @@ class ReferenceCfg(_Strict):
     # gait comes to a stand (0.25 ARRIVE_M, the arrival hysteresis); false: it ends at 0.5 ARRIVE_M
     # and a robot parked between the two trots on the spot until the run ends
     approach_to_stand: bool = False
-    # while the plan's clock is held (max_lead_m): "moving", the horizon runs on along the plan from
-    # the held point at the plan's speed; "still", it stands at the held point at rest and the
-    # footholds are a standing robot's (agent/command.py PlannedReference)
-    held_horizon: Literal["moving", "still"] = "moving"
+    # a plan's clock held (max_lead_m) this long (s) stands the horizon at the held point at rest, the
+    # footholds a standing robot's, until the clock runs again (agent/command.py PlannedReference);
+    # None: a held clock's horizon runs on along the plan from the held point at the plan's speed
+    held_still_s: Annotated[float, Field(ge=0.0, le=10.0)] | None = None
 
 
 class SimulatorCfg(_Strict):

@@ -297,8 +297,8 @@ reference:                 # how the NMPC's reference follows the command (agent
                            # its gait stops (false: to 0.5 ARRIVE_M; between the two it trots on the spot, where
                            # realtime runs lost robots). Off: realtime intersect 0 / 3 with it, 2 / 6 without
                            # (docs/notes/reference.md)
-  held_horizon: moving     # ours: while max_lead_m holds the plan's clock, the horizon runs on along the plan at its
-                           # speed (moving) or stands at the held point at rest, footholds a standing robot's (still)
+  held_still_s: null       # ours: a plan's clock held (max_lead_m) this long stands the horizon at the held point at rest,
+                           # footholds a standing robot's, until it runs again (null: the horizon runs on at the plan's speed)
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
   hold_ticks: 1            # paper: a QP every tick. 2: a 500 Hz WBC, its torques held for two ticks (realtime on
