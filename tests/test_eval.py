@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -116,15 +117,20 @@ def test_a_folder_resumed_in_another_environment_says_so_and_keeps_both(tmp_path
         E._check_params(tmp_path, spec)
 
 
-def test_resume_runs_only_the_missing_episode(short_eval, tmp_path):
-    """Delete one row and tear the last line (an eval killed mid-write): the rerun runs that one
-    episode only, in another process, and gets the same result (runs are deterministic)."""
+def _copy_of(short_eval, tmp_path) -> tuple[Path, list[str]]:
+    """A copy of the two-episode folder's rows and eval.json in tmp_path/eval, and its rows' lines."""
     out, _ = short_eval
     work = tmp_path / "eval"
     work.mkdir()
     for name in (E.RESULTS, E.PARAMS):
         (work / name).write_bytes((out / name).read_bytes())
-    lines = (work / E.RESULTS).read_text().splitlines()
+    return work, (work / E.RESULTS).read_text().splitlines()
+
+
+def test_resume_runs_only_the_missing_episode(short_eval, tmp_path):
+    """Delete one row and tear the last line (an eval killed mid-write): the rerun runs that one
+    episode only, in another process, and gets the same result (runs are deterministic)."""
+    work, lines = _copy_of(short_eval, tmp_path)
     gone = json.loads(lines[1])
     kept = [ln for k, ln in enumerate(lines) if k != 1]
     (work / E.RESULTS).write_text("\n".join(kept) + "\n" + kept[-1][: len(kept[-1]) // 2])
@@ -442,12 +448,7 @@ def test_a_falls_row_carries_its_context_and_summary_md_lists_every_failure(tmp_
 def test_seeds_runs_exactly_those_worlds(short_eval, tmp_path):
     """``--seeds 1`` on a copy of the two-episode folder with its seed-1 row deleted runs that
     world alone and gets the same row; SUMMARY.md names the seeds."""
-    out, _ = short_eval
-    work = tmp_path / "eval"
-    work.mkdir()
-    for name in (E.RESULTS, E.PARAMS):
-        (work / name).write_bytes((out / name).read_bytes())
-    lines = (work / E.RESULTS).read_text().splitlines()
+    work, lines = _copy_of(short_eval, tmp_path)
     gone = next(json.loads(ln) for ln in lines if json.loads(ln)["seed"] == 1)
     (work / E.RESULTS).write_text("\n".join(ln for ln in lines if json.loads(ln)["seed"] != 1) + "\n")
     args = [a for a in SHORT_ARGS]
