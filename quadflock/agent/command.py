@@ -203,11 +203,8 @@ class PlannedReference:
     def active(self, t: float) -> bool:
         return self._clock(t) < self.plan.end_time(self.agent_id) or self._away
 
-    def _still(self) -> bool:
-        return self._still_now
-
     def velocity_world(self, t: float) -> np.ndarray:
-        if self._still():
+        if self._still_now:
             return np.zeros(2)
         return self.plan.reference(self.agent_id, self._clock(t), 1)[0, 3:5].copy()
 
@@ -216,7 +213,7 @@ class PlannedReference:
         return self._clock(t) >= self.plan.end_time(self.agent_id)
 
     def yaw_rate(self, t: float) -> float:
-        if self._still():
+        if self._still_now:
             return 0.0
         return float(self.plan.reference(self.agent_id, self._clock(t), 1)[0, 11])
 
