@@ -474,3 +474,5 @@ def test_seed_lists():
             E.EvalSpec(seeds=bad).validate()
     res = CliRunner().invoke(app, ["eval", "--seeds", "4,x", "--out", "/tmp/never"])
     assert res.exit_code == 2 and "--seeds" in res.output and res.output.strip().count("\n") == 0
+    res = CliRunner().invoke(app, ["eval", "--seeds", "4,13-11", "--out", "/tmp/never"])  # a range that drops nothing silently
+    assert res.exit_code == 2 and "runs backwards" in res.output and res.output.strip().count("\n") == 0

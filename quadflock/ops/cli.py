@@ -369,9 +369,12 @@ def _seed_list(text: str) -> tuple[int, ...]:
     for part in (p.strip() for p in text.split(",")):
         lo, sep, hi = part.partition("-")
         try:
-            out += list(range(int(lo), int(hi) + 1)) if sep else [int(part)]
+            first, last = (int(lo), int(hi)) if sep else (int(part), int(part))
         except ValueError:
             _fail(f"--seeds: expected seeds and ranges like 6,8,11-13, got {part!r} in {text!r}")
+        if last < first:
+            _fail(f"--seeds: the range {part!r} in {text!r} runs backwards (write {last}-{first})")
+        out += range(first, last + 1)
     return tuple(out)
 
 

@@ -47,6 +47,7 @@ import signal
 import sys
 import time
 import traceback
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -479,8 +480,7 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
             "distance_rule": distance_rule(rs),
         }
         per[c]["timing"] = timing_summary(rs)
-        classes = [r["fall_context"]["class"] for r in rs if r.get("fall_context")]
-        per[c]["fall_classes"] = {k: classes.count(k) for k in dict.fromkeys(sorted(classes))}
+        per[c]["fall_classes"] = dict(sorted(Counter(r["fall_context"]["class"] for r in rs if r.get("fall_context")).items()))
     robot = spec.robot()
     failed = sorted((r for r in rows if not r["success"]), key=lambda r: (r["seed"], r["controller"]))
     out = {"world": spec.world(robot), **spec.robot_record(robot), "seed": spec.seed,

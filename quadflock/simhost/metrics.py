@@ -228,8 +228,13 @@ class EpisodeMetrics:
         x, y = xy[k]
         near = sorted((math.hypot(x - xy[j][0], y - xy[j][1]), ids[j]) for j in range(len(ids)) if j != k)
         near = [(d, i) for d, i in near if math.isfinite(d)]
-        pts = [tuple(p) for p in np.asarray(self.obstacles_xy, float).reshape(-1, 2).tolist()]
-        d_ob = min((math.hypot(x - ox, y - oy) for ox, oy in pts), default=math.inf)
+        pts = self._obstacle_pts
+        if not len(self.obstacles_xy):
+            d_ob = math.inf
+        elif pts is not None and math.isfinite(x + y):
+            d_ob = _nearest_obstacle([(x, y)], pts)
+        else:
+            d_ob = _nearest_obstacle_numpy([(x, y)], self.obstacles_xy)
         t0, x0, y0 = self.tracks[ids[k]].samples[0]
         speed = math.hypot(x - x0, y - y0) / (t - t0) if t > t0 else None
         return {"t_s": _num(t), "tilt_rad": _num(tilt), "height_m": _num(z),
