@@ -191,6 +191,11 @@ class PlannedReference:
     # knot there at rest, and velocity_world / yaw_rate are 0 (footholds for standing, not walking)
     # until the clock runs again; None: a held clock's horizon runs on along the plan at its speed
     held_still_s: float | None = None
+    # reference.held_still_block_m (ours): with held_still_s, the horizon stands still only while a
+    # barrier ahead is this near active (``obstructions``, set by the planner each step); None: always
+    held_still_block_m: float | None = None
+    # (M, 3): each neighbour's and obstacle's xy and its threshold (d_th + margin or + radius) this step
+    obstructions: np.ndarray | None = None
     _tau: float | None = None  # the plan's clock
     _last_t: float | None = None
     _away: bool = False
@@ -233,6 +238,20 @@ class PlannedReference:
             return float(np.hypot(*d))
         return float(d @ r[3:5]) / speed
 
+    def blocked(self, x0: np.ndarray) -> bool:
+        """Whether a barrier ahead is within ``held_still_block_m`` of active: some obstruction with
+        h = |p - x0| - threshold below it and in front of the robot along the plan's direction at
+        the held clock (its velocity there; where the plan stands, any direction)."""
+        ob = self.obstructions
+        if ob is None or not len(ob):
+            return False
+        p0 = np.asarray(x0, float)[:2]
+        rel = ob[:, :2] - p0
+        h = np.hypot(rel[:, 0], rel[:, 1]) - ob[:, 2]
+        v = self.plan.reference(self.agent_id, self._clock(0.0), 1)[0, 3:5]
+        ahead = rel @ v > 0.0 if float(np.hypot(*v)) > 1e-6 else np.ones(len(ob), dtype=bool)
+        return bool(np.any((h < self.held_still_block_m) & ahead))
+
     def horizon(self, t: float, x0: np.ndarray, n: int, dt: float, ground: float = 0.0) -> np.ndarray:
         if self._tau is None:
             self._tau, self._last_t = t, t
@@ -245,7 +264,8 @@ class PlannedReference:
         elif self._held_since is None:
             self._held_since = t
         self._still_now = (self.held_still_s is not None and self._held_since is not None
-                           and t - self._held_since >= self.held_still_s)
+                           and t - self._held_since >= self.held_still_s
+                           and (self.held_still_block_m is None or self.blocked(x0)))
         if self._still_now:  # the held point, at rest over the whole horizon
             ref = np.repeat(self.plan.reference(self.agent_id, self._tau, 1), n + 1, axis=0)
             ref[:, 3:6] = 0.0

@@ -121,7 +121,8 @@ class LocomotionPlanner:
                                  "(quadflock plan SCENARIO -o FILE; quadflock-agent --plan FILE)")
             self.command_ref = PlannedReference(plan, agent.id, com_height, float(srb.com_offset_body[2]),
                                                 max_lead_m=robot.reference.max_lead_m,
-                                                held_still_s=robot.reference.held_still_s)
+                                                held_still_s=robot.reference.held_still_s,
+                                                held_still_block_m=robot.reference.held_still_block_m)
         else:
             self.command_ref = CommandReference.from_agent(agent, com_height, robot.reference.max_lead_m,
                                                            robot.reference.max_lead_yaw_rad)
@@ -253,6 +254,8 @@ class LocomotionPlanner:
         The command sees the robot in the offset's frame (its lead and arrival rules then hold
         for the bent reference), and the offset is added back."""
         cmd, dl = self.command_ref, self.deadlock
+        if getattr(cmd, "held_still_block_m", None) is not None:
+            cmd.obstructions = self._obstructions(ctx)
         bias = self._bias
         bias[:] = 0.0
         if dl.rule == "right_hand" and ctx is not None and (ctx.neighbours or len(ctx.obstacles)):
@@ -324,6 +327,19 @@ class LocomotionPlanner:
         if nominal is not None:
             d = min(d, float(np.hypot(*(nominal - self.goal))))
         return min(d / self.goal_fade_m, 1.0) if math.isfinite(d) else 1.0
+
+    def _obstructions(self, ctx: PlanContext | None) -> np.ndarray | None:
+        """(M, 3) every neighbour's xy now (its OSDCP estimate at t0) and every perceived obstacle's
+        centre, each with its barrier's threshold (d_th + margin, d_th + radius): what
+        ``reference.held_still_block_m`` measures a block by."""
+        if ctx is None:
+            return None
+        rows = [[e.xy[0, 0], e.xy[0, 1], self.d_th + self._margin(e)] for e in ctx.neighbours if len(e.xy)]
+        obs = np.asarray(ctx.obstacles, float).reshape(-1, 3)
+        if len(obs):
+            thr = self.d_th + (obs[:, 2] if self.obstacle_radius else 0.0)
+            rows += np.column_stack([obs[:, :2], np.broadcast_to(thr, (len(obs),))]).tolist()
+        return np.asarray(rows, float).reshape(-1, 3)
 
     def _cbf_points(self, x0: np.ndarray, ctx: PlanContext | None) -> tuple:
         """wbc_cbf: the WBC's CBF points for this step, fixed slots (``slots.pick``: the nearest

@@ -285,6 +285,10 @@ class ReferenceCfg(_Strict):
     # footholds a standing robot's, until the clock runs again (agent/command.py PlannedReference);
     # None: a held clock's horizon runs on along the plan from the held point at the plan's speed
     held_still_s: Annotated[float, Field(ge=0.0, le=10.0)] | None = None
+    # with held_still_s: only where the lag is a block, a neighbour's or an obstacle's barrier ahead of
+    # the robot (along the plan's direction) within this of active (h = distance - d_th - margin or
+    # radius, m); None: any held clock
+    held_still_block_m: Annotated[float, Field(ge=0.0, le=2.0)] | None = None
 
 
 class SimulatorCfg(_Strict):
