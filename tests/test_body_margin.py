@@ -117,3 +117,20 @@ def test_the_nmpc_gets_the_body_margin_on_top_of_the_staleness_margin():
     _, off = _controller(False)
     off.planner._update_body_margins(ctx, x0)
     np.testing.assert_allclose(off.planner._team_args(ctx)["neighbour_margins"], [0.01, 0.0])
+
+
+def test_the_obstructions_a_held_reference_measures_a_block_by():
+    """``reference.held_still_block_m``'s inputs: each neighbour's xy at t0 with d_th + its margin,
+    each perceived obstacle's centre with d_th + its radius (hocbf.obstacle_radius)."""
+    from quadflock.agent.controller import PlanContext
+    from quadflock.agent.osdcp import NeighbourEstimate
+
+    ahead = NeighbourEstimate(2, np.tile([0.7, 0.0], (11, 1)), 2, True, 0.01, yaw=np.pi / 2)
+    ctx = PlanContext(1, [ahead], np.array([[2.0, 1.0, 0.2]]))
+    robot, c = _controller(False)
+    pl = c.planner
+    pl._update_body_margins(ctx, np.zeros(12))
+    d_th = robot.hocbf.d_th
+    np.testing.assert_allclose(pl._obstructions(ctx), [[0.7, 0.0, d_th + 0.01], [2.0, 1.0, d_th + 0.2]])
+    assert pl._obstructions(PlanContext(1, [], np.zeros((0, 3)))).shape == (0, 3)
+    assert pl._obstructions(None) is None

@@ -189,3 +189,32 @@ def test_a_held_clocks_horizon_runs_on_or_stands_still(straight_plan, still_s):
     x0[:2] = h[0, :2]  # the robot catches up: the clock runs, the horizon moves on again
     h = ref.horizon(5.01, x0, 10, 0.01)
     assert not ref._still_now and h[-1, 0] > h[0, 0] and ref.velocity_world(5.01)[0] > 0.4
+
+
+def test_a_held_clock_stands_still_only_where_blocked(straight_plan):
+    """``held_still_block_m``: a held clock stands the horizon still only while a barrier ahead of
+    the robot (along the plan's direction) is within that of active: a neighbour 0.65 m ahead (h =
+    0.05 m at d_th 0.6) stands it; the same neighbour behind, or 1 m ahead (h = 0.4 m), or none,
+    leaves the horizon running on at the plan's speed."""
+    x0 = np.zeros(12)
+    x0[:2] = straight_plan.reference(1, 2.0, 1)[0, :2]
+    v = straight_plan.reference(1, 2.0, 1)[0, 3:5]
+    fwd = v / np.hypot(*v)
+
+    def still_after(obstructions) -> bool:
+        ref = PlannedReference(straight_plan, 1, 0.3, 0.0, held_still_s=0.0, held_still_block_m=0.1)
+        for k in range(101):  # a robot standing 1 s while the plan runs on: its clock is held
+            ref.obstructions = obstructions
+            ref.horizon(2.0 + 0.01 * k, x0, 10, 0.01)
+        return ref._still_now
+
+    def at(d):
+        return np.array([[*(x0[:2] + d * fwd), 0.6]])
+    assert still_after(at(0.65))
+    assert not still_after(at(-0.65))
+    assert not still_after(at(1.0))
+    assert not still_after(None) and not still_after(np.zeros((0, 3)))
+    ref = PlannedReference(straight_plan, 1, 0.3, 0.0, held_still_s=0.0, held_still_block_m=0.1)
+    ref.horizon(2.0, x0, 10, 0.01)
+    ref.obstructions = np.vstack([at(1.0), at(0.62)])  # one of several is enough
+    assert ref.blocked(x0)

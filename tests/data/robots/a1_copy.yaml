@@ -299,6 +299,8 @@ reference:                 # how the NMPC's reference follows the command (agent
                            # (docs/notes/reference.md)
   held_still_s: null       # ours: a plan's clock held (max_lead_m) this long stands the horizon at the held point at rest,
                            # footholds a standing robot's, until it runs again (null: the horizon runs on at the plan's speed)
+  held_still_block_m: null # ours, with held_still_s: only where a neighbour's or an obstacle's barrier ahead is within
+                           # this of active (null: wherever the clock is held)
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
   hold_ticks: 1            # paper: a QP every tick. 2: a 500 Hz WBC, its torques held for two ticks (realtime on
