@@ -218,3 +218,29 @@ def test_a_held_clock_stands_still_only_where_blocked(straight_plan):
     ref.horizon(2.0, x0, 10, 0.01)
     ref.obstructions = np.vstack([at(1.0), at(0.62)])  # one of several is enough
     assert ref.blocked(x0)
+
+
+def test_held_and_blocked_footholds_take_the_robots_own_velocity(straight_plan):
+    """``held_footholds``: while the plan's clock is held and a barrier ahead is near active, the
+    footholds' desired velocity is the robot's own; running, or held without a block, the plan's
+    (the horizon itself runs on: held_still_s is None)."""
+    x0 = np.zeros(12)
+    x0[:2] = straight_plan.reference(1, 2.0, 1)[0, :2]
+    x0[3:5] = [0.05, -0.02]
+    v = straight_plan.reference(1, 2.0, 1)[0, 3:5]
+    fwd = v / np.hypot(*v)
+    ref = PlannedReference(straight_plan, 1, 0.3, 0.0, held_still_block_m=0.1, held_footholds=True)
+    ref.obstructions = np.array([[*(x0[:2] + 0.65 * fwd), 0.6]])
+    ref.horizon(2.0, x0, 10, 0.01)
+    assert np.array_equal(ref.foothold_velocity(2.0, x0), ref.velocity_world(2.0))  # the clock runs
+    for k in range(1, 101):
+        h = ref.horizon(2.0 + 0.01 * k, x0, 10, 0.01)
+    assert ref._held_since is not None and not ref._still_now and h[-1, 0] > h[0, 0]
+    np.testing.assert_array_equal(ref.foothold_velocity(3.0, x0), [0.05, -0.02])
+    ref.obstructions = np.zeros((0, 3))  # held, nothing ahead: the plan's
+    assert np.array_equal(ref.foothold_velocity(3.0, x0), ref.velocity_world(3.0))
+    off = PlannedReference(straight_plan, 1, 0.3, 0.0, held_still_block_m=0.1)
+    off.obstructions = np.array([[*(x0[:2] + 0.65 * fwd), 0.6]])
+    for k in range(101):
+        off.horizon(2.0 + 0.01 * k, x0, 10, 0.01)
+    assert np.array_equal(off.foothold_velocity(3.0, x0), off.velocity_world(3.0))

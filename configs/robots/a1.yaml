@@ -297,6 +297,8 @@ reference:                 # how the NMPC's reference follows the command (agent
                            # footholds a standing robot's, until it runs again (null: the horizon runs on at the plan's speed)
   held_still_block_m: null # ours, with held_still_s: only where a neighbour's or an obstacle's barrier ahead is within
                            # this of active (null: wherever the clock is held)
+  held_footholds: false    # ours: while held and so blocked, the footholds take the robot's own velocity as the desired
+                           # one (feet for the speed it has); false: the plan's velocity (needs held_still_block_m)
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
   hold_ticks: 1            # paper: a QP every tick. 2: a 500 Hz WBC, its torques held for two ticks (realtime on

@@ -194,6 +194,8 @@ class PlannedReference:
     # reference.held_still_block_m (ours): with held_still_s, the horizon stands still only while a
     # barrier ahead is this near active (``obstructions``, set by the planner each step); None: always
     held_still_block_m: float | None = None
+    # reference.held_footholds (ours): ``foothold_velocity`` is the robot's own while held and blocked
+    held_footholds: bool = False
     # (M, 3): each neighbour's and obstacle's xy and its threshold (d_th + margin or + radius) this step
     obstructions: np.ndarray | None = None
     _tau: float | None = None  # the plan's clock
@@ -238,12 +240,19 @@ class PlannedReference:
             return float(np.hypot(*d))
         return float(d @ r[3:5]) / speed
 
+    def foothold_velocity(self, t: float, x0: np.ndarray) -> np.ndarray:
+        """The desired velocity the swing footholds are placed for: ``velocity_world``, or with
+        ``held_footholds`` the robot's own xy velocity while the clock is held and ``blocked``."""
+        if self.held_footholds and self._held_since is not None and self.blocked(x0):
+            return np.asarray(x0, float)[3:5].copy()
+        return self.velocity_world(t)
+
     def blocked(self, x0: np.ndarray) -> bool:
         """Whether a barrier ahead is within ``held_still_block_m`` of active: some obstruction with
         h = |p - x0| - threshold below it and in front of the robot along the plan's direction at
         the held clock (its velocity there; where the plan stands, any direction)."""
         ob = self.obstructions
-        if ob is None or not len(ob):
+        if self.held_still_block_m is None or ob is None or not len(ob):
             return False
         p0 = np.asarray(x0, float)[:2]
         rel = ob[:, :2] - p0

@@ -122,7 +122,8 @@ class LocomotionPlanner:
             self.command_ref = PlannedReference(plan, agent.id, com_height, float(srb.com_offset_body[2]),
                                                 max_lead_m=robot.reference.max_lead_m,
                                                 held_still_s=robot.reference.held_still_s,
-                                                held_still_block_m=robot.reference.held_still_block_m)
+                                                held_still_block_m=robot.reference.held_still_block_m,
+                                                held_footholds=robot.reference.held_footholds)
         else:
             self.command_ref = CommandReference.from_agent(agent, com_height, robot.reference.max_lead_m,
                                                            robot.reference.max_lead_yaw_rad)
@@ -199,7 +200,8 @@ class LocomotionPlanner:
             self._ground_update(feet_now, on_ground)
             terrain = fs.GroundLevel(self._ground or 0.0)
         t_left = np.minimum(t_left, self.gait.trot.period_s)  # standing: inf
-        holds = fs.footholds(m.base_pos[:2], float(x0[8]), x0[3:5], cmd.velocity_world(t) + self._bias, cmd.yaw_rate(t),
+        v_des = cmd.foothold_velocity(t, x0) if hasattr(cmd, "foothold_velocity") else cmd.velocity_world(t)
+        holds = fs.footholds(m.base_pos[:2], float(x0[8]), x0[3:5], v_des + self._bias, cmd.yaw_rate(t),
                              self.hip_xy, np.where(stance_now, t_left + self.gait.trot.swing_s, t_left),
                              self.t_stance, max(float(x0[2]) - terrain(float(x0[0]), float(x0[1])), 0.05),
                              self.fh_params, terrain)

@@ -289,6 +289,16 @@ class ReferenceCfg(_Strict):
     # the robot (along the plan's direction) within this of active (h = distance - d_th - margin or
     # radius, m); None: any held clock
     held_still_block_m: Annotated[float, Field(ge=0.0, le=2.0)] | None = None
+    # while the clock is held and a barrier ahead is within held_still_block_m of active, the swing
+    # footholds take the robot's own velocity for the desired one (Raibert's and the capture point's
+    # feedback vanish: feet for the speed it has, not the plan's); false: the plan's velocity
+    held_footholds: bool = False
+
+    @model_validator(mode="after")
+    def _footholds_need_a_block(self):
+        if self.held_footholds and self.held_still_block_m is None:
+            raise ValueError("reference.held_footholds: needs reference.held_still_block_m (what counts as blocked)")
+        return self
 
 
 class SimulatorCfg(_Strict):
