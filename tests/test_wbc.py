@@ -483,3 +483,20 @@ def test_an_absurd_state_costs_one_bounded_tick_and_the_next_is_solved(rc):
         back = wbc.step(q, np.zeros(18), ref)
         assert back.ok and back.status == "solved", back.status  # before: qp_failed, 2 s, every tick after
         assert time.thread_time() - t0 < 0.1
+
+
+def test_the_swing_feet_commanded_acceleration_is_bounded_keeping_its_direction():
+    """``wbc.swing_accel_max_mps2``: each swing foot's commanded acceleration (the task target plus the
+    Jacobian's drift) is scaled onto the bound's sphere when it is longer, its direction kept; a
+    shorter one, and the target rows of every other foot, are left as they are."""
+    from quadflock.agent.wbc import bound_swing_accel
+
+    b = np.array([30.0, 40.0, 0.0, 3.0, -4.0, 12.0, 100.0, 0.0, -10.0])
+    drift = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0, -20.0, 5.0, 10.0])
+    before = b.copy()
+    bound_swing_accel(b, drift, 50.0)
+    a = (b + drift).reshape(3, 3)
+    a0 = (before + drift).reshape(3, 3)
+    np.testing.assert_allclose(b[:6], before[:6])  # |a| 50 (on the bound) and 13: as they were
+    assert np.linalg.norm(a[2]) == pytest.approx(50.0)
+    np.testing.assert_allclose(a[2] / np.linalg.norm(a[2]), a0[2] / np.linalg.norm(a0[2]))

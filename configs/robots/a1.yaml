@@ -311,6 +311,7 @@ wbc:
   kd_swing: 40.0
   w_trunk: 10.0
   w_swing: 10.0
+  swing_accel_max_mps2: null # ours: the swing feet's commanded acceleration bounded to this norm (null: unbounded)
   w_grf: 1.0e-3
   w_reg: 1.0e-6            # paper: not given; ||dv||^2 regularisation
   w_contact_relaxed: 1.0e3 # paper: not given; stance feet as a task when the full QP is infeasible

@@ -132,6 +132,19 @@ assert tuple(n for n, _ in _REF_FIELDS[7:]) == ("foot_pos", "foot_vel", "foot_ac
 _FEET = slice(_REF_SLICES["foot_pos"][0].start, _REF_SIZE)
 
 
+def bound_swing_accel(b: np.ndarray, drift: np.ndarray, a_max: float) -> None:
+    """``wbc.swing_accel_max_mps2``: in place, each swing foot's task target ``b`` (3 rows a foot, J dv = b)
+    such that its commanded acceleration a = b + drift (the reference's plus the PD's) is at most
+    ``a_max`` in norm, its direction kept."""
+    bb, dd = b.reshape(-1, 3), drift.reshape(-1, 3)
+    a = bb + dd
+    n = np.sqrt((a * a).sum(axis=1))
+    big = n > a_max
+    if big.any():
+        a[big] *= (a_max / n[big])[:, None]
+        bb[:] = a - dd
+
+
 class WbcReference:
     """What the WBC tracks at this tick (world frame unless stated; per-leg rows in LEGS order).
 
@@ -573,6 +586,8 @@ class Wbc:
             sw.b[:] = [feet[i + 24] - kp * (p - feet[i]) - kd * (jv - feet[i + 12]) - dr
                        for i, p, jv, dr in zip(qp.swing_rows_list, qp.sw_pos.tolist(), (sw.A @ v).tolist(),
                                                qp.sw_drift.tolist())]
+            if cfg.swing_accel_max_mps2 is not None:
+                bound_swing_accel(sw.b, qp.sw_drift, cfg.swing_accel_max_mps2)
         if qp.nc:
             np.take(ref.grf.ravel(), qp.stance_rows, out=qp.f_ref)
 
