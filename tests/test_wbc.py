@@ -500,3 +500,28 @@ def test_the_swing_feet_commanded_acceleration_is_bounded_keeping_its_direction(
     np.testing.assert_allclose(b[:6], before[:6])  # |a| 50 (on the bound) and 13: as they were
     assert np.linalg.norm(a[2]) == pytest.approx(50.0)
     np.testing.assert_allclose(a[2] / np.linalg.norm(a[2]), a0[2] / np.linalg.norm(a0[2]))
+
+
+def test_a_bounded_swing_task_asks_at_most_the_bound_and_unbounded_is_todays(rc):
+    """In ``Wbc.step``: a swing foot 10 cm off its reference (kp 400: 40 m/s^2 and more) gets a commanded
+    acceleration of at most ``swing_accel_max_mps2`` with the bound set; without it (the default) the
+    target is the PD's own, longer than the bound, and the two steps' answers differ."""
+    q = a1.stand_q(rc)
+    v = np.zeros(18)
+    contact = np.array([1, 0, 0, 1], bool)
+    bounded = Wbc(rc.model_copy(update={"wbc": rc.wbc.model_copy(update={"swing_accel_max_mps2": 20.0})}))
+    plain = Wbc(rc)
+    outs = {}
+    for name, w in (("bounded", bounded), ("plain", plain)):
+        ref = stand_reference(w, q, contact)
+        ref.foot_pos[1] += [0.1, 0.0, 0.0]
+        ref.foot_pos[2] += [0.0, -0.1, 0.05]
+        outs[name] = w.step(q, v, ref)
+        qp = w.qp_for(contact)
+        a = (qp.swing_feet.b + qp.sw_drift).reshape(-1, 3)
+        if name == "bounded":
+            assert np.all(np.linalg.norm(a, axis=1) <= 20.0 + 1e-9)
+        else:
+            assert np.all(np.linalg.norm(a, axis=1) > 20.0)
+    assert outs["bounded"].ok and outs["plain"].ok
+    assert not np.allclose(outs["bounded"].dv, outs["plain"].dv)
