@@ -497,7 +497,7 @@ def test_the_swing_feet_commanded_acceleration_is_bounded_keeping_its_direction(
     bound_swing_accel(b, drift, 50.0)
     a = (b + drift).reshape(3, 3)
     a0 = (before + drift).reshape(3, 3)
-    np.testing.assert_allclose(b[:6], before[:6])  # |a| 50 (on the bound) and 13: as they were
+    np.testing.assert_array_equal(b[:6], before[:6])  # |a| 50 (on the bound) and 13: as they were
     assert np.linalg.norm(a[2]) == pytest.approx(50.0)
     np.testing.assert_allclose(a[2] / np.linalg.norm(a[2]), a0[2] / np.linalg.norm(a0[2]))
 

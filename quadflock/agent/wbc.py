@@ -140,9 +140,8 @@ def bound_swing_accel(b: np.ndarray, drift: np.ndarray, a_max: float) -> None:
     a = bb + dd
     n = np.sqrt((a * a).sum(axis=1))
     big = n > a_max
-    if big.any():
-        a[big] *= (a_max / n[big])[:, None]
-        bb[:] = a - dd
+    if big.any():  # only the feet over the bound are rewritten (the others keep their bits)
+        bb[big] = a[big] * (a_max / n[big])[:, None] - dd[big]
 
 
 class WbcReference:
