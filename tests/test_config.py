@@ -391,3 +391,16 @@ def test_merge_overrides_lays_the_second_over_a_copy_of_the_first_field_by_field
     got["deadlock"]["rule"] = "none"
     assert base["deadlock"]["rule"] == "right_hand"
     assert merge_overrides(None, None) == {} and merge_overrides(None, extra) == extra
+
+
+@pytest.mark.parametrize("over, names", [
+    ({"reference": {"held_footholds": True}}, "held_still_block_m"),  # footholds for a block nobody defined
+    ({"wbc": {"swing_accel_max_mps2": 0.5}}, "swing_accel_max_mps2"),  # well-formed, but no foot could lift
+    ({"reference": {"held_still_block_m": 5.0}}, "held_still_block_m"),  # a 'block' 5 m away
+])
+def test_session_23_options_refuse_well_formed_lies_in_one_line(over, names):
+    from quadflock.common.config import apply_robot_overrides
+    with pytest.raises(ConfigError) as ei:
+        apply_robot_overrides(load_robot("a1"), over, "--set")
+    msg = str(ei.value)
+    assert names in msg and "\n" not in msg

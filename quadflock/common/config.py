@@ -324,7 +324,7 @@ class WbcCfg(_Strict):
     w_swing: Pos = 10.0
     # ours (paper: none): the swing feet's commanded acceleration (reference + PD) bounded to this norm
     # per foot (m/s^2), its direction kept; None: unbounded (docs/notes/blind.md, session 23)
-    swing_accel_max_mps2: Pos | None = None
+    swing_accel_max_mps2: Annotated[float, Field(ge=5.0, le=1000.0)] | None = None  # below 5: feet that cannot lift
     w_grf: Pos = 1e-3
     w_reg: Pos = 1e-6  # weight ||dv||^2: keeps the QP's Hessian positive definite
     w_contact_relaxed: Pos = 1e3  # stance-foot acceleration task weight when the full QP fails
