@@ -476,3 +476,22 @@ def test_seed_lists():
     assert res.exit_code == 2 and "--seeds" in res.output and res.output.strip().count("\n") == 0
     res = CliRunner().invoke(app, ["eval", "--seeds", "4,13-11", "--out", "/tmp/never"])  # a range that drops nothing silently
     assert res.exit_code == 2 and "runs backwards" in res.output and res.output.strip().count("\n") == 0
+
+
+def test_the_papers_line_rule_passes_timeouts_past_the_line_and_nothing_else():
+    """V-C's rule (every robot 10 m along, no contact, no fall) beside ours (every robot at its goal
+    in time): a timeout whose robots all got past the line, or reached, passes; a timeout with a
+    robot short of both, and a fall past the line, do not."""
+    def row(success, failure, prog, reached):
+        return {"success": success, "failure": failure, "distance_m": 10.0,
+                "progress_m": dict(enumerate(prog)), "reached": dict(enumerate(reached))}
+    rows = [row(True, None, [9.8, 10.2], [True, True]),
+            row(False, "timeout", [10.9, 10.1], [False, True]),  # robot 0 past the line, not at its goal
+            row(False, "timeout", [9.7, 10.3], [True, False]),  # robot 0 at its goal short of 10 m, 1 past
+            row(False, "timeout", [9.5, 10.3], [False, True]),  # robot 0 short of both
+            row(False, "fall", [10.5, 10.5], [False, False])]
+    rule = E.paper_line_rule(rows)
+    assert (rule["episodes"], rule["successes"], rule["past_the_line"]) == (5, 3, 2)
+    lo, hi = rule["ci95"]
+    assert lo < 0.6 < hi and rule["success_rate"] == 0.6
+    assert E.paper_line_rule([])["success_rate"] is None

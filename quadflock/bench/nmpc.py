@@ -250,7 +250,8 @@ def run(robot_cfg: RobotConfig, seconds: float = 10.0, solvers=("ipopt", "sqp_hp
     """
     srb = srb or a1.srb_params(robot_cfg)
     hip_xy = hip_offsets(robot_cfg, srb)
-    loops = {s: _Loop(robot_cfg, srb, s, cmd, hip_xy, plant_dt, obstacles) for s in solvers}
+    loops = {s: _Loop(solver_variant(robot_cfg, s)[1], srb, solver_variant(robot_cfg, s)[0], cmd, hip_xy, plant_dt,
+                      obstacles) for s in solvers}
     dt = robot_cfg.nmpc.ts_s
     for lp in loops.values():
         lp.gait.request("trot", 0.0)
@@ -388,6 +389,31 @@ def _random_obstacles(n: int, rng: np.random.Generator, keep_out: np.ndarray, cl
     return np.column_stack([np.array(pts), np.full(n, radius)])
 
 
+def solver_variant(robot_cfg: RobotConfig, label: str) -> tuple[str, RobotConfig]:
+    """A bench solver label: a solver name, or ``sqp_hpipm:direct`` / ``sqp_hpipm:casadi`` (the
+    solver with that ``nmpc.hpipm_interface``). Returns (solver, the config to run it with)."""
+    solver, _, interface = label.partition(":")
+    if solver not in SOLVERS:
+        raise ValueError(f"bench nmpc: solver {solver!r} is not one of {SOLVERS} (--solvers {label!r})")
+    if not interface:
+        return solver, robot_cfg
+    if solver != "sqp_hpipm" or interface not in ("casadi", "direct"):
+        raise ValueError(f"bench nmpc: {label!r}: only sqp_hpipm takes an interface, casadi or direct")
+    nm = robot_cfg.nmpc.model_copy(update={"hpipm_interface": interface})
+    return solver, robot_cfg.model_copy(update={"nmpc": nm})
+
+
+def _cpu_ratios(runs: list[dict]) -> None:
+    """Each run's CPU median over IPOPT's in the same configuration (``cpu_ratio_to_ipopt``), where
+    the grid ran IPOPT."""
+    base = {(r["agents"], r["obstacles"], r["formulation"]): r["cpu_ms"]["median"] for r in runs
+            if r["solver"] == "ipopt"}
+    for r in runs:
+        b = base.get((r["agents"], r["obstacles"], r["formulation"]))
+        if b and r["solver"] != "ipopt":
+            r["cpu_ratio_to_ipopt"] = r["cpu_ms"]["median"] / b
+
+
 def run_dnmpc(robot_cfg: RobotConfig, agents=(2, 4), obstacles=(5, 20, 80), *, solvers=SOLVERS,
               formulations=FORMULATIONS, seconds: float = 2.0, seed: int = 0, speed: float = 0.5,
               density_per_m2: float = 0.25, radius: float = 0.1, srb: a1.SrbParams | None = None) -> dict:
@@ -415,8 +441,9 @@ def run_dnmpc(robot_cfg: RobotConfig, agents=(2, 4), obstacles=(5, 20, 80), *, s
             rng = np.random.default_rng([rng_seed.entropy, n_ag, n_obs])
             obs = _random_obstacles(n_obs, rng, keep, robot_cfg.hocbf.d_th + radius + 0.3, density_per_m2, radius)
             for form in formulations:
-                for solver in solvers:
-                    r = run_team(robot_cfg, starts, cmds, seconds=seconds, solver=solver, obstacles=obs,
+                for label in solvers:
+                    solver, cfg = solver_variant(robot_cfg, label)
+                    r = run_team(cfg, starts, cmds, seconds=seconds, solver=solver, obstacles=obs,
                                  formulation=form, srb=srb, hip_xy=hip_xy)
                     runs.append({
                         "agents": n_ag, "obstacles": n_obs, "formulation": form, "solver": solver,
@@ -426,6 +453,9 @@ def run_dnmpc(robot_cfg: RobotConfig, agents=(2, 4), obstacles=(5, 20, 80), *, s
                         "min_h_agents_m": r.get("min_h_agents_m"), "min_h_obstacles_m": r.get("min_h_obstacles_m"),
                         "min_psi2_of_plans": r["min_psi2_of_plans"],
                     })
+                    if label != solver:
+                        runs[-1]["solver"], runs[-1]["variant"] = solver, label
+    _cpu_ratios(runs)
     hc = robot_cfg.hocbf
     return {"config": {"seconds": seconds, "speed": speed, "seed": seed, "density_per_m2": density_per_m2,
                        "radius_m": radius, "obstacle_range_m": hc.obstacle_range_m, "max_obstacles": hc.max_obstacles,

@@ -478,6 +478,7 @@ def summarise(rows: list[dict[str, Any]], spec: EvalSpec, *, session_wall_s: flo
             "episodes_per_worker_hour": round(3600 * len(walls) / sum(walls), 1) if walls else None,
             "interaction": interaction_summary(rs),
             "distance_rule": distance_rule(rs),
+            "paper_line_rule": paper_line_rule(rs),
         }
         per[c]["timing"] = timing_summary(rs)
         per[c]["fall_classes"] = dict(sorted(Counter(r["fall_context"]["class"] for r in rs if r.get("fall_context")).items()))
@@ -549,6 +550,24 @@ def distance_rule(rows: list[dict[str, Any]]) -> dict[str, Any]:
     lo, hi = wilson(k, len(rs))
     return {"episodes": len(rs), "successes": k, "success_rate": round(k / len(rs), 4) if rs else None,
             "ci95": [round(lo, 4), round(hi, 4)], "below_d_th": sum(1 for r in rs if not r["clear_of_d_th"])}
+
+
+def paper_line_rule(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The paper's success rule (V-C: "both agents reaching 10 (m) without robot-to-robot or
+    robot-to-obstacle collisions and maintaining gait stability") beside ours, which also asks
+    every robot at its goal (within ``goal_tolerance_m``) before the episode's time is up: an
+    episode passes if it succeeded, or timed out (no collision, no fall, no error all along) with
+    every robot at its goal or the corridor's distance along its start -> goal line
+    (``progress_m``). ``past_the_line``: the timeouts it passes."""
+    def past(r: dict[str, Any]) -> bool:
+        prog, reached = r.get("progress_m") or {}, r.get("reached") or {}
+        return (r["failure"] == "timeout" and bool(prog)
+                and all(reached.get(i) or (p is not None and p >= r["distance_m"]) for i, p in prog.items()))
+    k = sum(1 for r in rows if r["success"])
+    extra = sum(1 for r in rows if past(r))
+    lo, hi = wilson(k + extra, len(rows))
+    return {"episodes": len(rows), "successes": k + extra, "success_rate": round((k + extra) / len(rows), 4) if rows else None,
+            "ci95": [round(lo, 4), round(hi, 4)], "past_the_line": extra}
 
 
 def _median(values: list[float]) -> float | None:
@@ -680,16 +699,18 @@ def digest(summary: dict[str, Any]) -> str:
              f"{w.get('robot_overrides') or 'none'}; preset: {w.get('preset') or 'none'}"
              f"{_kept(summary)}. Deviations from the paper in force: "
              f"{', '.join(summary.get('deviations') or {}) or 'none'}. Generated from summary.json.", "",
-             "| controller | success | Wilson 95 % | failures | distance rule (>= d_th) | references alone "
-             "violate d_th | together (< 1.5 m) | median team distance (m) | mean abs(d - LJ eq) (m) | "
-             "HOCBF near-active |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| controller | success | Wilson 95 % | failures | distance rule (>= d_th) | the paper's line rule | "
+             "references alone violate d_th | together (< 1.5 m) | median team distance (m) | "
+             "mean abs(d - LJ eq) (m) | HOCBF near-active |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for c, s in summary["controllers"].items():
         inter = s.get("interaction") or {}
         fails = ", ".join(f"{n} {f}" for f, n in s["failures"].items() if n) or "-"
         rule = s.get("distance_rule") or {}
         rule_txt = "-" if not rule.get("episodes") else f"{rule['successes']} / {rule['episodes']}"
+        line = s.get("paper_line_rule") or {}
+        line_txt = "-" if not line.get("episodes") else f"{line['successes']} / {line['episodes']}"
         lines.append(f"| {c} | {s['successes']} / {s['episodes']} | {_pct(s['ci95'][0])} - {_pct(s['ci95'][1])} | "
-                     f"{fails} | {rule_txt} | {_pct(inter.get('reference_violates_d_th_fraction'))} | "
+                     f"{fails} | {rule_txt} | {line_txt} | {_pct(inter.get('reference_violates_d_th_fraction'))} | "
                      f"{_pct(inter.get('median_together_fraction'))} | {_m(inter.get('median_team_distance_m'))} | "
                      f"{_m(inter.get('median_lj_deviation_m'))} | {_pct(inter.get('median_near_active_fraction'))} |")
     classes = [(c, s["fall_classes"]) for c, s in summary["controllers"].items() if s.get("fall_classes")]
@@ -698,7 +719,9 @@ def digest(summary: dict[str, Any]) -> str:
             f"{c} " + ", ".join(f"{k} {n}" for k, n in fc.items()) for c, fc in classes) + "."]
     lines += ["", "Interaction columns are medians over episodes (references: the fraction of worlds). "
               "Success is the contact rule (no robot-robot or robot-obstacle contact, no fall, every goal "
-              "reached); the distance rule also needs every COM distance >= d_th."]
+              "reached); the distance rule also needs every COM distance >= d_th; the paper's line rule "
+              "(V-C) passes a timeout whose robots all got the corridor's distance along their lines "
+              "without contact or fall."]
     pairs = summary.get("paired") or []
     if pairs:
         lines += ["", "Paired on the same worlds (exact McNemar test on the worlds only one passed):", "",

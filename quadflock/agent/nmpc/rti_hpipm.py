@@ -4,8 +4,11 @@ The dynamics are linearised about the shifted previous solution (x_0 replaced by
 state); the tracking cost is quadratic, so its Hessian is exact and constant (the consensus
 term adds the PSD part of its xy Hessian, ``consensus.convexified_hessian``); the cone rows are
 linear. The QP keeps the stage-wise OCP structure (variables z_0 u_0 z_1 ... z_N, rows gap_0
-cone_0 gap_1 ...) and is solved by HPIPM through CasADi's ``conic`` (Riccati-based interior
-point). The HOCBF rows (eq. 13) are made stage-wise by an exact state augmentation, the smaller
+cone_0 gap_1 ...) and is solved by HPIPM (Riccati-based interior point), through CasADi's
+``conic`` (``nmpc.hpipm_interface: casadi``) or called directly (``direct``, hpipm_ocp.py): the
+stage blocks from one SX function, and per force schedule a smaller QP with only the stance legs'
+forces and the rows that read them or the state (a swing leg's forces are boxed to 0: the same
+QP, 6 inputs a trot stage instead of 12). The HOCBF rows (eq. 13) are made stage-wise by an exact state augmentation, the smaller
 of: ``h`` (min form: z = (x, h_-1, h_-2)) or ``p`` (per_pair: z carries the COM xy of x_k-1 and
 x_k-2). Linearisation, QP and the nonlinear defect check are one CasADi function: one call per
 step. docs/notes/nmpc.md has the measurements behind these choices.
@@ -21,9 +24,11 @@ from ...common.contact import LINEAR_SHAPES
 from ..cbf import psi2
 from ..srb import NU, NX, N_LEGS
 from .data import FALLBACK, MAX_ITER, OK, NmpcData, RawSolution
+from .hpipm_ocp import STATUS, HpipmLayout, HpipmOcp, Reduction, reduce
 from .problem import SrbOcp
 
 PSI2_ROW_SCALE = 100.0  # the QP row is 100 psi_2 >= 0 (exact; psi_2 ~ 1e-3 m is small for the IPM)
+REDUCTIONS_KEPT = 256  # direct interface: force schedules whose HPIPM structures are kept (~40 kB each)
 
 
 class RtiHpipmSolver:
@@ -57,7 +62,11 @@ class RtiHpipmSolver:
         lbx, ubx = self._bounds(W, sym)
         args = [W] + [sym[k] for k in ("x0", "xref", "feet", "contacts", "nb", "obs", "act", "amax")]
         self.qp_data = ca.Function("qp_data", args, [H_qp, gq, A, lba, uba, lbx, ubx])
-        self._conic(H_qp, A, ng)
+        self.interface = pb.cfg.hpipm_interface
+        if self.interface == "direct":
+            self._direct(W, sym, (H_qp, gq, A, lba, uba, lbx, ubx), ng)
+        else:
+            self._conic(H_qp, A, ng)
         self._packed_function(sym)
 
     def _stage_views(self, W):
@@ -184,6 +193,15 @@ class RtiHpipmSolver:
         pb, N, nw = self.problem, self.problem.N, self.nw
         sizes = [nw, NX, NX * (N + 1), 12 * N, N_LEGS * N, sym["nb"].numel(), sym["obs"].numel(),
                  sym["act"].numel(), sym["amax"].numel()]
+        self._rti_in = np.empty(sum(sizes))
+        # views into the packed input: w, x0, x_ref, feet, contacts, neighbours, obstacles, active,
+        # the acceleration bounds
+        self._views = np.split(self._rti_in, np.cumsum(sizes)[:-1])
+        self._amax_on = pb.accel_bound()
+        self._amax_off = pb.accel_bound(released=True)
+        if self.interface == "direct":
+            self._direct_buffers(sizes)
+            return
         PIN = ca.MX.sym("p", sum(sizes))
         Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm, ACTm, AMm = ca.vertsplit(PIN, list(np.cumsum([0] + sizes)))
         H_m, gq_m, A_m, lba_m, uba_m, lbx_m, ubx_m = self.qp_data(Wm, X0m, XREFm, FEETm, Cm, NBm, OBSm, ACTm, AMm)
@@ -197,12 +215,147 @@ class RtiHpipmSolver:
         # (summed into one number, never read: their buffers only need to exist)
         out = ca.vertcat(sol["x"], defect, sol["cost"] + ca.sum1(sol["lam_a"]) + ca.sum1(sol["lam_x"]))
         self.rti = ca.Function("nmpc_rti", [PIN], [out])
-        self._rti_in = np.empty(sum(sizes))
-        # views into the packed input: w, x0, x_ref, feet, contacts, neighbours, obstacles, active,
-        # the acceleration bounds
-        self._views = np.split(self._rti_in, np.cumsum(sizes)[:-1])
-        self._amax_on = pb.accel_bound()
-        self._amax_off = pb.accel_bound(released=True)
+
+    def _direct(self, W, sym, qp, ng) -> None:
+        """The QP in HPIPM's stage form (``HpipmLayout``) as one SX function of the packed input:
+        A_k, B_k, b_k from the linearised gap rows (their z_k+1 block is -I), 0.5 H's and 0.5 g's
+        stage blocks (CasADi's conic does the same: HPIPM's cost lacks the factor 2 of 1/2 w'Hw,
+        the same minimiser), the boxes of z_0 and u_k, C_k, D_k and the row bounds of the other
+        rows (a side that is not there: +-``hpipm_inf``, as through CasADi). Also which legs'
+        forces each general row reads and whether it reads the state (``_row_legs``,
+        ``_row_state``), from A's sparsity: the stage reductions are made from them."""
+        pb, N, nxa, cfg = self.problem, self.problem.N, self.nxa, self.problem.cfg
+        H, gq, A, lba, uba, lbx, ubx = qp
+        nx, nu = [nxa] * (N + 1), [NU] * N + [0]
+        nbx, nbu = [nxa] + [0] * N, [NU] * N + [0]
+        self.layout = L = HpipmLayout.build(nx, nu, nbx, nbu, ng)
+        col = [k * (nxa + NU) for k in range(N + 1)]  # z_k's first column in w
+        row, r = [], 0  # stage k's first general row in G (after its gap rows)
+        for k in range(N + 1):
+            r += nxa if k < N else 0
+            row.append(r)
+            r += ng[k]
+        inf = cfg.hpipm_inf
+        out, nnz_a, nnz_h = [], 0, 0
+
+        def blk(M, r0, r1, c0, c1):
+            sub = M[r0:r1, c0:c1]
+            return ca.vec(ca.densify(sub)), sub.nnz()
+        a_rows, a_cols = (np.asarray(v) for v in A.sparsity().get_triplet())
+        self._row_legs, self._row_state = [], []
+        for k in range(N + 1):
+            z0, z1 = col[k], col[k] + nxa
+            u0, u1 = z1, z1 + nu[k]
+            if k < N:
+                g0 = row[k] - nxa  # the gap rows of stage k
+                a, na = blk(A, g0, g0 + nxa, z0, z1)
+                b_, nb = blk(A, g0, g0 + nxa, u0, u1)
+                eye = A[g0:g0 + nxa, col[k + 1]:col[k + 1] + nxa]
+                if not (eye.is_constant() and np.array_equal(np.array(ca.evalf(ca.densify(eye))), -np.eye(nxa))):
+                    raise RuntimeError("nmpc: the direct HPIPM path needs gap rows f(z_k, u_k) - z_k+1")
+                nnz_a += na + nb + nxa
+                out += [a, b_, -lba[g0:g0 + nxa]]  # gap rows are equalities: A w = lba (= uba)
+            for (r0, r1, c0, c1) in ((z0, z1, z0, z1), (u0, u1, z0, z1), (u0, u1, u0, u1)):
+                v, n = blk(H, r0, r1, c0, c1)
+                out.append(0.5 * v)
+                nnz_h += n * (2 if (r0, c0) == (u0, z0) else 1)
+            out += [0.5 * gq[z0:z1], 0.5 * gq[u0:u1]]
+            if nbx[k]:
+                out += [lbx[z0:z1], ubx[z0:z1]]
+            if nbu[k]:
+                out += [lbx[u0:u1], ubx[u0:u1]]
+            g0, g1 = row[k], row[k] + ng[k]
+            c, nc = blk(A, g0, g1, z0, z1)
+            d, nd = blk(A, g0, g1, u0, u1)
+            nnz_a += nc + nd
+            out += [c, d, ca.fmax(lba[g0:g1], -inf), ca.fmin(uba[g0:g1], inf)]
+            legs = np.zeros((ng[k], N_LEGS), dtype=bool)
+            state = np.zeros(ng[k], dtype=bool)
+            here = (a_rows >= g0) & (a_rows < g1)
+            for rr, cc in zip(a_rows[here] - g0, a_cols[here]):
+                if z0 <= cc < z1:
+                    state[rr] = True
+                elif u0 <= cc < u1:
+                    legs[rr, (cc - u0) // 3] = True
+            self._row_legs.append(legs)
+            self._row_state.append(state)
+        if nnz_a != A.nnz() or nnz_h != H.nnz():  # pragma: no cover - the stage structure is the build's
+            raise RuntimeError(f"nmpc: the QP is not stage-wise (A {nnz_a} of {A.nnz()}, H {nnz_h} of {H.nnz()} "
+                               f"non-zeros in the stage blocks)")
+        flat = ca.vertcat(*out)
+        assert flat.numel() == L.size
+        args = [W] + [sym[k] for k in ("x0", "xref", "feet", "contacts", "nb", "obs", "act", "amax")]
+        self._blocks_sx = (args, flat)
+        self._data = np.zeros(L.size)  # the full QP's stage blocks, evaluated in place each step
+        self._sol = np.zeros(sum(L.nx) + sum(L.nu))  # the full QP's primal answer (w's order)
+        self._warm = cfg.hpipm_warm_start
+        self._reduced: dict[bytes, tuple[HpipmOcp, Reduction]] = {}
+        self._stage_gathers: dict = {}  # reduce's per-stage segments (at most N + 1 stages x 16 stance sets)
+        self.reductions_built = 0
+
+    def _direct_buffers(self, sizes) -> None:
+        """The direct path's two CasADi functions, evaluated in place (``Function.buffer``: no
+        numpy <-> DM conversion): the stage blocks from the packed input into the full data
+        buffer, and the nonlinear defect of the solution."""
+        args, flat = self._blocks_sx
+        PIN = ca.SX.sym("p", sum(sizes))
+        parts = ca.vertsplit(PIN, list(np.cumsum([0] + sizes)))
+        fn = ca.Function("nmpc_qp_blocks", args, [flat])
+        self.qp_blocks = ca.Function("nmpc_qp_blocks_packed", [PIN], [fn(*parts)])
+        self._blocks_buf, self._blocks_eval = self.qp_blocks.buffer()
+        self._blocks_buf.set_arg(0, memoryview(self._rti_in))
+        self._blocks_buf.set_res(0, memoryview(self._data))
+        self._defect_out = np.zeros(1)
+        self._feet_view = self._views[3]
+        self._defect_buf, self._defect_eval = self.defect_fn.buffer()
+        self._defect_buf.set_arg(0, memoryview(self._sol))
+        self._defect_buf.set_arg(1, memoryview(self._feet_view))
+        self._defect_buf.set_res(0, memoryview(self._defect_out))
+        del self._blocks_sx
+
+    def _reduction(self, contacts: np.ndarray) -> tuple[HpipmOcp, Reduction]:
+        """The QP of this force schedule ((N, 4), 1 where a leg may push), its HPIPM structures
+        built on first use: each stage keeps its stance legs' forces (a swing leg's are boxed to
+        0) and the rows that read a kept force or the state (a swing leg's cone rows go).
+        At most ``REDUCTIONS_KEPT`` schedules are kept (the oldest goes first)."""
+        key = contacts.tobytes()
+        hit = self._reduced.get(key)
+        if hit is not None:
+            return hit
+        N, cfg = self.problem.N, self.problem.cfg
+        stance = contacts.reshape(N, N_LEGS) > 0.5
+        keep_u = [np.flatnonzero(np.repeat(stance[k], 3)) for k in range(N)]
+        keep_g = [np.flatnonzero(self._row_state[k] | (self._row_legs[k] & (stance[k] if k < N else False)).any(axis=1))
+                  for k in range(N + 1)]
+        red = reduce(self.layout, keep_u, keep_g, self._stage_gathers)
+        lay = red.layout
+        hp = HpipmOcp(lay, [np.arange(n) for n in lay.nbx], [np.arange(n) for n in lay.nbu], mode=cfg.hpipm_mode,
+                      iter_max=cfg.hpipm_iter_max, mu0=cfg.hpipm_mu0, tol=cfg.hpipm_tol,
+                      warm_start=cfg.hpipm_warm_start)
+        if len(self._reduced) >= REDUCTIONS_KEPT:
+            del self._reduced[next(iter(self._reduced))]
+        self._reduced[key] = (hp, red)
+        self.reductions_built += 1
+        return hp, red
+
+    def _step(self):
+        """One SQP iteration about the packed input's w: (w, stats, defect)."""
+        if self.interface == "direct":
+            self._blocks_eval()
+            hp, red = self._reduction(self._views[4])
+            np.take(self._data, red.gather, out=hp.data)
+            if self._warm:
+                np.take(self._views[0], red.keep_w, out=hp.solution)
+            status, iters = hp.solve(hp.solution if self._warm else None)
+            sol = self._sol
+            sol.fill(0.0)  # the forces left out are the swing legs': boxed to 0
+            sol[red.keep_w] = hp.solution
+            self._defect_eval()
+            st = {"return_status": status, "iter_count": iters, "unified_return_status": STATUS.get(status, "")}
+            return sol.copy(), st, float(self._defect_out[0])
+        out = np.array(self.rti(self._rti_in).nonzeros())
+        st = self.rti.stats()  # the MX function reports its conic's stats
+        return out[:self.nw], st, out[self.nw]
 
     def create_data(self) -> NmpcData:
         return NmpcData()
@@ -246,9 +399,7 @@ class RtiHpipmSolver:
         a_s = pb.pairs_packed(self._xy(w), *team).argmin(axis=1)
         if np.any(a_g[1:] != a_s[1:]):
             w0[:] = w
-            out = np.array(self.rti(self._rti_in).nonzeros())
-            st = self.rti.stats()
-            w, defect = out[:self.nw], out[self.nw]
+            w, st, defect = self._step()
             data.branch_resolves += 1
         return w, st, defect
 
@@ -263,9 +414,7 @@ class RtiHpipmSolver:
         amp[:] = self._amax_off if released else self._amax_on
         if pb.slots:
             nbp[:], obp[:], acp[:] = nb, obs, act
-        out = np.array(self.rti(self._rti_in).nonzeros())
-        st = self.rti.stats()  # the MX function reports its conic's stats
-        w, defect = out[:self.nw], out[self.nw]
+        w, st, defect = self._step()
         if pb.hocbf and pb.formulation == "min" and self.min_resolve and st.get("return_status", -1) in (0, 1):
             w, st, defect = self._resolve_branch(data, w, st, defect, (nb, obs, act))
         blk = w[:N * (nxa + NU)].reshape(N, nxa + NU)
