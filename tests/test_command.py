@@ -244,3 +244,52 @@ def test_held_and_blocked_footholds_take_the_robots_own_velocity(straight_plan):
     for k in range(101):
         off.horizon(2.0 + 0.01 * k, x0, 10, 0.01)
     assert np.array_equal(off.foothold_velocity(3.0, x0), off.velocity_world(3.0))
+
+
+@pytest.mark.parametrize("radius", [None, 0.2])
+def test_a_robot_hovering_short_of_its_goal_stands_where_it_arrived_only_with_arrive_stand(radius, straight_plan):
+    """A robot that trots ~0.15 m short of its goal, slowly, after its command ended: with
+    ``reference.arrive_stand_m`` the reference moves to where it is (no longer away: it stands)
+    and stays there; without, the reference stays at the goal and the robot stays away (trots on
+    the spot). Both for a velocity command and for a planned reference; one still walking fast
+    past the goal does not settle."""
+    goal = np.array([2.0, 0.0])
+    cmd = CommandReference(np.array([0.5, 0.0]), 0.0, 0.0, 0.3, goal=goal, arrive_stand_m=radius)
+    plan_ref = PlannedReference(straight_plan, 1, 0.3, 0.0, max_lead_m=None, arrive_stand_m=radius)
+    end = straight_plan.end_time(1)
+    plan_goal = straight_plan.reference(1, end, 1)[0, :2]
+    x0 = np.zeros(12)
+    t = 0.0
+    while not cmd.finished(t):  # a robot on the command's reference until it is at the goal
+        x0[:2] = cmd.horizon(t, x0, 10, 0.01)[0, :2]
+        t += 0.01
+    for ref, g, t0 in ((cmd, goal, t), (plan_ref, plan_goal, end + 1.0)):
+        x0 = np.zeros(12)
+        x0[:2] = g + np.array([-0.3, 0.0])
+        x0[3] = 0.4  # walking in fast: no settling yet
+        for k in range(3):
+            ref.horizon(t0 + 0.01 * k, x0, 10, 0.01)
+        x0[:2] = g + np.array([-0.15, 0.02])
+        ref.horizon(t0 + 0.05, x0, 10, 0.01)
+        assert ref._stand_xy is None  # fast: not arrived
+        x0[3] = 0.05
+        for k in range(3):
+            h = ref.horizon(t0 + 0.1 + 0.01 * k, x0, 10, 0.01)
+        if radius is None:
+            np.testing.assert_allclose(h[-1, 0:2], g, atol=0.06)  # at (or settling into) the goal
+            assert ref._stand_xy is None and ref.active(t0 + 0.2)  # away from it: trots on the spot
+        else:
+            np.testing.assert_allclose(h[:, 0:2], np.repeat(x0[None, :2], 11, axis=0))
+            assert not ref.active(t0 + 0.2)
+            pushed = x0.copy()
+            pushed[:2] += [0.0, 0.12]  # pushed 0.12 m: walks back to where it stood, not to the goal
+            h = ref.horizon(t0 + 0.3, pushed, 10, 0.01)
+            np.testing.assert_allclose(h[0, 0:2], x0[:2])
+            assert ref.active(t0 + 0.3)
+
+
+def test_arrive_stand_is_bounded_by_the_goal_tolerance():
+    from quadflock.common.config import ReferenceCfg
+    with pytest.raises(ValueError, match="arrive_stand_m"):
+        ReferenceCfg(arrive_stand_m=0.5)
+    assert ReferenceCfg(arrive_stand_m=0.2).arrive_stand_m == 0.2

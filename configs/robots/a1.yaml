@@ -301,6 +301,9 @@ reference:                 # how the NMPC's reference follows the command (agent
                            # this of active (null: wherever the clock is held)
   held_footholds: false    # ours: while held and so blocked, the footholds take the robot's own velocity as the desired
                            # one (feet for the speed it has); false: the plan's velocity (needs held_still_block_m)
+  arrive_stand_m: null     # ours: a robot whose command has ended stands where it arrived, within this of its goal and
+                           # slower than 0.15 m/s (null: its reference stays at the goal; one hovering ~0.1 m short trots
+                           # on the spot until the run ends: intersect, even in lockstep; docs/notes/reference.md)
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
   hold_ticks: 1            # paper: a QP every tick. 2: a 500 Hz WBC, its torques held for two ticks (realtime on

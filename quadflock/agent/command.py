@@ -68,6 +68,24 @@ def approach(x_ref: np.ndarray, x0: np.ndarray, dt: float, speed: float, gain: f
     return True
 
 
+SETTLE_MPS = 0.15  # reference.arrive_stand_m: a robot slower than this near its goal has arrived
+
+
+def settle(stand_xy: np.ndarray | None, x0: np.ndarray, goal: np.ndarray | None, radius: float | None) -> np.ndarray | None:
+    """``reference.arrive_stand_m``: where a robot whose command has ended stands. Once it is
+    within ``radius`` of its goal and slower than SETTLE_MPS, its own xy then, kept from then on
+    (returned as given); before that (or with no radius or goal), None: the reference stays at the
+    goal. Why: a trot toward a goal it hovers ~0.1 m short of never comes to a stand (the arrival
+    hysteresis wants 0.25 ARRIVE_M), and a standing robot told to stand where it is not leans
+    after the point instead of stepping (docs/notes/reference.md, "Standing where it arrived")."""
+    if stand_xy is not None or radius is None or goal is None:
+        return stand_xy
+    x0 = np.asarray(x0, float)
+    if math.hypot(x0[0] - goal[0], x0[1] - goal[1]) <= radius and math.hypot(x0[3], x0[4]) < SETTLE_MPS:
+        return x0[:2].copy()
+    return None
+
+
 @dataclass
 class CommandReference:
     v_world: np.ndarray  # (2,) commanded COM velocity, world frame (m/s)
@@ -78,7 +96,9 @@ class CommandReference:
     accel: float = 0.5  # m/s^2 and rad/s^2: start and stop ramps
     max_lead_m: float | None = 0.25  # reference.max_lead_m (ours); None: the anchor is never slid back
     max_lead_yaw: float | None = 0.35  # reference.max_lead_yaw_rad (ours); None: the yaw anchor is never turned back
+    arrive_stand_m: float | None = None  # reference.arrive_stand_m (ours): ``settle``'s radius; None: off
     _anchor_xy: np.ndarray | None = field(default=None, repr=False)
+    _stand_xy: np.ndarray | None = field(default=None, repr=False)  # ``settle``'s point, once arrived
     _anchor_yaw: float = 0.0
     _anchor_t: float = 0.0
     _done: bool = False
@@ -86,11 +106,12 @@ class CommandReference:
 
     @classmethod
     def from_agent(cls, agent: AgentCfg, height: float, max_lead_m: float | None = 0.25,
-                   max_lead_yaw: float | None = 0.35) -> "CommandReference":
+                   max_lead_yaw: float | None = 0.35, arrive_stand_m: float | None = None) -> "CommandReference":
         v = np.asarray(agent.velocity_reference or (0.0, 0.0), float)
         wz = float(agent.yaw_rate_reference or 0.0)
         goal = np.asarray(agent.goal, float) if agent.goal is not None else None
-        return cls(v, wz, float(agent.command_start_s), height, goal, max_lead_m=max_lead_m, max_lead_yaw=max_lead_yaw)
+        return cls(v, wz, float(agent.command_start_s), height, goal, max_lead_m=max_lead_m, max_lead_yaw=max_lead_yaw,
+                   arrive_stand_m=arrive_stand_m)
 
     @property
     def moving(self) -> bool:
@@ -165,6 +186,10 @@ class CommandReference:
             ref[k, 3:5] = v
             ref[k, _YAW] = yaw
             ref[k, 11] = wz
+        if self._done:
+            self._stand_xy = settle(self._stand_xy, x0, self.goal, self.arrive_stand_m)
+            if self._stand_xy is not None:
+                ref[:, 0:2] = self._stand_xy
         off = float(np.hypot(*(ref[0, 0:2] - x0[:2])))
         self._away = off > (0.5 * ARRIVE_M if not self._away else 0.25 * ARRIVE_M)  # hysteresis
         if self.goal is not None and np.all(ref[:, 3:5] == 0.0) and t >= self.t_start and self.moving:
@@ -198,6 +223,8 @@ class PlannedReference:
     held_footholds: bool = False
     # (M, 3): each neighbour's and obstacle's xy and its threshold (d_th + margin or + radius) this step
     obstructions: np.ndarray | None = None
+    arrive_stand_m: float | None = None  # reference.arrive_stand_m (ours): ``settle``'s radius; None: off
+    _stand_xy: np.ndarray | None = None  # ``settle``'s point, once arrived
     _tau: float | None = None  # the plan's clock
     _last_t: float | None = None
     _away: bool = False
@@ -282,6 +309,11 @@ class PlannedReference:
         else:
             ref = self.plan.reference(self.agent_id, self._tau, n + 1, dt)
         ref[:, 2] = ground + self.height
+        if self.arrive_stand_m is not None and self.finished(t):
+            goal = self.plan.reference(self.agent_id, self.plan.end_time(self.agent_id), 1)[0, 0:2]
+            self._stand_xy = settle(self._stand_xy, x0, goal, self.arrive_stand_m)
+            if self._stand_xy is not None:
+                ref[:, 0:2] = self._stand_xy
         off = float(np.hypot(*(ref[0, 0:2] - np.asarray(x0)[:2])))
         self._away = off > (0.5 * ARRIVE_M if not self._away else 0.25 * ARRIVE_M)
         return ref

@@ -123,10 +123,12 @@ class LocomotionPlanner:
                                                 max_lead_m=robot.reference.max_lead_m,
                                                 held_still_s=robot.reference.held_still_s,
                                                 held_still_block_m=robot.reference.held_still_block_m,
-                                                held_footholds=robot.reference.held_footholds)
+                                                held_footholds=robot.reference.held_footholds,
+                                                arrive_stand_m=robot.reference.arrive_stand_m)
         else:
             self.command_ref = CommandReference.from_agent(agent, com_height, robot.reference.max_lead_m,
-                                                           robot.reference.max_lead_yaw_rad)
+                                                           robot.reference.max_lead_yaw_rad,
+                                                           robot.reference.arrive_stand_m)
         self.deadlock = robot.deadlock
         self.offset = ReferenceOffset(robot.deadlock.speed_mps, robot.deadlock.return_mps, robot.deadlock.max_offset_m)
         self._bias = np.zeros(2)
