@@ -21,8 +21,12 @@ pytestmark = pytest.mark.skipif(not available(), reason="no libhpipm.so beside c
 PSI_TOL = 1e-4  # as tests/test_nmpc.py: psi_2 (m) of a converged answer
 
 
+def _interface(robot, interface: str):
+    return robot.model_copy(update={"nmpc": robot.nmpc.model_copy(update={"hpipm_interface": interface})})
+
+
 def _direct(robot):
-    return robot.model_copy(update={"nmpc": robot.nmpc.model_copy(update={"hpipm_interface": "direct"})})
+    return _interface(robot, "direct")
 
 
 def _block(layout, data, f, k):
@@ -94,7 +98,7 @@ def test_direct_answers_the_plan_casadis_conic_answers(formulation, robot, srb):
     nb = np.stack([np.array([1.2, 0.1]) - np.arange(N + 1)[:, None] * 0.01 * np.array([0.3, 0.0])], axis=1)
     obs = np.array([[0.9, -0.8, 0.1], [1.5, 0.9, 0.05]])
     ms = {i: Nmpc(r, srb, n_neighbours=1, n_obstacles=2, formulation=formulation)
-          for i, r in (("casadi", robot), ("direct", _direct(robot)))}
+          for i, r in (("casadi", _interface(robot, "casadi")), ("direct", _direct(robot)))}
     assert ms["direct"].backend.interface == "direct" and ms["casadi"].backend.interface == "casadi"
     for t in (0.0, 0.05, 0.12, 0.2):
         x0, x_ref, contacts, feet = _trot_problem(robot, srb, t)
@@ -170,8 +174,10 @@ def test_structures_are_built_once_per_schedule_and_bounded(robot, srb, monkeypa
 
 
 def test_bench_takes_the_interface_as_a_solver_variant(robot):
-    solver, cfg = nmpc_bench.solver_variant(robot, "sqp_hpipm:direct")
-    assert solver == "sqp_hpipm" and cfg.nmpc.hpipm_interface == "direct"
+    solver, cfg = nmpc_bench.solver_variant(robot, "sqp_hpipm:casadi")
+    assert solver == "sqp_hpipm" and cfg.nmpc.hpipm_interface == "casadi"
+    assert nmpc_bench.solver_variant(robot, "sqp_hpipm:direct")[1].nmpc.hpipm_interface == "direct"
+    assert robot.nmpc.hpipm_interface == "direct"  # the default (docs/notes/nmpc.md)
     assert nmpc_bench.solver_variant(robot, "ipopt") == ("ipopt", robot)
     with pytest.raises(ValueError, match="only sqp_hpipm takes an interface"):
         nmpc_bench.solver_variant(robot, "ipopt:direct")

@@ -61,7 +61,11 @@ def _settled(m, x0, x_ref, contacts, feet, steps=5):
 def test_solve_builds_nothing(solver, nmpcs, robot, srb, monkeypatch):
     m = nmpcs[solver]
     m.reset()
-    fn = m.backend.rti if solver == "sqp_hpipm" else m.backend.nlp
+
+    def packed():  # the one CasADi function a step calls (the direct interface's: its stage blocks)
+        be = m.backend
+        return be.nlp if solver == "ipopt" else be.qp_blocks if be.interface == "direct" else be.rti
+    fn = packed()
     ids = (id(fn), id(fn.__this__) if hasattr(fn, "__this__") else None)
 
     def boom(*a, **k):
@@ -76,7 +80,7 @@ def test_solve_builds_nothing(solver, nmpcs, robot, srb, monkeypatch):
     for _ in range(3):
         res = m.solve(x0, x_ref, contacts, feet)
         assert res.status in (OK, MAX_ITER), res.message
-    fn2 = m.backend.rti if solver == "sqp_hpipm" else m.backend.nlp
+    fn2 = packed()
     assert (id(fn2), id(fn2.__this__) if hasattr(fn2, "__this__") else None) == ids
 
 
@@ -353,7 +357,7 @@ def test_problem_size_does_not_grow_with_the_map(robot, srb):
     import time
 
     m = Nmpc(robot, srb, n_neighbours=1, n_obstacles=robot.hocbf.max_obstacles)
-    nw, fn = m.backend.nw, m.backend.rti
+    nw, fn = m.backend.nw, m.backend.qp_blocks
     x0, x_ref, contacts, feet = _problem(robot, srb, t=0.05)
     rng = np.random.default_rng(0)
     cpu = {}
@@ -371,7 +375,7 @@ def test_problem_size_does_not_grow_with_the_map(robot, srb):
         assert res.obstacles_used == min(in_range, m.n_obstacles)
         assert res.obstacles_dropped == max(in_range - m.n_obstacles, 0)
         cpu[n] = float(np.median(ts))
-    assert m.backend.nw == nw and m.backend.rti is fn
+    assert m.backend.nw == nw and m.backend.qp_blocks is fn
     print(f"\nsolve CPU ms median: 5 obstacles {cpu[5] * 1e3:.2f}, 500 obstacles {cpu[500] * 1e3:.2f}")
     assert cpu[500] < 1.5 * cpu[5] + 0.5e-3
 

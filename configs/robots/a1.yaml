@@ -203,8 +203,8 @@ nmpc:
   hpipm_tol: 1.0e-5        # HPIPM residual bounds, on the scaled cost
   hpipm_warm_start: true   # primal warm start from the shifted previous solution
   hpipm_inf: 1.0e4         # finite stand-in for infinite bounds (CasADi's 1e8 stalls HPIPM)
-  hpipm_interface: casadi  # ours: casadi (CasADi's conic) | direct (HPIPM called directly, swing legs' forces left out:
-                           # the same QP, ~0.7x the RTI step; docs/notes/nmpc.md)
+  hpipm_interface: direct  # ours: direct (HPIPM called directly, the swing legs' forces left out: the same QP, ~0.7x the
+                           # RTI step; 20 / 20 two-agent team worlds, docs/notes/nmpc.md) | casadi (CasADi's conic, to 3966bf9)
   hpipm_min_resolve: true  # min-form HOCBF: re-linearise once when the nearest branch switched (psi_2 to -1.8e-3 without, -2e-5 with)
   accel_lon_max_mps2: 6.0  # paper: no bound. Deviation: |sum f_x| / m in the trunk frame of x0's yaw, every stage (accel/lon)
   accel_lat_max_mps2: 3.0  # paper: no bound. Deviation: |sum f_y| / m likewise (accel/lat), half the lon bound; see deviations

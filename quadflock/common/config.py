@@ -120,7 +120,7 @@ class NmpcCfg(_Strict):
     # how sqp_hpipm calls HPIPM: through CasADi's conic (every variable of every stage, structures built
     # per call) or directly (agent/nmpc/hpipm_ocp.py: structures built once per force schedule, only the
     # stance legs' forces and the rows that read them or the state: the same QP, a smaller Riccati stage)
-    hpipm_interface: Literal["casadi", "direct"] = "casadi"
+    hpipm_interface: Literal["casadi", "direct"] = "direct"
     # sqp_hpipm, HOCBF min form: one more SQP iteration when the solution's nearest neighbour/obstacle
     # differs from the linearisation point's at some stage (the min's kink; ~1.5% of steps)
     hpipm_min_resolve: bool = True

@@ -483,7 +483,9 @@ def chaos(scenario: Path = typer.Argument(..., help="scenario YAML"),
 
 @bench_app.command("nmpc")
 def bench_nmpc(seconds: float = typer.Option(10.0, "--seconds", help="simulated seconds of trot"),
-               solvers: str = typer.Option("ipopt,sqp_hpipm", "--solvers"),
+               solvers: str = typer.Option("ipopt,sqp_hpipm", "--solvers",
+                                           help="comma-separated: ipopt, sqp_hpipm, or sqp_hpipm:casadi / "
+                                                "sqp_hpipm:direct (that nmpc.hpipm_interface)"),
                vx: float = typer.Option(0.5, "--vx", help="forward command (m/s)"),
                agents: str = typer.Option("", "--agents", help="HOCBF-DNMPC grid: agent counts, e.g. 2,4"),
                obstacles: str = typer.Option("5,20,80", "--obstacles", help="with --agents: obstacle counts"),
