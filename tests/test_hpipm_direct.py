@@ -183,3 +183,27 @@ def test_bench_takes_the_interface_as_a_solver_variant(robot):
         nmpc_bench.solver_variant(robot, "ipopt:direct")
     with pytest.raises(ValueError, match="is not one of"):
         nmpc_bench.solver_variant(robot, "osqp")
+
+
+def test_prepare_builds_a_trots_schedules_ahead(robot, srb):
+    """``Nmpc.prepare`` with the trot's windows (what LocomotionPlanner hands it at construction):
+    the solves of a trot period then build nothing; the CasADi interface has nothing to build."""
+    m = Nmpc(_direct(robot), srb)
+    gait = GaitScheduler(robot.gait.step_time_s)
+    N, ts = robot.nmpc.horizon, robot.nmpc.ts_s
+    windows = [np.array([gait.trot.contact(t0 + k * ts) for k in range(N)], dtype=float)
+               for t0 in np.arange(0.0, gait.trot.period_s, ts)]
+    built = m.prepare(windows)
+    assert 0 < built <= len(windows) and m.prepare(windows) == 0
+    before = m.backend.reductions_built
+    for t in np.arange(0.0, gait.trot.period_s, ts):
+        m.solve(*_trot_problem(robot, srb, float(t)))
+    assert m.backend.reductions_built == before
+    assert Nmpc(_interface(robot, "casadi"), srb).prepare(windows) == 0
+
+
+def test_the_locomotion_planner_prepares_its_nmpc(robot, srb):
+    from quadflock.agent.locomotion import LocomotionPlanner
+    from quadflock.common.config import AgentCfg
+    lp = LocomotionPlanner(robot, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    assert lp.nmpc.backend.reductions_built >= 2  # the stand and the trot's windows

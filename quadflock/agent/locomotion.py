@@ -112,6 +112,7 @@ class LocomotionPlanner:
         self.N = self.nmpc.N
         self.gait = GaitScheduler(robot.gait.step_time_s)
         self.t_stance = self.gait.trot.stance_s
+        self._prepare_nmpc(robot.nmpc.ts_s)
         # the NMPC's x is the COM: its reference height is the trunk's nominal one plus the COM offset.
         # The reference: the agent's velocity command, or else the planner's x_ref(t) to its goal
         com_height = robot.stand.nominal_height_m + float(srb.com_offset_body[2])
@@ -160,6 +161,18 @@ class LocomotionPlanner:
         self._ground: float | None = None
         self.mode = "stand"
         self._Plan = msgs.cls("Plan")
+
+    def _prepare_nmpc(self, ts: float) -> None:
+        """The NMPC builds ahead what it would build on meeting each schedule of a trot period and
+        of the stand (``Nmpc.prepare``; the windows a walk meets most)."""
+        prepare = getattr(self.nmpc, "prepare", None)
+        if prepare is None:
+            return
+        trot = self.gait.trot
+        windows = [np.ones((self.N, 4))]
+        for t0 in np.arange(0.0, trot.period_s, ts):
+            windows.append(np.array([trot.contact(t0 + k * ts) for k in range(self.N)], dtype=float))
+        prepare(windows)
 
     def _feet_now(self, m: Measurement) -> np.ndarray:
         q, _ = wire_to_pin(m.base_pos, m.base_quat, m.base_vel, m.base_omega, m.q, m.dq, self._q, None)

@@ -112,6 +112,14 @@ class Nmpc:
         """Forget the previous solution (warm start, fallback)."""
         self.data.reset()
 
+    def prepare(self, schedules) -> int:
+        """Build ahead what a solve would build on first meeting each of these contact schedules
+        ((N, 4) each: the gait's windows), so the closed loop does not pay for it (the direct
+        HPIPM interface's per-schedule structures; nothing for the other back ends). Returns how
+        many were built."""
+        prep = getattr(self.backend, "prepare", None)
+        return prep(schedules) if prep is not None else 0
+
     # ------------------------------------------------------------------ solve
     def solve(self, x0, x_ref, contacts, feet, neighbours=None, obstacles=None, *,
               neighbour_margins=None, consensus_gain: float = 1.0) -> NmpcResult:

@@ -313,6 +313,16 @@ class RtiHpipmSolver:
         self._defect_buf.set_res(0, memoryview(self._defect_out))
         del self._blocks_sx
 
+    def prepare(self, schedules) -> int:
+        """The direct interface's structures for each force schedule ((N, 4) each) built now
+        (``_reduction``); the CasADi path has none. Returns how many were new."""
+        if self.interface != "direct":
+            return 0
+        before = self.reductions_built
+        for c in schedules:
+            self._reduction(np.asarray(c, dtype=float).ravel())
+        return self.reductions_built - before
+
     def _reduction(self, contacts: np.ndarray) -> tuple[HpipmOcp, Reduction]:
         """The QP of this force schedule ((N, 4), 1 where a leg may push), its HPIPM structures
         built on first use: each stage keeps its stance legs' forces (a swing leg's are boxed to
