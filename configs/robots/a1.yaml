@@ -303,7 +303,8 @@ reference:                 # how the NMPC's reference follows the command (agent
                            # one (feet for the speed it has); false: the plan's velocity (needs held_still_block_m)
   arrive_stand_m: null     # ours: a robot whose command has ended stands where it arrived, within this of its goal and
                            # slower than 0.15 m/s (null: its reference stays at the goal; one hovering ~0.1 m short trots
-                           # on the spot until the run ends: intersect, even in lockstep; docs/notes/reference.md)
+                           # on the spot until the run ends: intersect, even in lockstep; off: four agents 4 / 6 with it
+                           # where 6 / 6 without, an arrived robot standing in a crowd fell; docs/notes/reference.md)
 wbc:
   rate_hz: 1000.0          # paper: 1 kHz
   hold_ticks: 1            # paper: a QP every tick. 2: a 500 Hz WBC, its torques held for two ticks (realtime on
