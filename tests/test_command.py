@@ -293,3 +293,16 @@ def test_arrive_stand_is_bounded_by_the_goal_tolerance():
     with pytest.raises(ValueError, match="arrive_stand_m"):
         ReferenceCfg(arrive_stand_m=0.5)
     assert ReferenceCfg(arrive_stand_m=0.2).arrive_stand_m == 0.2
+
+
+def test_arrived_robot_stands_only_while_no_neighbour_is_near():
+    """``settle`` with ``crowded`` (a neighbour within deadlock.range_m): no stand point, and a kept
+    one is given up (the reference back at the goal: a robot trotting on the spot can step aside)."""
+    from quadflock.agent.command import settle
+    goal = np.array([2.0, 0.0])
+    x0 = np.zeros(12)
+    x0[:2] = [1.85, 0.02]
+    assert settle(None, x0, goal, 0.2, crowded=True) is None
+    p = settle(None, x0, goal, 0.2)
+    np.testing.assert_array_equal(p, x0[:2])
+    assert settle(p, x0, goal, 0.2) is p and settle(p, x0, goal, 0.2, crowded=True) is None

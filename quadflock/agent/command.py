@@ -71,13 +71,18 @@ def approach(x_ref: np.ndarray, x0: np.ndarray, dt: float, speed: float, gain: f
 SETTLE_MPS = 0.15  # reference.arrive_stand_m: a robot slower than this near its goal has arrived
 
 
-def settle(stand_xy: np.ndarray | None, x0: np.ndarray, goal: np.ndarray | None, radius: float | None) -> np.ndarray | None:
+def settle(stand_xy: np.ndarray | None, x0: np.ndarray, goal: np.ndarray | None, radius: float | None,
+           crowded: bool = False) -> np.ndarray | None:
     """``reference.arrive_stand_m``: where a robot whose command has ended stands. Once it is
     within ``radius`` of its goal and slower than SETTLE_MPS, its own xy then, kept from then on
-    (returned as given); before that (or with no radius or goal), None: the reference stays at the
-    goal. Why: a trot toward a goal it hovers ~0.1 m short of never comes to a stand (the arrival
+    (returned as given) while no neighbour is near (``crowded``: one within ``deadlock.range_m``,
+    set by the planner each step); crowded, before that, or with no radius or goal: None, the
+    reference at the goal (a robot trotting on the spot can step aside; a standing one cannot).
+    Why: a trot toward a goal it hovers ~0.1 m short of never comes to a stand (the arrival
     hysteresis wants 0.25 ARRIVE_M), and a standing robot told to stand where it is not leans
     after the point instead of stepping (docs/notes/reference.md, "Standing where it arrived")."""
+    if crowded:
+        return None
     if stand_xy is not None or radius is None or goal is None:
         return stand_xy
     x0 = np.asarray(x0, float)
@@ -97,6 +102,7 @@ class CommandReference:
     max_lead_m: float | None = 0.25  # reference.max_lead_m (ours); None: the anchor is never slid back
     max_lead_yaw: float | None = 0.35  # reference.max_lead_yaw_rad (ours); None: the yaw anchor is never turned back
     arrive_stand_m: float | None = None  # reference.arrive_stand_m (ours): ``settle``'s radius; None: off
+    crowded: bool = False  # a neighbour within deadlock.range_m this step (the planner sets it): ``settle``
     _anchor_xy: np.ndarray | None = field(default=None, repr=False)
     _stand_xy: np.ndarray | None = field(default=None, repr=False)  # ``settle``'s point, once arrived
     _anchor_yaw: float = 0.0
@@ -187,7 +193,7 @@ class CommandReference:
             ref[k, _YAW] = yaw
             ref[k, 11] = wz
         if self._done:
-            self._stand_xy = settle(self._stand_xy, x0, self.goal, self.arrive_stand_m)
+            self._stand_xy = settle(self._stand_xy, x0, self.goal, self.arrive_stand_m, self.crowded)
             if self._stand_xy is not None:
                 ref[:, 0:2] = self._stand_xy
         off = float(np.hypot(*(ref[0, 0:2] - x0[:2])))
@@ -224,6 +230,7 @@ class PlannedReference:
     # (M, 3): each neighbour's and obstacle's xy and its threshold (d_th + margin or + radius) this step
     obstructions: np.ndarray | None = None
     arrive_stand_m: float | None = None  # reference.arrive_stand_m (ours): ``settle``'s radius; None: off
+    crowded: bool = False  # a neighbour within deadlock.range_m this step (the planner sets it): ``settle``
     _stand_xy: np.ndarray | None = None  # ``settle``'s point, once arrived
     _tau: float | None = None  # the plan's clock
     _last_t: float | None = None
@@ -311,7 +318,7 @@ class PlannedReference:
         ref[:, 2] = ground + self.height
         if self.arrive_stand_m is not None and self.finished(t):
             goal = self.plan.reference(self.agent_id, self.plan.end_time(self.agent_id), 1)[0, 0:2]
-            self._stand_xy = settle(self._stand_xy, x0, goal, self.arrive_stand_m)
+            self._stand_xy = settle(self._stand_xy, x0, goal, self.arrive_stand_m, self.crowded)
             if self._stand_xy is not None:
                 ref[:, 0:2] = self._stand_xy
         off = float(np.hypot(*(ref[0, 0:2] - np.asarray(x0)[:2])))

@@ -273,6 +273,10 @@ class LocomotionPlanner:
         cmd, dl = self.command_ref, self.deadlock
         if getattr(cmd, "held_still_block_m", None) is not None:
             cmd.obstructions = self._obstructions(ctx)
+        if cmd.arrive_stand_m is not None:  # reference.arrive_stand_m: no stand while a neighbour is near
+            p0 = np.asarray(x0, float)[:2]
+            cmd.crowded = ctx is not None and any(
+                len(e.xy) and math.hypot(e.xy[0, 0] - p0[0], e.xy[0, 1] - p0[1]) < dl.range_m for e in ctx.neighbours)
         bias = self._bias
         bias[:] = 0.0
         if dl.rule == "right_hand" and ctx is not None and (ctx.neighbours or len(ctx.obstacles)):

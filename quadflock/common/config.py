@@ -298,9 +298,10 @@ class ReferenceCfg(_Strict):
     # feedback vanish: feet for the speed it has, not the plan's); false: the plan's velocity
     held_footholds: bool = False
     # a robot whose command has ended (its goal held) stands where it arrived: within this of its goal
-    # and slower than 0.15 m/s, its own position becomes its standing reference (agent/command.py
-    # ``settle``; pushed 0.1 m from there it walks back to it); None: the reference stays at the goal
-    # and a robot hovering short of it trots on the spot (m; at most the eval's 0.3 m goal tolerance)
+    # and slower than 0.15 m/s, while no neighbour is within deadlock.range_m, its own position becomes
+    # its standing reference (agent/command.py ``settle``; pushed 0.1 m from there it walks back to it;
+    # a neighbour near: the goal again); None: the reference stays at the goal and a robot hovering
+    # short of it trots on the spot (m; at most the eval's 0.3 m goal tolerance)
     arrive_stand_m: Annotated[float, Field(gt=0.0, le=0.3)] | None = None
 
     @model_validator(mode="after")
