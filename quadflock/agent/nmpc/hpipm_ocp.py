@@ -9,7 +9,8 @@ and copies the primal solution into another flat buffer. ``reduce`` makes a smal
 layout (per stage, the inputs and general rows kept) and the gather indices that fill it from the
 full layout's buffers: the RTI keeps only the stance legs' forces of each stage (a swing leg's are
 boxed to 0 anyway) and drops the rows that then read nothing (their cones), so the Riccati
-recursion runs over 6 inputs a trot stage instead of 12 (docs/notes/nmpc.md).
+recursion runs over 6 inputs a trot stage instead of 12 (docs/notes/nmpc.md). Each such structure
+holds ~0.35 MB of HPIPM memory and ~0.15 MB of data and gather.
 
 The QP (HPIPM's form, stage k = 0 .. N)::
 
@@ -288,7 +289,7 @@ def reduce(full: HpipmLayout, keep_u, keep_g, stage_cache: dict | None = None) -
             if stage_cache is not None:
                 stage_cache[key] = seg
         parts.append(seg)
-    gather = np.concatenate(parts)
+    gather = np.concatenate(parts).astype(np.int32)  # half the memory of intp; np.take reads either
     if gather.size != lay.size:  # pragma: no cover - the two orders are the same by construction
         raise RuntimeError(f"nmpc: hpipm reduce: {gather.size} gathered for a layout of {lay.size}")
     keep_w, o = [], 0

@@ -4,14 +4,15 @@ The dynamics are linearised about the shifted previous solution (x_0 replaced by
 state); the tracking cost is quadratic, so its Hessian is exact and constant (the consensus
 term adds the PSD part of its xy Hessian, ``consensus.convexified_hessian``); the cone rows are
 linear. The QP keeps the stage-wise OCP structure (variables z_0 u_0 z_1 ... z_N, rows gap_0
-cone_0 gap_1 ...) and is solved by HPIPM (Riccati-based interior point), through CasADi's
-``conic`` (``nmpc.hpipm_interface: casadi``) or called directly (``direct``, hpipm_ocp.py): the
-stage blocks from one SX function, and per force schedule a smaller QP with only the stance legs'
-forces and the rows that read them or the state (a swing leg's forces are boxed to 0: the same
-QP, 6 inputs a trot stage instead of 12). The HOCBF rows (eq. 13) are made stage-wise by an exact state augmentation, the smaller
-of: ``h`` (min form: z = (x, h_-1, h_-2)) or ``p`` (per_pair: z carries the COM xy of x_k-1 and
-x_k-2). Linearisation, QP and the nonlinear defect check are one CasADi function: one call per
-step. docs/notes/nmpc.md has the measurements behind these choices.
+cone_0 gap_1 ...) and is solved by HPIPM (Riccati-based interior point), called directly
+(``nmpc.hpipm_interface: direct``, the default; hpipm_ocp.py: the stage blocks from one SX
+function, and per force schedule a smaller QP with only the stance legs' forces and the rows that
+read them or the state: a swing leg's forces are boxed to 0, so it is the same QP, with 6 inputs a
+trot stage instead of 12) or through CasADi's ``conic`` (``casadi``: linearisation, QP and the
+nonlinear defect check in one CasADi function). The HOCBF rows (eq. 13) are made stage-wise by an
+exact state augmentation, the smaller of: ``h`` (min form: z = (x, h_-1, h_-2)) or ``p``
+(per_pair: z carries the COM xy of x_k-1 and x_k-2).
+docs/notes/nmpc.md has the measurements behind these choices.
 """
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ from .hpipm_ocp import STATUS, HpipmLayout, HpipmOcp, Reduction, reduce
 from .problem import SrbOcp
 
 PSI2_ROW_SCALE = 100.0  # the QP row is 100 psi_2 >= 0 (exact; psi_2 ~ 1e-3 m is small for the IPM)
-REDUCTIONS_KEPT = 256  # direct interface: force schedules whose HPIPM structures are kept (~40 kB each)
+REDUCTIONS_KEPT = 64  # direct interface: force schedules whose HPIPM structures are kept (~0.5 MB each;
+# a trot period and the stand are 37, an eval episode meets ~45)
 
 
 class RtiHpipmSolver:
