@@ -250,8 +250,8 @@ def run(robot_cfg: RobotConfig, seconds: float = 10.0, solvers=("ipopt", "sqp_hp
     """
     srb = srb or a1.srb_params(robot_cfg)
     hip_xy = hip_offsets(robot_cfg, srb)
-    loops = {s: _Loop(solver_variant(robot_cfg, s)[1], srb, solver_variant(robot_cfg, s)[0], cmd, hip_xy, plant_dt,
-                      obstacles) for s in solvers}
+    variants = {s: solver_variant(robot_cfg, s) for s in solvers}  # label -> (solver, its config)
+    loops = {s: _Loop(cfg, srb, solver, cmd, hip_xy, plant_dt, obstacles) for s, (solver, cfg) in variants.items()}
     dt = robot_cfg.nmpc.ts_s
     for lp in loops.values():
         lp.gait.request("trot", 0.0)
