@@ -13,8 +13,8 @@ from quadflock.agent.gait import GaitScheduler
 from quadflock.agent.nmpc import FALLBACK, MAX_ITER, OK, Nmpc
 from quadflock.agent.nmpc import rti_hpipm
 from quadflock.agent.nmpc.hpipm_ocp import HpipmLayout, available, reduce
-from quadflock.agent import reference
 from quadflock.bench import nmpc as nmpc_bench
+from test_nmpc import _problem as _trot_problem  # a trot problem at time t (tests/ is on sys.path)
 
 pytestmark = pytest.mark.skipif(not available(), reason="no libhpipm.so beside casadi")
 
@@ -73,20 +73,6 @@ def test_reduce_refuses_a_partial_input_box():
     full = HpipmLayout.build(nx=[2, 2], nu=[3, 0], nbx=[2, 0], nbu=[1, 0], ng=[0, 0])
     with pytest.raises(ValueError, match="stage 0 boxes 1 of its 3 inputs"):
         reduce(full, [np.array([0])], [np.zeros(0, int), np.zeros(0, int)])
-
-
-def _trot_problem(robot, srb, t):
-    n, dt, h = robot.nmpc.horizon, robot.nmpc.ts_s, robot.stand.nominal_height_m
-    x0 = np.zeros(12)
-    x0[2] = h
-    gait = GaitScheduler(robot.gait.step_time_s)
-    gait.request("trot", 0.0)
-    contacts = gait.schedule(t, n, dt)
-    hip = nmpc_bench.hip_offsets(robot, srb)
-    feet = np.repeat(nmpc_bench.raibert_foothold(x0[:2], x0[8], x0[3:5], x0[3:5], hip, robot.gait.step_time_s)[None],
-                     n, axis=0)
-    x_ref = reference.from_velocity(x0, (0.5, 0.0, 0.0), n, dt, h)
-    return x0, x_ref, contacts, feet
 
 
 @pytest.mark.parametrize("formulation", ["per_pair", "min"])
