@@ -367,3 +367,25 @@ def test_approach_to_stand_a_pushed_robot_walks_back_and_stands(tmp_path, to_sta
     else:
         assert tail_modes == {"trot"}
         assert 0.25 * ARRIVE_M < off_goal[last].min() and off_goal[last].max() <= 0.5 * ARRIVE_M + 0.02
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.03])
+def test_the_footholds_velocity_is_low_passed_only_with_its_time_constant(tau, robot, srb):
+    """``gait.foothold_velocity_tau_s``: 0 gives each step's measured velocity as it is; > 0 its
+    first-order low-pass at the plan's rate (a 0.2 m/s step is followed by ts / (tau + ts) of it
+    per step); a non-finite velocity passes through and restarts the filter."""
+    from quadflock.agent.locomotion import LocomotionPlanner
+    from quadflock.common.config import AgentCfg
+    rob = robot.model_copy(update={"gait": robot.gait.model_copy(update={"foothold_velocity_tau_s": tau})})
+    lp = LocomotionPlanner(rob, srb, AgentCfg(id=1, start=[0.0, 0.0, 0.0], velocity_reference=[0.5, 0.0]))
+    x0 = np.zeros(12)
+    x0[3:5] = [0.5, 0.0]
+    np.testing.assert_array_equal(lp._foothold_velocity(x0), [0.5, 0.0])
+    x0[3:5] = [0.5, 0.2]
+    a = rob.nmpc.ts_s / (tau + rob.nmpc.ts_s) if tau else 1.0
+    for k in range(1, 4):
+        np.testing.assert_allclose(lp._foothold_velocity(x0), [0.5, 0.2 * (1.0 - (1.0 - a) ** k)])
+    x0[3] = np.nan
+    assert np.isnan(lp._foothold_velocity(x0)[0])
+    x0[3] = 0.1
+    np.testing.assert_array_equal(lp._foothold_velocity(x0), [0.1, 0.2])

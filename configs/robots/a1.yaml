@@ -231,6 +231,8 @@ gait:
                            # robot 1 fell at 4.15 s; with 0.25 both reach, tilt <= 0.35 rad)
   late_wait_s: 0.0         # ours (touch-down by contact): while a stance leg is late, the trot's clock waits, one
                            # NMPC step at a time, at most this long per late touch-down (0: off; docs/notes/blind.md)
+  foothold_velocity_tau_s: 0.0  # ours: the velocity the footholds are placed for, low-passed with this time constant
+                           # (s; 0: each NMPC step's measured velocity; docs/notes/lateral.md, session 24)
 perception:
   terrain: map             # paper: blind (proprioception only). blind | map; map hands the agent the scenario's exact
                            # height map for footholds (see deviations: eval runs blind by default, run and tests map)

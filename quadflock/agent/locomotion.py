@@ -151,6 +151,9 @@ class LocomotionPlanner:
         self._waited = 0.0  # the trot's clock held for the present late touch-down so far (s)
         self.foot_radius = robot.model.foot_radius_m
         self.fh_params = fs.FootholdParams.from_gait(robot.gait, self.foot_radius)
+        tau = robot.gait.foothold_velocity_tau_s  # the footholds' velocity low-pass (0: off)
+        self._v_alpha = 1.0 if tau <= 0.0 else self.ts / (tau + self.ts)
+        self._v_foot: np.ndarray | None = None
         rm = robot_model(robot)
         model = rm.load_pinocchio()
         self._pin_model, self._pin_data = model, model.createData()
@@ -161,6 +164,17 @@ class LocomotionPlanner:
         self._ground: float | None = None
         self.mode = "stand"
         self._Plan = msgs.cls("Plan")
+
+    def _foothold_velocity(self, x0: np.ndarray) -> np.ndarray:
+        """The COM xy velocity the footholds are placed for: the measured one, or with
+        ``gait.foothold_velocity_tau_s`` its first-order low-pass at the plan's rate (a
+        non-finite measurement passes through and restarts the filter)."""
+        v = np.asarray(x0[3:5], float)
+        if self._v_alpha >= 1.0 or not np.isfinite(v).all() or self._v_foot is None:
+            self._v_foot = v.copy() if np.isfinite(v).all() else None
+            return v
+        self._v_foot += self._v_alpha * (v - self._v_foot)
+        return self._v_foot.copy()
 
     def _prepare_nmpc(self, ts: float) -> None:
         """The NMPC builds ahead what it would build on meeting each schedule of a trot period and
@@ -216,7 +230,8 @@ class LocomotionPlanner:
             terrain = fs.GroundLevel(self._ground or 0.0)
         t_left = np.minimum(t_left, self.gait.trot.period_s)  # standing: inf
         v_des = cmd.foothold_velocity(t, x0) if hasattr(cmd, "foothold_velocity") else cmd.velocity_world(t)
-        holds = fs.footholds(m.base_pos[:2], float(x0[8]), x0[3:5], v_des + self._bias, cmd.yaw_rate(t),
+        holds = fs.footholds(m.base_pos[:2], float(x0[8]), self._foothold_velocity(x0), v_des + self._bias,
+                             cmd.yaw_rate(t),
                              self.hip_xy, np.where(stance_now, t_left + self.gait.trot.swing_s, t_left),
                              self.t_stance, max(float(x0[2]) - terrain(float(x0[0]), float(x0[1])), 0.05),
                              self.fh_params, terrain)

@@ -177,6 +177,11 @@ class GaitCfg(_Strict):
     # stay in their first part of the swing, inside the support hold, and swing in full once the
     # late foot is down; agent/locomotion.LocomotionPlanner, GaitScheduler.pause; 0: off)
     late_wait_s: Annotated[float, Field(ge=0.0, le=0.5)] = 0.0
+    # ours: the COM velocity the footholds are placed for (the hip's projection and the capture-point
+    # term), low-passed with this time constant at the NMPC's rate (s; 0: each step's measured velocity).
+    # A trunk rocking in a crowd swings the measured velocity by 0.2 m/s in 10 ms, which moves a swing
+    # foot's target by up to ~5 cm a step (docs/notes/lateral.md, session 24)
+    foothold_velocity_tau_s: Annotated[float, Field(ge=0.0, le=0.5)] = 0.0
 
 
 class PerceptionCfg(_Strict):
