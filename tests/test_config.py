@@ -397,8 +397,11 @@ def test_merge_overrides_lays_the_second_over_a_copy_of_the_first_field_by_field
     ({"reference": {"held_footholds": True}}, "held_still_block_m"),  # footholds for a block nobody defined
     ({"wbc": {"swing_accel_max_mps2": 0.5}}, "swing_accel_max_mps2"),  # well-formed, but no foot could lift
     ({"reference": {"held_still_block_m": 5.0}}, "held_still_block_m"),  # a 'block' 5 m away
+    ({"reference": {"arrive_stand_m": 0.5}}, "arrive_stand_m"),  # 'arrived' farther than the goal tolerance
+    ({"gait": {"foothold_velocity_tau_s": 2.0}}, "foothold_velocity_tau_s"),  # footholds for a 2 s old velocity
+    ({"nmpc": {"hpipm_interface": "ctypes"}}, "hpipm_interface"),  # an interface that is not there
 ])
-def test_session_23_options_refuse_well_formed_lies_in_one_line(over, names):
+def test_the_ours_options_refuse_well_formed_lies_in_one_line(over, names):
     from quadflock.common.config import apply_robot_overrides
     with pytest.raises(ConfigError) as ei:
         apply_robot_overrides(load_robot("a1"), over, "--set")

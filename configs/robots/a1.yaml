@@ -64,7 +64,9 @@ deviations:
     1e6 holds |pitch| < 0.02 rad at 0.5 m/s.
   nmpc.solver: >-
     One SQP real-time iteration with HPIPM (sqp_hpipm) fits the 100 Hz step here; IPOPT with 8
-    iterations (the paper's) is kept as nmpc.solver: ipopt to compare.
+    iterations (the paper's) is kept as nmpc.solver: ipopt to compare. HPIPM is called directly on
+    the stance legs' forces (nmpc.hpipm_interface: direct, the same QP; casadi is CasADi's conic;
+    docs/notes/nmpc.md).
   hocbf.formulation: >-
     Eq. 17's min of h kinks where the nearest pair switches inside the horizon: psi_2 of the min
     binds though each pair's own psi_2 is positive, and every fall of the corridor sweep's

@@ -91,6 +91,14 @@ def settle(stand_xy: np.ndarray | None, x0: np.ndarray, goal: np.ndarray | None,
     return None
 
 
+def _stand_where_arrived(ref: np.ndarray, stand_xy, x0, goal, radius, crowded: bool) -> np.ndarray | None:
+    """``settle``, and a horizon ``ref`` (in place) standing at its point where there is one."""
+    stand_xy = settle(stand_xy, x0, goal, radius, crowded)
+    if stand_xy is not None:
+        ref[:, 0:2] = stand_xy
+    return stand_xy
+
+
 @dataclass
 class CommandReference:
     v_world: np.ndarray  # (2,) commanded COM velocity, world frame (m/s)
@@ -193,9 +201,7 @@ class CommandReference:
             ref[k, _YAW] = yaw
             ref[k, 11] = wz
         if self._done:
-            self._stand_xy = settle(self._stand_xy, x0, self.goal, self.arrive_stand_m, self.crowded)
-            if self._stand_xy is not None:
-                ref[:, 0:2] = self._stand_xy
+            self._stand_xy = _stand_where_arrived(ref, self._stand_xy, x0, self.goal, self.arrive_stand_m, self.crowded)
         off = float(np.hypot(*(ref[0, 0:2] - x0[:2])))
         self._away = off > (0.5 * ARRIVE_M if not self._away else 0.25 * ARRIVE_M)  # hysteresis
         if self.goal is not None and np.all(ref[:, 3:5] == 0.0) and t >= self.t_start and self.moving:
@@ -318,9 +324,7 @@ class PlannedReference:
         ref[:, 2] = ground + self.height
         if self.arrive_stand_m is not None and self.finished(t):
             goal = self.plan.reference(self.agent_id, self.plan.end_time(self.agent_id), 1)[0, 0:2]
-            self._stand_xy = settle(self._stand_xy, x0, goal, self.arrive_stand_m, self.crowded)
-            if self._stand_xy is not None:
-                ref[:, 0:2] = self._stand_xy
+            self._stand_xy = _stand_where_arrived(ref, self._stand_xy, x0, goal, self.arrive_stand_m, self.crowded)
         off = float(np.hypot(*(ref[0, 0:2] - np.asarray(x0)[:2])))
         self._away = off > (0.5 * ARRIVE_M if not self._away else 0.25 * ARRIVE_M)
         return ref

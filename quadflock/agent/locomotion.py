@@ -112,7 +112,7 @@ class LocomotionPlanner:
         self.N = self.nmpc.N
         self.gait = GaitScheduler(robot.gait.step_time_s)
         self.t_stance = self.gait.trot.stance_s
-        self._prepare_nmpc(robot.nmpc.ts_s)
+        self._prepare_nmpc()
         # the NMPC's x is the COM: its reference height is the trunk's nominal one plus the COM offset.
         # The reference: the agent's velocity command, or else the planner's x_ref(t) to its goal
         com_height = robot.stand.nominal_height_m + float(srb.com_offset_body[2])
@@ -170,13 +170,15 @@ class LocomotionPlanner:
         ``gait.foothold_velocity_tau_s`` its first-order low-pass at the plan's rate (a
         non-finite measurement passes through and restarts the filter)."""
         v = np.asarray(x0[3:5], float)
-        if self._v_alpha >= 1.0 or not np.isfinite(v).all() or self._v_foot is None:
+        if self._v_alpha >= 1.0:  # off: nothing kept
+            return v
+        if not np.isfinite(v).all() or self._v_foot is None:
             self._v_foot = v.copy() if np.isfinite(v).all() else None
             return v
         self._v_foot += self._v_alpha * (v - self._v_foot)
         return self._v_foot.copy()
 
-    def _prepare_nmpc(self, ts: float) -> None:
+    def _prepare_nmpc(self) -> None:
         """The NMPC builds ahead what it would build on meeting each schedule of a trot period and
         of the stand (``Nmpc.prepare``; the windows a walk meets most)."""
         prepare = getattr(self.nmpc, "prepare", None)
@@ -184,6 +186,7 @@ class LocomotionPlanner:
             return
         trot = self.gait.trot
         windows = [np.ones((self.N, 4))]
+        ts = self.ts
         for t0 in np.arange(0.0, trot.period_s, ts):
             windows.append(np.array([trot.contact(t0 + k * ts) for k in range(self.N)], dtype=float))
         prepare(windows)
